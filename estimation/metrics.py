@@ -1,0 +1,176 @@
+"""Error metrics of the thesis, overall and per phase, and the time lag of an estimate.
+
+RMSE against a reference torque (eq. 4.13)::
+
+    RMSE = sqrt( 1/N * sum_i (tau_hat_i - tau_ext_i)^2 )
+
+RMS error of the estimated ankle torque against the robot's torque (eq. 5.1; the
+printed formula misplaces a bar, the text makes it a relative error)::
+
+    e = | (RMS(tau_hat) - RMS(tau_robot)) / RMS(tau_robot) | * 100 %
+
+Time lag (sec. 4.2.1 reports how far an estimate trails the load cell): the shift
+that maximises the correlation coefficient of the two signals over their overlap,
+refined to a fraction of a sample by a parabola through the peak; positive when the
+estimate lags.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal
+
+
+def rmse(estimate: np.ndarray, reference: np.ndarray) -> float:
+    """Eq. 4.13, ignoring samples where either signal is NaN."""
+    est = np.asarray(estimate, dtype=float)
+    ref = np.asarray(reference, dtype=float)
+    ok = np.isfinite(est) & np.isfinite(ref)
+    if not ok.any():
+        return math.nan
+    d = est[ok] - ref[ok]
+    return float(np.sqrt(np.mean(d * d)))
+
+
+def rms(x: np.ndarray) -> float:
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x * x))) if x.size else math.nan
+
+
+def rms_error_percent(tau_estimate_nm: np.ndarray, tau_robot_nm: np.ndarray) -> float:
+    """Eq. 5.1: relative difference of the RMS values, in percent."""
+    r = rms(tau_robot_nm)
+    if not r > 0.0:
+        return math.nan
+    return abs((rms(tau_estimate_nm) - r) / r) * 100.0
+
+
+def time_lag_s(estimate: np.ndarray, reference: np.ndarray, dt_s: float,
+               max_lag_s: float = 2.0) -> float:
+    """Lag of ``estimate`` behind ``reference`` by cross-correlation (positive = late)."""
+    est = np.asarray(estimate, dtype=float)
+    ref = np.asarray(reference, dtype=float)
+    ok = np.isfinite(est) & np.isfinite(ref)
+    est = est[ok] - est[ok].mean()
+    ref = ref[ok] - ref[ok].mean()
+    n = est.size
+    if n < 3 or not (np.any(est) and np.any(ref)):
+        return math.nan
+    xc = signal.correlate(est, ref, mode="full", method="fft")
+    lags = signal.correlation_lags(n, n, mode="full")
+    max_lag = min(int(round(max_lag_s / dt_s)), n - 3)
+    window = np.abs(lags) <= max_lag
+    xc, lags = xc[window], lags[window]
+    xc = _pearson_per_lag(est, ref, lags, xc)
+    k = int(np.argmax(xc))
+    frac = 0.0
+    if 0 < k < xc.size - 1:
+        y0, y1, y2 = xc[k - 1], xc[k], xc[k + 1]
+        denom = y0 - 2.0 * y1 + y2
+        if denom != 0.0:
+            frac = 0.5 * (y0 - y2) / denom
+    return float((lags[k] + frac) * dt_s)
+
+
+def _pearson_per_lag(est: np.ndarray, ref: np.ndarray, lags: np.ndarray,
+                     sxy: np.ndarray) -> np.ndarray:
+    """Correlation coefficient of ``est[i + L]`` with ``ref[i]`` over each lag's overlap."""
+    n = est.size
+    c1 = np.concatenate(([0.0], np.cumsum(est)))
+    c2 = np.concatenate(([0.0], np.cumsum(est * est)))
+    d1 = np.concatenate(([0.0], np.cumsum(ref)))
+    d2 = np.concatenate(([0.0], np.cumsum(ref * ref)))
+    pos = np.maximum(lags, 0)
+    neg = np.maximum(-lags, 0)
+    m = n - np.abs(lags)
+    # est covers [pos, pos + m), ref covers [neg, neg + m)
+    sx, sxx = c1[pos + m] - c1[pos], c2[pos + m] - c2[pos]
+    sy, syy = d1[neg + m] - d1[neg], d2[neg + m] - d2[neg]
+    cov = sxy - sx * sy / m
+    var = np.maximum(sxx - sx * sx / m, 1e-300) * np.maximum(syy - sy * sy / m, 1e-300)
+    return cov / np.sqrt(var)
+
+
+@dataclass(frozen=True)
+class PhaseMetrics:
+    """Metrics of one phase (or of the whole run when ``phase`` is ``"all"``)."""
+
+    phase: str
+    t_start_s: float
+    t_end_s: float
+    n_samples: int
+    rmse_nm: float | None
+    e_percent: float
+    lag_s: float | None
+    peak_active_nm: float
+    mean_active_nm: float
+    peak_passive_nm: float
+    mean_passive_nm: float
+    rom_rad: float
+
+    def to_dict(self) -> dict[str, float | int | str | None]:
+        def clean(v):
+            return None if isinstance(v, float) and not math.isfinite(v) else v
+        return {k: clean(v) for k, v in self.__dict__.items()}
+
+
+def phase_groups(phase: Sequence[str] | np.ndarray | None, n: int) -> list[tuple[str, np.ndarray]]:
+    """Index arrays of each phase label, in order of first appearance."""
+    if phase is None:
+        return []
+    labels = np.asarray(phase).astype(str)
+    order: list[str] = []
+    seen: set[str] = set()
+    for label in labels[np.r_[True, labels[1:] != labels[:-1]]]:
+        if label not in seen and label != "":
+            seen.add(label)
+            order.append(label)
+    return [(label, np.flatnonzero(labels == label)) for label in order]
+
+
+def _metrics(label: str, idx: np.ndarray, t_s, theta_rad, tau_robot_nm, tau_ankle_nm,
+             tau_passive_nm, tau_active_nm, tau_ext_nm, dt_s) -> PhaseMetrics:
+    has_ref = tau_ext_nm is not None and np.isfinite(tau_ext_nm[idx]).any()
+    active = tau_active_nm[idx]
+    passive = tau_passive_nm[idx]
+    th = theta_rad[idx]
+    return PhaseMetrics(
+        phase=label,
+        t_start_s=float(t_s[idx[0]]),
+        t_end_s=float(t_s[idx[-1]]),
+        n_samples=int(idx.size),
+        rmse_nm=rmse(tau_ankle_nm[idx], tau_ext_nm[idx]) if has_ref else None,
+        e_percent=rms_error_percent(tau_ankle_nm[idx], tau_robot_nm[idx]),
+        lag_s=time_lag_s(tau_ankle_nm[idx], tau_ext_nm[idx], dt_s) if has_ref else None,
+        peak_active_nm=float(np.nanmax(np.abs(active))),
+        mean_active_nm=float(np.nanmean(active)),
+        peak_passive_nm=float(np.nanmax(np.abs(passive))),
+        mean_passive_nm=float(np.nanmean(passive)),
+        rom_rad=float(np.nanmax(th) - np.nanmin(th)),
+    )
+
+
+def summarize(t_s, theta_rad, tau_robot_nm, tau_ankle_nm, tau_passive_nm, tau_active_nm,
+              tau_ext_nm=None, phase=None) -> dict[str, object]:
+    """Overall and per-phase metrics: RMSE (eq. 4.13) where a reference exists, e (eq. 5.1)."""
+    t_s = np.asarray(t_s, dtype=float)
+    n = t_s.size
+    dt_s = float(np.median(np.diff(t_s))) if n > 1 else 1.0
+    arrays = [np.asarray(a, dtype=float) for a in
+              (theta_rad, tau_robot_nm, tau_ankle_nm, tau_passive_nm, tau_active_nm)]
+    ext = None if tau_ext_nm is None else np.asarray(tau_ext_nm, dtype=float)
+    overall = _metrics("all", np.arange(n), t_s, *arrays, ext, dt_s)
+    phases = [_metrics(label, idx, t_s, *arrays, ext, dt_s)
+              for label, idx in phase_groups(phase, n)]
+    return {
+        "n_samples": n,
+        "duration_s": float(t_s[-1] - t_s[0]) if n else 0.0,
+        "reference": "tau_ext_nm" if overall.rmse_nm is not None else None,
+        "overall": overall.to_dict(),
+        "phases": [p.to_dict() for p in phases],
+    }

@@ -1,0 +1,219 @@
+"""The recording CSV contract of DESIGN.md: read it strictly, write it atomically.
+
+Columns (header row, SI units, one row per sample): ``t_s, theta_rad,
+theta_dot_rad_s, tau_robot_nm`` required; ``theta_ref_rad``, ``tau_ext_nm``
+(load cell or simulator truth) and ``phase`` (integer or mode name) optional.
+Unknown extra columns are kept and ignored. A ``.gz`` path is read through gzip.
+
+A broken file is refused with a :class:`RecordingError` naming the row (the
+header is row 1, the first sample row 2) and the column: a missing column, text
+in a number, an empty or non-finite required value, time that does not increase,
+or a sample rate other than the one expected.
+"""
+
+from __future__ import annotations
+
+import csv
+import gzip
+import io
+import math
+import os
+import tempfile
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from estimation.errors import RecordingError
+
+REQUIRED = ("t_s", "theta_rad", "theta_dot_rad_s", "tau_robot_nm")
+OPTIONAL_NUMERIC = ("theta_ref_rad", "tau_ext_nm")
+COLUMNS = REQUIRED + OPTIONAL_NUMERIC + ("phase",)
+#: A sample interval may stray this far (relative) from the nominal one.
+DT_TOLERANCE = 0.05
+
+
+@dataclass
+class Recording:
+    """Arrays of one recording; optional channels are ``None`` when absent."""
+
+    t_s: np.ndarray
+    theta_rad: np.ndarray
+    theta_dot_rad_s: np.ndarray
+    tau_robot_nm: np.ndarray
+    theta_ref_rad: np.ndarray | None = None
+    tau_ext_nm: np.ndarray | None = None
+    phase: np.ndarray | None = None
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.t_s.size)
+
+    @property
+    def dt_s(self) -> float:
+        return float(np.median(np.diff(self.t_s))) if len(self) > 1 else math.nan
+
+    @property
+    def sample_rate_hz(self) -> float:
+        return 1.0 / self.dt_s
+
+
+def _open_text(path: str | os.PathLike) -> io.TextIOBase:
+    p = Path(path)
+    if p.suffix == ".gz":
+        return io.TextIOWrapper(gzip.open(p, "rb"), encoding="utf-8", newline="")
+    return open(p, encoding="utf-8", newline="")
+
+
+def read_recording(path: str | os.PathLike, *, sample_rate_hz: float | None = 2000.0
+                   ) -> Recording:
+    """Read and validate a recording CSV (``.csv`` or ``.csv.gz``).
+
+    ``sample_rate_hz`` is the rate the recording must have (within 1 %); ``None``
+    accepts any uniform rate.
+    """
+    try:
+        with _open_text(path) as fh:
+            return parse_recording(fh, sample_rate_hz=sample_rate_hz)
+    except FileNotFoundError:
+        raise RecordingError(f"no such file: {os.fspath(path)!r}") from None
+    except (UnicodeDecodeError, gzip.BadGzipFile, EOFError) as exc:
+        raise RecordingError(f"not a readable CSV file: {exc}") from None
+
+
+def parse_recording(lines: Iterable[str], *, sample_rate_hz: float | None = 2000.0
+                    ) -> Recording:
+    """Parse a recording from an iterable of CSV lines (see :func:`read_recording`)."""
+    reader = csv.reader(lines)
+    try:
+        header = [h.strip() for h in next(reader)]
+    except StopIteration:
+        raise RecordingError("the file is empty; expected a header row", row=1) from None
+    for name in REQUIRED:
+        if name not in header:
+            raise RecordingError(f"required column {name!r} is missing "
+                                 f"(header: {', '.join(header)})", row=1, column=name)
+    dupes = {h for h in header if header.count(h) > 1}
+    if dupes:
+        raise RecordingError(f"duplicate columns {sorted(dupes)}", row=1)
+    index = {name: i for i, name in enumerate(header)}
+    numeric = [c for c in header if c != "phase"]
+    values: dict[str, list[float]] = {c: [] for c in numeric}
+    phase: list[str] = []
+    has_phase = "phase" in index
+    width = len(header)
+    for row_no, row in enumerate(reader, start=2):
+        if not row or (len(row) == 1 and not row[0].strip()):
+            continue  # blank line
+        if len(row) != width:
+            raise RecordingError(f"expected {width} fields, found {len(row)}", row=row_no)
+        for name in numeric:
+            cell = row[index[name]].strip()
+            if cell == "" or cell.lower() == "nan":
+                if name in REQUIRED:
+                    raise RecordingError("required value is empty or NaN", row=row_no,
+                                         column=name)
+                values[name].append(math.nan)
+                continue
+            try:
+                v = float(cell)
+            except ValueError:
+                raise RecordingError(f"{cell!r} is not a number", row=row_no,
+                                     column=name) from None
+            if not math.isfinite(v) and name in REQUIRED:
+                raise RecordingError(f"value {cell!r} is not finite", row=row_no, column=name)
+            values[name].append(v)
+        if has_phase:
+            phase.append(row[index["phase"]].strip())
+    n = len(values["t_s"])
+    if n < 2:
+        raise RecordingError(f"a recording needs at least 2 samples, found {n}")
+    arrays = {name: np.asarray(v, dtype=float) for name, v in values.items()}
+    _check_time(arrays["t_s"], sample_rate_hz)
+    extra = {c: arrays[c] for c in numeric if c not in REQUIRED + OPTIONAL_NUMERIC}
+    if has_phase:
+        extra_phase = np.asarray(phase, dtype=object)
+    else:
+        extra_phase = None
+    return Recording(
+        t_s=arrays["t_s"], theta_rad=arrays["theta_rad"],
+        theta_dot_rad_s=arrays["theta_dot_rad_s"], tau_robot_nm=arrays["tau_robot_nm"],
+        theta_ref_rad=arrays.get("theta_ref_rad"), tau_ext_nm=arrays.get("tau_ext_nm"),
+        phase=extra_phase, extra=extra,
+    )
+
+
+def _check_time(t: np.ndarray, sample_rate_hz: float | None) -> None:
+    dt = np.diff(t)
+    bad = np.flatnonzero(dt <= 0.0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise RecordingError(f"time does not increase ({t[i - 1]!r} then {t[i]!r})",
+                             row=i + 2, column="t_s")
+    nominal = 1.0 / sample_rate_hz if sample_rate_hz else float(np.median(dt))
+    if sample_rate_hz:
+        measured = float(np.median(dt))
+        if abs(measured - nominal) > 0.01 * nominal:
+            raise RecordingError(
+                f"sample rate is {1.0 / measured:.6g} Hz, expected {sample_rate_hz:g} Hz",
+                row=2, column="t_s")
+    off = np.flatnonzero(np.abs(dt - nominal) > DT_TOLERANCE * nominal)
+    if off.size:
+        i = int(off[0]) + 1
+        raise RecordingError(
+            f"sample interval {dt[i - 1]!r} s differs from the nominal {nominal:g} s "
+            f"(a gap or an uneven rate)", row=i + 2, column="t_s")
+
+
+def recording_columns(rec: Recording) -> dict[str, np.ndarray]:
+    """The recording's columns in contract order (absent optional channels left out)."""
+    cols: dict[str, np.ndarray] = {
+        "t_s": rec.t_s, "theta_rad": rec.theta_rad,
+        "theta_dot_rad_s": rec.theta_dot_rad_s, "tau_robot_nm": rec.tau_robot_nm,
+    }
+    if rec.theta_ref_rad is not None:
+        cols["theta_ref_rad"] = rec.theta_ref_rad
+    if rec.tau_ext_nm is not None:
+        cols["tau_ext_nm"] = rec.tau_ext_nm
+    if rec.phase is not None:
+        cols["phase"] = rec.phase
+    return cols
+
+
+def format_columns(columns: Mapping[str, np.ndarray]) -> Iterable[str]:
+    """CSV text (header, then rows) of equal-length columns; floats with 10 significant digits."""
+    names = list(columns)
+    yield ",".join(names) + "\n"
+    n = len(next(iter(columns.values()))) if columns else 0
+    chunk = 65536
+    for start in range(0, n, chunk):
+        parts = []
+        for name in names:
+            col = np.asarray(columns[name])[start:start + chunk]
+            if col.dtype.kind == "f":
+                parts.append(np.char.mod("%.10g", col))
+            else:
+                parts.append(col.astype(str))
+        rows = parts[0]
+        for p in parts[1:]:
+            rows = np.char.add(np.char.add(rows, ","), p)
+        yield "\n".join(rows.tolist()) + "\n"
+
+
+def write_csv_atomic(path: str | os.PathLike, columns: Mapping[str, np.ndarray]) -> None:
+    """Write columns as CSV to ``path``: a temporary file renamed at the end, never half."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            for text in format_columns(columns):
+                fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise

@@ -1,0 +1,92 @@
+"""Metrics (eq. 4.13, 5.1, lag) and the recording CSV contract."""
+
+from __future__ import annotations
+
+import io
+import math
+
+import numpy as np
+import pytest
+
+from estimation import metrics
+from estimation.errors import RecordingError
+from sessions.recording_csv import parse_recording, read_recording, write_csv_atomic
+
+HEADER = "t_s,theta_rad,theta_dot_rad_s,tau_robot_nm,tau_ext_nm,phase\n"
+
+
+def _csv(rows: list[str], header: str = HEADER) -> io.StringIO:
+    return io.StringIO(header + "".join(r + "\n" for r in rows))
+
+
+def _good_rows(n=10):
+    return [f"{i * 0.0005:.4f},0.0,0.0,1.0,0.5,1" for i in range(n)]
+
+
+def test_rmse_closed_form():
+    assert metrics.rmse(np.array([1.0, 3.0]), np.array([0.0, 0.0])) == pytest.approx(
+        math.sqrt(5.0))
+
+
+def test_rms_error_percent_eq_5_1():
+    est = np.full(100, 0.6)
+    robot = np.full(100, 1.0)
+    assert metrics.rms_error_percent(est, robot) == pytest.approx(40.0)
+
+
+@pytest.mark.parametrize("lag_s", [0.0, 0.1234, 0.35])
+def test_time_lag_of_a_delayed_sine(lag_s):
+    dt = 0.0005
+    t = np.arange(0, 12, dt)
+    w = 2 * np.pi * 0.25
+    ref = np.sin(w * t)
+    est = np.sin(w * (t - lag_s))
+    assert metrics.time_lag_s(est, ref, dt) == pytest.approx(lag_s, abs=2e-3)
+
+
+def test_summarize_per_phase():
+    t = np.arange(4) * 0.5
+    out = metrics.summarize(t, np.zeros(4), np.ones(4), np.array([1, 1, 2, 2.0]),
+                            np.zeros(4), np.array([1, 1, 2, 2.0]),
+                            tau_ext_nm=np.array([1, 1, 1, 1.0]), phase=["1", "1", "2", "2"])
+    assert [p["phase"] for p in out["phases"]] == ["1", "2"]
+    assert out["phases"][0]["rmse_nm"] == 0.0
+    assert out["phases"][1]["rmse_nm"] == pytest.approx(1.0)
+
+
+def test_reads_reference_recording(recordings_dir):
+    rec = read_recording(recordings_dir / "mockup-test2-light-friction.csv.gz")
+    assert len(rec) == 72000
+    assert rec.sample_rate_hz == pytest.approx(2000.0)
+    assert set(rec.phase) == {"1", "2", "3"}
+
+
+@pytest.mark.parametrize("rows,header,match", [
+    (["0,0,0"], "t_s,theta_rad,theta_dot_rad_s\n", "column 'tau_robot_nm'.*missing"),
+    (_good_rows(3) + ["0.0015,abc,0,1,0.5,1"], HEADER, "row 5, column 'theta_rad'.*'abc'"),
+    (_good_rows(3) + ["0.0015,nan,0,1,0.5,1"], HEADER, "row 5, column 'theta_rad'.*NaN"),
+    (_good_rows(3) + ["0.0010,0,0,1,0.5,1"], HEADER, "row 5, column 't_s'.*increase"),
+    ([f"{i * 0.001:.4f},0,0,1,0.5,1" for i in range(10)], HEADER, "sample rate is 1000 Hz"),
+    (_good_rows(3) + ["0.0015,0,0,1"], HEADER, "row 5.*expected 6 fields"),
+])
+def test_broken_csv_names_row_and_column(rows, header, match):
+    with pytest.raises(RecordingError, match=match):
+        parse_recording(_csv(rows, header))
+
+
+def test_optional_empty_is_nan_and_extra_kept():
+    rows = [f"{i * 0.0005:.4f},0,0,1,,1,7" for i in range(5)]
+    rec = parse_recording(_csv(rows, HEADER.strip() + ",emg_mv\n"))
+    assert np.isnan(rec.tau_ext_nm).all()
+    np.testing.assert_array_equal(rec.extra["emg_mv"], 7.0)
+
+
+def test_atomic_write_round_trip(tmp_path):
+    out = tmp_path / "o.csv"
+    t = np.arange(5) * 0.0005
+    write_csv_atomic(out, {"t_s": t, "theta_rad": t * 2, "theta_dot_rad_s": t,
+                           "tau_robot_nm": t, "phase": np.array(list("aabbb"), dtype=object)})
+    rec = read_recording(out)
+    np.testing.assert_allclose(rec.theta_rad, t * 2)
+    assert list(rec.phase) == list("aabbb")
+    assert [p.name for p in tmp_path.iterdir()] == ["o.csv"]
