@@ -16,6 +16,8 @@ RECORDINGS = REFERENCE / "recordings"
 @pytest.fixture(scope="session")
 def thesis() -> dict:
     """shared/reference/thesis-parameters.json."""
+    if not (REFERENCE / "thesis-parameters.json").is_file():
+        pytest.skip("shared/reference is not beside this checkout")
     return json.loads((REFERENCE / "thesis-parameters.json").read_text())
 
 
