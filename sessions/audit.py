@@ -1,0 +1,72 @@
+"""The audit log (who read, exported or changed what) and the failed-login backoff.
+
+Both live in the store so that several stateless API processes share them.
+
+Backoff: each failed login counts against ``user:NAME`` and ``ip:ADDR``. From the
+``threshold``-th failure of a key on, the key is locked for
+``base_s * 2**(count - threshold)`` seconds (at most ``max_s``); a login on a
+locked key is refused at once, without checking the password, and a success
+clears the user's key. Nobody sleeps: the caller answers 429 with Retry-After.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from datetime import timedelta
+from typing import Any
+
+import sqlalchemy as sa
+from sqlalchemy.orm import Session
+
+from sessions.models import AuditEntry, LoginFailure, utcnow
+
+
+def record(s: Session, user: Any | None, action: str, target: str,
+           detail: dict[str, Any] | None = None) -> None:
+    """Add one audit row (inside the caller's transaction). ``user`` has ``id``/``username``."""
+    s.add(AuditEntry(user_id=getattr(user, "id", None),
+                     username=getattr(user, "username", None) or "-",
+                     action=action, target=target[:128], detail=detail or {}))
+
+
+def entries(s: Session, limit: int = 100, offset: int = 0) -> list[dict[str, Any]]:
+    rows = s.scalars(sa.select(AuditEntry).order_by(AuditEntry.id.desc())
+                     .limit(limit).offset(offset)).all()
+    return [{"id": r.id, "at": r.at, "user_id": r.user_id, "username": r.username,
+             "action": r.action, "target": r.target, "detail": r.detail} for r in rows]
+
+
+@dataclass(frozen=True)
+class BackoffPolicy:
+    threshold: int = 5
+    base_s: float = 1.0
+    max_s: float = 300.0
+
+
+def locked_for_s(s: Session, keys: list[str]) -> float:
+    """Seconds until every key is unlocked (0 when none is locked)."""
+    now = utcnow()
+    wait = 0.0
+    for row in s.scalars(sa.select(LoginFailure).where(LoginFailure.key.in_(keys))):
+        if row.locked_until is not None and row.locked_until > now:
+            wait = max(wait, (row.locked_until - now).total_seconds())
+    return math.ceil(wait) if wait > 0 else 0.0
+
+
+def failed(s: Session, keys: list[tuple[str, BackoffPolicy]]) -> None:
+    now = utcnow()
+    for key, policy in keys:
+        row = s.get(LoginFailure, key, with_for_update=True)
+        if row is None:
+            row = LoginFailure(key=key, count=0, last_at=now)
+            s.add(row)
+        row.count += 1
+        row.last_at = now
+        if row.count >= policy.threshold:
+            delay = min(policy.base_s * 2.0 ** (row.count - policy.threshold), policy.max_s)
+            row.locked_until = now + timedelta(seconds=delay)
+
+
+def succeeded(s: Session, keys: list[str]) -> None:
+    s.execute(sa.delete(LoginFailure).where(LoginFailure.key.in_(keys)))

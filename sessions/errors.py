@@ -1,0 +1,37 @@
+"""Exceptions raised by the sessions store.
+
+::
+
+    Exception
+     +-- StoreError                 anything the store refuses or cannot do
+          +-- NotFound (LookupError)  no such subject / session / profile / user
+          +-- Conflict              a second live session on a robot, a duplicate code, ...
+          +-- StoreInputError (TalusInputError)  a bad value, with the field named
+
+``StoreInputError`` also derives from :class:`estimation.errors.TalusInputError`
+(a ``ValueError``) so the CLI reports it like any other bad input.
+"""
+
+from __future__ import annotations
+
+from estimation.errors import TalusInputError
+
+
+class StoreError(Exception):
+    """The store refused or could not carry out an operation."""
+
+
+class NotFound(StoreError, LookupError):
+    """The named record does not exist."""
+
+
+class Conflict(StoreError):
+    """The operation conflicts with the stored state (e.g. a robot already has a live session)."""
+
+
+class StoreInputError(StoreError, TalusInputError):
+    """A value handed to the store is invalid; ``field`` names it."""
+
+    def __init__(self, message: str, *, field: str | None = None):
+        super().__init__(message)
+        self.field = field

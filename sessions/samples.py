@@ -1,0 +1,138 @@
+"""Reading stored samples back: by time range, in batches, and decimated for plotting.
+
+Decimation keeps spikes: the range is cut into ``max_points // 2`` buckets of equal
+sample count, and each bucket yields two rows, the first at the bucket's first
+sample time and the second at its last. For every channel independently the two
+rows carry the bucket's minimum and maximum, in the order they occur, so a plot
+through the rows passes through every extreme.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+
+import numpy as np
+import sqlalchemy as sa
+
+from sessions import chunks
+from sessions.models import Chunk, Phase
+
+COLUMNS = ("seq", "t_s") + chunks.CHANNELS
+#: Chunks decoded per batch when streaming (about a minute of data at 2 kHz).
+BATCH_CHUNKS = 60
+
+
+def _empty() -> dict[str, np.ndarray]:
+    out = {"seq": np.zeros(0, dtype=np.int64), "t_s": np.zeros(0)}
+    out.update({c: np.zeros(0, dtype=np.float32) for c in chunks.CHANNELS})
+    return out
+
+
+def _concat(parts: Sequence[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    if not parts:
+        return _empty()
+    return {k: np.concatenate([p[k] for p in parts]) for k in COLUMNS}
+
+
+def iter_batches(conn: sa.Connection, session_id: int, t0: float | None = None,
+                 t1: float | None = None, batch_chunks: int = BATCH_CHUNKS
+                 ) -> Iterator[dict[str, np.ndarray]]:
+    """Decoded samples of a session with ``t0 <= t_s <= t1``, in time order, batch by batch."""
+    q = sa.select(Chunk.id, Chunk.n, Chunk.seq0, Chunk.t0_s).where(Chunk.session_id == session_id)
+    if t1 is not None:
+        q = q.where(Chunk.t0_s <= t1)
+    if t0 is not None:
+        q = q.where(Chunk.t1_s >= t0)
+    index = conn.execute(q.order_by(Chunk.t0_s, Chunk.seq0)).all()
+    for start in range(0, len(index), batch_chunks):
+        ids = [r.id for r in index[start:start + batch_chunks]]
+        rows = conn.execute(sa.select(Chunk.id, Chunk.n, Chunk.seq0, Chunk.data)
+                            .where(Chunk.id.in_(ids))).all()
+        by_id = {r.id: r for r in rows}
+        parts = []
+        for i in ids:
+            r = by_id[i]
+            part = chunks.decode(r.data, r.n, r.seq0)
+            if t0 is not None or t1 is not None:
+                t = part["t_s"]
+                keep = np.ones(t.size, dtype=bool)
+                if t0 is not None:
+                    keep &= t >= t0
+                if t1 is not None:
+                    keep &= t <= t1
+                if not keep.all():
+                    part = {k: v[keep] for k, v in part.items()}
+            parts.append(part)
+        yield _concat(parts)
+
+
+def read(conn: sa.Connection, session_id: int, t0: float | None = None,
+         t1: float | None = None) -> dict[str, np.ndarray]:
+    """All samples of a session in ``[t0, t1]`` as one dict of arrays (see :data:`COLUMNS`)."""
+    return _concat(list(iter_batches(conn, session_id, t0, t1)))
+
+
+def phase_table(conn: sa.Connection, session_id: int) -> list[tuple[int, str, float, float]]:
+    """``(index, mode, t_start_s, t_end_s)`` of each phase; an open phase ends at +inf."""
+    rows = conn.execute(sa.select(Phase.index, Phase.mode, Phase.t_start_s, Phase.t_end_s)
+                        .where(Phase.session_id == session_id).order_by(Phase.index)).all()
+    return [(r.index, r.mode, r.t_start_s, np.inf if r.t_end_s is None else r.t_end_s)
+            for r in rows]
+
+
+def phase_index(t_s: np.ndarray, phases: list[tuple[int, str, float, float]]) -> np.ndarray:
+    """Position in ``phases`` of the phase holding each sample, -1 outside every phase.
+
+    Phase ``k`` covers ``t_start <= t < t_end`` (the last phase includes its end);
+    a later phase wins an overlap.
+    """
+    out = np.full(t_s.size, -1, dtype=np.int64)
+    for k, (_, _, start, end) in enumerate(phases):
+        inside = (t_s < end) if k < len(phases) - 1 else (t_s <= end)
+        out[(t_s >= start) & inside] = k
+    return out
+
+
+def phase_labels(t_s: np.ndarray, phases: list[tuple[int, str, float, float]]) -> np.ndarray:
+    """The mode name of the phase of each sample ("" outside every phase)."""
+    names = np.array([p[1] for p in phases] + [""], dtype=object)
+    return names[phase_index(t_s, phases)]
+
+
+def decimate(data: dict[str, np.ndarray], max_points: int) -> dict[str, np.ndarray]:
+    """At most ``max_points`` rows that keep each channel's min and max per bucket."""
+    n = data["t_s"].size
+    if max_points < 2:
+        raise ValueError("max_points must be >= 2")
+    if n <= max_points:
+        return data
+    buckets = max_points // 2
+    size = -(-n // buckets)
+    buckets = -(-n // size)
+    pad = buckets * size - n
+
+    def shaped(a: np.ndarray, fill) -> np.ndarray:
+        return np.concatenate([a, np.full(pad, fill, dtype=a.dtype)]).reshape(buckets, size)
+
+    rows = np.arange(buckets)
+    first = rows * size
+    last = np.minimum(first + size, n) - 1
+    out: dict[str, np.ndarray] = {
+        "t_s": np.stack([data["t_s"][first], data["t_s"][last]], axis=1).reshape(-1),
+        "seq": np.stack([data["seq"][first], data["seq"][last]], axis=1).reshape(-1),
+    }
+    for name in chunks.CHANNELS:
+        a = np.asarray(data[name], dtype=np.float64)
+        lo_src = shaped(np.where(np.isnan(a), np.inf, a), np.inf)
+        hi_src = shaped(np.where(np.isnan(a), -np.inf, a), -np.inf)
+        i_lo = lo_src.argmin(axis=1)
+        i_hi = hi_src.argmax(axis=1)
+        lo = lo_src[rows, i_lo]
+        hi = hi_src[rows, i_hi]
+        lo[~np.isfinite(lo)] = np.nan
+        hi[~np.isfinite(hi)] = np.nan
+        lo_first = i_lo <= i_hi
+        a1 = np.where(lo_first, lo, hi)
+        a2 = np.where(lo_first, hi, lo)
+        out[name] = np.stack([a1, a2], axis=1).reshape(-1)
+    return out
