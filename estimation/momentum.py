@@ -1,0 +1,142 @@
+"""Generalized-momentum disturbance observer (thesis sec. 2.1, tuned in sec. 4.2.1).
+
+For the 1-DoF ankle the generalized momentum is ``p = I theta_dot`` (eq. 2.3) and,
+in DESIGN.md's convention (``tau_ankle = -tau_d``), eq. 2.5 reads::
+
+    p_dot = tau_bar + tau_ankle,   tau_bar = tau_robot - B theta_dot - tau_G(theta)
+                                             - tau_fric(theta_dot, tau_robot)
+
+The observer (eq. 2.6) integrates the model and feeds back the residual
+``r = k_i (p - p_hat)``::
+
+    p_hat_dot = tau_bar + r           =>   r_dot = k_i (tau_ankle - r)      (eq. 2.7)
+    r(s) = k_i / (s + k_i) tau_ankle(s)                                     (eq. 2.9)
+
+so ``r`` is a first-order low-pass of the ankle torque: its lag on a sine of angular
+frequency ``w`` is ``atan(w / k_i) / w``. The unfiltered estimate is eq. 2.8::
+
+    tau_hat = r_dot / k_i + r
+
+Discretely (sample time ``Ts``, explicit Euler on the observer's integral)::
+
+    S_k = S_{k-1} + Ts (tau_bar_k + r_{k-1}),    r_k = k_i (p_k - p_0 - S_k)
+    tau_hat_k = (r_k - r_{k-1}) / (Ts k_i) + r_k
+
+with ``r_0 = S_0 = 0`` at the first sample. The estimate returned is ``tau_ankle = r``
+(the thesis compares ``r`` with the load cell); ``extra`` carries ``r_nm`` and the
+unfiltered ``tau_unfiltered_nm``. There is no covariance: the standard deviation is NaN.
+
+Gain: sec. 4.2.1 tried ``K_I = 4`` and ``K_I = 0.85``; the default is 4, the one whose
+``r`` is close in phase with the load cell (0.24 s lag at 0.25 Hz against 0.69 s).
+
+Friction: as in :mod:`estimation.kalman` (``friction_load``), the net applied torque
+uses the last residual ``r`` as the ankle torque estimate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from estimation import _kernels
+from estimation.estimators import (
+    FRICTION_LOAD,
+    EstimateOutput,
+    Estimator,
+    ParamSpec,
+    check_dt,
+    estimate_batch,
+    profile_constants,
+    resolve_params,
+)
+from estimation.model import SAMPLE_TIME_S, friction_torque, gravity_torque
+
+NAME = "momentum"
+
+PARAMS = {
+    "k_i": ParamSpec(4.0, "1/s", "observer gain K_I (eq. 2.6; sec. 4.2.1 tried 4 and 0.85)",
+                     strictly_positive=True),
+    "friction_load": FRICTION_LOAD,
+}
+
+
+def constants(profile, dt_s: float, params: dict[str, float]) -> np.ndarray:
+    """The kernel's constant array (layout: :mod:`estimation._kernels`)."""
+    return np.array((check_dt(dt_s), *profile_constants(profile), params["friction_load"],
+                     params["k_i"]), dtype=np.float64)
+
+
+def model_torque(theta_rad: float, theta_dot_rad_s: float, tau_robot_nm: float,
+                 tau_ankle_hat_nm: float, c: np.ndarray) -> float:
+    """``tau_bar = tau_robot - B theta_dot - tau_G(theta) - tau_fric`` (eq. 2.5, 2.30).
+
+    The friction's applied torque is ``tau_robot`` (``friction_load`` 0) or the net
+    ``tau_robot + tau_ankle_hat - tau_G - B theta_dot`` (1), see :mod:`estimation.kalman`.
+    """
+    _, _, damping, mass, com, fs, fc, fv, delta, load = c[:10]
+    tau_gb = gravity_torque(theta_rad, mass, com) + damping * theta_dot_rad_s
+    tau_app = tau_robot_nm + (tau_ankle_hat_nm - tau_gb) if load != 0.0 else tau_robot_nm
+    return (tau_robot_nm - friction_torque(theta_dot_rad_s, tau_app, fs, fc, fv, delta)
+            - tau_gb)
+
+
+def step(state: tuple[float, float, float] | None, theta_rad: float, theta_dot_rad_s: float,
+         tau_robot_nm: float, c: np.ndarray) -> tuple[tuple[float, float, float], float, float]:
+    """One sample; ``state = (p0, S, r)`` (``None`` at the first sample).
+
+    Returns ``(state, r, tau_unfiltered)``.
+    """
+    dt, inertia, k_i = c[_kernels.C_DT], c[_kernels.C_I], c[_kernels.M_KI]
+    p = inertia * theta_dot_rad_s                                   # p = I theta_dot (2.3)
+    if state is None:
+        return (p, 0.0, 0.0), 0.0, 0.0
+    p0, integral, r_prev = state
+    tau_bar = model_torque(theta_rad, theta_dot_rad_s, tau_robot_nm, r_prev, c)
+    integral = integral + dt * (tau_bar + r_prev)                   # p_hat - p_0   (2.6)
+    r = k_i * (p - p0 - integral)                                   # r = K_I e
+    tau_hat = (r - r_prev) / (dt * k_i) + r                         # (2.8)
+    return (p0, integral, r), r, tau_hat
+
+
+class MomentumEstimator(Estimator):
+    """Keeps the observer state ``(p0, S, r)`` between frames."""
+
+    name = NAME
+    has_std = False
+
+    def __init__(self, profile, dt_s: float = SAMPLE_TIME_S, params=None, *, compiled=True):
+        super().__init__(profile, dt_s, params, compiled=compiled)
+
+    def _reset_state(self) -> None:
+        self.c = constants(self.profile, self.dt_s, self.params)
+        self.s = np.zeros(4)   # [started, p0, S, r]
+
+    @property
+    def r_nm(self) -> float:
+        return float(self.s[3])
+
+    def _run(self, theta, theta_dot, tau_robot) -> EstimateOutput:
+        n = theta.size
+        r = np.empty(n)
+        unfiltered = np.empty(n)
+        if self.compiled:
+            _kernels.momentum_run(theta, theta_dot, tau_robot, self.c, self.s, r, unfiltered)
+        else:
+            state = tuple(self.s[1:]) if self.s[0] else None
+            for k in range(n):
+                state, r[k], unfiltered[k] = step(state, theta[k], theta_dot[k],
+                                                  tau_robot[k], self.c)
+            self.s[0] = 1.0
+            self.s[1:] = state
+        return EstimateOutput(r, np.full(n, np.nan),
+                              {"r_nm": r.copy(), "tau_unfiltered_nm": unfiltered})
+
+
+ESTIMATOR_CLASS = MomentumEstimator
+
+
+def estimate(profile, theta_rad, theta_dot_rad_s, tau_robot_nm, dt_s: float = SAMPLE_TIME_S,
+             params=None, progress=None) -> EstimateOutput:
+    """Batch entry point: the observer over whole arrays."""
+    resolve_params(NAME, params)
+    return estimate_batch(NAME, profile, theta_rad, theta_dot_rad_s, tau_robot_nm, dt_s,
+                          params, progress)
