@@ -1,0 +1,29 @@
+"""Identification of the ankle(+mock-up)/Anklebot model (thesis chapter 3, sec. 4.1).
+
+- :func:`identify_friction`: static, Coulomb, viscous friction from a torque ramp
+  (eq. 3.8-3.11), with eq. 3.10's inertia bias corrected;
+- :func:`identify_impedance`: inertia, damping, stiffness from a perturbation run
+  (eq. 3.12-3.14), Welch H1 frequency response and a weighted least-squares fit;
+- :func:`identify_gravity`: mass and CoM of foot + foot-plate (eq. 3.15-3.16);
+- :func:`robot_profile`, :func:`subject_profile`, :func:`combine_profiles`: profiles
+  with provenance.
+
+Numerics only: no file I/O here (the ``talus identify`` command reads and writes).
+"""
+
+from estimation.identify.friction import FrictionFit, identify_friction, thesis_arithmetic
+from estimation.identify.gravity import GravityFit, identify_gravity
+from estimation.identify.impedance import (
+    FrequencyResponse,
+    ImpedanceFit,
+    frequency_response,
+    identify_impedance,
+    perturbation_torque,
+)
+from estimation.identify.profiles import combine_profiles, robot_profile, subject_profile
+
+__all__ = [
+    "FrequencyResponse", "FrictionFit", "GravityFit", "ImpedanceFit", "combine_profiles",
+    "frequency_response", "identify_friction", "identify_gravity", "identify_impedance",
+    "perturbation_torque", "robot_profile", "subject_profile", "thesis_arithmetic",
+]
