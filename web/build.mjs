@@ -1,0 +1,20 @@
+// Bundle the dashboard's page scripts (web/src) with uPlot into web/static/vendor.
+// Run by `npm run build` (scripts/setup does it). The output is not committed.
+import { build } from "esbuild";
+import { copyFileSync, mkdirSync } from "node:fs";
+
+const out = "static/vendor";
+mkdirSync(out, { recursive: true });
+await build({
+  entryPoints: ["src/login.js", "src/live.js", "src/sessions.js", "src/review.js",
+    "src/subject.js", "src/subjects.js"],
+  bundle: true,
+  format: "esm",
+  target: "es2020",
+  minify: true,
+  sourcemap: true,
+  outdir: out,
+  logLevel: "warning",
+});
+copyFileSync("node_modules/uplot/dist/uPlot.min.css", `${out}/uPlot.min.css`);
+console.log(`talus web: bundled into web/${out}`);

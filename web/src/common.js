@@ -1,0 +1,216 @@
+// Shared by every page: the bearer token, REST calls, the expired-session banner, the
+// navigation bar, small formatting helpers and plot options.
+
+const TOKEN_KEY = "talus_token";
+export const API = "/api/v1";
+
+export function token() {
+  return sessionStorage.getItem(TOKEN_KEY) || "";
+}
+
+export function setToken(t) {
+  if (t) sessionStorage.setItem(TOKEN_KEY, t);
+  else sessionStorage.removeItem(TOKEN_KEY);
+}
+
+/** Claims of a JWT (not verified: only to know its expiry and the user's name). */
+export function claims(t = token()) {
+  try {
+    const part = t.split(".")[1].replace(/-/g, "+").replace(/_/g, "/");
+    return JSON.parse(atob(part));
+  } catch {
+    return null;
+  }
+}
+
+let expiredShown = false;
+
+/** Tell the user the session has ended, then go to the login page. */
+export function sessionExpired() {
+  if (expiredShown) return;
+  expiredShown = true;
+  setToken("");
+  const bar = document.createElement("div");
+  bar.className = "expired";
+  bar.setAttribute("role", "alert");
+  bar.innerHTML = `<strong>Your session has expired.</strong> For the patient's safety the
+    dashboard stopped showing data. <a href="/login?expired=1&next=${encodeURIComponent(
+      location.pathname + location.search)}">Log in again</a>`;
+  document.body.prepend(bar);
+}
+
+function watchExpiry() {
+  const c = claims();
+  if (!token() || !c) {
+    sessionExpired();
+    return;
+  }
+  if (c.exp) {
+    const ms = c.exp * 1000 - Date.now();
+    if (ms <= 0) sessionExpired();
+    else setTimeout(sessionExpired, Math.min(ms, 2 ** 31 - 1));
+  }
+}
+
+export class ApiError extends Error {
+  constructor(status, message) {
+    super(message);
+    this.status = status;
+  }
+}
+
+/** fetch() under /api/v1 with the bearer token; JSON in and out. */
+export async function api(path, { method = "GET", body, raw = false, params } = {}) {
+  const headers = { Authorization: `Bearer ${token()}` };
+  let payload;
+  if (body !== undefined) {
+    headers["Content-Type"] = "application/json";
+    payload = JSON.stringify(body);
+  }
+  let url = path.startsWith("/") && !path.startsWith(API) ? API + path : path;
+  if (params) {
+    const q = new URLSearchParams();
+    for (const [k, v] of Object.entries(params)) {
+      if (v !== undefined && v !== null && v !== "") q.set(k, v);
+    }
+    const qs = q.toString();
+    if (qs) url += (url.includes("?") ? "&" : "?") + qs;
+  }
+  const resp = await fetch(url, { method, headers, body: payload });
+  if (resp.status === 401) {
+    sessionExpired();
+    throw new ApiError(401, "session expired");
+  }
+  if (!resp.ok) {
+    let msg = `${resp.status} ${resp.statusText}`;
+    try {
+      const j = await resp.json();
+      if (j.detail) msg = typeof j.detail === "string" ? j.detail : JSON.stringify(j.detail);
+    } catch { /* not JSON */ }
+    throw new ApiError(resp.status, msg);
+  }
+  if (raw) return resp;
+  if (resp.status === 204) return null;
+  return resp.json();
+}
+
+/** A list out of a list response, whatever its envelope ({items: []}, {subjects: []}...). */
+export function items(resp) {
+  if (Array.isArray(resp)) return resp;
+  if (!resp || typeof resp !== "object") return [];
+  for (const k of ["items", "results", "data", "subjects", "sessions", "profiles", "robots"]) {
+    if (Array.isArray(resp[k])) return resp[k];
+  }
+  return [];
+}
+
+/** Download what an API path returns (export buttons). */
+export async function download(path, filename, params) {
+  const resp = await api(path, { raw: true, params });
+  const blob = await resp.blob();
+  const a = document.createElement("a");
+  a.href = URL.createObjectURL(blob);
+  a.download = filename;
+  document.body.append(a);
+  a.click();
+  setTimeout(() => { URL.revokeObjectURL(a.href); a.remove(); }, 1000);
+}
+
+export function el(tag, attrs = {}, ...children) {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) {
+    if (k === "class") e.className = v;
+    else if (k.startsWith("on")) e.addEventListener(k.slice(2), v);
+    else if (v !== undefined && v !== null && v !== false) e.setAttribute(k, v);
+  }
+  for (const c of children.flat()) {
+    if (c === null || c === undefined) continue;
+    e.append(c instanceof Node ? c : document.createTextNode(String(c)));
+  }
+  return e;
+}
+
+export function fmt(v, digits = 2, unit = "") {
+  if (v === null || v === undefined || Number.isNaN(v)) return "—";
+  const s = typeof v === "number" ? v.toFixed(digits) : String(v);
+  return unit ? `${s} ${unit}` : s;
+}
+
+export function fmtDate(v) {
+  if (!v) return "—";
+  const d = new Date(typeof v === "number" ? v * 1000 : v);
+  if (Number.isNaN(d.getTime())) return String(v);
+  return d.toLocaleString(undefined, { dateStyle: "medium", timeStyle: "short" });
+}
+
+export const DEG = 180 / Math.PI;
+
+export function notice(msg, kind = "error") {
+  let box = document.getElementById("notice");
+  if (!box) {
+    box = el("div", { id: "notice", role: "status" });
+    document.querySelector("main")?.prepend(box);
+  }
+  box.className = `notice ${kind}`;
+  box.textContent = msg;
+  box.hidden = !msg;
+}
+
+/** The top bar: product name, pages, user, logout. Also arms the expiry watch. */
+export function chrome(active) {
+  watchExpiry();
+  const c = claims() || {};
+  const link = (href, label, key) =>
+    el("a", { href, class: key === active ? "active" : "" }, label);
+  const nav = el("header", { class: "topbar" },
+    el("div", { class: "brand" }, el("span", { class: "logo" }, "T"), "Talus"),
+    el("nav", {},
+      link("/live", "Live monitor", "live"),
+      link("/sessions", "Sessions", "sessions"),
+      link("/subjects", "Subjects", "subjects")),
+    el("div", { class: "user" },
+      el("span", { id: "user-name" }, c.sub ? `${c.sub}${c.role ? ` · ${c.role}` : ""}` : ""),
+      el("button", { class: "ghost", id: "logout", onclick: logout }, "Log out")));
+  document.body.prepend(nav);
+}
+
+export async function logout() {
+  setToken("");
+  await fetch("/web/logout", { method: "POST" });
+  location.href = "/login";
+}
+
+/** uPlot options shared by the time plots. */
+export function timeOpts(title, width, height, series, extra = {}) {
+  return {
+    title,
+    width,
+    height,
+    pxAlign: 0,
+    legend: { live: true },
+    cursor: { drag: { x: true, y: false }, ...(extra.cursor || {}) },
+    scales: { x: { time: false }, ...(extra.scales || {}) },
+    axes: [
+      { label: "time (s)", stroke: "#334", grid: { stroke: "#e6e9ef" } },
+      { label: extra.ylabel || "", stroke: "#334", grid: { stroke: "#e6e9ef" }, size: 60 },
+    ],
+    series: [{ label: "t (s)", value: (u, v) => (v == null ? "—" : v.toFixed(3)) }, ...series],
+    bands: extra.bands,
+    hooks: extra.hooks,
+    plugins: extra.plugins,
+  };
+}
+
+export const COLORS = {
+  angle: "#1f5fa8",
+  ref: "#2a9d5b",
+  robot: "#6b4fbb",
+  ankle: "#c0392b",
+  band: "rgba(192,57,43,0.15)",
+  passive: "#2874d8",
+  active: "#e67e22",
+};
+
+export function qs(name) {
+  return new URLSearchParams(location.search).get(name);
+}

@@ -1,0 +1,388 @@
+// Live monitor of one robot: controls, alerts, readouts, four live plots, phase metrics,
+// and the 3D view. Data arrive on /ws/live/{robot_id} (see server/live_ws.py).
+import uPlot from "uplot";
+import {
+  api, chrome, COLORS, DEG, el, fmt, items, notice, timeOpts,
+} from "./common.js";
+
+const WINDOW_S = 10;
+const PHASES = ["passive", "active-1", "active-2", "active-3"];
+const ESTIMATORS = ["kalman-momentum", "kalman", "momentum"];
+
+chrome("live");
+const app = document.getElementById("app");
+const robotFromPath = decodeURIComponent(location.pathname.split("/")[2] || "");
+
+// ---- stats for tests and the browser benchmark -------------------------------------------
+const stats = { frames: 0, draws: 0, fps: 0, lags: [], state: null, connected: false,
+  lastDraw: 0, alerts: [] };
+window.__talus = stats;
+
+// ---- layout ------------------------------------------------------------------------------
+const banner = el("div", { class: "alert-banner", id: "alert-banner", role: "alert", hidden: true },
+  el("span", { class: "icon" }, "⚠"), el("span", { class: "msg", id: "alert-text" }),
+  el("button", { id: "alert-ack", onclick: () => acknowledge() }, "Acknowledge"));
+document.querySelector(".topbar").after(banner);
+
+const robotSel = el("select", { id: "robot", onchange: (e) => {
+  location.href = `/live/${encodeURIComponent(e.target.value)}`;
+} });
+const subjectSel = el("select", { id: "subject" }, el("option", { value: "" }, "— choose —"));
+const estimatorSel = el("select", { id: "estimator" },
+  ESTIMATORS.map((n) => el("option", { value: n }, n)));
+const kvInput = el("input", { id: "kv", type: "number", step: "1", min: "0", value: "30",
+  style: "width:7rem" });
+const startBtn = el("button", { class: "primary", id: "start", onclick: () => startRecording() },
+  "● Start recording");
+const stopBtn = el("button", { class: "danger", id: "stop", disabled: true,
+  onclick: () => stopRecording() }, "■ Stop");
+const recPill = el("span", { class: "pill", id: "rec-state" }, "Not recording");
+const connPill = el("span", { class: "conn", id: "conn" }, "Connecting…");
+
+const phaseButtons = PHASES.map((p) => el("button", {
+  class: "phase", "data-phase": p, onclick: () => markPhase(p),
+}, p));
+
+const readout = (id, label, unit) => el("div", { class: "readout" },
+  el("div", { class: "k" }, label),
+  el("div", {}, el("span", { class: "v", id }, "—"), el("span", { class: "u" }, unit)));
+
+app.append(
+  el("div", { class: "row", style: "justify-content:space-between;margin-bottom:.8rem" },
+    el("div", {},
+      el("h1", {}, "Live monitor ", el("span", { class: "muted", id: "robot-title" }, robotFromPath)),
+      el("p", { class: "sub" }, "Angle, robot torque and estimated ankle torque, 10 s window.")),
+    el("div", { class: "row" }, connPill, recPill)),
+  el("div", { class: "card controls", style: "margin-bottom:1rem" },
+    el("label", {}, "Robot", robotSel),
+    el("label", {}, "Subject", subjectSel),
+    el("label", {}, "Estimator", estimatorSel),
+    startBtn, stopBtn,
+    el("div", { class: "spacer" }),
+    el("label", {}, "K_v (N·m/rad)", kvInput),
+    el("div", { class: "row", id: "phases" }, phaseButtons)),
+  el("div", { class: "readouts", style: "margin-bottom:1rem" },
+    readout("r-angle", "Ankle angle", "°"),
+    readout("r-ref", "Reference", "°"),
+    readout("r-robot", "Robot torque", "N·m"),
+    readout("r-ankle", "Ankle torque (est.)", "N·m"),
+    readout("r-active", "Active part", "N·m")),
+  el("div", { class: "grid live-layout" },
+    el("div", { id: "plots" }),
+    el("div", { class: "grid" },
+      el("div", { class: "card" }, el("h2", {}, "Robot state"),
+        el("div", { class: "state" },
+          el("div", {}, "Link", el("b", { id: "s-alive" }, "—")),
+          el("div", {}, "Samples/s", el("b", { id: "s-rate" }, "—")),
+          el("div", {}, "Gaps", el("b", { id: "s-gaps" }, "—")),
+          el("div", {}, "Rejected", el("b", { id: "s-rejected" }, "—")))),
+      el("div", { class: "card" }, el("h2", {}, "3D view"),
+        el("iframe", { class: "viewer", id: "viewer", title: "3D view of the ankle",
+          src: robotFromPath ? `/viewer/live/${encodeURIComponent(robotFromPath)}/` : "about:blank" })),
+      el("div", { class: "card" }, el("h2", {}, "Phase metrics (RMSE vs load cell, e eq. 5.1)"),
+        el("table", { id: "metrics" },
+          el("thead", {}, el("tr", {}, el("th", {}, "Phase"), el("th", { class: "num" }, "Start (s)"),
+            el("th", { class: "num" }, "RMSE (N·m)"), el("th", { class: "num" }, "e (%)"))),
+          el("tbody", {}))),
+      el("div", { class: "card" }, el("h2", {}, "Alerts"),
+        el("table", { id: "alert-log" }, el("tbody", {}, el("tr", {},
+          el("td", { class: "muted" }, "No alerts."))))))));
+
+// ---- plots -------------------------------------------------------------------------------
+const plotsBox = document.getElementById("plots");
+const plotWidth = () => Math.max(400, plotsBox.clientWidth - 10);
+const H = 190;
+const mk = (title, ylabel, series, extra = {}) => {
+  const box = el("div", { class: "plot" });
+  plotsBox.append(box);
+  const data = [[], ...series.map(() => [])];
+  return new uPlot(timeOpts(title, plotWidth(), H, series, { ylabel, ...extra }), data, box);
+};
+const line = (label, stroke, extra = {}) => ({ label, stroke, width: 1.6, points: { show: false },
+  ...extra });
+const plots = {
+  angle: mk("Ankle angle and reference", "deg", [line("angle", COLORS.angle),
+    line("reference", COLORS.ref, { dash: [6, 4] })]),
+  robot: mk("Robot torque", "N·m", [line("τ robot", COLORS.robot)]),
+  ankle: mk("Estimated ankle torque (±2σ band)", "N·m", [line("τ ankle", COLORS.ankle),
+    line("−2σ", "rgba(0,0,0,0)", { width: 0 }), line("+2σ", "rgba(0,0,0,0)", { width: 0 })],
+  { bands: [{ series: [3, 2], fill: COLORS.band }] }),
+  parts: mk("Passive and active parts", "N·m", [line("passive", COLORS.passive),
+    line("active", COLORS.active)]),
+};
+window.addEventListener("resize", () => {
+  for (const p of Object.values(plots)) p.setSize({ width: plotWidth(), height: H });
+});
+
+// Growing column buffers, trimmed to the window.
+class Cols {
+  constructor(n) { this.cols = Array.from({ length: n }, () => []); }
+  push(row) { row.forEach((v, i) => this.cols[i].push(v)); }
+  trim(tMin) {
+    const x = this.cols[0];
+    let k = 0;
+    while (k < x.length && x[k] < tMin) k++;
+    if (k > 0) for (const c of this.cols) c.splice(0, k);
+  }
+  get last() { const x = this.cols[0]; return x.length ? x[x.length - 1] : null; }
+}
+const sBuf = new Cols(4); // t, theta(deg), ref(deg), tau_robot
+const eBuf = new Cols(6); // t, tau, lo, hi, pas, act
+let dirty = false;
+let newBuckets = []; // bucket starts first shown in the next draw (latency)
+let latest = {};
+
+function onData(f) {
+  stats.frames++;
+  const w = f.w;
+  if (f.s) {
+    const { t, theta, theta_ref: ref, tau_robot: tr } = f.s;
+    for (let i = 0; i < t.length; i++) {
+      for (const j of [0, 1]) {
+        const k = 2 * i + j;
+        sBuf.push([t[i] + j * w / 2, theta[k] == null ? null : theta[k] * DEG,
+          ref[k] == null ? null : ref[k] * DEG, tr[k]]);
+      }
+      newBuckets.push(t[i]);
+    }
+    const k = theta.length - 1;
+    latest.theta = theta[k]; latest.ref = ref[k]; latest.robot = tr[k];
+  }
+  if (f.e) {
+    const { t, tau, lo, hi, pas, act } = f.e;
+    for (let i = 0; i < t.length; i++) {
+      for (const j of [0, 1]) {
+        const k = 2 * i + j;
+        eBuf.push([t[i] + j * w / 2, tau[k], lo[i], hi[i], pas[k], act[k]]);
+      }
+    }
+    const k = tau.length - 1;
+    latest.ankle = tau[k]; latest.active = act[k];
+  }
+  const tEnd = Math.max(sBuf.last ?? -Infinity, eBuf.last ?? -Infinity);
+  sBuf.trim(tEnd - WINDOW_S);
+  eBuf.trim(tEnd - WINDOW_S);
+  if (f.st) showState(f.st);
+  dirty = true;
+}
+
+let fpsCount = 0;
+let fpsT0 = performance.now();
+function draw() {
+  requestAnimationFrame(draw);
+  const now = performance.now();
+  if (now - fpsT0 >= 1000) {
+    stats.fps = (fpsCount * 1000) / (now - fpsT0);
+    fpsCount = 0;
+    fpsT0 = now;
+  }
+  if (!dirty) return;
+  dirty = false;
+  const [st, th, rf, tr] = sBuf.cols;
+  const [et, tau, lo, hi, pas, act] = eBuf.cols;
+  plots.angle.setData([st, th, rf]);
+  plots.robot.setData([st, tr]);
+  plots.ankle.setData([et, tau, lo, hi]);
+  plots.parts.setData([et, pas, act]);
+  setText("r-angle", fmt(latest.theta == null ? null : latest.theta * DEG, 1));
+  setText("r-ref", fmt(latest.ref == null ? null : latest.ref * DEG, 1));
+  setText("r-robot", fmt(latest.robot, 2));
+  setText("r-ankle", fmt(latest.ankle, 2));
+  setText("r-active", fmt(latest.active, 2));
+  fpsCount++;
+  stats.draws++;
+  const wall = Date.now() / 1000;
+  stats.lastDraw = wall;
+  for (const b of newBuckets) stats.lags.push([b, wall]);
+  if (stats.lags.length > 20000) stats.lags.splice(0, stats.lags.length - 20000);
+  newBuckets = [];
+}
+requestAnimationFrame(draw);
+
+function setText(id, text) {
+  const e = document.getElementById(id);
+  if (e && e.textContent !== text) e.textContent = text;
+}
+
+// ---- robot state, metrics ----------------------------------------------------------------
+let currentPhase = null;
+function showState(st) {
+  stats.state = st;
+  const alive = document.getElementById("s-alive");
+  const rate = st.rate_hz || 0;
+  const ok = st.alive || rate > 0;
+  alive.innerHTML = "";
+  alive.append(el("span", { class: `pill ${ok ? "ok" : "bad"}` }, ok ? "alive" : "no signal"));
+  setText("s-rate", rate ? rate.toFixed(0) : "0");
+  setText("s-gaps", String(st.gaps ?? 0));
+  setText("s-rejected", String(st.rejected ?? 0));
+  const tbody = document.querySelector("#metrics tbody");
+  const rows = (st.phases || []).slice().reverse().map((p, i) => el("tr",
+    { class: i === 0 ? "current" : "" },
+    el("td", {}, p.name + (i === 0 ? " (current)" : "")),
+    el("td", { class: "num" }, fmt(p.t_start, 1)),
+    el("td", { class: "num" }, fmt(p.rmse_nm, 3)),
+    el("td", { class: "num" }, fmt(p.e_percent, 1))));
+  const sig = JSON.stringify(st.phases || []);
+  if (tbody.dataset.sig !== sig) {
+    tbody.dataset.sig = sig;
+    tbody.replaceChildren(...(rows.length ? rows
+      : [el("tr", {}, el("td", { colspan: 4, class: "muted" }, "No phase marked yet."))]));
+  }
+}
+
+// ---- alerts ------------------------------------------------------------------------------
+const activeAlerts = new Map(); // kind -> alert
+let unacked = false;
+function onAlert(a) {
+  stats.alerts.push(a);
+  const kind = a.kind || "alert";
+  if (a.state === "cleared") activeAlerts.delete(kind);
+  else { activeAlerts.set(kind, a); unacked = true; }
+  const text = alertText(a);
+  const log = document.querySelector("#alert-log tbody");
+  if (log.querySelector(".muted")) log.replaceChildren();
+  log.prepend(el("tr", {}, el("td", {}, new Date((a.received || Date.now() / 1000) * 1000)
+    .toLocaleTimeString()), el("td", {}, el("span",
+    { class: `pill ${a.state === "cleared" ? "ok" : "bad"}` }, a.state || "raised")),
+  el("td", {}, text)));
+  while (log.children.length > 30) log.lastChild.remove();
+  renderBanner();
+}
+function alertText(a) {
+  if (a.message) return a.message;
+  const v = a.unit === "rad" ? `${fmt(a.value * DEG, 1)}° (limit ${fmt(a.limit * DEG, 0)}°)`
+    : `${fmt(a.value, 1)} ${a.unit || ""} (limit ${fmt(a.limit, 0)} ${a.unit || ""})`;
+  return `${(a.kind || "alert").replace(/_/g, " ")}: ${v}`;
+}
+function renderBanner() {
+  const show = activeAlerts.size > 0 || unacked;
+  banner.hidden = !show;
+  if (!show) return;
+  const list = [...activeAlerts.values()].map(alertText);
+  setText("alert-text", list.length ? `SAFETY ALERT — ${list.join(" · ")}`
+    : "Safety alert cleared — please acknowledge");
+}
+function acknowledge() {
+  unacked = false;
+  renderBanner();
+}
+
+// ---- WebSocket with automatic reconnection --------------------------------------------------
+let ws = null;
+let retry = 0;
+function connect() {
+  if (!robotFromPath) return;
+  const proto = location.protocol === "https:" ? "wss" : "ws";
+  ws = new WebSocket(`${proto}://${location.host}/ws/live/${encodeURIComponent(robotFromPath)}`);
+  ws.onopen = () => {
+    retry = 0;
+    stats.connected = true;
+    connPill.className = "conn pill ok";
+    connPill.textContent = "● Live";
+    if (currentPhase) ws.send(JSON.stringify({ type: "phase", name: currentPhase }));
+  };
+  ws.onmessage = (ev) => {
+    const m = JSON.parse(ev.data);
+    if (m.type === "d") onData(m);
+    else if (m.type === "alert") onAlert(m);
+    else if (m.type === "hello") (m.alerts || []).forEach(onAlert);
+  };
+  ws.onclose = () => {
+    stats.connected = false;
+    connPill.className = "conn pill warn reconnecting";
+    connPill.textContent = "Reconnecting…";
+    const delay = Math.min(5000, 250 * 2 ** retry++);
+    setTimeout(connect, delay);
+  };
+}
+
+// ---- recording, phases ---------------------------------------------------------------------
+let session = null;
+async function startRecording() {
+  if (!subjectSel.value) {
+    notice("Choose the subject before recording.");
+    return;
+  }
+  try {
+    session = await api("/sessions", { method: "POST", body: {
+      robot_id: robotFromPath, subject_id: subjectSel.value, estimator: estimatorSel.value,
+    } });
+    notice("");
+    renderRecording();
+  } catch (err) {
+    notice(`Could not start recording: ${err.message}`);
+  }
+}
+async function stopRecording() {
+  if (!session) return;
+  try {
+    await api(`/sessions/${session.id}/stop`, { method: "POST" });
+    notice(`Session ${session.id} saved.`, "info");
+    session = null;
+    renderRecording();
+  } catch (err) {
+    notice(`Could not stop recording: ${err.message}`);
+  }
+}
+function renderRecording() {
+  const on = !!session;
+  startBtn.disabled = on;
+  stopBtn.disabled = !on;
+  subjectSel.disabled = on;
+  estimatorSel.disabled = on;
+  recPill.className = `pill ${on ? "rec" : ""}`;
+  recPill.textContent = on ? `● Recording session ${session.id}` : "Not recording";
+  stats.session = session;
+}
+async function markPhase(name) {
+  currentPhase = name;
+  for (const b of phaseButtons) b.classList.toggle("current", b.dataset.phase === name);
+  if (ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify({ type: "phase", name }));
+  if (!session) return;
+  const kv = parseFloat(kvInput.value);
+  try {
+    await api(`/sessions/${session.id}/phases`, { method: "POST", body: {
+      mode: name, k_v: Number.isFinite(kv) ? kv : null,
+      t_s: stats.state?.last_t_s ?? undefined,
+    } });
+  } catch (err) {
+    notice(`Could not store the phase: ${err.message}`);
+  }
+}
+
+// ---- start -------------------------------------------------------------------------------
+async function loadChoices() {
+  try {
+    const r = await fetch("/web/robots");
+    const robots = r.ok ? (await r.json()).robots : [];
+    const ids = robots.map((x) => x.robot_id);
+    if (robotFromPath && !ids.includes(robotFromPath)) ids.unshift(robotFromPath);
+    if (!robotFromPath && ids.length) {
+      location.replace(`/live/${encodeURIComponent(ids[0])}`);
+      return;
+    }
+    robotSel.replaceChildren(...(ids.length ? ids.map((id) => el("option",
+      { value: id, selected: id === robotFromPath ? "" : null }, id))
+      : [el("option", { value: "" }, "no robot online")]));
+    if (!robotFromPath) notice("No robot is online yet; this page will not update until one is.", "info");
+  } catch { /* shown by the connection state */ }
+  try {
+    const subjects = items(await api("/subjects"));
+    for (const s of subjects) {
+      subjectSel.append(el("option", { value: s.id }, s.code || `Subject ${s.id}`));
+    }
+    if (subjects.length === 1) subjectSel.value = subjects[0].id;
+  } catch (err) {
+    if (err.status !== 401) notice(`Could not load subjects: ${err.message}`);
+  }
+  try {
+    const active = items(await api("/sessions", { params: { robot_id: robotFromPath, status: "live" } }))
+      .find((s) => (s.status === "live" || s.status === "recording" || !s.ended_at)
+        && s.robot_id === robotFromPath);
+    if (active) { session = active; renderRecording(); }
+  } catch { /* no session list: fine */ }
+}
+renderRecording();
+loadChoices();
+connect();

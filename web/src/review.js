@@ -1,0 +1,266 @@
+// Session review: the whole session in four plots with zoom and pan (the server
+// decimates min/max per pixel column for the visible range), one shared time cursor that
+// also moves the 3D view, the per-phase metrics, and CSV/JSON exports.
+import uPlot from "uplot";
+import {
+  api, chrome, COLORS, DEG, download, el, fmt, fmtDate, notice, timeOpts,
+} from "./common.js";
+
+chrome("sessions");
+const app = document.getElementById("app");
+const sessionId = decodeURIComponent(location.pathname.split("/")[2] || "");
+const stats = { loads: 0, range: null, points: 0, cursor: null };
+window.__talus = stats;
+
+const head = el("div", { id: "head" });
+const plotsBox = el("div", { id: "plots" });
+const metricsBody = el("tbody", {});
+const slider = el("input", { type: "range", id: "cursor", min: "0", max: "1000", value: "0",
+  style: "width:100%" });
+const cursorLabel = el("span", { id: "cursor-t", class: "muted" }, "");
+const rangeLabel = el("span", { id: "range", class: "muted" }, "");
+
+const btn = (id, label, fn, cls = "") => el("button", { id, class: cls, onclick: fn }, label);
+app.append(
+  head,
+  el("div", { class: "card controls", style: "margin-bottom:1rem" },
+    btn("pan-left", "◀ Pan", () => pan(-0.5)), btn("pan-right", "Pan ▶", () => pan(0.5)),
+    btn("zoom-in", "Zoom in", () => zoom(0.5)), btn("zoom-out", "Zoom out", () => zoom(2)),
+    btn("zoom-reset", "Whole session", () => setRange(null)),
+    rangeLabel, el("div", { class: "spacer" }),
+    btn("export-csv", "Export CSV", () => exportAs("csv"), "primary"),
+    btn("export-json", "Export JSON", () => exportAs("json"))),
+  el("div", { class: "grid live-layout" },
+    el("div", {}, plotsBox,
+      el("div", { class: "card" }, el("div", { class: "row" }, el("b", {}, "Time cursor"), cursorLabel),
+        slider)),
+    el("div", { class: "grid" },
+      el("div", { class: "card" }, el("h2", {}, "3D view at the cursor"),
+        el("iframe", { class: "viewer", id: "viewer", title: "3D view at the time cursor",
+          src: `/viewer/review/${encodeURIComponent(sessionId)}/` })),
+      el("div", { class: "card" }, el("h2", {}, "Per-phase metrics"),
+        el("table", { id: "metrics" }, el("thead", {}, el("tr", {},
+          ["Phase", "Duration (s)", "RMSE (N·m)", "e (%)", "Lag (ms)", "Peak active (N·m)",
+            "ROM (°)"].map((h, i) => el("th", { class: i ? "num" : "" }, h)))), metricsBody)))));
+
+// ---- plots -------------------------------------------------------------------------------
+const H = 180;
+const plotWidth = () => Math.max(400, plotsBox.clientWidth - 10);
+let full = null; // [t0, t1] of the session
+let view = null; // visible [t0, t1]
+let data = null; // columns of the visible range
+let syncing = false;
+
+const line = (label, stroke, extra = {}) => ({ label, stroke, width: 1.4, points: { show: false },
+  ...extra });
+const hooks = {
+  setSelect: [(u) => {
+    if (u.select.width < 4) return;
+    const t0 = u.posToVal(u.select.left, "x");
+    const t1 = u.posToVal(u.select.left + u.select.width, "x");
+    u.setSelect({ left: 0, width: 0 }, false);
+    setRange([t0, t1]);
+  }],
+  setCursor: [(u) => {
+    if (syncing || u.cursor.idx == null) return;
+    const t = u.data[0][u.cursor.idx];
+    if (t != null) moveCursor(t, false);
+  }],
+};
+const sync = uPlot.sync("review");
+const mk = (title, ylabel, series, extra = {}) => {
+  const box = el("div", { class: "plot" });
+  plotsBox.append(box);
+  return new uPlot(timeOpts(title, plotWidth(), H, series, {
+    ylabel, ...extra, hooks,
+    cursor: { sync: { key: sync.key }, drag: { x: true, y: false, setScale: false } },
+  }), [[], ...series.map(() => [])], box);
+};
+const plots = [
+  mk("Ankle angle and reference", "deg", [line("angle", COLORS.angle),
+    line("reference", COLORS.ref, { dash: [6, 4] })]),
+  mk("Robot torque", "N·m", [line("τ robot", COLORS.robot)]),
+  mk("Estimated ankle torque (±2σ band) and load cell", "N·m", [line("τ ankle", COLORS.ankle),
+    line("−2σ", "rgba(0,0,0,0)", { width: 0 }), line("+2σ", "rgba(0,0,0,0)", { width: 0 }),
+    line("τ load cell", "#555", { width: 1, dash: [2, 3] })],
+  { bands: [{ series: [3, 2], fill: COLORS.band }] }),
+  mk("Passive and active parts", "N·m", [line("passive", COLORS.passive),
+    line("active", COLORS.active)]),
+];
+window.addEventListener("resize", () => {
+  for (const p of plots) p.setSize({ width: plotWidth(), height: H });
+});
+plotsBox.addEventListener("dblclick", () => setRange(null));
+
+/** Columns {name: array} from the samples JSON, whatever its envelope. */
+function columns(resp) {
+  const src = resp.columns && !Array.isArray(resp.columns) ? resp.columns
+    : resp.data && !Array.isArray(resp.data) ? resp.data : resp;
+  if (Array.isArray(src.t_s)) return src;
+  const rows = Array.isArray(resp) ? resp : Array.isArray(resp.rows) ? resp.rows
+    : Array.isArray(resp.samples) ? resp.samples : Array.isArray(resp.data) ? resp.data : [];
+  if (rows.length && Array.isArray(rows[0]) && Array.isArray(resp.columns)) {
+    const out = {};
+    resp.columns.forEach((c, j) => { out[c] = rows.map((r) => r[j]); });
+    return out;
+  }
+  const out = {};
+  for (const r of rows) for (const [k, v] of Object.entries(r)) (out[k] ||= []).push(v);
+  return out;
+}
+
+let loadSerial = 0;
+async function setRange(r) {
+  view = r ? [Math.max(full[0], r[0]), Math.min(full[1], r[1])] : full;
+  const serial = ++loadSerial;
+  const params = { format: "json", max_points: Math.round(plotWidth()) };
+  if (r) { params.t0 = view[0]; params.t1 = view[1]; }
+  try {
+    const resp = await api(`/sessions/${sessionId}/samples`, { params });
+    if (serial !== loadSerial) return;
+    data = columns(resp);
+    draw();
+    stats.loads++;
+  } catch (err) {
+    notice(`Could not load samples: ${err.message}`);
+  }
+}
+
+function draw() {
+  const c = data;
+  const t = c.t_s || [];
+  const nul = (a) => a || t.map(() => null);
+  const deg = (a) => nul(a).map((v) => (v == null ? null : v * DEG));
+  const std = nul(c.tau_ankle_std_nm);
+  const tau = nul(c.tau_ankle_nm);
+  const lo = tau.map((v, i) => (v == null ? null : v - 2 * (std[i] || 0)));
+  const hi = tau.map((v, i) => (v == null ? null : v + 2 * (std[i] || 0)));
+  const sets = [
+    [t, deg(c.theta_rad), deg(c.theta_ref_rad)],
+    [t, nul(c.tau_robot_nm)],
+    [t, tau, lo, hi, nul(c.tau_ext_nm)],
+    [t, nul(c.tau_passive_nm), nul(c.tau_active_nm)],
+  ];
+  plots.forEach((p, i) => {
+    p.setData(sets[i], false);
+    p.setScale("x", { min: view[0], max: view[1] });
+  });
+  stats.range = view.slice();
+  stats.points = t.length;
+  rangeLabel.textContent = `${fmt(view[0], 2)} – ${fmt(view[1], 2)} s · ${t.length} points`;
+  const tc = stats.cursor ?? view[0];
+  moveCursor(Math.min(Math.max(tc, view[0]), view[1]), true);
+}
+
+function pan(frac) {
+  const w = view[1] - view[0];
+  let t0 = view[0] + frac * w;
+  t0 = Math.max(full[0], Math.min(full[1] - w, t0));
+  setRange([t0, t0 + w]);
+}
+function zoom(f) {
+  const mid = (view[0] + view[1]) / 2;
+  const w = Math.min(full[1] - full[0], (view[1] - view[0]) * f);
+  let t0 = Math.max(full[0], mid - w / 2);
+  t0 = Math.min(t0, full[1] - w);
+  setRange([t0, t0 + w]);
+}
+
+// ---- the shared time cursor, and the 3D view that follows it ----------------------------------
+let posePending = null;
+let poseTimer = null;
+function moveCursor(t, fromSlider) {
+  stats.cursor = t;
+  const t_ = data.t_s || [];
+  if (!t_.length) return;
+  let i = 0;
+  let lo = 0;
+  let hi = t_.length - 1;
+  while (lo <= hi) {
+    const m = (lo + hi) >> 1;
+    if (t_[m] < t) lo = m + 1; else hi = m - 1;
+  }
+  i = Math.min(t_.length - 1, lo);
+  if (fromSlider) {
+    syncing = true;
+    for (const p of plots) p.setCursor({ left: p.valToPos(t_[i], "x"), top: 10 });
+    syncing = false;
+  }
+  slider.value = String(Math.round(((t - view[0]) / (view[1] - view[0] || 1)) * 1000));
+  const c = data;
+  const v = (k) => (c[k] ? c[k][i] : null);
+  cursorLabel.textContent = `t = ${fmt(t, 3)} s · angle ${fmt(v("theta_rad") * DEG, 1)}° · ankle ${
+    fmt(v("tau_ankle_nm"), 2)} N·m · passive ${fmt(v("tau_passive_nm"), 2)} · active ${
+    fmt(v("tau_active_nm"), 2)}`;
+  posePending = { theta_rad: v("theta_rad"), theta_ref_rad: v("theta_ref_rad"),
+    tau_passive_nm: v("tau_passive_nm"), tau_active_nm: v("tau_active_nm") };
+  if (!poseTimer) poseTimer = setTimeout(sendPose, 80);
+}
+async function sendPose() {
+  poseTimer = null;
+  const body = posePending;
+  if (!body) return;
+  posePending = null;
+  try {
+    await fetch(`/viewer/review/${encodeURIComponent(sessionId)}/pose`, {
+      method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
+    });
+    stats.posesSent = (stats.posesSent || 0) + 1;
+  } catch { /* the 3D view is a convenience */ }
+}
+slider.addEventListener("input", () => {
+  const t = view[0] + (Number(slider.value) / 1000) * (view[1] - view[0]);
+  moveCursor(t, true);
+});
+
+async function exportAs(format) {
+  const params = { format };
+  if (view && full && (view[0] > full[0] || view[1] < full[1])) {
+    // export what is on screen when zoomed, at full resolution
+    params.t0 = view[0];
+    params.t1 = view[1];
+  }
+  try {
+    await download(`/sessions/${sessionId}/samples`, `talus-session-${sessionId}.${format}`, params);
+  } catch (err) {
+    notice(`Export failed: ${err.message}`);
+  }
+}
+
+// ---- start -------------------------------------------------------------------------------
+function showMetrics(s) {
+  const rows = (s.metrics || []).map((m) => el("tr", { class: m.label === "all" ? "current" : "" },
+    el("td", {}, m.label === "all" ? "Whole session" : m.label ?? `phase ${m.phase_index}`),
+    el("td", { class: "num" }, fmt(m.t_end_s != null && m.t_start_s != null
+      ? m.t_end_s - m.t_start_s : null, 1)),
+    el("td", { class: "num" }, fmt(m.rmse_nm, 3)),
+    el("td", { class: "num" }, fmt(m.e_percent, 1)),
+    el("td", { class: "num" }, fmt(m.lag_s == null ? null : m.lag_s * 1000, 1)),
+    el("td", { class: "num" }, fmt(m.peak_active_nm, 2)),
+    el("td", { class: "num" }, fmt(m.rom_rad == null ? null : m.rom_rad * DEG, 1))));
+  metricsBody.replaceChildren(...(rows.length ? rows
+    : [el("tr", {}, el("td", { colspan: 7, class: "muted" }, "No metrics (no closed phase)."))]));
+}
+
+(async () => {
+  try {
+    const s = await api(`/sessions/${sessionId}`);
+    stats.session = s;
+    let subject = s.subject_id;
+    try { subject = (await api(`/subjects/${s.subject_id}`)).code || subject; } catch { /* */ }
+    const phases = (s.phases || []).map((p) => `${p.mode}${p.k_v != null ? ` (K_v ${p.k_v})` : ""}`);
+    head.replaceChildren(
+      el("h1", {}, `Session #${s.id}`),
+      el("p", { class: "sub" }, el("a", { href: `/subjects/${s.subject_id}` }, `Subject ${subject}`),
+        ` · robot ${s.robot_id} · ${s.estimator} · started ${fmtDate(s.started_at)} · `,
+        el("span", { class: `pill ${s.status === "completed" ? "ok" : "warn"}` }, s.status),
+        phases.length ? ` · phases: ${phases.join(", ")}` : ""));
+    showMetrics(s);
+    const t0 = s.first_sample_t_s ?? 0;
+    const t1 = s.last_sample_t_s ?? t0 + 1;
+    full = [t0, t1 > t0 ? t1 : t0 + 1];
+    await setRange(null);
+  } catch (err) {
+    notice(`Could not load session ${sessionId}: ${err.message}`);
+  }
+})();

@@ -1,0 +1,234 @@
+// Subject: profile parameters with versions and provenance, the identification Bode plot,
+// and progress across sessions (active torque, passive stiffness, range of motion, e).
+import uPlot from "uplot";
+import { api, chrome, DEG, el, fmt, fmtDate, items, notice } from "./common.js";
+
+chrome("subjects");
+const app = document.getElementById("app");
+const subjectId = decodeURIComponent(location.pathname.split("/")[2] || "");
+const stats = { progress: null, profiles: 0, bode: false };
+window.__talus = stats;
+
+const head = el("div", {});
+const profileSel = el("select", { id: "profile-version" });
+const paramsBox = el("div", { class: "params", id: "params" });
+const provBox = el("div", { id: "provenance", class: "muted" });
+const bodeBox = el("div", { id: "bode" });
+const progressBox = el("div", { id: "progress", class: "grid cols-2" });
+const sessionsBody = el("tbody", {});
+
+app.append(head,
+  el("div", { class: "grid cols-2", style: "margin-bottom:1rem" },
+    el("div", { class: "card" }, el("div", { class: "row", style: "justify-content:space-between" },
+      el("h2", {}, "Identified profile"), el("label", {}, "Version", profileSel)),
+    paramsBox, el("h2", { style: "margin-top:1rem" }, "Provenance"), provBox),
+    el("div", { class: "card" }, el("h2", {}, "Identification: closed-loop frequency response"),
+      bodeBox)),
+  el("div", { class: "card", style: "margin-bottom:1rem" },
+    el("div", { class: "row", style: "justify-content:space-between" },
+      el("h2", {}, "Progress across sessions"),
+      el("div", { class: "row" },
+        el("button", { id: "export-progress-csv", class: "primary", onclick: () => exportProgress("csv") },
+          "Export CSV"),
+        el("button", { id: "export-progress-json", onclick: () => exportProgress("json") },
+          "Export JSON"))),
+    progressBox),
+  el("div", { class: "card" }, el("h2", {}, "Sessions"), el("table", { id: "subject-sessions" },
+    el("thead", {}, el("tr", {}, ["Session", "Started", "Robot", "Estimator", "Status"]
+      .map((h) => el("th", {}, h)))), sessionsBody)));
+
+// ---- profile -----------------------------------------------------------------------------
+const PARAMS = [
+  ["inertia_kg_m2", "Inertia I", "kg·m²", 4],
+  ["damping_nm_s_per_rad", "Damping B", "N·m·s/rad", 3],
+  ["stiffness_nm_per_rad", "Stiffness K", "N·m/rad", 2],
+  ["gravity.mass_kg", "Foot mass", "kg", 3],
+  ["gravity.com_distance_m", "COM distance", "m", 4],
+  ["friction.static_nm", "Static friction", "N·m", 2],
+  ["friction.coulomb_nm", "Coulomb friction", "N·m", 2],
+  ["friction.viscous_nm_s_per_rad", "Viscous friction", "N·m·s/rad", 3],
+];
+const get = (o, path) => path.split(".").reduce((a, k) => (a == null ? a : a[k]), o);
+let profiles = [];
+
+function showProfile(p) {
+  const body = p.profile || {};
+  paramsBox.replaceChildren(...PARAMS.filter(([k]) => get(body, k) != null).map(([k, label, unit, d]) =>
+    el("div", { class: "param" }, el("div", { class: "k" }, label),
+      el("div", { class: "v" }, fmt(get(body, k), d), el("span", { class: "u muted" }, ` ${unit}`)))));
+  const prov = body.provenance || {};
+  provBox.replaceChildren(
+    el("div", {}, `Version ${p.version} on robot ${p.robot_id} · source ${p.source || "—"} · ${
+      fmtDate(p.created_at)}`),
+    prov.identified ? el("div", {}, `Identified: ${[].concat(prov.identified).join(", ")}`) : "",
+    prov.defaulted ? el("div", {}, `Defaulted: ${[].concat(prov.defaulted).join(", ")}`) : "",
+    p.recording ? el("div", {}, `Recording: ${p.recording.name || p.recording.path
+      || JSON.stringify(p.recording).slice(0, 120)}`) : "",
+    p.fit_quality && p.fit_quality.r2 != null ? el("div", {}, `Fit R² ${fmt(p.fit_quality.r2, 3)}`) : "");
+  showBode(findBode(p));
+}
+
+/** The Bode data of a profile, wherever its provenance keeps it. */
+function findBode(o, depth = 0) {
+  if (!o || typeof o !== "object" || depth > 5) return null;
+  if (Array.isArray(o.frequency_hz) && Array.isArray(o.magnitude_db)) return o;
+  for (const v of Object.values(o)) {
+    const b = findBode(v, depth + 1);
+    if (b) return b;
+  }
+  return null;
+}
+
+let bodePlots = [];
+function showBode(b) {
+  bodePlots.forEach((p) => p.destroy());
+  bodePlots = [];
+  stats.bode = !!b;
+  if (!b) {
+    bodeBox.replaceChildren(el("p", { class: "muted" },
+      "This profile version has no frequency-response data (not identified on this system)."));
+    return;
+  }
+  bodeBox.replaceChildren();
+  const w = Math.max(360, bodeBox.clientWidth - 10);
+  const f = b.frequency_hz;
+  const mk = (title, ylabel, meas, model) => {
+    const box = el("div", { class: "plot" });
+    bodeBox.append(box);
+    bodePlots.push(new uPlot({
+      title, width: w, height: 200,
+      scales: { x: { time: false, distr: 3 } },
+      axes: [{ label: "frequency (Hz)" }, { label: ylabel, size: 60 }],
+      series: [{ label: "Hz" },
+        { label: "measured", stroke: "#1f5fa8", width: 1.5, points: { show: false } },
+        { label: "model", stroke: "#c0392b", width: 2, dash: [6, 3], points: { show: false } }],
+    }, [f, meas, model || f.map(() => null)], box));
+  };
+  mk("Magnitude", "dB", b.magnitude_db, b.model_magnitude_db);
+  mk("Phase", "deg", b.phase_deg, b.model_phase_deg);
+}
+
+profileSel.addEventListener("change", () => {
+  const p = profiles.find((x) => String(x.id) === profileSel.value);
+  if (p) showProfile(p);
+});
+
+// ---- progress ----------------------------------------------------------------------------
+let progressRows = [];
+const PROGRESS = [
+  ["peak_active_nm", "Active torque (peak)", "N·m", 1],
+  ["stiffness_nm_per_rad", "Passive stiffness", "N·m/rad", 1],
+  ["rom_rad", "Range of motion", "°", DEG],
+  ["e_percent", "Estimation error e (eq. 5.1)", "%", 1],
+];
+
+/** One row per session out of the progress response, whatever its envelope. */
+function progressOf(resp) {
+  let rows = items(resp);
+  if (!rows.length && resp && Array.isArray(resp.points)) rows = resp.points;
+  if (!rows.length && resp && resp.series) {
+    // {series: {name: [{session_id, value}]}} -> rows
+    const by = new Map();
+    for (const [name, pts] of Object.entries(resp.series)) {
+      for (const pt of pts) {
+        const key = pt.session_id ?? pt.started_at;
+        by.set(key, { ...(by.get(key) || pt), [name]: pt.value ?? pt[name] });
+      }
+    }
+    rows = [...by.values()];
+  }
+  return rows.map((r) => {
+    const m = r.metrics && !Array.isArray(r.metrics) ? r.metrics : {};
+    const pick = (k) => r[k] ?? m[k] ?? (r.overall ? r.overall[k] : undefined);
+    return {
+      session_id: r.session_id ?? r.id, started_at: r.started_at ?? r.date,
+      peak_active_nm: pick("peak_active_nm") ?? pick("active_torque_nm"),
+      stiffness_nm_per_rad: pick("stiffness_nm_per_rad") ?? pick("passive_stiffness_nm_per_rad"),
+      rom_rad: pick("rom_rad"), e_percent: pick("e_percent"),
+    };
+  });
+}
+
+function showProgress(rows) {
+  progressRows = rows;
+  stats.progress = rows.length;
+  progressBox.replaceChildren();
+  if (!rows.length) {
+    progressBox.append(el("p", { class: "muted" }, "No completed session yet."));
+    return;
+  }
+  const x = rows.map((_, i) => i + 1);
+  const w = Math.max(320, (progressBox.clientWidth || 900) / 2 - 30);
+  for (const [k, label, unit, scale] of PROGRESS) {
+    const box = el("div", { class: "plot" });
+    progressBox.append(box);
+    const y = rows.map((r) => (r[k] == null ? null : r[k] * scale));
+    // eslint-disable-next-line no-new
+    new uPlot({
+      title: `${label} (${unit})`, width: w, height: 190,
+      scales: { x: { time: false } },
+      axes: [{ label: "session", values: (u, vals) => vals.map((v) => {
+        const r = rows[Math.round(v) - 1];
+        return Number.isInteger(v) && r ? `#${r.session_id}` : "";
+      }) }, { size: 55 }],
+      series: [{ label: "session" }, { label, stroke: "#14497f", width: 2,
+        points: { show: true, size: 8, fill: "#14497f" } }],
+    }, [x, y], box);
+  }
+}
+
+function exportProgress(format) {
+  const name = `talus-subject-${subjectId}-progress.${format}`;
+  let text;
+  if (format === "json") text = JSON.stringify(progressRows, null, 2);
+  else {
+    const cols = ["session_id", "started_at", "peak_active_nm", "stiffness_nm_per_rad", "rom_rad",
+      "e_percent"];
+    text = [cols.join(","), ...progressRows.map((r) => cols.map((c) => r[c] ?? "").join(","))]
+      .join("\n") + "\n";
+  }
+  const a = el("a", { href: URL.createObjectURL(new Blob([text],
+    { type: format === "json" ? "application/json" : "text/csv" })), download: name });
+  document.body.append(a);
+  a.click();
+  a.remove();
+}
+
+// ---- start -------------------------------------------------------------------------------
+(async () => {
+  try {
+    const s = await api(`/subjects/${subjectId}`);
+    head.replaceChildren(el("h1", {}, `Subject ${s.code || s.id}`),
+      el("p", { class: "sub" }, `Affected side ${s.affected_side ?? "—"} · body mass ${
+        fmt(s.body_mass_kg, 1, "kg")} · foot length ${fmt(s.foot_length_m == null ? null
+        : s.foot_length_m * 100, 1, "cm")}${s.notes ? ` · ${s.notes}` : ""}`));
+  } catch (err) {
+    notice(`Could not load subject ${subjectId}: ${err.message}`);
+    return;
+  }
+  try {
+    profiles = items(await api(`/subjects/${subjectId}/profiles`));
+    stats.profiles = profiles.length;
+    profileSel.replaceChildren(...profiles.slice().reverse().map((p) => el("option",
+      { value: p.id }, `v${p.version} · ${p.robot_id} · ${p.source || ""}`)));
+    if (profiles.length) showProfile(profiles[profiles.length - 1]);
+    else {
+      paramsBox.replaceChildren(el("p", { class: "muted" }, "No identified profile yet."));
+      showBode(null);
+    }
+  } catch (err) {
+    notice(`Could not load profiles: ${err.message}`);
+  }
+  try {
+    showProgress(progressOf(await api(`/subjects/${subjectId}/progress`)));
+  } catch (err) {
+    notice(`Could not load progress: ${err.message}`);
+  }
+  try {
+    const rows = items(await api("/sessions", { params: { subject_id: subjectId } }));
+    sessionsBody.replaceChildren(...rows.map((x) => el("tr", {},
+      el("td", {}, el("a", { href: `/sessions/${x.id}` }, `#${x.id}`)),
+      el("td", {}, fmtDate(x.started_at)), el("td", {}, x.robot_id), el("td", {}, x.estimator),
+      el("td", {}, x.status))));
+  } catch { /* the list is a convenience */ }
+})();
