@@ -72,8 +72,8 @@ class PlantParams:
     hard_stops: bool = True
     dorsiflexion_limit_rad: float = DORSIFLEXION_LIMIT_RAD
     plantarflexion_limit_rad: float = PLANTARFLEXION_LIMIT_RAD
-    stop_stiffness_nm_per_rad: float = 2000.0
-    stop_damping_nm_s_per_rad: float = 10.0
+    stop_stiffness_nm_per_rad: float = 5000.0
+    stop_damping_nm_s_per_rad: float = 20.0
     encoder_resolution_rad: float = ENCODER_RESOLUTION_RAD
     #: Cut-off of the 2nd-order Butterworth filter on the differentiated angle.
     velocity_cutoff_hz: float = 50.0
