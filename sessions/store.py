@@ -621,6 +621,11 @@ class Store:
                 batch["phase"] = samples.phase_labels(batch["t_s"], phases)
                 yield batch
 
+    def phases(self, session_id: int) -> list[tuple[int, str, float, float]]:
+        """``(index, mode, t_start_s, t_end_s)`` per phase (see sessions.samples)."""
+        with self.engine.connect() as conn:
+            return samples.phase_table(conn, session_id)
+
     @staticmethod
     def _check_session(conn: sa.Connection, session_id: int) -> None:
         if conn.scalar(sa.select(Session.id).where(Session.id == session_id)) is None:
@@ -630,6 +635,14 @@ class Store:
         with self.read() as s:
             return int(s.scalar(sa.select(sa.func.coalesce(sa.func.sum(
                 sa.func.length(Chunk.data)), 0)).where(Chunk.session_id == session_id)))
+
+    def progress(self, subject_id: int) -> list[dict[str, Any]]:
+        """Every session of a subject, oldest first, with phases, events and metrics."""
+        self.get_subject(subject_id)
+        with self.read() as s:
+            ids = s.scalars(sa.select(Session.id).where(Session.subject_id == subject_id)
+                            .order_by(Session.started_at, Session.id)).all()
+        return [self.get_session(i) for i in ids]
 
     # -- metrics --------------------------------------------------------------------------
 

@@ -1,0 +1,11 @@
+"""REST routes under /api/v1 (thin: the storage logic is in :mod:`sessions`)."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from server.api import auth, sessions, subjects, users
+
+router = APIRouter(prefix="/api/v1")
+for _module in (auth, users, subjects, sessions):
+    router.include_router(_module.router)

@@ -1,0 +1,148 @@
+"""Sessions: list, detail (phases, events, metrics), samples export, live control.
+
+Live control only writes the store; the estimation worker learns of a live session
+by polling :meth:`sessions.store.Store.live_session_for_robot`.
+"""
+
+from __future__ import annotations
+
+import math
+from datetime import datetime
+from typing import Annotated, Literal
+
+import numpy as np
+from fastapi import APIRouter, Path, Query, status
+from fastapi.responses import JSONResponse, Response, StreamingResponse
+
+from server.api.schemas import (
+    MarkCreate,
+    Message,
+    PhaseMark,
+    PhasePublic,
+    RobotId,
+    SessionDetail,
+    SessionPublic,
+    SessionStart,
+)
+from server.security import PatientReader, SessionRunner, StoreDep
+from sessions import exports, samples
+from sessions.errors import StoreInputError
+
+router = APIRouter(prefix="/sessions", tags=["sessions"],
+                   responses={401: {"model": Message}, 403: {"model": Message}})
+SessionId = Annotated[int, Path(ge=1, le=2**31 - 1)]
+NOT_FOUND = {404: {"model": Message}}
+CONFLICT = {409: {"model": Message}}
+#: Largest JSON sample answer without decimation (rows).
+MAX_JSON_ROWS = 200_000
+
+
+@router.get("", response_model=list[SessionPublic])
+def list_sessions(user: PatientReader, store: StoreDep,
+                  subject_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
+                  status_: Annotated[Literal["live", "completed", "interrupted"] | None,
+                                     Query(alias="status")] = None,
+                  robot_id: RobotId | None = None,
+                  since: datetime | None = None, until: datetime | None = None,
+                  limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+                  offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0) -> list[dict]:
+    """Sessions, newest first; filter by subject, status, robot and start date range."""
+    out = store.list_sessions(subject_id=subject_id, status=status_, since=since, until=until,
+                              robot_id=robot_id, limit=limit, offset=offset)
+    store.audit(user, "read", "sessions", {"count": len(out), "subject_id": subject_id})
+    return out
+
+
+@router.post("", response_model=SessionPublic, status_code=status.HTTP_201_CREATED,
+             responses={**NOT_FOUND, **CONFLICT})
+def start_session(body: SessionStart, user: SessionRunner, store: StoreDep) -> dict:
+    """Start a live session on a robot (409 if the robot already has one)."""
+    return store.start_session(body.subject_id, body.robot_id, body.estimator, body.params,
+                               body.profile_version, by=user)
+
+
+@router.get("/{session_id}", response_model=SessionDetail, responses=NOT_FOUND)
+def get_session(session_id: SessionId, user: PatientReader, store: StoreDep) -> dict:
+    out = store.get_session(session_id)
+    store.audit(user, "read", f"session:{session_id}", {"subject_id": out["subject_id"]})
+    return out
+
+
+@router.post("/{session_id}/stop", response_model=SessionDetail,
+             responses={**NOT_FOUND, **CONFLICT})
+def stop_session(session_id: SessionId, user: SessionRunner, store: StoreDep) -> dict:
+    """Complete the session: its last phase ends, its metrics are computed."""
+    return store.stop_session(session_id, by=user)
+
+
+@router.post("/{session_id}/resume", response_model=SessionPublic,
+             responses={**NOT_FOUND, **CONFLICT})
+def resume_session(session_id: SessionId, user: SessionRunner, store: StoreDep) -> dict:
+    """An interrupted session goes live again (409 if its robot has another live one)."""
+    return store.mark_resumed(session_id, by=user)
+
+
+@router.post("/{session_id}/phases", response_model=PhasePublic,
+             status_code=status.HTTP_201_CREATED, responses={**NOT_FOUND, **CONFLICT})
+def mark_phase(session_id: SessionId, body: PhaseMark, user: SessionRunner,
+               store: StoreDep) -> dict:
+    """Start a phase (mode, K_v, B_v) at sample time ``t_s``; the previous one ends there."""
+    return store.add_phase(session_id, body.mode, body.t_s, body.k_v, body.b_v, by=user)
+
+
+@router.post("/{session_id}/marks", status_code=status.HTTP_201_CREATED,
+             responses=NOT_FOUND)
+def add_mark(session_id: SessionId, body: MarkCreate, user: SessionRunner,
+             store: StoreDep) -> dict:
+    """A therapist's mark (or note, or alert) at sample time ``t_s``."""
+    e = store.add_event(session_id, body.kind, body.t_s, {"label": body.label}, by=user)
+    return {**e, "created_at": e["created_at"].isoformat()}
+
+
+def _jsonable(a: np.ndarray) -> list:
+    if a.dtype.kind == "f":
+        return [None if not math.isfinite(x) else x for x in a.astype(float).tolist()]
+    return a.tolist()
+
+
+@router.get("/{session_id}/samples", responses={
+    **NOT_FOUND, 200: {"content": {"text/csv": {}, "application/json": {}},
+                       "description": "samples and estimates"}})
+def get_samples(session_id: SessionId, user: PatientReader, store: StoreDep,
+                format: Literal["csv", "json"] = "csv",
+                t0: Annotated[float | None, Query(ge=-1e9, le=1e9, allow_inf_nan=False)] = None,
+                t1: Annotated[float | None, Query(ge=-1e9, le=1e9, allow_inf_nan=False)] = None,
+                max_points: Annotated[int | None, Query(ge=2, le=1_000_000)] = None
+                ) -> Response:
+    """Samples and estimates in ``[t0, t1]`` (sample time, s) as recording CSV or JSON.
+
+    ``max_points`` decimates: each bucket keeps every channel's min and max, so spikes
+    survive. JSON without ``max_points`` is limited to 200000 rows."""
+    if t0 is not None and t1 is not None and t1 < t0:
+        raise StoreInputError("t1 must not be before t0", field="t1")
+    info = store.session_info(session_id)
+    store.audit(user, "export", f"session:{session_id}",
+                {"subject_id": info["subject_id"], "format": format, "t0": t0, "t1": t1,
+                 "max_points": max_points})
+    if format == "csv" and max_points is None:
+        return StreamingResponse(
+            exports.iter_csv(store.iter_samples(session_id, t0, t1)), media_type="text/csv",
+            headers={"Content-Disposition":
+                     f'attachment; filename="session-{session_id}.csv"'})
+    data = store.read_samples(session_id, t0, t1)
+    decimated = False
+    if max_points is not None and data["t_s"].size > max_points:
+        data.pop("phase")
+        data = samples.decimate(data, max_points)
+        data["phase"] = samples.phase_labels(data["t_s"], store.phases(session_id))
+        decimated = True
+    if format == "csv":
+        return Response(b"".join(exports.iter_csv([data])), media_type="text/csv")
+    n = int(data["t_s"].size)
+    if n > MAX_JSON_ROWS:
+        raise StoreInputError(f"{n} rows is too many for JSON: pass max_points, narrow "
+                              f"t0/t1 or use format=csv", field="max_points")
+    columns = {c: _jsonable(np.asarray(data[c])) for c in exports.CSV_COLUMNS if c != "phase"}
+    columns["phase"] = [str(p) for p in data["phase"]]
+    return JSONResponse({"session_id": session_id, "n": n, "decimated": decimated,
+                         "columns": columns})

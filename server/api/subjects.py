@@ -1,0 +1,124 @@
+"""Subjects, their parameter profiles (versioned per robot) and their progress."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Path, Query, status
+from fastapi.responses import Response
+
+from server.api.schemas import (
+    Message,
+    ProfileCreate,
+    ProfilePublic,
+    RobotId,
+    SubjectCreate,
+    SubjectPublic,
+    SubjectUpdate,
+)
+from server.security import PatientReader, PatientWriter, StoreDep
+from sessions import exports
+
+router = APIRouter(prefix="/subjects", tags=["subjects"],
+                   responses={401: {"model": Message}, 403: {"model": Message}})
+SubjectId = Annotated[int, Path(ge=1, le=2**31 - 1)]
+NOT_FOUND = {404: {"model": Message}}
+
+
+@router.get("", response_model=list[SubjectPublic])
+def list_subjects(user: PatientReader, store: StoreDep,
+                  limit: Annotated[int, Query(ge=1, le=1000)] = 1000,
+                  offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0) -> list[dict]:
+    out = store.list_subjects(limit, offset)
+    store.audit(user, "read", "subjects", {"count": len(out)})
+    return out
+
+
+@router.post("", response_model=SubjectPublic, status_code=status.HTTP_201_CREATED,
+             responses={409: {"model": Message}})
+def create_subject(body: SubjectCreate, user: PatientWriter, store: StoreDep) -> dict:
+    return store.create_subject(body.model_dump(), by=user)
+
+
+@router.get("/{subject_id}", response_model=SubjectPublic, responses=NOT_FOUND)
+def get_subject(subject_id: SubjectId, user: PatientReader, store: StoreDep) -> dict:
+    out = store.get_subject(subject_id)
+    store.audit(user, "read", f"subject:{subject_id}")
+    return out
+
+
+@router.patch("/{subject_id}", response_model=SubjectPublic,
+              responses={**NOT_FOUND, 409: {"model": Message}})
+def update_subject(subject_id: SubjectId, body: SubjectUpdate, user: PatientWriter,
+                   store: StoreDep) -> dict:
+    changes = body.model_dump(exclude_unset=True)
+    nulls = [k for k, v in changes.items() if v is None]
+    if nulls:
+        from sessions.errors import StoreInputError
+        raise StoreInputError(f"{nulls[0]} cannot be null", field=nulls[0])
+    return store.update_subject(subject_id, changes, by=user)
+
+
+@router.get("/{subject_id}/profiles", response_model=list[ProfilePublic], responses=NOT_FOUND)
+def list_profiles(subject_id: SubjectId, user: PatientReader, store: StoreDep,
+                  robot_id: RobotId | None = None) -> list[dict]:
+    """Every profile version of the subject (optionally on one robot), oldest first."""
+    out = store.list_profiles(subject_id, robot_id)
+    store.audit(user, "read", f"subject:{subject_id}", {"profiles": len(out)})
+    return out
+
+
+@router.get("/{subject_id}/profiles/{robot_id}", response_model=ProfilePublic,
+            responses=NOT_FOUND)
+def latest_profile(subject_id: SubjectId, robot_id: RobotId, user: PatientReader,
+                   store: StoreDep) -> dict:
+    """The latest profile version of the subject on a robot."""
+    out = store.get_profile(subject_id, robot_id)
+    store.audit(user, "read", f"subject:{subject_id}", {"profile": out["id"]})
+    return out
+
+
+@router.get("/{subject_id}/profiles/{robot_id}/versions", response_model=list[ProfilePublic],
+            responses=NOT_FOUND)
+def profile_versions(subject_id: SubjectId, robot_id: RobotId, user: PatientReader,
+                     store: StoreDep) -> list[dict]:
+    out = store.list_profiles(subject_id, robot_id)
+    store.audit(user, "read", f"subject:{subject_id}", {"profiles": len(out)})
+    return out
+
+
+@router.get("/{subject_id}/profiles/{robot_id}/versions/{version}",
+            response_model=ProfilePublic, responses=NOT_FOUND)
+def profile_version(subject_id: SubjectId, robot_id: RobotId,
+                    version: Annotated[int, Path(ge=1, le=2**31 - 1)], user: PatientReader,
+                    store: StoreDep) -> dict:
+    out = store.get_profile(subject_id, robot_id, version)
+    store.audit(user, "read", f"subject:{subject_id}", {"profile": out["id"]})
+    return out
+
+
+@router.post("/{subject_id}/profiles", response_model=ProfilePublic,
+             status_code=status.HTTP_201_CREATED, responses=NOT_FOUND)
+def create_profile(subject_id: SubjectId, body: ProfileCreate, user: PatientWriter,
+                   store: StoreDep) -> dict:
+    """A new profile version from a JSON body (validated like ``--profile`` files)."""
+    return store.add_profile(subject_id, body.robot_id, body.profile, source="manual",
+                             recording=body.recording, fit_quality=body.fit_quality, by=user)
+
+
+@router.get("/{subject_id}/progress", responses={
+    **NOT_FOUND, 200: {"content": {"application/json": {}, "text/csv": {}},
+                       "description": "one row per session and phase"}})
+def progress(subject_id: SubjectId, user: PatientReader, store: StoreDep,
+             format: Literal["json", "csv"] = "json") -> Response:
+    """One row per session and phase: date, mode, K_v, metrics, identified stiffness."""
+    rows = exports.progress_rows(store.progress(subject_id))
+    store.audit(user, "export", f"subject:{subject_id}", {"progress": format})
+    if format == "csv":
+        return Response(exports.progress_csv(rows), media_type="text/csv",
+                        headers={"Content-Disposition":
+                                 f'attachment; filename="subject-{subject_id}-progress.csv"'})
+    from fastapi.responses import JSONResponse
+    return JSONResponse({"subject_id": subject_id, "columns": list(exports.PROGRESS_COLUMNS),
+                         "rows": [{k: r.get(k) for k in exports.PROGRESS_COLUMNS}
+                                  for r in rows]})

@@ -1,0 +1,43 @@
+"""User accounts (admin only): list, create, disable, enable."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Path, status
+
+from server import security
+from server.api.schemas import Message, UserCreate, UserPublic
+from server.security import StoreDep, UserAdmin
+
+router = APIRouter(prefix="/users", tags=["users"],
+                   responses={401: {"model": Message}, 403: {"model": Message}})
+UserId = Annotated[int, Path(ge=1, le=2**31 - 1)]
+
+
+@router.get("", response_model=list[UserPublic])
+def list_users(user: UserAdmin, store: StoreDep) -> list[dict]:
+    return store.list_users()
+
+
+@router.post("", response_model=UserPublic, status_code=status.HTTP_201_CREATED,
+             responses={409: {"model": Message}, 422: {"model": Message}})
+def create_user(body: UserCreate, user: UserAdmin, store: StoreDep) -> dict:
+    created = store.create_user(body.username, security.hash_password(body.password), body.role)
+    store.audit(user, "create", f"user:{created['id']}", {"role": body.role})
+    return created
+
+
+@router.post("/{user_id}/disable", response_model=UserPublic,
+             responses={404: {"model": Message}, 409: {"model": Message}})
+def disable_user(user_id: UserId, user: UserAdmin, store: StoreDep) -> dict:
+    """Disable an account: its tokens stop working at once. You cannot disable yourself."""
+    if user_id == user.id:
+        from sessions.errors import Conflict
+        raise Conflict("you cannot disable your own account")
+    return store.set_user_disabled(user_id, True, by=user)
+
+
+@router.post("/{user_id}/enable", response_model=UserPublic, responses={404: {"model": Message}})
+def enable_user(user_id: UserId, user: UserAdmin, store: StoreDep) -> dict:
+    return store.set_user_disabled(user_id, False, by=user)

@@ -1,0 +1,93 @@
+"""Service settings (pydantic-settings), built by :func:`load_settings`, never at import.
+
+Environment: ``TALUS_SECRET_KEY`` (required: signs the access tokens),
+``TALUS_DATA_DIR`` or ``TALUS_DATABASE_URL`` (the store), ``TALUS_TOKEN_EXPIRE_MINUTES``,
+``TALUS_MAX_BODY_BYTES``, ``TALUS_MAX_UPLOAD_BYTES``, ``TALUS_LOGIN_*`` (backoff).
+
+There is no shipped secret. A missing ``TALUS_SECRET_KEY`` is refused with a
+:class:`SettingsError`, unless the data folder holds a ``secret.key`` file that the
+operator made on purpose with ``talus serve --init-secret`` (mode 0600, checked).
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+import stat
+from pathlib import Path
+from typing import Any
+
+from pydantic import Field, SecretStr, ValidationError
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+SECRET_FILE = "secret.key"
+MIN_SECRET_CHARS = 32
+
+
+class SettingsError(RuntimeError):
+    """The service cannot start with these settings (the message says what to do)."""
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="TALUS_", extra="ignore")
+
+    secret_key: SecretStr | None = None
+    data_dir: Path | None = None
+    database_url: str | None = None
+    token_expire_minutes: float = Field(60.0, gt=0, le=7 * 24 * 60)
+    #: Largest JSON request body; larger ones get a 422 naming ``body``.
+    max_body_bytes: int = Field(256 * 1024, gt=0)
+    #: Largest identification recording upload (CSV, possibly gzipped).
+    max_upload_bytes: int = Field(64 * 1024 * 1024, gt=0)
+    login_user_threshold: int = Field(5, ge=1)
+    login_ip_threshold: int = Field(50, ge=1)
+    login_base_delay_s: float = Field(1.0, gt=0)
+    login_max_delay_s: float = Field(300.0, gt=0)
+    jwt_algorithm: str = "HS256"
+
+
+def secret_path(data_dir: str | os.PathLike) -> Path:
+    return Path(data_dir).expanduser() / SECRET_FILE
+
+
+def init_secret(data_dir: str | os.PathLike) -> Path:
+    """Write a new random secret to ``DATA_DIR/secret.key`` (0600) if there is none."""
+    path = secret_path(data_dir)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.exists():
+        return path
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(secrets.token_urlsafe(48) + "\n")
+    return path
+
+
+def _read_secret_file(path: Path) -> str:
+    mode = stat.S_IMODE(path.stat().st_mode)
+    if mode & 0o077:
+        raise SettingsError(f"{path} is readable by others (mode {mode:o}); "
+                            f"run: chmod 600 {path}")
+    return path.read_text().strip()
+
+
+def load_settings(**overrides: Any) -> Settings:
+    """Settings from the environment and ``overrides``; refuses to run without a secret."""
+    try:
+        settings = Settings(**{k: v for k, v in overrides.items() if v is not None})
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        name = ".".join(str(p) for p in first["loc"])
+        raise SettingsError(f"setting TALUS_{name.upper()}: {first['msg']}") from None
+    if settings.secret_key is None and settings.data_dir is not None:
+        path = secret_path(settings.data_dir)
+        if path.exists():
+            settings.secret_key = SecretStr(_read_secret_file(path))
+    if settings.secret_key is None:
+        raise SettingsError(
+            "no secret key: set TALUS_SECRET_KEY (at least 32 random characters, e.g. "
+            "python -c 'import secrets; print(secrets.token_urlsafe(48))'), or create "
+            "one in the data folder with: talus serve --init-secret --data-dir DIR")
+    if len(settings.secret_key.get_secret_value()) < MIN_SECRET_CHARS:
+        raise SettingsError(f"TALUS_SECRET_KEY is too short: use at least "
+                            f"{MIN_SECRET_CHARS} random characters")
+    return settings
