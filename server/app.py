@@ -90,8 +90,11 @@ def _store_error(_request: Request, exc: StoreError) -> JSONResponse:
     return JSONResponse(status_code=code, content={"detail": str(exc)})
 
 
-def create_app(settings: Settings, store: Store | None = None) -> FastAPI:
-    """The API app over ``store`` (default: the store the settings name, migrated)."""
+def create_app(settings: Settings, store: Store | None = None, *, web: bool = True) -> FastAPI:
+    """The API app over ``store`` (default: the store the settings name, migrated).
+
+    With ``web`` (default) the dashboard (:func:`server.web.include_web`) is added when
+    it is installed; the API tests leave it out."""
     own_store = store is None
 
     @asynccontextmanager
@@ -110,6 +113,14 @@ def create_app(settings: Settings, store: Store | None = None) -> FastAPI:
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(StoreError, _store_error)
     app.include_router(router)
+    if web:
+        try:
+            from server.web import include_web
+        except ModuleNotFoundError as exc:  # the dashboard is not part of this install
+            if exc.name != "server.web":
+                raise
+        else:
+            include_web(app, settings)
     app.add_middleware(BodyLimit, max_body_bytes=settings.max_body_bytes,
                        max_upload_bytes=settings.max_upload_bytes)
     return app
