@@ -16,14 +16,25 @@ Coulomb term by ``I m / tau_v = I a`` (0.46 N m on the thesis's ramp). Here::
     tau_c = tau_ramp(t0) - I a,   t0 = b / a  (where the velocity line crosses zero)
 
 which is eq. 3.10 minus the lag term (``tau_ramp(t0) = b m / a`` when the ramp starts at
-zero torque). The inertia comes from the caller (a profile, ``--inertia``) or, when not
-given, from a least-squares fit of the full ODE in integral form, which needs no
-differentiation of the measured velocity::
+zero torque). The line is read on the angle (``theta = a t^2 / 2 - b t + c``, its
+integral), which a lagging velocity filter does not shift; the thesis's velocity line is
+fitted as well and reported with the lag it shows.
 
-    I (v(t) - v0) + tau_v (theta(t) - theta0) + tau_c (t - t0) = integral tau dt
+The inertia comes from the caller (a profile, ``--inertia``) or is fitted on the
+transient: from rest at the breakaway time ``t_b`` the ODE's solution is, with
+``u = t - t_b``, ``T = I / tau_v`` and ``v_b = a t_b - b``::
 
-That fit (``method="ode"``) is also offered on its own; it is the one to use when the
-applied torque is not a pure ramp (gravity subtracted).
+    theta(t) = theta_b + a u^2 / 2 + v_b (u - T (1 - exp(-u / T)))
+
+and a least-squares fit of ``(t_b, T)`` on the angle gives the breakaway (so the static
+friction ``tau_s = tau_ramp(t_b)``, eq. 3.11) and ``I = T m / a``. A fit of the full ODE
+in integral form, ``I (v - v0) + tau_v (theta - theta0) + tau_c (t - t0) = int tau dt``,
+is the cross-check (``method="ode"``) and the route when the applied torque is not a
+pure ramp (gravity subtracted).
+
+Standard errors: least squares (inflated for serially correlated residuals), the ramp's
+own slope and offset, half the difference between the two halves of the fitted window
+(model error), and one sample of torque/angle timing (``m dt``) on the torques.
 
 The stick velocity ``delta`` (eq. 3.7) is read graphically in the thesis (fig. 7c:
 about 0.05 rad/s). Without a Stribeck term it is not identifiable from the data; what
@@ -39,6 +50,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy import optimize
 
 from estimation.errors import IdentificationError
 
@@ -48,7 +60,7 @@ THESIS_FITTED_SLOPE_RAD_PER_S2 = 16.36
 THESIS_FITTED_INTERCEPT_RAD_PER_S = 6.158
 
 STICK_BAND_SIGMAS = 5.0
-MIN_STICK_VELOCITY_RAD_S = 1e-3
+MIN_STICK_VELOCITY_RAD_S = 0.01
 #: Motion is declared when the velocity leaves this many noise sigmas for good.
 BREAKAWAY_SIGMAS = 6.0
 #: The asymptote is fitted this many mechanical time constants (I / tau_v) after breakaway.
@@ -83,6 +95,7 @@ class FrictionFit:
     coulomb_naive_nm: float
     ode: dict[str, float] = field(default_factory=dict)
     velocity_noise_rad_s: float = math.nan
+    velocity_line: dict[str, float] = field(default_factory=dict)
 
     def friction_dict(self) -> dict[str, float]:
         """The profile's ``friction`` object."""
@@ -98,8 +111,10 @@ class FrictionFit:
 
     def summary(self) -> dict[str, Any]:
         """Everything worth keeping in a profile's provenance (JSON-ready)."""
-        out = {k: _clean(v) for k, v in self.__dict__.items() if k != "ode"}
+        out = {k: _clean(v) for k, v in self.__dict__.items()
+               if k not in ("ode", "velocity_line")}
         out["ode"] = {k: _clean(v) for k, v in self.ode.items()}
+        out["velocity_line"] = {k: _clean(v) for k, v in self.velocity_line.items()}
         out["thesis_eq_3_10_naive_coulomb_nm"] = _clean(self.coulomb_naive_nm)
         return out
 
@@ -129,12 +144,17 @@ def thesis_arithmetic(slope_rad_per_s2: float = THESIS_FITTED_SLOPE_RAD_PER_S2,
 
 
 def _lstsq(A: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """OLS: coefficients, their covariance (residual variance scaled) and R^2."""
+    """OLS: coefficients, their covariance (residual variance, autocorrelation) and R^2."""
     coef, *_ = np.linalg.lstsq(A, y, rcond=None)
     r = y - A @ coef
     dof = max(y.size - A.shape[1], 1)
     s2 = float(r @ r) / dof
-    cov = s2 * np.linalg.pinv(A.T @ A)
+    # serially correlated residuals carry fewer independent samples: inflate the
+    # covariance by n / n_eff, n_eff = n (1 - rho) / (1 + rho) with rho the lag-1
+    # autocorrelation of the residuals (Bretherton et al. 1999)
+    rho = float(r[1:] @ r[:-1]) / float(r @ r) if r.size > 2 and float(r @ r) > 0 else 0.0
+    rho = min(max(rho, 0.0), 0.999)
+    cov = s2 * np.linalg.pinv(A.T @ A) * (1.0 + rho) / (1.0 - rho)
     ss = float(((y - y.mean()) ** 2).sum())
     r2 = 1.0 - float(r @ r) / ss if ss > 0 else math.nan
     return coef, cov, r2
@@ -178,7 +198,7 @@ def identify_friction(t_s: np.ndarray, theta_rad: np.ndarray, theta_dot_rad_s: n
 
     # --- the ramp itself (eq. 3.8) --------------------------------------------------------
     A = np.column_stack([t, np.ones(n)])
-    (m, c0), _, ramp_r2 = _lstsq(A, tau)
+    (m, c0), ramp_cov, ramp_r2 = _lstsq(A, tau)
     span = float(np.ptp(tau))
     if span < 0.1 or not math.isfinite(ramp_r2):
         raise IdentificationError(
@@ -195,7 +215,7 @@ def identify_friction(t_s: np.ndarray, theta_rad: np.ndarray, theta_dot_rad_s: n
     if other is not None:
         method = "ode"
 
-    # --- breakaway (eq. 3.11) ---------------------------------------------------------------
+    # --- motion starts (coarse): the velocity leaves its noise band for good ----------------
     quiet = max(int(0.1 * n), 20)
     sigma_v = float(np.std(v[:quiet]))
     threshold = max(BREAKAWAY_SIGMAS * sigma_v, 1e-4)
@@ -210,38 +230,19 @@ def identify_friction(t_s: np.ndarray, theta_rad: np.ndarray, theta_dot_rad_s: n
         raise IdentificationError(
             "the joint moves from the start: no sticking phase before breakaway, so the "
             "static friction cannot be read (start the ramp from rest at zero torque)")
-    # the velocity's rise extrapolated back to zero: a quadratic through the first
-    # samples above the noise band (the velocity is noisy; the ramp bends the rise)
     dt = float(np.median(np.diff(t)))
-    k_end = min(n, k_cross + max(int(round(0.015 / dt)), 8))
-    tt = t[k_cross:k_end] - t[k_cross]
-    (q2, q1, q0), qcov, _ = _lstsq(np.column_stack([tt**2, tt, np.ones_like(tt)]),
-                                   v[k_cross:k_end])
-    roots = np.roots([q2, q1, q0]) if abs(q2) > 0 else np.array([-q0 / q1])
-    roots = roots[np.isreal(roots)].real
-    roots = roots[(roots <= 0.0) & (roots > -0.05)]
-    if roots.size:
-        t_b = float(t[k_cross] + roots.max())
-        se_tb = math.sqrt(max(qcov[2, 2], 0.0)) / max(abs(q1), 1e-12)
-    else:  # no clean root: take the threshold crossing itself
-        t_b, se_tb = float(t[k_cross]), float(t[k_cross] - t[k_cross - 1])
-    k_break = int(np.clip(np.searchsorted(t, t_b), 1, k_cross))
-    tau_ramp = m * t + c0
-    sigma_tau = float(np.std(tau[:k_break] - tau_ramp[:k_break])) if k_break > 2 else 0.0
-    static = float(m * t_b + c0)
-    static_se = math.hypot(m * se_tb, m * dt, sigma_tau)
     if stick_velocity_rad_s is None:
         stick = max(STICK_BAND_SIGMAS * sigma_v, MIN_STICK_VELOCITY_RAD_S)
     else:
         stick = float(stick_velocity_rad_s)
 
-    # --- full ODE in integral form over the moving part ---------------------------------
-    mv = slice(k_break, n)
+    # --- full ODE in integral form (cross-check; first guess of the time constant) -------
+    mv = slice(k_cross, n)
     tm, thm, vm = t[mv], theta[mv], v[mv]
-    torque = tau[mv] if other is None else tau[mv] - other[mv]
-    y = _integral(tm, torque)
     if tm.size < MIN_FIT_SAMPLES:
         raise IdentificationError(f"only {tm.size} samples after breakaway; record longer")
+    torque = tau[mv] if other is None else tau[mv] - other[mv]
+    y = _integral(tm, torque)
     ones = np.ones_like(tm)
     if inertia_kg_m2 is None:
         X = np.column_stack([vm, thm, tm - tm[0], ones])
@@ -260,41 +261,110 @@ def identify_friction(t_s: np.ndarray, theta_rad: np.ndarray, theta_dot_rad_s: n
         raise IdentificationError(
             f"the ramp does not fit the friction model (fitted inertia {I_ode:.3g} kg m^2, "
             f"viscous {tv_ode:.3g} N m s/rad); is this an open-loop ramp of eq. 3.8?")
-    if inertia_kg_m2 is None:
-        inertia, inertia_se, inertia_source = float(I_ode), float(se_I), "ode fit"
-    else:
-        inertia, inertia_se = float(inertia_kg_m2), 0.0
+    T0 = float(I_ode / tv_ode)
 
     # --- the thesis's asymptote (eq. 3.9-3.10), after the transient -----------------------
-    t_start = float(t[k_break]) + TRANSIENT_TIME_CONSTANTS * inertia / float(tv_ode)
+    # read on the angle, theta = a t^2 / 2 - b t + c (the velocity line v = a t - b
+    # integrated), which a lagging velocity filter does not shift; the velocity line of
+    # the thesis is fitted too and reported
+    t_start = float(t[k_cross]) + TRANSIENT_TIME_CONSTANTS * T0
     win = t >= t_start
-    if win.sum() < MIN_FIT_SAMPLES:
+    nw = int(win.sum())
+    if nw < MIN_FIT_SAMPLES:
         raise IdentificationError(
             f"too little of the ramp after breakaway and its {TRANSIENT_TIME_CONSTANTS:g} "
             f"time constants (fit would start at {t_start:.3g} s, recording ends at "
             f"{t[-1]:.3g} s); record a longer ramp")
-    (a, nb), lcov, line_r2 = _lstsq(np.column_stack([t[win], np.ones(int(win.sum()))]), v[win])
-    b = -nb
+    tw = t[win]
+    (a, b, _), qcov, line_r2 = _lstsq(np.column_stack([0.5 * tw**2, -tw, np.ones(nw)]),
+                                      theta[win])
+    (a_v, nb_v), _, v_r2 = _lstsq(np.column_stack([tw, np.ones(nw)]), v[win])
     if not a > 0:
         raise IdentificationError(f"the velocity does not rise after breakaway (slope {a:.3g})")
     viscous_line = m / a
-    t0 = b / a
-    coulomb_naive = m * t0 + c0          # eq. 3.10: b m / a (with the ramp's offset)
+
+    # --- breakaway (eq. 3.11) and inertia: the transient, fitted on the angle ---------------
+    # from rest at t_b the ODE's solution is, with u = t - t_b, T = I / tau_v = I a / m and
+    # v_b = a t_b - b (the asymptote at t_b):
+    #     theta = theta_b + a u^2 / 2 + v_b (u - T (1 - exp(-u / T)))
+    quiet_theta = float(np.median(theta[:quiet]))
+    lo = max(0, k_cross - int(round(0.1 / dt)))
+    hi = min(n, k_cross + max(int(round(4 * T0 / dt)), 40))
+    tt, th_w = t[lo:hi], theta[lo:hi]
+    fit_T = inertia_kg_m2 is None
+    T_fixed = (inertia_kg_m2 * a / m) if not fit_T else T0
+
+    def motion(p: np.ndarray) -> np.ndarray:
+        t_b = p[0]
+        T = abs(p[1]) if fit_T else T_fixed
+        u = np.clip(tt - t_b, 0.0, None)
+        return quiet_theta + 0.5 * a * u**2 + (a * t_b - b) * (u - T * (1.0 - np.exp(-u / T)))
+
+    p0 = [float(t[k_cross]), T0] if fit_T else [float(t[k_cross])]
+    scale = [T0, T0] if fit_T else [T0]
+    res = optimize.least_squares(lambda p: th_w - motion(p), p0, x_scale=scale)
+    dof = max(tt.size - len(p0), 1)
+    s2 = float(res.fun @ res.fun) / dof
+    try:
+        pcov = np.linalg.inv(res.jac.T @ res.jac) * s2
+    except np.linalg.LinAlgError:
+        pcov = np.full((len(p0), len(p0)), np.nan)
+    t_b = float(res.x[0])
+    se_tb = math.sqrt(max(pcov[0, 0], 0.0))
+    if fit_T:
+        T_tr = abs(float(res.x[1]))
+        inertia = T_tr * m / a
+        inertia_se = math.sqrt(max(pcov[1, 1], 0.0)) * m / a
+        inertia_source = "transient fit"
+        if not (0.1 * T0 < T_tr < 10 * T0):
+            inertia, inertia_se, inertia_source = float(I_ode), float(se_I), "ode fit"
+    else:
+        inertia, inertia_se = float(inertia_kg_m2), 0.0
+    if not (t[lo] <= t_b <= t[min(hi, n - 1)]):
+        raise IdentificationError("could not locate the breakaway on the angle; is this a "
+                                  "torque ramp from rest (eq. 3.8)?")
+    k_break = int(np.clip(np.searchsorted(t, t_b), 1, k_cross))
+    tau_ramp = m * t + c0
+    sigma_tau = float(np.std(tau[:k_break] - tau_ramp[:k_break])) if k_break > 2 else 0.0
+    static = float(m * t_b + c0)
+    static_se = math.hypot(m * se_tb, sigma_tau) + m * dt
+
+    coulomb_naive = m * b / a + c0          # eq. 3.10: b m / a (plus the ramp's offset)
     coulomb_line = coulomb_naive - inertia * a
-    # standard errors: delta method on (a, intercept); inertia's own error added
-    var_a, var_nb, cov_anb = lcov[0, 0], lcov[1, 1], lcov[0, 1]
-    # coulomb = -m nb / a + c0 - I a
-    g_a = m * nb / a**2 - inertia
-    g_nb = -m / a
-    var_c = g_a**2 * var_a + g_nb**2 * var_nb + 2 * g_a * g_nb * cov_anb + (a * inertia_se) ** 2
-    se_v_line = m / a**2 * math.sqrt(var_a)
+    # delta method: coulomb = m b / a + c0 - I a, viscous = m / a; inertia's error added
+    var_a, var_b, cov_ab = qcov[0, 0], qcov[1, 1], qcov[0, 1]
+    g_a, g_b = -m * b / a**2 - inertia, m / a
+    var_c = g_a**2 * var_a + g_b**2 * var_b + 2 * g_a * g_b * cov_ab + (a * inertia_se) ** 2
+    se_v_line = m / a**2 * math.sqrt(max(var_a, 0.0))
+    # model error: the asymptote read on each half of the window must agree; half their
+    # difference is added in quadrature, and one sample of torque/angle timing to Coulomb
+    halves = []
+    for part in np.array_split(np.flatnonzero(win), 2):
+        th_p = t[part]
+        (a_p, b_p, _), _, _ = _lstsq(np.column_stack([0.5 * th_p**2, -th_p,
+                                                      np.ones(th_p.size)]), theta[part])
+        halves.append((m / a_p, m * b_p / a_p + c0 - inertia * a_p))
+    split_v = 0.5 * abs(halves[0][0] - halves[1][0])
+    split_c = 0.5 * abs(halves[0][1] - halves[1][1])
+    se_v_line = math.hypot(se_v_line, split_v)
+    var_c += split_c**2
+    # the ramp's own slope and offset, fitted on the measured torque
+    var_m, var_c0, cov_mc0 = ramp_cov[0, 0], ramp_cov[1, 1], ramp_cov[0, 1]
+    se_v_line = math.hypot(se_v_line, math.sqrt(max(var_m, 0.0)) / a)
+    var_c += (b / a) ** 2 * var_m + var_c0 + 2 * (b / a) * cov_mc0
+    velocity_line = {"slope_rad_per_s2": float(a_v), "intercept_rad_per_s": float(-nb_v),
+                     "r2": float(v_r2), "viscous_nm_s_per_rad": float(m / a_v),
+                     "coulomb_naive_nm": float(-m * nb_v / a_v + c0),
+                     "coulomb_corrected_nm": float(-m * nb_v / a_v + c0 - inertia * a_v),
+                     "velocity_lag_s": float((-nb_v - b) / a)}
 
     if method == "asymptote":
         viscous, coulomb = float(viscous_line), float(coulomb_line)
-        viscous_se, coulomb_se = float(se_v_line), math.sqrt(max(var_c, 0.0))
+        viscous_se = float(se_v_line)
+        coulomb_se = math.sqrt(max(var_c, 0.0)) + m * dt
     else:
         viscous, coulomb = float(tv_ode), float(tc_ode)
-        viscous_se, coulomb_se = float(se_tv), float(se_tc)
+        viscous_se, coulomb_se = float(se_tv), float(se_tc) + m * dt
     if coulomb < 0 or viscous <= 0:
         raise IdentificationError(
             f"non-physical friction identified (Coulomb {coulomb:.3g} N m, viscous "
@@ -304,8 +374,9 @@ def identify_friction(t_s: np.ndarray, theta_rad: np.ndarray, theta_dot_rad_s: n
         stick_velocity_rad_s=float(stick), static_se_nm=float(static_se),
         coulomb_se_nm=coulomb_se, viscous_se_nm_s_per_rad=viscous_se, method=method,
         inertia_kg_m2=inertia, inertia_source=inertia_source, inertia_se_kg_m2=inertia_se,
-        ramp_slope_nm_per_s=float(sign * m), breakaway_time_s=float(t[k_break]),
+        ramp_slope_nm_per_s=float(sign * m), breakaway_time_s=t_b,
         line_slope_rad_per_s2=float(a), line_intercept_rad_per_s=float(b),
         line_fit_start_s=t_start, line_r2=float(line_r2), ode_r2=float(ode_r2),
         coulomb_naive_nm=float(coulomb_naive), ode=ode, velocity_noise_rad_s=sigma_v,
+        velocity_line=velocity_line,
     )

@@ -25,8 +25,8 @@ for ``n_d`` averaged segments, so ``sigma_Z(f) = |Z(f)| eps(f)`` on each of the 
 imaginary parts. Standard errors are those of the weighted fit, scaled by the reduced
 chi-square when it exceeds one, and never below a delete-one-block jackknife over
 ``JACKKNIFE_BLOCKS`` contiguous parts of the run (which also sees the correlation
-between neighbouring frequency bins), with half a sample of timing ambiguity between
-the torque and angle channels added in quadrature: a shift ``dT`` turns ``Z`` into
+between neighbouring frequency bins), plus half a sample of timing ambiguity between
+the torque and angle channels (a bound, added): a shift ``dT`` turns ``Z`` into
 ``Z e^{-j w dT}``, which moves ``I`` by ``(B + B_v) dT`` and ``B`` by ``(K + K_v) dT``.
 
 The thesis also reads a stiffness off the low-frequency level (16.807 N m/rad, so
@@ -50,7 +50,9 @@ from scipy import signal
 from estimation.errors import IdentificationError
 
 DEFAULT_MAX_FREQUENCY_HZ = 6.0
-DEFAULT_SEGMENT_S = 4.0
+#: Welch segments: ``2 T / 9`` for a run of ``T`` s (8 averages), clipped to this range.
+#: Longer segments cut the resolution bias of the lowest bins (it grows as df^2).
+SEGMENT_RANGE_S = (4.0, 8.0)
 DEFAULT_MIN_COHERENCE = 0.5
 MIN_MEAN_COHERENCE = 0.5
 MIN_AVERAGES = 4
@@ -240,7 +242,7 @@ def identify_impedance(t_s: np.ndarray, theta_rad: np.ndarray, theta_dot_rad_s: 
                        bv_nm_s_per_rad: float = 0.0, theta_ref_rad: np.ndarray | None = None,
                        tau_perturbation_nm: np.ndarray | None = None,
                        max_frequency_hz: float = DEFAULT_MAX_FREQUENCY_HZ,
-                       segment_s: float = DEFAULT_SEGMENT_S,
+                       segment_s: float | None = None,
                        min_coherence: float = DEFAULT_MIN_COHERENCE,
                        jackknife: bool = True) -> ImpedanceFit:
     """Fit ``I, B, K`` of eq. 3.14 to a perturbation run; see the module docstring.
@@ -255,14 +257,16 @@ def identify_impedance(t_s: np.ndarray, theta_rad: np.ndarray, theta_dot_rad_s: 
     for name, value in (("kv_nm_per_rad", kv_nm_per_rad), ("bv_nm_s_per_rad", bv_nm_s_per_rad)):
         if not (math.isfinite(value) and value >= 0.0):
             raise IdentificationError(f"{name} must be a finite number >= 0, got {value!r}")
-    if not (max_frequency_hz > 0 and segment_s > 0 and 0 < min_coherence < 1):
-        raise IdentificationError("max_frequency_hz and segment_s must be > 0 and "
-                                  "min_coherence in (0, 1)")
     n = t.size
     if n < 16:
         raise IdentificationError(f"recording too short: {n} samples")
     dt = float(np.median(np.diff(t)))
     fs = 1.0 / dt
+    if segment_s is None:
+        segment_s = float(np.clip(2.0 * n * dt / 9.0, *SEGMENT_RANGE_S))
+    if not (max_frequency_hz > 0 and segment_s > 0 and 0 < min_coherence < 1):
+        raise IdentificationError("max_frequency_hz and segment_s must be > 0 and "
+                                  "min_coherence in (0, 1)")
     nperseg = int(round(segment_s * fs))
     needed = nperseg * (MIN_AVERAGES + 1) // 2
     if n < needed:
@@ -308,10 +312,10 @@ def identify_impedance(t_s: np.ndarray, theta_rad: np.ndarray, theta_dot_rad_s: 
         jk = _jackknife(tau_rand, theta, fs, nperseg, use, f, max_frequency_hz)
     # one sample of timing ambiguity between the torque and the angle channels:
     # Z e^{-j w dT} ~ (K' - I w^2 + B' dT w^2) + j (B' - K' dT) w, so I moves by B' dT
-    # and B' by K' dT; half a sample of that is added in quadrature
+    # and B' by K' dT; half a sample of that is a bound, added to the statistical error
     timing = {"inertia_kg_m2": abs(b_cl) * dt / 2, "damping_nm_s_per_rad": abs(k_cl) * dt / 2,
               "stiffness_nm_per_rad": 0.0}
-    final_se = {k: math.hypot(max(wls_se[k], jk.get(k, 0.0)), timing[k]) for k in wls_se}
+    final_se = {k: max(wls_se[k], jk.get(k, 0.0)) + timing[k] for k in wls_se}
 
     model = inertia * (1j * 2 * np.pi * f[use]) ** 2 + b_cl * 1j * 2 * np.pi * f[use] + k_cl
     resid = np.abs(z[use] - model) ** 2

@@ -74,8 +74,9 @@ def register(sub) -> None:
                    help="base profile (its gravity and friction are kept)")
     i.add_argument("--max-frequency-hz", type=float, default=6.0,
                    help="top of the fitted band (thesis: 6 Hz)")
-    i.add_argument("--segment-s", type=float, default=4.0,
-                   help="Welch segment length (frequency resolution 1/segment)")
+    i.add_argument("--segment-s", type=float, default=None,
+                   help="Welch segment length, frequency resolution 1/segment (default: "
+                        "2/9 of the run, within 4-8 s)")
     i.add_argument("--min-coherence", type=float, default=0.5,
                    help="bins below this coherence are left out of the fit")
     i.add_argument("--bode-json", metavar="FILE.json",
@@ -241,7 +242,7 @@ def run_impedance(args) -> int:
     base = _common.read_profile(args.profile) if args.profile else None
     pert = rec.extra.get("tau_perturbation_nm")
     _progress(args, f"frequency response and fit ({len(rec)} samples, "
-                    f"{args.segment_s:g}-s segments, band to {args.max_frequency_hz:g} Hz)")
+                    f"segments {args.segment_s or 'auto'}, band to {args.max_frequency_hz:g} Hz)")
     fit = identify_impedance(rec.t_s, rec.theta_rad, rec.theta_dot_rad_s, rec.tau_robot_nm,
                              kv_nm_per_rad=args.kv, bv_nm_s_per_rad=args.bv,
                              theta_ref_rad=rec.theta_ref_rad, tau_perturbation_nm=pert,
