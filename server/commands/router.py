@@ -1,0 +1,44 @@
+"""``talus router``: a Zenoh router in this process, for components on other machines."""
+
+from __future__ import annotations
+
+import argparse
+
+from server.commands import _common
+
+
+def register(sub) -> None:
+    from server.zenoh_config import add_config_file_option
+    p = _common.add_parser(
+        sub, "router", "run a Zenoh router that robots, workers and servers join",
+        "talus router --listen tcp/127.0.0.1:7447")
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help="endpoint to listen on, repeatable (default tcp/127.0.0.1:7447); "
+                        "same as --zenoh-listen")
+    _common.add_zenoh_options(p)
+    add_config_file_option(p)
+    p.set_defaults(func=run, zenoh_mode="router")
+
+
+def run(args: argparse.Namespace) -> int:
+    import logging
+
+    from server import zenoh_config
+    from server.live import _runtime
+
+    _runtime.setup_logging()
+    log = logging.getLogger("talus.router")
+    _, connect, listen = zenoh_config.endpoints_from_args(args)
+    listen = (args.listen or []) + (args.zenoh_listen or []) or listen
+    stop = _runtime.stop_event()
+    session = zenoh_config.open_session("router", connect, listen,
+                                        config_file=args.zenoh_config)
+    try:
+        where = ",".join(listen) or zenoh_config.DEFAULT_ENDPOINT
+        _runtime.ready(f"talus router: listening on {where} (zid {session.zid()})")
+        while not stop.wait(1.0):
+            pass
+        log.info("router stopping")
+    finally:
+        session.close()
+    return 0

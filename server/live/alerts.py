@@ -1,0 +1,114 @@
+"""Safety alerts, checked on every sample of every frame (DESIGN.md, "Numbers to hold").
+
+=====================  ==========================  ====================================
+kind                   raised when                 cleared when
+=====================  ==========================  ====================================
+``rom_dorsiflexion``   theta > 25 deg              theta < 25 deg - 0.5 deg
+``rom_plantarflexion`` theta < -45 deg             theta > -45 deg + 0.5 deg
+``robot_torque``       abs(tau_robot) > 23 N m     abs(tau_robot) < 23 - 0.5 N m
+``active_torque``      abs(tau_active) > limit     abs(tau_active) < 0.95 limit
+=====================  ==========================  ====================================
+
+The active-torque limit is the subject's, given by the live session. The hysteresis keeps
+a value that hovers at a limit from flooding the alert topic. The common case (every
+sample inside every limit) costs one vectorised comparison per limit and frame. Only
+frames where a state changes are walked sample by sample.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimation.model import DORSIFLEXION_LIMIT_RAD, MAX_TORQUE_NM, PLANTARFLEXION_LIMIT_RAD
+from server import wire
+
+ROM_HYSTERESIS_RAD = math.radians(0.5)
+TORQUE_HYSTERESIS_NM = 0.5
+ACTIVE_CLEAR_FRACTION = 0.95
+
+
+@dataclass
+class _Limit:
+    kind: str
+    channel: str          # "theta", "tau_robot", "tau_active"
+    sign: float           # +1: value itself, -1: negated, 0: absolute value
+    raise_above: float
+    clear_below: float
+    unit: str
+    active: bool = False
+
+    def signal(self, values: np.ndarray) -> np.ndarray:
+        return np.abs(values) if self.sign == 0 else self.sign * values
+
+
+class AlertChecker:
+    """Alert state of one robot; :meth:`check` returns the alert messages of one frame."""
+
+    def __init__(self, robot_id: str, active_torque_limit_nm: float | None = None, *,
+                 dorsiflexion_limit_rad: float = DORSIFLEXION_LIMIT_RAD,
+                 plantarflexion_limit_rad: float = PLANTARFLEXION_LIMIT_RAD,
+                 max_torque_nm: float = MAX_TORQUE_NM):
+        self.robot_id = robot_id
+        self.session_id: str | None = None
+        self.raised = 0
+        self._limits = [
+            _Limit("rom_dorsiflexion", "theta", 1.0, dorsiflexion_limit_rad,
+                   dorsiflexion_limit_rad - ROM_HYSTERESIS_RAD, "rad"),
+            _Limit("rom_plantarflexion", "theta", -1.0, plantarflexion_limit_rad,
+                   plantarflexion_limit_rad - ROM_HYSTERESIS_RAD, "rad"),
+            _Limit("robot_torque", "tau_robot", 0.0, max_torque_nm,
+                   max_torque_nm - TORQUE_HYSTERESIS_NM, "N m"),
+        ]
+        self._active: _Limit | None = None
+        self.set_active_limit(active_torque_limit_nm)
+
+    def set_active_limit(self, limit_nm: float | None) -> None:
+        if self._active is not None:
+            self._limits.remove(self._active)
+            self._active = None
+        if limit_nm is not None and math.isfinite(limit_nm) and limit_nm > 0:
+            self._active = _Limit("active_torque", "tau_active", 0.0, float(limit_nm),
+                                  ACTIVE_CLEAR_FRACTION * float(limit_nm), "N m")
+            self._limits.append(self._active)
+
+    def check(self, first_seq: int, t_s: np.ndarray, theta_rad: np.ndarray,
+              tau_robot_nm: np.ndarray, tau_active_nm: np.ndarray) -> list[bytes]:
+        channels = {"theta": theta_rad, "tau_robot": tau_robot_nm, "tau_active": tau_active_nm}
+        out: list[bytes] = []
+        for lim in self._limits:
+            x = lim.signal(channels[lim.channel])
+            if not lim.active:
+                if not (x > lim.raise_above).any():
+                    continue
+            elif (x >= lim.clear_below).all():
+                continue
+            for i in range(len(x)):  # a state changes in this frame: walk it
+                xi = x[i]
+                if not lim.active and xi > lim.raise_above:
+                    lim.active = True
+                    self.raised += 1
+                    out.append(self._message(lim, "raised", first_seq + i, t_s[i],
+                                             channels[lim.channel][i]))
+                elif lim.active and xi < lim.clear_below:
+                    lim.active = False
+                    out.append(self._message(lim, "cleared", first_seq + i, t_s[i],
+                                             channels[lim.channel][i]))
+        return out
+
+    def _message(self, lim: _Limit, state: str, seq: int, t_s: float, value: float) -> bytes:
+        limit = lim.raise_above if lim.sign >= 0 else -lim.raise_above
+        if lim.unit == "rad":
+            text = (f"angle {math.degrees(value):.1f} deg "
+                    f"{'beyond' if state == 'raised' else 'back within'} "
+                    f"{math.degrees(limit):.0f} deg")
+        else:
+            text = (f"{lim.kind.replace('_', ' ')} {value:.2f} N m "
+                    f"{'beyond' if state == 'raised' else 'back within'} {lim.raise_above:g} N m")
+        return wire.alert_message(self.robot_id, lim.kind, state, seq, t_s, value, limit,
+                                  lim.unit, self.session_id, text)
+
+    def active_kinds(self) -> list[str]:
+        return [lim.kind for lim in self._limits if lim.active]

@@ -1,0 +1,305 @@
+"""The worker's link to the sessions store, on a thread of its own (off the 2 kHz path).
+
+The processing thread never waits on the database. It hands this thread frames to record
+(:meth:`StoreLink.record`), events, and "robot gone / back" notices. This thread:
+
+- polls ``store.live_session_for_robot`` for every known robot every ``poll_s`` (0.5 s)
+  and tells the worker (``on_session(robot_id, LiveSession | None)``) when a session
+  starts, stops or changes;
+- holds one :class:`sessions.recorder.Recorder` per live session and appends what the
+  processing thread sent, batched per robot (one ``append`` per drain, not per frame);
+- marks a session interrupted when its robot disappears (``store.mark_interrupted``) and
+  resumed when it comes back (``store.mark_resumed``);
+- writes events (gaps, restarts, stalls, alerts), at most :data:`EVENTS_PER_S` a second
+  per session, counting the ones it leaves out.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from estimation.errors import ProfileError
+from estimation.profile import Profile
+
+log = logging.getLogger("talus.worker.store")
+
+EVENTS_PER_S = 5.0
+#: Keys of a live session's ``params`` that are for the worker, not the estimator.
+ACTIVE_LIMIT_KEYS = ("active_torque_limit_nm", "max_active_torque_nm")
+
+
+@dataclass(frozen=True)
+class LiveSession:
+    """What the worker needs of a live session."""
+
+    id: int
+    estimator: str
+    params: dict[str, float]
+    profile: Profile | None
+    profile_version: int | None = None
+    active_torque_limit_nm: float | None = None
+
+    @classmethod
+    def from_store(cls, info: dict[str, Any]) -> LiveSession:
+        params = dict(info.get("params") or {})
+        limit = None
+        for name in ACTIVE_LIMIT_KEYS:
+            if name in params:
+                limit = float(params.pop(name))
+        profile = None
+        if info.get("profile"):
+            try:
+                profile = Profile.from_dict(info["profile"])
+            except ProfileError as exc:
+                log.error("session %s: stored profile refused (%s); using the worker's",
+                          info.get("id"), exc)
+        return cls(id=int(info["id"]), estimator=str(info["estimator"]), params=params,
+                    profile=profile, profile_version=info.get("profile_version"),
+                    active_torque_limit_nm=limit)
+
+
+@dataclass
+class _Robot:
+    session: LiveSession | None = None
+    recorder: Any = None
+    interrupted_id: int | None = None
+    gone: bool = False
+    last_t_s: float | None = None
+    pending: list = field(default_factory=list)   # (session_id, samples, estimates)
+    event_tokens: float = EVENTS_PER_S
+    event_time: float = 0.0
+    events_dropped: int = 0
+    committed: int = 0
+
+
+class StoreLink:
+    """See the module docstring. ``on_session`` is called from this thread."""
+
+    def __init__(self, store, on_session: Callable[[str, LiveSession | None], None], *,
+                 poll_s: float = 0.5, recorder_factory: Callable | None = None):
+        self.store = store
+        self.on_session = on_session
+        self.poll_s = float(poll_s)
+        self._recorder_factory = recorder_factory or self._default_recorder
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._robots: dict[str, _Robot] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="talus-store", daemon=True)
+        self.errors = 0
+        self.samples_committed = 0
+
+    def _default_recorder(self, session_id: int):
+        from sessions.recorder import Recorder
+        return Recorder(self.store, session_id)
+
+    # -- called from the processing thread (cheap) ----------------------------------------
+    def start(self) -> None:
+        self._thread.start()
+
+    def add_robot(self, robot_id: str) -> None:
+        self._q.put(("robot", robot_id))
+
+    def record(self, robot_id: str, session_id: int, samples: np.ndarray,
+               estimates: np.ndarray, first_seq: int) -> None:
+        self._q.put(("rec", robot_id, session_id, first_seq, samples, estimates))
+
+    def event(self, robot_id: str, kind: str, t_s: float | None, payload: dict) -> None:
+        self._q.put(("event", robot_id, kind, t_s, payload))
+
+    def robot_gone(self, robot_id: str, last_t_s: float | None, reason: str) -> None:
+        self._q.put(("gone", robot_id, last_t_s, reason))
+
+    def robot_back(self, robot_id: str) -> None:
+        self._q.put(("back", robot_id))
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._q.put(("stop",))
+        self._thread.join(timeout)
+
+    def sync(self, timeout: float = 5.0) -> bool:
+        """Wait until everything queued so far has been handled (tests, benchmarks)."""
+        done = threading.Event()
+        self._q.put(("sync", done))
+        return done.wait(timeout)
+
+    # -- the thread ---------------------------------------------------------------------------
+    def _run(self) -> None:
+        next_poll = 0.0
+        while True:
+            now = time.monotonic()
+            if now >= next_poll:
+                self._guard(self._poll)
+                next_poll = time.monotonic() + self.poll_s
+            try:
+                item = self._q.get(timeout=max(0.0, min(0.05, next_poll - time.monotonic())))
+            except queue.Empty:
+                self._guard(self._flush_pending)
+                continue
+            items = [item]
+            while len(items) < 10000:   # drain, so appends are batched per robot
+                try:
+                    items.append(self._q.get_nowait())
+                except queue.Empty:
+                    break
+            for it in items:
+                if it[0] == "stop":
+                    self._guard(self._flush_pending)
+                    self._close_all()
+                    return
+                self._guard(self._handle, it)
+            self._guard(self._flush_pending)
+
+    def _guard(self, fn, *args) -> None:
+        try:
+            fn(*args)
+        except Exception:   # the store thread must not die: count, log, carry on
+            self.errors += 1
+            log.exception("store link error")
+
+    def _handle(self, item) -> None:
+        tag = item[0]
+        if tag == "robot":
+            self._robots.setdefault(item[1], _Robot())
+        elif tag == "rec":
+            _, rid, sid, first_seq, samples, estimates = item
+            robot = self._robots.setdefault(rid, _Robot())
+            robot.pending.append((sid, first_seq, samples, estimates))
+        elif tag == "event":
+            _, rid, kind, t_s, payload = item
+            self._event(rid, kind, t_s, payload)
+        elif tag == "gone":
+            self._gone(item[1], item[2], item[3])
+        elif tag == "back":
+            self._back(item[1])
+        elif tag == "sync":
+            self._flush_pending()
+            for robot in self._robots.values():
+                if robot.recorder is not None:
+                    robot.recorder.flush()
+            item[1].set()
+
+    # -- sessions ---------------------------------------------------------------------------
+    def _poll(self) -> None:
+        for rid, robot in self._robots.items():
+            info = self.store.live_session_for_robot(rid)
+            current = robot.session
+            if info is None:
+                if current is not None and robot.interrupted_id is None:
+                    self._end(rid, robot)      # stopped by the API
+                continue
+            if current is not None and current.id == info["id"]:
+                continue
+            if robot.interrupted_id == info["id"]:
+                continue                       # our own resume in flight
+            if current is not None:
+                self._end(rid, robot)
+            self._begin(rid, robot, LiveSession.from_store(info))
+
+    def _begin(self, rid: str, robot: _Robot, session: LiveSession) -> None:
+        robot.session = session
+        robot.interrupted_id = None
+        robot.recorder = self._recorder_factory(session.id)
+        log.info("robot %s: live session %s (%s)", rid, session.id, session.estimator)
+        self.on_session(rid, session)
+
+    def _end(self, rid: str, robot: _Robot) -> None:
+        self._flush_robot(robot)
+        if robot.recorder is not None:
+            robot.recorder.close()
+        log.info("robot %s: session %s ended", rid, robot.session.id if robot.session else None)
+        robot.session = None
+        robot.recorder = None
+        robot.interrupted_id = None
+        self.on_session(rid, None)
+
+    def _gone(self, rid: str, last_t_s: float | None, reason: str) -> None:
+        robot = self._robots.setdefault(rid, _Robot())
+        robot.gone = True
+        if robot.session is None or robot.interrupted_id is not None:
+            return
+        self._flush_robot(robot)
+        if robot.recorder is not None:
+            robot.recorder.close()
+            robot.recorder = None
+        self.store.mark_interrupted(robot.session.id, last_t_s, reason=reason)
+        robot.interrupted_id = robot.session.id
+        log.warning("robot %s: session %s interrupted (%s)", rid, robot.session.id, reason)
+
+    def _back(self, rid: str) -> None:
+        robot = self._robots.setdefault(rid, _Robot())
+        robot.gone = False
+        if robot.interrupted_id is None:
+            return
+        sid = robot.interrupted_id
+        info = self.store.session_info(sid)
+        if info["status"] != "interrupted":     # stopped meanwhile, or resumed by someone
+            robot.interrupted_id = None
+            if info["status"] != "live":
+                robot.session = None
+                self.on_session(rid, None)
+            return
+        self.store.mark_resumed(sid)
+        robot.recorder = self._recorder_factory(sid)
+        robot.interrupted_id = None
+        log.warning("robot %s: session %s resumed", rid, sid)
+
+    # -- recording -----------------------------------------------------------------------
+    def _flush_pending(self) -> None:
+        for robot in self._robots.values():
+            if robot.pending:
+                self._flush_robot(robot)
+
+    def _flush_robot(self, robot: _Robot) -> None:
+        pending, robot.pending = robot.pending, []
+        if not pending or robot.recorder is None or robot.session is None \
+                or robot.interrupted_id is not None:
+            return
+        sid = robot.session.id
+        rows = [p for p in pending if p[0] == sid]
+        if not rows:
+            return
+        samples = np.concatenate([p[2] for p in rows])
+        estimates = np.concatenate([p[3] for p in rows])
+        seq = np.concatenate([np.arange(p[1], p[1] + len(p[2]), dtype=np.int64) for p in rows])
+        robot.last_t_s = float(samples["t_s"][-1])
+        live = robot.recorder.append(
+            seq, {name: samples[name] for name in samples.dtype.names},
+            {name: estimates[name] for name in estimates.dtype.names if name != "t_s"})
+        robot.committed += len(seq)
+        self.samples_committed += len(seq)
+        if not live:   # stopped: the next poll sees no live session
+            log.info("session %s no longer takes data", sid)
+
+    def _event(self, rid: str, kind: str, t_s: float | None, payload: dict) -> None:
+        robot = self._robots.get(rid)
+        if robot is None or robot.session is None:
+            return
+        now = time.monotonic()
+        robot.event_tokens = min(EVENTS_PER_S, robot.event_tokens
+                                 + (now - robot.event_time) * EVENTS_PER_S)
+        robot.event_time = now
+        if robot.event_tokens < 1.0:
+            robot.events_dropped += 1
+            return
+        robot.event_tokens -= 1.0
+        if robot.events_dropped:
+            payload = {**payload, "events_dropped_before": robot.events_dropped}
+            robot.events_dropped = 0
+        self.store.add_event(robot.session.id, kind, t_s, payload)
+
+    def _close_all(self) -> None:
+        for robot in self._robots.values():
+            if robot.recorder is not None:
+                try:
+                    robot.recorder.close()
+                except Exception:
+                    log.exception("closing a recorder")
+                robot.recorder = None

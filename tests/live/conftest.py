@@ -1,0 +1,158 @@
+"""Helpers for the live-pipeline tests: components in their own processes, a Zenoh probe.
+
+Everything is on loopback, with a free TCP port per test and multicast scouting off. Tests
+wait on events (a line on a component's stdout, a message on a key), never on fixed sleeps.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Component:
+    """``python -m server.cli ARGS`` in its own process; stdout lines are kept."""
+
+    def __init__(self, *args: str, env: dict | None = None):
+        self.args = args
+        full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
+        full_env.pop("TALUS_DATA_DIR", None)
+        self.proc = subprocess.Popen([sys.executable, "-m", "server.cli", *args], cwd=ROOT,
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     text=True, env=full_env)
+        self.lines: list[str] = []
+        self._cond = threading.Condition()
+        self._eof = False
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            with self._cond:
+                self.lines.append(line.rstrip("\n"))
+                self._cond.notify_all()
+        with self._cond:
+            self._eof = True
+            self._cond.notify_all()
+
+    def wait_for(self, pattern: str, timeout: float = 30.0, start: int = 0) -> str:
+        rx = re.compile(pattern)
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                for line in self.lines[start:]:
+                    if rx.search(line):
+                        return line
+                left = deadline - time.monotonic()
+                if left <= 0 or self._eof:
+                    raise AssertionError(f"{self.args[0]}: no line matching {pattern!r}; "
+                                         f"output:\n" + "\n".join(self.lines[-40:]))
+                self._cond.wait(min(left, 0.2))
+
+    def signal(self, sig: int) -> None:
+        self.proc.send_signal(sig)
+
+    def stop(self, timeout: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGCONT)
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        return self.proc.returncode
+
+
+class Probe:
+    """A Zenoh session in the test process collecting messages per key, with waits."""
+
+    def __init__(self, mode: str, connect=(), listen=()):
+        from server.zenoh_config import open_session
+        self.session = open_session(mode, list(connect), list(listen))
+        self.messages: dict[str, list[tuple[float, bytes]]] = defaultdict(list)
+        self._cond = threading.Condition()
+        self._subs = []
+
+    def subscribe(self, key: str) -> None:
+        def on(sample) -> None:
+            with self._cond:
+                self.messages[str(sample.key_expr)].append((time.monotonic(),
+                                                            sample.payload.to_bytes()))
+                self._cond.notify_all()
+        self._subs.append(self.session.declare_subscriber(key, on))
+
+    def wait(self, predicate, timeout: float = 20.0, what: str = "condition"):
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                result = predicate(self.messages)
+                if result:
+                    return result
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise AssertionError(f"timed out waiting for {what}")
+                self._cond.wait(min(left, 0.1))
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def statuses(messages, robot_id: str) -> list[dict]:
+    from server.wire import decode_json
+    return [decode_json(p) for _, p in messages.get(f"talus/robots/{robot_id}/status", [])]
+
+
+def estimates(messages, robot_id: str):
+    from server.wire import decode_estimates
+    return [decode_estimates(p) for _, p in messages.get(f"talus/robots/{robot_id}/estimates",
+                                                         [])]
+
+
+def received_samples(messages, robot_id: str) -> int:
+    return sum(f.count for f in estimates(messages, robot_id))
+
+
+@pytest.fixture
+def components():
+    started: list[Component] = []
+
+    def start(*args: str, **kw) -> Component:
+        c = Component(*args, **kw)
+        started.append(c)
+        return c
+
+    yield start
+    for c in reversed(started):
+        c.stop()
+
+
+@pytest.fixture
+def probes():
+    made: list[Probe] = []
+
+    def make(*args, **kw) -> Probe:
+        p = Probe(*args, **kw)
+        made.append(p)
+        return p
+
+    yield make
+    for p in made:
+        p.close()
