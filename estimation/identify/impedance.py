@@ -58,8 +58,10 @@ MIN_MEAN_COHERENCE = 0.5
 MIN_AVERAGES = 4
 MIN_FIT_BINS = 6
 JACKKNIFE_BLOCKS = 6
-#: The perturbation must carry this fraction of the robot torque's RMS at least.
+#: The perturbation must carry this fraction of the robot torque's RMS at least ...
 MIN_PERTURBATION_FRACTION = 0.05
+#: ... and this much torque (below it, it is the controller acting on angle noise).
+MIN_PERTURBATION_NM = 0.05
 #: The log-log slope of the input spectrum over the band must be flatter than this.
 MIN_INPUT_SPECTRAL_SLOPE = -1.0
 #: The input spectrum's peak over its median in the band must stay under this.
@@ -218,7 +220,7 @@ def _check_input(tau_rand: np.ndarray, tau_robot: np.ndarray, resp_f: np.ndarray
                  pxx: np.ndarray, f_max: float) -> None:
     rms_p = float(np.sqrt(np.mean((tau_rand - tau_rand.mean()) ** 2)))
     rms_r = float(np.sqrt(np.mean(tau_robot ** 2)))
-    if not rms_p > 0.0 or rms_p < MIN_PERTURBATION_FRACTION * max(rms_r, 1e-12):
+    if not rms_p > MIN_PERTURBATION_NM or rms_p < MIN_PERTURBATION_FRACTION * rms_r:
         raise IdentificationError(
             f"no excitation: the perturbation torque has an RMS of {rms_p:.3g} N m "
             f"against {rms_r:.3g} N m of robot torque; impedance identification needs a "
