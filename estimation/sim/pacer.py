@@ -1,7 +1,8 @@
 """Real-time pacing of a simulation on an absolute schedule (for the live publisher).
 
-Block ``k`` (samples ``[kB, (k+1)B)``) is released at ``t0 + (k+1) B dt``: when its
-last sample "has happened". Deadlines come from ``t0`` and the block count, never from
+A block is released at ``t0 + N dt``, ``N`` the number of samples released so far
+including it (``t0 + (k+1) B dt`` for full blocks of ``B``): when its last sample "has
+happened". Deadlines come from ``t0`` and the block count, never from
 the previous wake-up, so oversleeping and the time spent simulating do not accumulate:
 the schedule error stays within one wake-up's jitter however long the run. When the
 consumer falls behind, blocks are released at once until the schedule is met again
@@ -33,6 +34,7 @@ class RealTimePacer:
         self.max_blocks = max_blocks
         self.t0: float | None = None
         self.blocks = 0
+        self.samples = 0
         self.late_blocks = 0
         #: Release time minus deadline of the last block, s (>= 0 up to clock jitter).
         self.last_lateness_s = 0.0
@@ -43,7 +45,7 @@ class RealTimePacer:
         return self.block_samples * self.sim.dt_s
 
     def deadline(self, k: int) -> float:
-        """Release time of block ``k`` (0-based)."""
+        """Release time of full block ``k`` (0-based)."""
         assert self.t0 is not None
         return self.t0 + (k + 1) * self.block_period_s
 
@@ -51,7 +53,10 @@ class RealTimePacer:
         self.t0 = self.clock()
         while not self.sim.done and (self.max_blocks is None or self.blocks < self.max_blocks):
             block = self.sim.step(self.block_samples)
-            due = self.deadline(self.blocks)
+            n = len(block["t_s"])
+            if n == 0:
+                break
+            due = self.t0 + (self.samples + n) * self.sim.dt_s
             now = self.clock()
             if now < due:
                 self.sleep(due - now)
@@ -61,6 +66,7 @@ class RealTimePacer:
             self.last_lateness_s = released - due
             self.max_lateness_s = max(self.max_lateness_s, self.last_lateness_s)
             self.blocks += 1
+            self.samples += n
             yield block
 
 
