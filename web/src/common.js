@@ -169,7 +169,8 @@ export function chrome(active) {
       link("/sessions", "Sessions", "sessions"),
       link("/subjects", "Subjects", "subjects")),
     el("div", { class: "user" },
-      el("span", { id: "user-name" }, c.sub ? `${c.sub}${c.role ? ` · ${c.role}` : ""}` : ""),
+      el("span", { id: "user-name" }, `${sessionStorage.getItem("talus_user") || ""}${
+        c.role ? ` · ${c.role}` : ""}`),
       el("button", { class: "ghost", id: "logout", onclick: logout }, "Log out")));
   document.body.prepend(nav);
 }
@@ -188,7 +189,7 @@ export function timeOpts(title, width, height, series, extra = {}) {
     height,
     pxAlign: 0,
     legend: { live: true },
-    cursor: { drag: { x: true, y: false }, ...(extra.cursor || {}) },
+    cursor: { y: false, drag: { x: true, y: false }, ...(extra.cursor || {}) },
     scales: { x: { time: false }, ...(extra.scales || {}) },
     axes: [
       { label: "time (s)", stroke: "#334", grid: { stroke: "#e6e9ef" } },

@@ -76,9 +76,9 @@ app.append(
           el("div", {}, "Samples/s", el("b", { id: "s-rate" }, "—")),
           el("div", {}, "Gaps", el("b", { id: "s-gaps" }, "—")),
           el("div", {}, "Rejected", el("b", { id: "s-rejected" }, "—")))),
-      el("div", { class: "card" }, el("h2", {}, "3D view"),
-        el("iframe", { class: "viewer", id: "viewer", title: "3D view of the ankle",
-          src: robotFromPath ? `/viewer/live/${encodeURIComponent(robotFromPath)}/` : "about:blank" })),
+      el("div", { class: "card", id: "view3d" }, el("div", { class: "row",
+        style: "justify-content:space-between" }, el("h2", {}, "3D view"),
+      el("button", { class: "ghost", id: "toggle-3d", onclick: () => toggle3d() }, "Hide"))),
       el("div", { class: "card" }, el("h2", {}, "Phase metrics (RMSE vs load cell, e eq. 5.1)"),
         el("table", { id: "metrics" },
           el("thead", {}, el("tr", {}, el("th", {}, "Phase"), el("th", { class: "num" }, "Start (s)"),
@@ -87,6 +87,20 @@ app.append(
       el("div", { class: "card" }, el("h2", {}, "Alerts"),
         el("table", { id: "alert-log" }, el("tbody", {}, el("tr", {},
           el("td", { class: "muted" }, "No alerts."))))))));
+
+// ---- 3D view (an iframe of the viser client, proxied under /viewer/ behind the login) ----
+let show3d = new URLSearchParams(location.search).get("view3d") !== "0" && !!robotFromPath;
+function toggle3d(on = !show3d) {
+  show3d = on;
+  const card = document.getElementById("view3d");
+  card.querySelector("iframe")?.remove();
+  card.querySelector(".muted")?.remove();
+  document.getElementById("toggle-3d").textContent = on ? "Hide" : "Show";
+  card.append(on ? el("iframe", { class: "viewer", id: "viewer", title: "3D view of the ankle",
+    src: `/viewer/live/${encodeURIComponent(robotFromPath)}/` })
+    : el("p", { class: "muted" }, "3D view hidden (it saves processor time on slow computers)."));
+}
+toggle3d(show3d);
 
 // ---- plots -------------------------------------------------------------------------------
 const plotsBox = document.getElementById("plots");

@@ -32,6 +32,8 @@ document.getElementById("login-form").addEventListener("submit", async (ev) => {
       return;
     }
     setToken(tok);
+    const who = await cookie.json();
+    sessionStorage.setItem("talus_user", who.user || "");
     const next = qs("next");
     location.href = next && next.startsWith("/") && !next.startsWith("//") ? next : "/live";
   } catch (err) {

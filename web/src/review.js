@@ -73,7 +73,7 @@ const mk = (title, ylabel, series, extra = {}) => {
   plotsBox.append(box);
   return new uPlot(timeOpts(title, plotWidth(), H, series, {
     ylabel, ...extra, hooks,
-    cursor: { sync: { key: sync.key }, drag: { x: true, y: false, setScale: false } },
+    cursor: { y: false, sync: { key: sync.key }, drag: { x: true, y: false, setScale: false } },
   }), [[], ...series.map(() => [])], box);
 };
 const plots = [

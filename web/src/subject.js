@@ -1,7 +1,7 @@
 // Subject: profile parameters with versions and provenance, the identification Bode plot,
 // and progress across sessions (active torque, passive stiffness, range of motion, e).
 import uPlot from "uplot";
-import { api, chrome, DEG, el, fmt, fmtDate, items, notice } from "./common.js";
+import { api, chrome, DEG, download, el, fmt, fmtDate, items, notice } from "./common.js";
 
 chrome("subjects");
 const app = document.getElementById("app");
@@ -122,31 +122,32 @@ const PROGRESS = [
   ["e_percent", "Estimation error e (eq. 5.1)", "%", 1],
 ];
 
-/** One row per session out of the progress response, whatever its envelope. */
+/** One point per session out of the progress rows (one row per session and phase, plus
+ * an ``all`` row per completed session): the ``all`` row when there is one, else the
+ * session's phases combined (peak of peaks, widest range, mean e). */
 function progressOf(resp) {
-  let rows = items(resp);
-  if (!rows.length && resp && Array.isArray(resp.points)) rows = resp.points;
-  if (!rows.length && resp && resp.series) {
-    // {series: {name: [{session_id, value}]}} -> rows
-    const by = new Map();
-    for (const [name, pts] of Object.entries(resp.series)) {
-      for (const pt of pts) {
-        const key = pt.session_id ?? pt.started_at;
-        by.set(key, { ...(by.get(key) || pt), [name]: pt.value ?? pt[name] });
-      }
-    }
-    rows = [...by.values()];
+  const rows = items(resp.rows ? resp.rows : resp);
+  const by = new Map();
+  for (const r of rows) {
+    if (!by.has(r.session_id)) by.set(r.session_id, []);
+    by.get(r.session_id).push(r);
   }
-  return rows.map((r) => {
-    const m = r.metrics && !Array.isArray(r.metrics) ? r.metrics : {};
-    const pick = (k) => r[k] ?? m[k] ?? (r.overall ? r.overall[k] : undefined);
-    return {
-      session_id: r.session_id ?? r.id, started_at: r.started_at ?? r.date,
-      peak_active_nm: pick("peak_active_nm") ?? pick("active_torque_nm"),
-      stiffness_nm_per_rad: pick("stiffness_nm_per_rad") ?? pick("passive_stiffness_nm_per_rad"),
-      rom_rad: pick("rom_rad"), e_percent: pick("e_percent"),
-    };
-  });
+  const num = (v) => (typeof v === "number" && Number.isFinite(v) ? v : null);
+  const out = [];
+  for (const [sid, rs] of by) {
+    const all = rs.find((r) => r.mode === "all");
+    const vals = (k) => rs.map((r) => num(r[k])).filter((v) => v !== null);
+    const max = (k) => (vals(k).length ? Math.max(...vals(k)) : null);
+    const mean = (k) => (vals(k).length ? vals(k).reduce((a, b) => a + b, 0) / vals(k).length : null);
+    out.push({
+      session_id: sid, started_at: rs[0].started_at, date: rs[0].date,
+      peak_active_nm: all ? num(all.peak_active_nm) : max("peak_active_nm"),
+      stiffness_nm_per_rad: num(rs[0].stiffness_nm_per_rad),
+      rom_rad: all ? num(all.rom_rad) : max("rom_rad"),
+      e_percent: all ? num(all.e_percent) : mean("e_percent"),
+    });
+  }
+  return out;
 }
 
 function showProgress(rows) {
@@ -169,7 +170,7 @@ function showProgress(rows) {
       scales: { x: { time: false } },
       axes: [{ label: "session", values: (u, vals) => vals.map((v) => {
         const r = rows[Math.round(v) - 1];
-        return Number.isInteger(v) && r ? `#${r.session_id}` : "";
+        return Number.isInteger(v) && r ? (r.date || `#${r.session_id}`) : "";
       }) }, { size: 55 }],
       series: [{ label: "session" }, { label, stroke: "#14497f", width: 2,
         points: { show: true, size: 8, fill: "#14497f" } }],
@@ -177,21 +178,13 @@ function showProgress(rows) {
   }
 }
 
-function exportProgress(format) {
-  const name = `talus-subject-${subjectId}-progress.${format}`;
-  let text;
-  if (format === "json") text = JSON.stringify(progressRows, null, 2);
-  else {
-    const cols = ["session_id", "started_at", "peak_active_nm", "stiffness_nm_per_rad", "rom_rad",
-      "e_percent"];
-    text = [cols.join(","), ...progressRows.map((r) => cols.map((c) => r[c] ?? "").join(","))]
-      .join("\n") + "\n";
+async function exportProgress(format) {
+  try {
+    await download(`/subjects/${subjectId}/progress`, `talus-subject-${subjectId}-progress.${format}`,
+      { format });
+  } catch (err) {
+    notice(`Export failed: ${err.message}`);
   }
-  const a = el("a", { href: URL.createObjectURL(new Blob([text],
-    { type: format === "json" ? "application/json" : "text/csv" })), download: name });
-  document.body.append(a);
-  a.click();
-  a.remove();
 }
 
 // ---- start -------------------------------------------------------------------------------

@@ -1,0 +1,93 @@
+"""Start the real stack (``python -m server.stack --simulate``) for browser tests and the
+browser benchmark, and drive Debian's chromium with Playwright."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.error
+import urllib.parse
+import urllib.request
+from contextlib import contextmanager
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+ARTIFACTS = ROOT / "test-artifacts"
+PASSWORD = "browser-test-pw-1"
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+
+
+def free_port() -> int:
+    from server.stack import free_port as fp
+    return fp()
+
+
+def wait_http(url: str, timeout_s: float = 60.0, proc: subprocess.Popen | None = None) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc is not None and proc.poll() is not None:
+            raise RuntimeError(f"the stack exited with {proc.returncode}")
+        try:
+            with urllib.request.urlopen(url, timeout=2):
+                return
+        except (urllib.error.URLError, ConnectionError, OSError):
+            time.sleep(0.2)
+    raise TimeoutError(f"{url} did not answer in {timeout_s} s")
+
+
+@contextmanager
+def running_stack(extra_args: list[str] | None = None, log_name: str = "stack.log"):
+    """Yield ``(base_url, data_dir)`` of a stack on a free 127.0.0.1 port."""
+    port = free_port()
+    ARTIFACTS.mkdir(exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="talus-browser-") as data_dir:
+        env = {k: v for k, v in os.environ.items() if k != "TALUS_SECRET_KEY"}
+        env.update(TALUS_ADMIN_PASSWORD=PASSWORD, PYTHONUNBUFFERED="1")
+        log = open(ARTIFACTS / log_name, "w")
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "server.stack", "--simulate", "--host", "127.0.0.1",
+             "--port", str(port), "--data-dir", data_dir, *(extra_args or [])],
+            cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        base = f"http://127.0.0.1:{port}"
+        try:
+            wait_http(base + "/api/v1/health", proc=proc)
+            yield base, Path(data_dir)
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            log.close()
+
+
+def api_token(base: str, username: str = "therapist", password: str = PASSWORD) -> str:
+    body = urllib.parse.urlencode({"username": username, "password": password}).encode()
+    with urllib.request.urlopen(urllib.request.Request(base + "/api/v1/auth/token", data=body)) as r:
+        return json.load(r)["access_token"]
+
+
+def api_get(base: str, path: str, token: str, raw: bool = False):
+    req = urllib.request.Request(base + "/api/v1" + path,
+                                 headers={"Authorization": f"Bearer {token}"})
+    with urllib.request.urlopen(req) as r:
+        data = r.read()
+    return data if raw else json.loads(data)
+
+
+def launch(playwright):
+    return playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+
+
+def login(page, base: str, username: str = "therapist", next_path: str = "/live") -> None:
+    page.goto(f"{base}/login?next={urllib.parse.quote(next_path, safe='')}")
+    page.fill("#username", username)
+    page.fill("#password", PASSWORD)
+    page.click("#login-button")
+    page.wait_for_url(f"{base}{next_path}*")

@@ -1,0 +1,36 @@
+"""An app with the dashboard over a temporary store, a live hub fed by hand (no Zenoh)."""
+
+from __future__ import annotations
+
+import secrets
+
+import pytest
+from fastapi.testclient import TestClient
+
+from server import security
+from server.live_ws import LiveHub
+
+
+@pytest.fixture()
+def web(tmp_path):
+    from server.app import create_app
+    from server.settings import load_settings
+    from server.web import include_web
+    from sessions.store import open_store
+
+    settings = load_settings(secret_key=secrets.token_urlsafe(48), data_dir=tmp_path)
+    store = open_store(data_dir=tmp_path)
+    user = store.create_user("thera", security.hash_password("password-123"), "therapist")
+    app = create_app(settings, store=store)
+    if not hasattr(app.state, "talus_web_settings"):
+        include_web(app, settings)
+    app.state.talus_live_hub = LiveHub(None)
+    client = TestClient(app, base_url="http://testserver")
+    token = security.create_token(settings, user["id"], "therapist")
+    yield {"client": client, "app": app, "settings": settings, "store": store, "token": token,
+           "user": user, "hub": app.state.talus_live_hub}
+    viewers = getattr(app.state, "talus_viewer_hub", None)
+    if viewers is not None:
+        viewers.stop()
+    client.close()
+    store.close()
