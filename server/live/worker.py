@@ -125,6 +125,7 @@ class RobotPipeline:
         self.tracker = SequenceTracker()
         self.alerts = AlertChecker(robot_id)
         self.session: LiveSession | None = None
+        self.record_offset_s = 0.0
         self.estimator = None
         self.estimator_name = ""
         self.stiffness_nm_per_rad = 0.0
@@ -146,6 +147,8 @@ class RobotPipeline:
     def configure(self, session: LiveSession | None) -> None:
         """Pick the estimator and profile of ``session`` (or the worker's defaults)."""
         w = self.worker
+        if (session.id if session else None) != (self.session.id if self.session else None):
+            self.record_offset_s = 0.0
         self.session = session
         name = session.estimator if session else w.estimator_name
         params = session.params if session else w.params
@@ -189,7 +192,12 @@ class RobotPipeline:
         t_s = records["t_s"]
         if verdict.kind == RESTART:
             self.estimator.reset()
-            self._event("restart", float(t_s[0]), {"seq": first_seq})
+            if self.last_t_s is not None and self.session is not None:
+                # Keep the session's time axis increasing across a publisher restart.
+                self.record_offset_s = self.last_t_s + self.record_offset_s \
+                    + w.dt_s - float(t_s[0])
+            self._event("restart", float(t_s[0]) + self.record_offset_s,
+                        {"seq": first_seq, "record_time_offset_s": self.record_offset_s})
         elif verdict.kind == GAP:
             self._event("gap", float(t_s[0]), {"first_missing_seq": verdict.first_missing,
                                                 "missing": verdict.missing})
@@ -223,6 +231,9 @@ class RobotPipeline:
         self.last_t_s = float(t_s[-1])
         if self.session is not None and w.store_link is not None:
             estimates = np.frombuffer(payload_out, wire.ESTIMATE_DTYPE, offset=wire.HEADER_SIZE)
+            if self.record_offset_s:
+                records = records.copy()
+                records["t_s"] += self.record_offset_s
             w.store_link.record(self.robot_id, self.session.id, records, estimates, first_seq)
 
     # -- state, status ----------------------------------------------------------------------
@@ -311,6 +322,7 @@ class Worker:
         self.params = dict(params or {})
         self.geometry = geometry
         self.stall_s = float(stall_s)
+        self.dt_s = 0.0005
         self.status_period_s = float(status_period_s)
         self.max_robots = int(max_robots)
         self.worker_id = worker_id or f"{socket.gethostname()}:{os.getpid()}"
