@@ -9,6 +9,12 @@ A broken file is refused with a :class:`RecordingError` naming the row (the
 header is row 1, the first sample row 2) and the column: a missing column, text
 in a number, an empty or non-finite required value, time that does not increase,
 or a sample rate other than the one expected.
+
+:func:`read_recording` first tries a fast path (numpy's C parser, chunk by chunk)
+that accepts only clean files: plain ASCII, no quotes, every line with the header's
+number of fields, every number parseable. Anything else, and any broken value, falls
+back to the strict row-by-row parser, which names the row and column. Both give
+the same arrays; a one-hour recording (7.2 M rows) reads in seconds.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import io
 import math
 import os
 import tempfile
+import warnings
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -74,6 +81,10 @@ def read_recording(path: str | os.PathLike, *, sample_rate_hz: float | None = 20
     accepts any uniform rate.
     """
     try:
+        with _open_text(path) as fh:
+            rec = _parse_clean(fh, sample_rate_hz=sample_rate_hz)
+        if rec is not None:
+            return rec
         with _open_text(path) as fh:
             return parse_recording(fh, sample_rate_hz=sample_rate_hz)
     except FileNotFoundError:
@@ -142,6 +153,91 @@ def parse_recording(lines: Iterable[str], *, sample_rate_hz: float | None = 2000
         theta_ref_rad=arrays.get("theta_ref_rad"), tau_ext_nm=arrays.get("tau_ext_nm"),
         phase=extra_phase, extra=extra,
     )
+
+
+#: Characters read per chunk by the fast path.
+_CHUNK_CHARS = 1 << 22
+
+
+def _parse_clean(fh: io.TextIOBase, *, sample_rate_hz: float | None) -> Recording | None:
+    """The fast path: a Recording for a clean file, ``None`` to use the strict parser.
+
+    Field counts: the two ``loadtxt`` passes together use every column, so a line
+    with too few fields fails one of them, and the comma count of each chunk must be
+    ``(width - 1)`` per parsed row, so no line has too many. Only the time checks
+    raise here (naming the row as the strict parser would); every other problem
+    returns ``None`` so that the strict parser reports it.
+    """
+    header_line = fh.readline()
+    if not header_line or '"' in header_line or not header_line.isascii():
+        return None
+    header = [h.strip() for h in header_line.rstrip("\r\n").split(",")]
+    if any(name not in header for name in REQUIRED) or len(set(header)) != len(header):
+        return None
+    width = len(header)
+    numeric = [c for c in header if c != "phase"]
+    numeric_idx = [header.index(c) for c in numeric]
+    phase_idx = header.index("phase") if "phase" in header else None
+    columns: list[list[np.ndarray]] = [[] for _ in numeric]
+    phases: list[np.ndarray] = []
+    while True:
+        chunk = fh.read(_CHUNK_CHARS)
+        if not chunk:
+            break
+        if not chunk.endswith("\n"):
+            chunk += fh.readline()
+        if "\r" in chunk:
+            chunk = chunk.replace("\r\n", "\n")
+        if '"' in chunk or "\r" in chunk or not chunk.isascii():
+            return None
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")   # "input contained no data" for blank lines
+            try:
+                block = np.loadtxt(io.StringIO(chunk), delimiter=",", usecols=numeric_idx,
+                                   dtype=np.float64, comments=None, ndmin=2)
+                if phase_idx is not None:
+                    phase = np.loadtxt(io.StringIO(chunk), delimiter=",", usecols=[phase_idx],
+                                       dtype=str, comments=None, ndmin=1)
+                    if phase.shape[0] != block.shape[0]:
+                        return None
+                    phases.append(phase)
+            except ValueError:
+                return None
+        if chunk.count(",") != (width - 1) * block.shape[0]:
+            return None
+        for j, col in enumerate(columns):
+            col.append(np.ascontiguousarray(block[:, j]))
+    if not columns[0] or sum(c.size for c in columns[0]) < 2:
+        return None
+    arrays = {name: np.concatenate(col) for name, col in zip(numeric, columns, strict=True)}
+    if not all(np.isfinite(arrays[name]).all() for name in REQUIRED):
+        return None
+    _check_time(arrays["t_s"], sample_rate_hz)
+    phase_arr = None
+    if phase_idx is not None:
+        phase_arr = _labels(np.concatenate(phases))
+    extra = {c: arrays[c] for c in numeric if c not in REQUIRED + OPTIONAL_NUMERIC}
+    return Recording(
+        t_s=arrays["t_s"], theta_rad=arrays["theta_rad"],
+        theta_dot_rad_s=arrays["theta_dot_rad_s"], tau_robot_nm=arrays["tau_robot_nm"],
+        theta_ref_rad=arrays.get("theta_ref_rad"), tau_ext_nm=arrays.get("tau_ext_nm"),
+        phase=phase_arr, extra=extra,
+    )
+
+
+def _labels(raw: np.ndarray) -> np.ndarray:
+    """Stripped ``str`` objects of a numpy string array (phases come in long runs)."""
+    starts = np.flatnonzero(np.r_[True, raw[1:] != raw[:-1]])
+    out = np.empty(raw.size, dtype=object)
+    if starts.size <= 100_000:
+        stops = np.r_[starts[1:], raw.size]
+        for a, b in zip(starts.tolist(), stops.tolist(), strict=True):
+            out[a:b] = str(raw[a]).strip()
+        return out
+    uniq, inverse = np.unique(raw, return_inverse=True)
+    labels = np.empty(uniq.size, dtype=object)
+    labels[:] = [str(u).strip() for u in uniq]
+    return labels[inverse.reshape(-1)]
 
 
 def _check_time(t: np.ndarray, sample_rate_hz: float | None) -> None:
