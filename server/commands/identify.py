@@ -53,8 +53,11 @@ def register(sub) -> None:
     g.add_argument("--inertia", type=float, metavar="KG_M2",
                    help="inertia for the lag correction (default: fitted from the ODE)")
     g.add_argument("--profile", metavar="P.json",
-                   help="profile to take the inertia (and gravity) from; the output is "
-                        "this profile with its friction replaced")
+                   help="profile to take the inertia from; the output is this profile "
+                        "with its friction replaced")
+    f.add_argument("--gravity", action="store_true",
+                   help="subtract the --profile's gravity torque (eq. 3.15) from the "
+                        "robot's: for a ramp run with a load on the joint (uses the ODE fit)")
     f.add_argument("--method", choices=("asymptote", "ode"), default="asymptote",
                    help="asymptote: eq. 3.9-3.10 corrected for inertia (default); ode: "
                         "least squares of the full ODE in integral form")
@@ -199,6 +202,7 @@ def _lines(values: dict[str, Any], unc: dict[str, Any], prefix: str = ""):
 
 
 def run_friction(args) -> int:
+    from estimation.errors import IdentificationError
     from estimation.identify import identify_friction, robot_profile, thesis_arithmetic
     from estimation.model import gravity_torque_nm
 
@@ -207,8 +211,10 @@ def run_friction(args) -> int:
     inertia, inertia_source, other = args.inertia, "--inertia", None
     if base is not None:
         inertia, inertia_source = base.inertia_kg_m2, f"profile {args.profile}"
-        if base.gravity.mass_kg > 0 and base.gravity.com_distance_m != 0:
+        if args.gravity:
             other = gravity_torque_nm(rec.theta_rad, base.gravity)
+    elif args.gravity:
+        raise IdentificationError("--gravity needs --profile (the gravity to subtract)")
     _progress(args, f"fitting the ramp ({len(rec)} samples)")
     fit = identify_friction(rec.t_s, rec.theta_rad, rec.theta_dot_rad_s, rec.tau_robot_nm,
                             inertia_kg_m2=inertia, inertia_source=inertia_source,
