@@ -31,11 +31,12 @@ def free_port() -> int:
 class Component:
     """``python -m server.cli ARGS`` in its own process; stdout lines are kept."""
 
-    def __init__(self, *args: str, env: dict | None = None):
+    def __init__(self, *args: str, env: dict | None = None, stdin: bool = False):
         self.args = args
         full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
         full_env.pop("TALUS_DATA_DIR", None)
         self.proc = subprocess.Popen([sys.executable, "-m", "server.cli", *args], cwd=ROOT,
+                                     stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                      text=True, env=full_env)
         self.lines: list[str] = []
