@@ -228,6 +228,25 @@ def chapter5(seeds: list[int], settings: str = "thesis", subject=None,
     return out
 
 
+def friction_ramp(seed: int = 0) -> dict[str, Any]:
+    """Sec. 3.3.1: the ramp of eq. 3.8 identified (estimation.identify), and fig. 8's range."""
+    from estimation.identify.friction import identify_friction
+
+    res = run_protocol("friction-ramp", seed=seed)
+    c = res.columns
+    fit = identify_friction(c["t_s"], c["theta_rad"], c["theta_dot_rad_s"], c["tau_robot_nm"],
+                            inertia_kg_m2=res.plant.inertia_kg_m2)
+    chk = run_protocol("friction-check", seed=seed).columns
+    fr = chk["tau_friction_true_nm"][chk["t_s"] >= 1.0]
+    return {"static_nm": fit.static_nm, "coulomb_nm": fit.coulomb_nm,
+            "viscous_nm_s_per_rad": fit.viscous_nm_s_per_rad,
+            "coulomb_eq_3_10_nm": fit.coulomb_naive_nm,
+            "line_slope_rad_per_s2": fit.line_slope_rad_per_s2,
+            "velocity_line": dict(fit.velocity_line),
+            "check_friction_min_nm": float(fr.min()), "check_friction_max_nm": float(fr.max()),
+            "check_stuck_fraction": float(np.mean(chk["theta_dot_true_rad_s"] == 0.0))}
+
+
 def friction_split(seeds: list[int]) -> dict[str, Any]:
     """Kalman error on mock-up test 2 where the joint is slow (|v| <= delta) and elsewhere."""
     slow, fast, frac = [], [], []
@@ -401,6 +420,8 @@ def reproduce(out_dir: str | Path, seeds: list[int] | None = None,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     r: dict[str, Any] = {"seeds": seeds}
+    log("friction ramp and check (sec. 3.3.1)")
+    r["friction_ramp"] = friction_ramp(seeds[0])
     log("chapter 4, test 1 (lags)")
     t1 = chapter4_test1(seeds)
     r["ch4_test1"] = t1["rows"]
@@ -476,6 +497,33 @@ def render(r: dict[str, Any]) -> str:
     add("- The subject (`healthy-adult`, chapter 5) tracks 0 rad / the opposite of / the "
         "reference with an anticipatory feedforward, 80 ms delayed feedback, activation "
         "lag, strength limits, variability, and stiffens (K up to ×2) with effort.\n")
+
+    # --- friction ramp
+    fr = r["friction_ramp"]
+    vl = fr["velocity_line"]
+    add("## Friction ramp and check (sec. 3.3.1, eq. 3.8-3.11, fig. 7-8)\n")
+    add("The open-loop ramp τ = 10 N m/s · t on the bare actuator, identified by "
+        "`estimation.identify.friction` (eq. 3.9-3.11, and eq. 3.10 corrected for the "
+        "inertia's lag I·a):\n")
+    add(_table(["", "static τ_s (N m)", "Coulomb τ_c (N m)", "viscous τ_v (N m s/rad)",
+                "velocity line slope a (rad/s²)", "eq. 3.10 as printed (N m)"],
+               [["thesis", "3.88", "3.76", "0.61", "16.36", "3.76"],
+                ["plant truth", "3.88", "3.76", "0.61", "16.39 (= m / τ_v)", "-"],
+                ["identified", f"{fr['static_nm']:.3f}", f"{fr['coulomb_nm']:.3f}",
+                 f"{fr['viscous_nm_s_per_rad']:.3f}",
+                 f"{vl.get('slope_rad_per_s2', math.nan):.2f}",
+                 f"{vl.get('coulomb_naive_nm', math.nan):.3f}"]]))
+    add("\nEq. 3.10 as printed reads the Coulomb term off the velocity line's intercept and "
+        "so adds the inertia's lag I·m/τ_v (0.46 N m): "
+        f"{vl.get('coulomb_naive_nm', math.nan):.2f} N m here, about 4.2 N m on the "
+        "independent reference ramp; corrected, the ramp returns "
+        "the plant's Coulomb and viscous friction, and the static friction a little high "
+        "(the breakaway is detected once the velocity leaves its noise, a few ms late). In "
+        "the friction check (fig. 8: 10 deg, 0.25 Hz, K_v 90, B_v 5) the plant's friction "
+        f"torque ranges over [{fr['check_friction_min_nm']:.2f}, "
+        f"{fr['check_friction_max_nm']:.2f}] N m (the thesis: about [-4, 4]) and the joint "
+        f"sticks {fr['check_stuck_fraction'] * 100:.0f} % of the time at the turning "
+        "points.\n")
 
     # --- chapter 4 test 1
     add("## Chapter 4, test 1: lags of the estimates (sec. 4.2, fig. 18)\n")
@@ -702,9 +750,10 @@ def render(r: dict[str, Any]) -> str:
         "identification on the real Anklebot is biased toward damping and stiffness by "
         "friction, and the weaker the excitation, the worse.\n")
     add("## Left out, and why\n")
-    add("- The friction check of fig. 8 and the friction ramp of fig. 7 are simulated "
-        "(`talus simulate --protocol friction-check` / `friction-ramp`) but not scored "
-        "here: the thesis gives no number beyond its parameters, which the plant uses.")
+    add("- The friction ramp runs on the actuator alone (no stops, no gravity, no other "
+        "damping): fig. 7's velocities of several rad/s would cross the 70 deg range of "
+        "motion in a fraction of a second, so the thesis cannot have run it against the "
+        "foot-plate's stops.")
     add("- The thesis's left/right lags are not defined in the text; see chapter 4, test 1.")
     add("- Tests 1 and 3 share their passive phase (same protocol and seed), hence the "
         "identical rows.")
