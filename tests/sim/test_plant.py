@@ -143,3 +143,18 @@ def test_streaming_blocks_equal_one_run_and_loop_continues_time():
     assert t_all.size > n + 100
     np.testing.assert_allclose(np.diff(t_all), DT, rtol=1e-6)
     assert sim.dt_s == DT and math.isclose(sim.profile.stiffness_nm_per_rad, 29.78)
+
+
+def test_compiled_friction_equals_the_reference_function():
+    from estimation.sim import _kernel
+    from estimation.sim.friction import friction_truth
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        v = float(rng.choice([0.0, rng.normal(0, 0.05), rng.normal(0, 2.0)]))
+        stuck = bool(rng.integers(2)) and v == 0.0
+        f = float(rng.normal(0, 5))
+        args = (v, stuck, f, 3.88, 3.76, 0.61, 0.02)
+        assert _kernel._friction_truth(*args) == pytest.approx(friction_truth(*args), abs=1e-12)
+    # the Stribeck curve: static at rest, Coulomb well above the Stribeck velocity
+    assert friction_truth(1e-9, False, 0.0, 3.88, 3.76, 0.0, 0.02) == pytest.approx(3.88)
+    assert friction_truth(-1.0, False, 0.0, 3.88, 3.76, 0.0, 0.02) == pytest.approx(-3.76)
