@@ -48,6 +48,8 @@ import numpy as np
 from scipy import signal
 
 from estimation.errors import IdentificationError
+from estimation.model import gravity_torque_slope
+from estimation.profile import GravityParams
 
 DEFAULT_MAX_FREQUENCY_HZ = 6.0
 #: Welch segments: ``2 T / 9`` for a run of ``T`` s (8 averages), clipped to this range.
@@ -111,6 +113,7 @@ class ImpedanceFit:
     response: FrequencyResponse
     jackknife_se: dict[str, float] = field(default_factory=dict)
     wls_se: dict[str, float] = field(default_factory=dict)
+    gravity_stiffness_nm_per_rad: float = 0.0
 
     def model(self, frequency_hz: np.ndarray) -> np.ndarray:
         """The fitted ``Z_CL(j 2 pi f)`` (eq. 3.14), complex."""
@@ -118,7 +121,8 @@ class ImpedanceFit:
         s = 1j * w
         return (self.inertia_kg_m2 * s**2
                 + (self.damping_nm_s_per_rad + self.bv_nm_s_per_rad) * s
-                + self.stiffness_nm_per_rad + self.kv_nm_per_rad)
+                + self.stiffness_nm_per_rad + self.kv_nm_per_rad
+                + self.gravity_stiffness_nm_per_rad)
 
     def values(self) -> dict[str, float]:
         return {"inertia_kg_m2": self.inertia_kg_m2,
@@ -153,7 +157,7 @@ class ImpedanceFit:
                             "damping_nm_s_per_rad": self.damping_nm_s_per_rad
                             + self.bv_nm_s_per_rad,
                             "stiffness_nm_per_rad": self.stiffness_nm_per_rad
-                            + self.kv_nm_per_rad},
+                            + self.kv_nm_per_rad + self.gravity_stiffness_nm_per_rad},
             "band_hz": list(self.band_hz), "n_fit_bins": self.n_fit_bins,
             "mean_coherence": self.mean_coherence, "r2": self.r2,
             "chi2_reduced": self.chi2_reduced, "n_averages": self.response.n_averages,
@@ -162,6 +166,7 @@ class ImpedanceFit:
             "stiffness_from_dc_nm_per_rad": self.stiffness_from_dc_nm_per_rad,
             "dc_impedance_nm_per_rad": self.dc_impedance_nm_per_rad,
             "input_source": self.input_source,
+            "gravity_stiffness_nm_per_rad": self.gravity_stiffness_nm_per_rad,
             "wls_se": self.wls_se, "jackknife_se": self.jackknife_se,
         }
 
@@ -246,8 +251,12 @@ def identify_impedance(t_s: np.ndarray, theta_rad: np.ndarray, theta_dot_rad_s: 
                        max_frequency_hz: float = DEFAULT_MAX_FREQUENCY_HZ,
                        segment_s: float | None = None,
                        min_coherence: float = DEFAULT_MIN_COHERENCE,
-                       jackknife: bool = True) -> ImpedanceFit:
+                       jackknife: bool = True,
+                       gravity: GravityParams | None = None) -> ImpedanceFit:
     """Fit ``I, B, K`` of eq. 3.14 to a perturbation run; see the module docstring.
+
+    With ``gravity`` (eq. 3.15) the stiffness its torque adds about the mean angle,
+    ``d tau_G / d theta = -l M g sin(theta_mean)``, is taken off ``K`` as well.
 
     Refuses (:class:`~estimation.errors.IdentificationError`) a run that is too short for
     ``MIN_AVERAGES`` Welch segments, carries no perturbation, is not broadband, or whose
@@ -323,7 +332,11 @@ def identify_impedance(t_s: np.ndarray, theta_rad: np.ndarray, theta_dot_rad_s: 
     resid = np.abs(z[use] - model) ** 2
     spread = np.abs(z[use] - z[use].mean()) ** 2
     r2 = float(1.0 - resid.sum() / spread.sum()) if spread.sum() > 0 else math.nan
-    damping, stiffness = b_cl - bv_nm_s_per_rad, k_cl - kv_nm_per_rad
+    k_gravity = 0.0
+    if gravity is not None:
+        k_gravity = gravity_torque_slope(float(np.mean(theta)), gravity.mass_kg,
+                                         gravity.com_distance_m)
+    damping, stiffness = b_cl - bv_nm_s_per_rad, k_cl - kv_nm_per_rad - k_gravity
     if inertia <= 0 or damping < 0 or stiffness < 0:
         raise IdentificationError(
             f"the fit is non-physical (inertia {inertia:.3g} kg m^2, damping {damping:.3g} "
@@ -340,6 +353,7 @@ def identify_impedance(t_s: np.ndarray, theta_rad: np.ndarray, theta_dot_rad_s: 
         mean_coherence=mean_coh, r2=r2, chi2_reduced=chi2,
         stiffness_from_dc_nm_per_rad=dc - kv_nm_per_rad, dc_impedance_nm_per_rad=dc,
         input_source=source, response=resp, jackknife_se=jk, wls_se=wls_se,
+        gravity_stiffness_nm_per_rad=k_gravity,
     )
 
 

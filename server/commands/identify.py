@@ -74,7 +74,8 @@ def register(sub) -> None:
     i.add_argument("--kv", type=float, required=True, help="controller K_v (N m/rad)")
     i.add_argument("--bv", type=float, default=0.0, help="controller B_v (N m s/rad)")
     i.add_argument("--profile", metavar="P.json",
-                   help="base profile (its gravity and friction are kept)")
+                   help="base profile (its gravity and friction are kept; its gravity's "
+                        "stiffness about the mean angle is taken off K)")
     i.add_argument("--max-frequency-hz", type=float, default=6.0,
                    help="top of the fitted band (thesis: 6 Hz)")
     i.add_argument("--segment-s", type=float, default=None,
@@ -253,7 +254,8 @@ def run_impedance(args) -> int:
                              kv_nm_per_rad=args.kv, bv_nm_s_per_rad=args.bv,
                              theta_ref_rad=rec.theta_ref_rad, tau_perturbation_nm=pert,
                              max_frequency_hz=args.max_frequency_hz, segment_s=args.segment_s,
-                             min_coherence=args.min_coherence)
+                             min_coherence=args.min_coherence,
+                             gravity=base.gravity if base is not None else None)
     profile = subject_profile(fit, base=base, source=source)
     outputs: dict[str, str] = {}
     if args.plot:

@@ -54,7 +54,10 @@ def test_ankle_identification(seed):
     run = sim.run_protocol("identification", seed=seed, friction=False)
     c, truth = run.columns, run.profile
     fit = identify_impedance(c["t_s"], c["theta_rad"], c["theta_dot_rad_s"], c["tau_robot_nm"],
-                             kv_nm_per_rad=5.0, theta_ref_rad=c["theta_ref_rad"])
+                             kv_nm_per_rad=5.0, theta_ref_rad=c["theta_ref_rad"],
+                             gravity=truth.gravity)
+    # the foot's gravity stiffens the joint about its sagging mean angle (eq. 3.15)
+    assert 0.0 < fit.gravity_stiffness_nm_per_rad < 0.2
     _within(fit.inertia_kg_m2, fit.inertia_se_kg_m2, truth.inertia_kg_m2)
     _within(fit.damping_nm_s_per_rad, fit.damping_se_nm_s_per_rad, truth.damping_nm_s_per_rad)
     _within(fit.stiffness_nm_per_rad, fit.stiffness_se_nm_per_rad,
