@@ -624,7 +624,11 @@ def render(r: dict[str, Any]) -> str:
         f"1.49 N m (test 2); ours {pk['ankle-test1']['passive']['peak_estimate_nm'][0]:.2f} "
         f"and {pk['ankle-test2']['passive']['peak_estimate_nm'][0]:.2f} N m (true passive "
         f"torque {pk['ankle-test1']['passive']['peak_passive_true_nm'][0]:.2f} and "
-        f"{pk['ankle-test2']['passive']['peak_passive_true_nm'][0]:.2f} N m).\n")
+        f"{pk['ankle-test2']['passive']['peak_passive_true_nm'][0]:.2f} N m). Test 1 agrees; "
+        "in test 2 the stiffer controller (K_v 60) breaks the joint loose for longer and "
+        "moves the ankle about three times as far, so its passive torque is larger, where "
+        "the thesis found the two alike (\"in accordance\"): its ankle seems to have moved "
+        "about as much in both tests, which our friction model does not reproduce.\n")
     for i, name in enumerate(("ankle-test1", "ankle-test2", "ankle-test3", "ankle-test4")):
         add(f"![fig {26 + i}](fig{26 + i}-{name}.png)\n")
     a1 = pk["ankle-test1"]["active-1"]
