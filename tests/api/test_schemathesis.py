@@ -1,0 +1,77 @@
+"""schemathesis over the OpenAPI schema: no 5xx anywhere, and every 4xx explains itself.
+
+Runs against an app over its own throw-away store (random writes, such as users that
+schemathesis creates, stay there). Examples per operation are bounded to stay fast.
+"""
+
+from __future__ import annotations
+
+import pytest
+import schemathesis
+from fastapi.testclient import TestClient
+from hypothesis import HealthCheck, given, settings
+from hypothesis.errors import Unsatisfiable
+from schemathesis import GenerationMode
+
+from server import security
+from server.app import create_app
+from sessions.testing import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, synthetic_stream, temporary_store
+
+MAX_EXAMPLES = 12
+
+
+@pytest.fixture(scope="module")
+def fuzz_env(settings):
+    with temporary_store(recover=False) as store:
+        admin = store.create_user("fuzz-admin", security.hash_password("password-123"), "admin")
+        ther = store.create_user("fuzz-ther", security.hash_password("password-123"),
+                                 "therapist")
+        subject = store.create_subject(EXAMPLE_SUBJECT)
+        store.add_profile(subject["id"], "r1", EXAMPLE_PROFILE)
+        sess = store.start_session(subject["id"], "r1", "kalman", {})
+        seq, smp, est = synthetic_stream(3000)
+        with store.recorder(sess["id"]) as rec:
+            rec.append(seq, smp, est)
+        app = create_app(settings, store=store, web=False)
+        with TestClient(app):
+            yield {"app": app,
+                   "admin": security.create_token(settings, admin["id"], "admin"),
+                   "therapist": security.create_token(settings, ther["id"], "therapist")}
+
+
+def _check(case, fuzz_env) -> None:
+    admin_path = case.path.startswith(("/api/v1/users", "/api/v1/audit"))
+    token = fuzz_env["admin" if admin_path else "therapist"]
+    response = case.call(headers={"Authorization": f"Bearer {token}"})
+    where = f"{case.method} {case.formatted_path}"
+    assert response.status_code < 500, (where, response.text)
+    if 400 <= response.status_code < 500:
+        body = response.json()
+        assert "detail" in body, (where, response.text)
+        detail = body["detail"]
+        if isinstance(detail, list):
+            assert detail and all(isinstance(d.get("msg"), str) and d["msg"] for d in detail)
+            assert all(isinstance(d.get("loc"), list) for d in detail), (where, detail)
+        else:
+            assert isinstance(detail, str) and detail, (where, response.text)
+
+
+@pytest.mark.parametrize("mode", [GenerationMode.POSITIVE, GenerationMode.NEGATIVE])
+def test_no_server_error_and_readable_client_errors(fuzz_env, mode):
+    # (schemathesis' pytest loader does not run under pytest 9; drive hypothesis directly)
+    schema = schemathesis.openapi.from_asgi("/openapi.json", fuzz_env["app"])
+    operations = [r.ok() for r in schema.get_all_operations()]
+    operations = [op for op in operations if not op.path.endswith("/disable")]
+    assert len(operations) >= 20
+    for op in operations:
+        @given(case=op.as_strategy(generation_mode=mode))
+        @settings(max_examples=MAX_EXAMPLES, deadline=None, derandomize=True, database=None,
+                  suppress_health_check=list(HealthCheck))
+        def run(case):
+            _check(case, fuzz_env)
+
+        try:
+            run()
+        except Unsatisfiable:
+            # an operation without parameters or body has no invalid input to make
+            assert mode == GenerationMode.NEGATIVE, op.label
