@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
 
 from estimation import model
@@ -79,105 +78,127 @@ def kalman_run(theta, theta_dot, tau_robot, c, st, x, P, K, out_tau, out_std):
     """The 4-state Kalman filter over a frame (``st[0]``: started flag).
 
     ``x = [theta_dot, theta, tau_d, int tau_d]``, ``P`` 4x4, ``K`` 4x2 (last gain).
+    The state lives in local scalars during the loop (``P`` by its upper triangle);
+    the products are those of :func:`estimation.kalman.predict` and
+    :func:`estimation.kalman.update` with the zeros and ones of ``F`` and ``I - K H``
+    written out.
     """
     dt = c[C_DT]
     inv_i = 1.0 / c[C_I]
+    damping, mass, com = c[C_B], c[C_M], c[C_L]
+    fs, fc, fv, delta, load = c[C_FS], c[C_FC], c[C_FV], c[C_DELTA], c[C_FLOAD] != 0.0
+    q0, q1, q2, q3, r0, r1 = c[K_Q0], c[K_Q1], c[K_Q2], c[K_Q3], c[K_R0], c[K_R1]
     extended = c[K_PROP] != 0.0
-    F = np.zeros((4, 4))
-    FP = np.empty((4, 4))
-    A = np.empty((4, 4))
-    AP = np.empty((4, 4))
-    F[1, 0] = dt
-    F[1, 1] = 1.0
-    F[2, 2] = 1.0
-    F[2, 3] = -dt * c[K_W0SQ]
-    F[3, 2] = dt
-    F[3, 3] = 1.0
-    F[0, 0] = 1.0 - dt * c[C_B] * inv_i
-    F[0, 2] = -dt * inv_i
+    f00 = 1.0 - dt * damping * inv_i
+    f02 = -dt * inv_i
+    f23 = -dt * c[K_W0SQ]
+    x0, x1, x2, x3 = x[0], x[1], x[2], x[3]
+    p00, p01, p02, p03 = P[0, 0], P[0, 1], P[0, 2], P[0, 3]
+    p11, p12, p13, p22, p23, p33 = P[1, 1], P[1, 2], P[1, 3], P[2, 2], P[2, 3], P[3, 3]
+    k00 = k01 = k10 = k11 = k20 = k21 = k30 = k31 = 0.0
     for k in range(theta.size):
         if st[0] == 0.0:
             st[0] = 1.0
-            x[0] = theta_dot[k]
-            x[1] = theta[k]
-            x[2] = 0.0
-            x[3] = 0.0
-            for i in range(4):
-                for j in range(4):
-                    P[i, j] = 0.0
-            P[0, 0] = c[K_R0]
-            P[1, 1] = c[K_R1]
-            P[2, 2] = c[K_P0_TAU]
-            P[3, 3] = c[K_P0_INT]
+            x0, x1, x2, x3 = theta_dot[k], theta[k], 0.0, 0.0
+            p00, p11, p22, p33 = r0, r1, c[K_P0_TAU], c[K_P0_INT]
+            p01 = p02 = p03 = p12 = p13 = p23 = 0.0
         else:
             # --- time update (eq. 2.25-2.26, relinearized at the last estimate, eq. 4.7)
-            x0, x1, x2, x3 = x[0], x[1], x[2], x[3]
-            tau_gb = gravity_torque(x1, c[C_M], c[C_L]) + c[C_B] * x0
-            u = _input_torque(c, theta_dot[k], tau_robot[k], -x2 - tau_gb)
-            F[0, 1] = -dt * gravity_torque_slope(x1, c[C_M], c[C_L]) * inv_i
+            tau_gb = gravity_torque(x1, mass, com) + damping * x0
+            tau_app = tau_robot[k] - x2 - tau_gb if load else tau_robot[k]
+            u = tau_robot[k] - friction_torque(theta_dot[k], tau_app, fs, fc, fv, delta)
+            f01 = -dt * gravity_torque_slope(x1, mass, com) * inv_i
             if extended:
-                # x = x + Ts f(x, u): the nonlinear model (Euler)
-                x[0] = x0 + dt * (u - tau_gb - x2) * inv_i
+                n0 = x0 + dt * (u - tau_gb - x2) * inv_i        # x = x + Ts f(x, u)
             else:
-                # x = A x + B u (eq. 2.25 with eq. 4.5, erratum of row 2 applied)
-                x[0] = F[0, 0] * x0 + F[0, 1] * x1 + F[0, 2] * x2 + dt * inv_i * u
-            x[1] = x1 + dt * x0
-            x[2] = x2 + F[2, 3] * x3
-            x[3] = x3 + dt * x2
-            # P = F P F' + Q
-            for i in range(4):
-                for j in range(4):
-                    acc = 0.0
-                    for m in range(4):
-                        acc += F[i, m] * P[m, j]
-                    FP[i, j] = acc
-            for i in range(4):
-                for j in range(4):
-                    acc = 0.0
-                    for m in range(4):
-                        acc += FP[i, m] * F[j, m]
-                    P[i, j] = acc
-            P[0, 0] += c[K_Q0]
-            P[1, 1] += c[K_Q1]
-            P[2, 2] += c[K_Q2]
-            P[3, 3] += c[K_Q3]
+                n0 = f00 * x0 + f01 * x1 + f02 * x2 + dt * inv_i * u   # x = A x + B u
+            x0, x1, x2, x3 = n0, x1 + dt * x0, x2 + f23 * x3, x3 + dt * x2
+            # P = F P F' + Q, F = [[f00, f01, f02, 0], [dt, 1, 0, 0], [0, 0, 1, f23],
+            #                      [0, 0, dt, 1]]
+            a00 = f00 * p00 + f01 * p01 + f02 * p02
+            a01 = f00 * p01 + f01 * p11 + f02 * p12
+            a02 = f00 * p02 + f01 * p12 + f02 * p22
+            a03 = f00 * p03 + f01 * p13 + f02 * p23
+            a10 = dt * p00 + p01
+            a11 = dt * p01 + p11
+            a12 = dt * p02 + p12
+            a13 = dt * p03 + p13
+            a22 = p22 + f23 * p23
+            a23 = p23 + f23 * p33
+            a32 = dt * p22 + p23
+            a33 = dt * p23 + p33
+            p00 = f00 * a00 + f01 * a01 + f02 * a02 + q0
+            p01 = dt * a00 + a01
+            p02 = a02 + f23 * a03
+            p03 = dt * a02 + a03
+            p11 = dt * a10 + a11 + q1
+            p12 = a12 + f23 * a13
+            p13 = dt * a12 + a13
+            p22 = a22 + f23 * a23 + q2
+            p23 = dt * a22 + a23
+            p33 = dt * a32 + a33 + q3
         # --- measurement update (eq. 2.27-2.29), z = [theta_dot, theta], H = [I2 0]
-        y0 = theta_dot[k] - x[0]
-        y1 = theta[k] - x[1]
-        s00 = P[0, 0] + c[K_R0]
-        s01 = P[0, 1]
-        s10 = P[1, 0]
-        s11 = P[1, 1] + c[K_R1]
-        det = s00 * s11 - s01 * s10
+        y0 = theta_dot[k] - x0
+        y1 = theta[k] - x1
+        s00 = p00 + r0
+        s11 = p11 + r1
+        det = s00 * s11 - p01 * p01
         i00 = s11 / det
-        i01 = -s01 / det
-        i10 = -s10 / det
+        i01 = -p01 / det
         i11 = s00 / det
-        for i in range(4):
-            K[i, 0] = P[i, 0] * i00 + P[i, 1] * i10   # K = P H' S^-1
-            K[i, 1] = P[i, 0] * i01 + P[i, 1] * i11
-        for i in range(4):
-            x[i] += K[i, 0] * y0 + K[i, 1] * y1       # x = x + K (z - H x)
-        # Joseph form: P = (I - K H) P (I - K H)' + K R K'
-        for i in range(4):
-            for j in range(4):
-                A[i, j] = 1.0 if i == j else 0.0
-            A[i, 0] -= K[i, 0]
-            A[i, 1] -= K[i, 1]
-        for i in range(4):
-            for j in range(4):
-                acc = 0.0
-                for m in range(4):
-                    acc += A[i, m] * P[m, j]
-                AP[i, j] = acc
-        for i in range(4):
-            for j in range(4):
-                acc = 0.0
-                for m in range(4):
-                    acc += AP[i, m] * A[j, m]
-                P[i, j] = acc + K[i, 0] * c[K_R0] * K[j, 0] + K[i, 1] * c[K_R1] * K[j, 1]
-        out_tau[k] = -x[2]
-        out_std[k] = math.sqrt(max(P[2, 2], 0.0))
+        k00 = p00 * i00 + p01 * i01                 # K = P H' S^-1
+        k01 = p00 * i01 + p01 * i11
+        k10 = p01 * i00 + p11 * i01
+        k11 = p01 * i01 + p11 * i11
+        k20 = p02 * i00 + p12 * i01
+        k21 = p02 * i01 + p12 * i11
+        k30 = p03 * i00 + p13 * i01
+        k31 = p03 * i01 + p13 * i11
+        x0 += k00 * y0 + k01 * y1                   # x = x + K (z - H x)
+        x1 += k10 * y0 + k11 * y1
+        x2 += k20 * y0 + k21 * y1
+        x3 += k30 * y0 + k31 * y1
+        # Joseph form P = A P A' + K R K', A = I - K H = [[1 - k00, -k01, 0, 0],
+        #   [-k10, 1 - k11, 0, 0], [-k20, -k21, 1, 0], [-k30, -k31, 0, 1]]
+        g00 = 1.0 - k00
+        g11 = 1.0 - k11
+        b00 = g00 * p00 - k01 * p01                 # B = A P (the rows needed)
+        b01 = g00 * p01 - k01 * p11
+        b02 = g00 * p02 - k01 * p12
+        b03 = g00 * p03 - k01 * p13
+        b10 = -k10 * p00 + g11 * p01
+        b11 = -k10 * p01 + g11 * p11
+        b12 = -k10 * p02 + g11 * p12
+        b13 = -k10 * p03 + g11 * p13
+        b20 = -k20 * p00 - k21 * p01 + p02
+        b21 = -k20 * p01 - k21 * p11 + p12
+        b22 = -k20 * p02 - k21 * p12 + p22
+        b23 = -k20 * p03 - k21 * p13 + p23
+        b30 = -k30 * p00 - k31 * p01 + p03
+        b31 = -k30 * p01 - k31 * p11 + p13
+        b33 = -k30 * p03 - k31 * p13 + p33
+        p00 = b00 * g00 - b01 * k01 + k00 * r0 * k00 + k01 * r1 * k01
+        p01 = -b00 * k10 + b01 * g11 + k00 * r0 * k10 + k01 * r1 * k11
+        p02 = -b00 * k20 - b01 * k21 + b02 + k00 * r0 * k20 + k01 * r1 * k21
+        p03 = -b00 * k30 - b01 * k31 + b03 + k00 * r0 * k30 + k01 * r1 * k31
+        p11 = -b10 * k10 + b11 * g11 + k10 * r0 * k10 + k11 * r1 * k11
+        p12 = -b10 * k20 - b11 * k21 + b12 + k10 * r0 * k20 + k11 * r1 * k21
+        p13 = -b10 * k30 - b11 * k31 + b13 + k10 * r0 * k30 + k11 * r1 * k31
+        p22 = -b20 * k20 - b21 * k21 + b22 + k20 * r0 * k20 + k21 * r1 * k21
+        p23 = -b20 * k30 - b21 * k31 + b23 + k20 * r0 * k30 + k21 * r1 * k31
+        p33 = -b30 * k30 - b31 * k31 + b33 + k30 * r0 * k30 + k31 * r1 * k31
+        out_tau[k] = -x2
+        out_std[k] = math.sqrt(max(p22, 0.0))
+    x[0], x[1], x[2], x[3] = x0, x1, x2, x3
+    P[0, 0], P[1, 1], P[2, 2], P[3, 3] = p00, p11, p22, p33
+    P[0, 1] = P[1, 0] = p01
+    P[0, 2] = P[2, 0] = p02
+    P[0, 3] = P[3, 0] = p03
+    P[1, 2] = P[2, 1] = p12
+    P[1, 3] = P[3, 1] = p13
+    P[2, 3] = P[3, 2] = p23
+    K[0, 0], K[0, 1], K[1, 0], K[1, 1] = k00, k01, k10, k11
+    K[2, 0], K[2, 1], K[3, 0], K[3, 1] = k20, k21, k30, k31
 
 
 @njit(cache=True)
