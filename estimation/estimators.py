@@ -198,7 +198,10 @@ def profile_constants(profile: Profile) -> tuple[float, ...]:
 
 
 def as_frame(theta_rad, theta_dot_rad_s, tau_robot_nm) -> tuple[np.ndarray, ...]:
-    """Three equal-length 1-D contiguous float64 arrays (length >= 1)."""
+    """Three equal-length 1-D contiguous float64 arrays (length >= 1), all finite.
+
+    A NaN would stay in a filter's state for good, so a frame holding one is refused.
+    """
     arrays = []
     for label, a in (("theta_rad", theta_rad), ("theta_dot_rad_s", theta_dot_rad_s),
                      ("tau_robot_nm", tau_robot_nm)):
@@ -212,6 +215,11 @@ def as_frame(theta_rad, theta_dot_rad_s, tau_robot_nm) -> tuple[np.ndarray, ...]
     if n < 1 or any(a.size != n for a in arrays):
         raise ParameterError(f"inputs must have one equal length >= 1, got "
                              f"{[a.size for a in arrays]}")
+    if not math.isfinite(float(arrays[0].sum() + arrays[1].sum() + arrays[2].sum())):
+        bad = [label for label, a in zip(("theta_rad", "theta_dot_rad_s", "tau_robot_nm"),
+                                         arrays, strict=True) if not np.isfinite(a).all()]
+        raise ParameterError(f"non-finite input in {', '.join(bad) or 'the frame'}; "
+                             f"frame refused, filter state unchanged")
     return tuple(arrays)
 
 

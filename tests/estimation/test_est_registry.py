@@ -74,3 +74,8 @@ def test_make_estimator_errors():
     with pytest.raises(ParameterError, match="equal length"):
         est.process([], [], [])
     assert est.process(0.0, 0.0, 0.0).tau_ankle_nm.shape == (1,)
+    x_before = est.x.copy()
+    with pytest.raises(ParameterError, match="non-finite input in theta_dot_rad_s"):
+        est.process([0.0, 0.0], [0.0, np.nan], [0.0, 0.0])
+    np.testing.assert_array_equal(est.x, x_before)
+    assert est.samples_seen == 1
