@@ -7,7 +7,12 @@ tracker decides what the estimator may process, which has to be in order and onc
     first_seq >  expected           gap (expected..first_seq-1 missing)   process all
     end_seq  <=  expected           inside a recent gap: reordered, else duplicate   drop
     first_seq < expected < end_seq  overlap: the seen head is duplicate   process the tail
-    first_seq == 0 < expected       publisher restarted      reset, process all
+    restart (see below)             publisher restarted      reset, process all
+
+A frame is a restart when it goes back in seq and either the robot's liveliness token came
+back since the last frame (:meth:`SequenceTracker.expect_restart`), or it starts at 0 at least
+:data:`RESTART_MIN_BACKJUMP` samples (1 s) behind: a resend of the stream's first frames is a
+duplicate, not a restart.
 
 Reordered samples come too late for the estimator, which has moved on; they are counted
 and dropped. The tracker remembers the last :data:`MAX_HOLES` gaps to tell the two apart.
@@ -20,6 +25,8 @@ from dataclasses import dataclass
 
 #: Recent gaps remembered to recognise late (reordered) frames.
 MAX_HOLES = 64
+#: A frame from seq 0 this far behind the expected seq is a restart without a liveliness hint.
+RESTART_MIN_BACKJUMP = 2000
 
 IN_ORDER = "in_order"
 GAP = "gap"
@@ -55,10 +62,15 @@ class SequenceTracker:
         self.reordered = 0       # samples dropped as late
         self.restarts = 0
         self._holes: deque[list[int]] = deque(maxlen=MAX_HOLES)  # [start, end) missing
+        self._restart_hint = False
 
     def reset(self) -> None:
         self.expected = None
         self._holes.clear()
+
+    def expect_restart(self) -> None:
+        """The publisher came back (new liveliness token): a step back in seq is a restart."""
+        self._restart_hint = True
 
     def accept(self, first_seq: int, count: int) -> Verdict:
         end = first_seq + count
@@ -66,10 +78,12 @@ class SequenceTracker:
         if expected is None:
             self.expected = end
             return Verdict(FIRST, 0)
+        hint, self._restart_hint = self._restart_hint, False
         if first_seq == expected:
             self.expected = end
             return Verdict(IN_ORDER, 0)
-        if first_seq == 0:
+        if first_seq < expected and (hint or (first_seq == 0
+                                              and expected - end >= RESTART_MIN_BACKJUMP)):
             self.restarts += 1
             self._holes.clear()
             self.expected = end

@@ -279,6 +279,8 @@ class RobotPipeline:
             self._set_state("gone", now)
         else:
             log.info("robot %s: alive", self.robot_id)
+            if self.state == "gone":
+                self.tracker.expect_restart()
             if w.store_link is not None:
                 w.store_link.robot_back(self.robot_id)
             if self.state == "gone":
