@@ -2,7 +2,7 @@
 
 State, input and measurement (eq. 2.17-2.18, 4.5-4.6)::
 
-    x = [theta_dot, theta, tau_d, int tau_d],   u = tau_robot - tau_fric(theta_dot, tau_robot)
+    x = [theta_dot, theta, tau_d, int tau_d],   u = tau_robot - tau_fric(theta_dot, tau_app)
     z = [theta_dot, theta] = H x,               H = [[1, 0, 0, 0], [0, 1, 0, 0]]
 
 ``tau_d = -tau_ankle`` is the disturbance of the thesis; the estimate returned is
@@ -47,19 +47,23 @@ the nonlinear model and the covariance with the Jacobian ``F``: a proper extende
 Kalman filter. ``propagation = 0`` ("linear") is the thesis's ``x = A x + B u`` with
 the relinearized ``A``: it treats the Jacobian as if the model were linear, so the
 gravity torque ``M g l cos(theta)`` itself never enters the prediction (only its slope
-times theta) and shows up as a bias of about ``M g l`` in the estimate. The extended
-form is the default because it has no such bias (on the reference recording it is the
-more accurate of the two); the linear form is kept as the faithful one.
+times theta) and shows up as a bias of up to ``M g l`` in the estimate. The extended
+form is the default because it has no such bias: on the reference mock-up recording
+(shared/reference/recordings) its RMSE per phase against the truth is 0.072 / 0.031 /
+0.020 N m, the linear form's 0.173 / 0.140 / 0.132. The linear form is kept as the
+faithful one.
 
 Friction enters through ``u`` (eq. 3.7 via :func:`estimation.model.friction_torque`,
 evaluated at the measured velocity). Its stick/breakaway test compares an applied
 torque with ``tau_s``: ``friction_load = 0`` ("robot") uses the robot's torque as the
 thesis does; ``friction_load = 1`` ("net", the default) uses the net torque on the
 joint apart from friction and inertia, ``tau_robot + tau_ankle_hat - tau_G - B
-theta_dot`` from the last estimate. A joint passing through zero velocity while a
-spring or the ankle pushes against the robot is not sticking although the robot's
-torque alone exceeds ``tau_s`` the other way; on the reference mock-up recording the
-"robot" reading doubles the RMSE (0.20 against 0.07 N m in phase 1).
+theta_dot`` from the last estimate. In the stick band the model returns the applied
+torque (sticking) or ``tau_c sgn(tau_app)`` (breakaway); with the robot's torque alone,
+a joint passing slowly through zero velocity while a spring or the ankle pushes
+against the robot gets the friction of a joint pushed by the robot, wrong in sign or
+size. On the reference recording the "robot" reading gives 0.199 / 0.152 / 0.133 N m
+per phase, the "net" one the figures above.
 
 The first sample initializes ``x = [theta_dot, theta, 0, 0]``,
 ``P = diag(r_theta_dot, r_theta, p0_tau, p0_int_tau)`` and is a measurement update only.
