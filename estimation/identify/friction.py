@@ -216,16 +216,20 @@ def identify_friction(t_s: np.ndarray, theta_rad: np.ndarray, theta_dot_rad_s: n
         method = "ode"
 
     # --- motion starts (coarse): the velocity leaves its noise band for good ----------------
-    quiet = max(int(0.1 * n), 20)
-    sigma_v = float(np.std(v[:quiet]))
-    threshold = max(BREAKAWAY_SIGMAS * sigma_v, 1e-4)
-    above = v > threshold
-    if not above[-1] or above.sum() < MIN_FIT_SAMPLES:
-        raise IdentificationError(
-            f"the joint never breaks away: the velocity does not leave its noise band "
-            f"(+/-{threshold:.3g} rad/s) for good; raise the ramp's final torque above "
-            f"the static friction")
-    k_cross = int(np.flatnonzero(~above)[-1]) + 1 if (~above).any() else 0
+    # the noise at rest: first from the opening samples, then again from the first half
+    # of the time before the velocity leaves its noise band for good
+    quiet = min(MIN_FIT_SAMPLES // 2, n // 4)
+    for _ in range(2):
+        sigma_v = float(np.std(v[:quiet]))
+        threshold = max(BREAKAWAY_SIGMAS * sigma_v, 1e-4)
+        above = v > threshold
+        if not above[-1] or above.sum() < MIN_FIT_SAMPLES:
+            raise IdentificationError(
+                f"the joint never breaks away: the velocity does not leave its noise band "
+                f"(+/-{threshold:.3g} rad/s) for good; raise the ramp's final torque above "
+                f"the static friction")
+        k_cross = int(np.flatnonzero(~above)[-1]) + 1 if (~above).any() else 0
+        quiet = max(k_cross // 2, quiet)
     if k_cross < quiet:
         raise IdentificationError(
             "the joint moves from the start: no sticking phase before breakaway, so the "
