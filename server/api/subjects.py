@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Path, Query, status
+from fastapi import APIRouter, File, Form, Path, Query, UploadFile, status
 from fastapi.responses import Response
 
 from server.api.schemas import (
@@ -18,6 +18,7 @@ from server.api.schemas import (
 )
 from server.security import PatientReader, PatientWriter, StoreDep
 from sessions import exports
+from sessions.errors import NotFound
 
 router = APIRouter(prefix="/subjects", tags=["subjects"],
                    responses={401: {"model": Message}, 403: {"model": Message}})
@@ -104,6 +105,35 @@ def create_profile(subject_id: SubjectId, body: ProfileCreate, user: PatientWrit
     """A new profile version from a JSON body (validated like ``--profile`` files)."""
     return store.add_profile(subject_id, body.robot_id, body.profile, source="manual",
                              recording=body.recording, fit_quality=body.fit_quality, by=user)
+
+
+@router.post("/{subject_id}/profiles/identify", response_model=ProfilePublic,
+             status_code=status.HTTP_201_CREATED, responses=NOT_FOUND)
+def identify_profile(subject_id: SubjectId, user: PatientWriter, store: StoreDep,
+                     file: Annotated[UploadFile, File(description="recording CSV (.csv or "
+                                                                  ".csv.gz)")],
+                     robot_id: Annotated[RobotId, Form()],
+                     kind: Annotated[Literal["impedance", "friction"], Form()] = "impedance",
+                     kv_nm_per_rad: Annotated[float, Form(ge=0, le=10000)] = 0.0,
+                     bv_nm_s_per_rad: Annotated[float, Form(ge=0, le=10000)] = 0.0) -> dict:
+    """A new profile version identified from an uploaded recording (thesis chapter 3).
+
+    ``impedance``: inertia, damping, stiffness from a perturbation run under impedance
+    control ``K_v``/``B_v`` (eq. 3.12-3.14); ``friction``: friction from a torque ramp
+    (eq. 3.8-3.11). The rest of the profile comes from the subject's latest profile on
+    that robot. The provenance records the recording (name, SHA-256) and the fit."""
+    store.get_subject(subject_id)  # 404 before the (slow) fit
+    from sessions import identification
+    raw = file.file.read()
+    base = None
+    try:
+        base = store.get_profile(subject_id, robot_id)["profile"]
+    except NotFound:
+        pass
+    profile, recording, fit_quality = identification.identify_upload(
+        raw, file.filename or "upload.csv", kind, kv_nm_per_rad, bv_nm_s_per_rad, base)
+    return store.add_profile(subject_id, robot_id, profile, source=f"identification:{kind}",
+                             recording=recording, fit_quality=fit_quality, by=user)
 
 
 @router.get("/{subject_id}/progress", responses={
