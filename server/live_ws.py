@@ -51,7 +51,7 @@ KEY_PREFIX = "talus/robots"
 RING_S = 30.0          # seconds kept per robot
 RATE_HZ = 2000.0
 BUCKET_S = 0.010       # decimation interval (about one pixel column of a 10 s plot)
-TICK_S = 0.025         # 40 frames per second to each browser
+TICK_S = 0.020         # 50 frames per second to each browser
 
 def decode_frame(payload: bytes, kind: int) -> tuple[int, np.ndarray]:
     """``(first_seq, rows)`` of a frame of ``kind`` (1 samples, 2 estimates) as a plain

@@ -83,7 +83,7 @@ class AnkleScene:
         gui.configure_theme(show_logo=False, show_share_button=False, dark_mode=False,
                             brand_color=(20, 90, 160))
         gui.main_panel.minimize()
-        self.server.initial_camera.position = (0.42, -0.62, 0.30)
+        self.server.initial_camera.position = (0.34, -0.50, 0.24)
         self.server.initial_camera.look_at = (0.05, 0.0, 0.10)
         s.set_up_direction("+z")
         s.add_grid("/floor", width=1.2, height=1.2, cell_size=0.05, section_size=0.25,

@@ -17,8 +17,9 @@
   (:mod:`server.viewer`), both checking the cookie (and the Origin of WebSockets)
   before anything else.
 
-Page scripts call the REST API with ``Authorization: Bearer`` from ``sessionStorage``;
-when the token expires they show a banner that says so and send the user to the login.
+Page scripts call the REST API with ``Authorization: Bearer`` from ``sessionStorage``
+(a new tab, whose storage is empty, gets it back from ``GET /web/token`` with the
+cookie); when the token expires they show a banner that says so and link to the login.
 """
 
 from __future__ import annotations
@@ -161,6 +162,17 @@ def _router() -> APIRouter:
         resp.set_cookie(COOKIE, token, max_age=max_age, httponly=True, samesite="strict",
                         secure=request.url.scheme == "https", path="/")
         return resp
+
+    @r.get("/web/token")
+    def session_token(request: Request):
+        """The bearer token behind the session cookie, for a page opened in a new tab
+        (whose sessionStorage is empty). Same-origin only: no CORS headers are sent."""
+        claims = cookie_user(request)
+        if claims is None:
+            raise HTTPException(401, "not logged in")
+        return JSONResponse({"access_token": request.cookies[COOKIE], "token_type": "bearer",
+                             "user": claims.get("username"), "exp": claims.get("exp")},
+                            headers={"Cache-Control": "no-store"})
 
     @r.post("/web/logout")
     def logout():

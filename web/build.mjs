@@ -10,7 +10,7 @@ await build({
     "src/subject.js", "src/subjects.js"],
   bundle: true,
   format: "esm",
-  target: "es2020",
+  target: "es2022",
   minify: true,
   sourcemap: true,
   outdir: out,

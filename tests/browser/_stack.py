@@ -69,7 +69,8 @@ def running_stack(extra_args: list[str] | None = None, log_name: str = "stack.lo
 
 def api_token(base: str, username: str = "therapist", password: str = PASSWORD) -> str:
     body = urllib.parse.urlencode({"username": username, "password": password}).encode()
-    with urllib.request.urlopen(urllib.request.Request(base + "/api/v1/auth/token", data=body)) as r:
+    req = urllib.request.Request(base + "/api/v1/auth/token", data=body)
+    with urllib.request.urlopen(req) as r:
         return json.load(r)["access_token"]
 
 

@@ -59,6 +59,7 @@ def test_bad_cookies_are_refused_everywhere(web, bad):
     assert c.get("/viewer/live/sim-1/").status_code == 401
     assert c.post("/viewer/review/1/pose", json={}).status_code == 401
     assert c.get("/web/robots").status_code == 401
+    assert c.get("/web/token").status_code == 401
     for path in ("/ws/live/sim-1", "/viewer/live/sim-1"):
         with pytest.raises(WebSocketDisconnect) as exc, c.websocket_connect(path):
             pass
@@ -101,6 +102,7 @@ def test_session_cookie_only_from_a_valid_token(web):
     assert f"{COOKIE}=" in set_cookie
     assert "HttpOnly" in set_cookie and "SameSite=strict" in set_cookie
     assert c.get("/live/sim-1", follow_redirects=False).status_code == 200
+    assert c.get("/web/token").json()["access_token"] == web["token"]
     c.post("/web/logout")
     assert c.get("/live/sim-1", follow_redirects=False).status_code == 303
 

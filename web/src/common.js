@@ -156,8 +156,23 @@ export function notice(msg, kind = "error") {
   box.hidden = !msg;
 }
 
+/** A tab opened from another one has no token in its sessionStorage: the session cookie
+ * (HttpOnly) gets it back from /web/token, same-origin only. */
+async function ensureToken() {
+  if (token()) return;
+  try {
+    const r = await fetch("/web/token", { cache: "no-store" });
+    if (r.ok) {
+      const j = await r.json();
+      setToken(j.access_token);
+      if (j.user) sessionStorage.setItem("talus_user", j.user);
+    }
+  } catch { /* watchExpiry reports it */ }
+}
+
 /** The top bar: product name, pages, user, logout. Also arms the expiry watch. */
-export function chrome(active) {
+export async function chrome(active) {
+  await ensureToken();
   watchExpiry();
   const c = claims() || {};
   const link = (href, label, key) =>

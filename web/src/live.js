@@ -9,7 +9,7 @@ const WINDOW_S = 10;
 const PHASES = ["passive", "active-1", "active-2", "active-3"];
 const ESTIMATORS = ["kalman-momentum", "kalman", "momentum"];
 
-chrome("live");
+await chrome("live");
 const app = document.getElementById("app");
 const robotFromPath = decodeURIComponent(location.pathname.split("/")[2] || "");
 
@@ -174,6 +174,7 @@ function onData(f) {
     latest.ankle = tau[k]; latest.active = act[k];
   }
   const tEnd = Math.max(sBuf.last ?? -Infinity, eBuf.last ?? -Infinity);
+  stats.lastT = tEnd;
   sBuf.trim(tEnd - WINDOW_S);
   eBuf.trim(tEnd - WINDOW_S);
   if (f.st) showState(f.st);

@@ -6,7 +6,7 @@ import {
   api, chrome, COLORS, DEG, download, el, fmt, fmtDate, notice, timeOpts,
 } from "./common.js";
 
-chrome("sessions");
+await chrome("sessions");
 const app = document.getElementById("app");
 const sessionId = decodeURIComponent(location.pathname.split("/")[2] || "");
 const stats = { loads: 0, range: null, points: 0, cursor: null };

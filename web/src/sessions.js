@@ -1,7 +1,7 @@
 // Sessions: a filterable list of stored sessions, each opening its review page.
 import { api, chrome, el, fmt, fmtDate, items, notice } from "./common.js";
 
-chrome("sessions");
+await chrome("sessions");
 const app = document.getElementById("app");
 const subjectSel = el("select", { id: "f-subject" }, el("option", { value: "" }, "All subjects"));
 const robotIn = el("input", { id: "f-robot", placeholder: "any robot", style: "width:9rem" });

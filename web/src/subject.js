@@ -3,7 +3,7 @@
 import uPlot from "uplot";
 import { api, chrome, DEG, download, el, fmt, fmtDate, items, notice } from "./common.js";
 
-chrome("subjects");
+await chrome("subjects");
 const app = document.getElementById("app");
 const subjectId = decodeURIComponent(location.pathname.split("/")[2] || "");
 const stats = { progress: null, profiles: 0, bode: false };

@@ -1,7 +1,7 @@
 // Subjects: the list, each opening the subject's profile and progress page.
 import { api, chrome, el, fmt, fmtDate, items, notice } from "./common.js";
 
-chrome("subjects");
+await chrome("subjects");
 const app = document.getElementById("app");
 const tbody = el("tbody", {});
 app.append(el("h1", {}, "Subjects"),

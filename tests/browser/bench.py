@@ -1,0 +1,147 @@
+"""Browser benchmark of the live monitor (prints figures; not a test).
+
+    .venv/bin/python -m tests.browser.bench [--seconds 15] [--with-3d]
+
+A publisher sends samples and estimates at 2 kHz (20 per frame, every 10 ms) over Zenoh
+(a client session into the service's router, both on loopback), with ``t_s`` the wall
+clock at which each sample is made. The service (the real app: API, pages, live hub)
+decimates them to the browser at 50 frames/s; chromium shows the live monitor with its
+four plots. Reported:
+
+- fps: the page's drawn frames per second (requestAnimationFrame draws that had new data);
+- delay: from a sample's publication to the first screen frame that shows it, for the
+  last sample of each 10 ms bucket (published with its frame, about at the bucket's end)
+  and for the first one (which also waits for its bucket to close), p50 and p95.
+"""
+
+from __future__ import annotations
+
+import argparse
+import secrets
+import statistics
+import tempfile
+import threading
+import time
+
+import numpy as np
+
+
+def _publisher(endpoint: str, robot_id: str, stop: threading.Event) -> None:
+    from server import wire, zenoh_config
+
+    session = zenoh_config.open_session("client", connect=[endpoint])
+    pub_s = session.declare_publisher(wire.key(wire.SAMPLES_KEY, robot_id))
+    pub_e = session.declare_publisher(wire.key(wire.ESTIMATES_KEY, robot_id))
+    token = session.liveliness().declare_token(wire.key(wire.ALIVE_KEY, robot_id))
+    n, dt, seq = 20, 0.0005, 0
+    t0 = time.time()
+    try:
+        while not stop.is_set():
+            t = t0 + (seq + np.arange(n)) * dt
+            wait = t[-1] - time.time()
+            if wait > 0:
+                time.sleep(wait)
+            w = 2 * np.pi * 0.5
+            theta = 0.3 * np.sin(w * t)
+            pub_s.put(wire.encode_samples(seq, t, theta, 0.3 * w * np.cos(w * t),
+                                          5 * np.sin(w * t + 0.3), 0.35 * np.sin(w * t),
+                                          4 * np.sin(w * t)))
+            pub_e.put(wire.encode_estimates(seq, t, 4 * np.sin(w * t), -1.2 * theta,
+                                            4 * np.sin(w * t) + 1.2 * theta, 0.2))
+            seq += n
+    finally:
+        token.undeclare()
+        session.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m tests.browser.bench", description=__doc__)
+    p.add_argument("--seconds", type=float, default=15.0, help="measuring time (default 15)")
+    p.add_argument("--with-3d", action="store_true", help="keep the 3D view on the page")
+    args = p.parse_args(argv)
+
+    import uvicorn
+    from playwright.sync_api import sync_playwright
+
+    from server import security, zenoh_config
+    from server.app import create_app
+    from server.live_ws import BUCKET_S, LiveHub
+    from server.settings import load_settings
+    from server.stack import free_port
+    from server.web import COOKIE, include_web
+    from sessions.store import open_store
+    from tests.browser._stack import launch
+
+    robot = "bench-1"
+    with tempfile.TemporaryDirectory() as data_dir:
+        settings = load_settings(secret_key=secrets.token_urlsafe(48), data_dir=data_dir)
+        store = open_store(data_dir=data_dir)
+        user = store.create_user("bench", security.hash_password("bench-password"), "therapist")
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        zsession = zenoh_config.open_session("router", listen=[endpoint])
+        app = create_app(settings, store=store)
+        if not hasattr(app.state, "talus_web_settings"):
+            include_web(app, settings)
+        app.state.talus_live_hub = LiveHub(zsession).start()
+        port = free_port()
+        server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port,
+                                               log_level="warning", ws="websockets-sansio"))
+        th = threading.Thread(target=server.run, daemon=True)
+        th.start()
+        while not server.started:
+            time.sleep(0.05)
+        stop = threading.Event()
+        pub = threading.Thread(target=_publisher, args=(endpoint, robot, stop), daemon=True)
+        pub.start()
+        token = security.create_token(settings, user["id"], "therapist")
+        base = f"http://127.0.0.1:{port}"
+        try:
+            with sync_playwright() as pw:
+                browser = launch(pw)
+                ctx = browser.new_context(viewport={"width": 1500, "height": 1100})
+                ctx.add_cookies([{"name": COOKIE, "value": token, "url": base}])
+                page = ctx.new_page()
+                page.add_init_script(f"sessionStorage.setItem('talus_token', '{token}')")
+                view = "" if args.with_3d else "?view3d=0"
+                page.goto(f"{base}/live/{robot}{view}")
+                page.wait_for_function("window.__talus && window.__talus.draws > 20",
+                                       timeout=30000)
+                time.sleep(2.0)                                   # settle
+                page.evaluate("window.__talus.lags = []")
+                d0 = page.evaluate("window.__talus.draws")
+                fps = []
+                t_start = time.monotonic()
+                while time.monotonic() - t_start < args.seconds:
+                    time.sleep(1.0)
+                    fps.append(page.evaluate("window.__talus.fps"))
+                draws = page.evaluate("window.__talus.draws") - d0
+                elapsed = time.monotonic() - t_start
+                lags = page.evaluate("window.__talus.lags")
+                frames = page.evaluate("window.__talus.frames")
+                browser.close()
+        finally:
+            stop.set()
+            pub.join(timeout=2)
+            server.should_exit = True
+            th.join(timeout=5)
+            app.state.talus_live_hub.stop()
+            zsession.close()
+            store.close()
+
+    last = np.array([wall - (b + BUCKET_S) for b, wall in lags]) * 1000
+    first = np.array([wall - b for b, wall in lags]) * 1000
+    q = lambda a, p: float(np.percentile(a, p)) if a.size else float("nan")  # noqa: E731
+    print(f"live monitor, four plots, 2 kHz samples + 2 kHz estimates over Zenoh, "
+          f"3D view {'on' if args.with_3d else 'off'}, {args.seconds:g} s")
+    print(f"  frames received from the server: {frames}")
+    print(f"  fps (drawn frames with new data): mean {draws / elapsed:.1f}, "
+          f"median of 1 s windows {statistics.median(fps):.1f}, min {min(fps):.1f}")
+    print(f"  delay publication -> on screen, last sample of a bucket: "
+          f"p50 {q(last, 50):.0f} ms, p95 {q(last, 95):.0f} ms ({last.size} buckets)")
+    print(f"  delay publication -> on screen, first sample of a bucket: "
+          f"p50 {q(first, 50):.0f} ms, p95 {q(first, 95):.0f} ms")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

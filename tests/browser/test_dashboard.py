@@ -1,0 +1,181 @@
+"""The dashboard in Debian's chromium against the real stack with a simulated robot:
+login, the live monitor (plots move, recording, phases stored), the 3D view through the
+proxy, session review (zoom, CSV export), the subject's progress, the expired-session
+banner, and no request to any other host. Screenshots go to test-artifacts/.
+
+The tests run in file order and share one browser context and one stack.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+
+import pytest
+
+from tests.browser._stack import ARTIFACTS, api_get, api_token, login
+
+pytestmark = [pytest.mark.browser, pytest.mark.timeout(120)]
+
+STATE: dict = {}
+
+
+def _wait(page, expr: str, timeout_s: float = 20.0):
+    page.wait_for_function(expr, timeout=timeout_s * 1000)
+    return page.evaluate(expr)
+
+
+def _shot(page, name: str) -> None:
+    page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
+
+
+def test_unauthenticated_browser_is_sent_to_login(browser_ctx):
+    page = browser_ctx["ctx"].new_page()
+    page.goto(browser_ctx["base"] + "/live/sim-1")
+    assert "/login?next=" in page.url
+    page.fill("#username", "therapist")
+    page.fill("#password", "wrong-password")
+    page.click("#login-button")
+    page.wait_for_selector("#notice:not([hidden])")
+    assert "Wrong user name or password" in page.inner_text("#notice")
+    _shot(page, "login")
+    page.close()
+
+
+def test_live_monitor_plots_move(browser_ctx):
+    base = browser_ctx["base"]
+    page = browser_ctx["ctx"].new_page()
+    sockets: list = []
+    page.on("websocket", lambda ws: sockets.append(ws))
+    login(page, base, next_path="/live/sim-1")
+    STATE["page"], STATE["sockets"] = page, sockets
+    _wait(page, "window.__talus && window.__talus.draws > 5 && window.__talus.lastT > 0")
+    t_a = page.evaluate("window.__talus.lastT")
+    angle_a = page.inner_text("#r-angle")
+    time.sleep(1.5)
+    t_b = _wait(page, f"window.__talus.lastT > {t_a + 0.5} && window.__talus.lastT")
+    assert t_b - t_a > 0.5
+    # four plots, each with data over the last seconds
+    n = page.evaluate("document.querySelectorAll('#plots .uplot').length")
+    assert n == 4
+    st = page.evaluate("window.__talus.state")
+    assert st["rate_hz"] > 1000 and st["alive"]
+    assert page.inner_text("#conn").strip().endswith("Live")
+    assert angle_a != "—"
+    live_ws = [ws.url for ws in sockets if "/ws/live/sim-1" in ws.url]
+    assert live_ws and live_ws[0].startswith(base.replace("http", "ws"))
+
+
+def test_recording_and_phases_are_stored(browser_ctx):
+    page = STATE["page"]
+    page.select_option("#subject", label="SIM-01")
+    page.fill("#kv", "30")
+    page.click("#start")
+    _wait(page, "window.__talus.session && window.__talus.session.id")
+    sid = page.evaluate("window.__talus.session.id")
+    assert "Recording session" in page.inner_text("#rec-state")
+    time.sleep(1.0)
+    page.click("button[data-phase=passive]")
+    time.sleep(2.0)
+    page.click("button[data-phase=active-1]")
+    _wait(page, "window.__talus.state.phases.length >= 2")
+    time.sleep(1.5)
+    _shot(page, "live-monitor")
+    token = api_token(browser_ctx["base"])
+    detail = api_get(browser_ctx["base"], f"/sessions/{sid}", token)
+    modes = [(p["mode"], p["k_v"]) for p in detail["phases"]]
+    assert modes == [("passive", 30.0), ("active-1", 30.0)]
+    assert detail["phases"][0]["t_end_s"] == pytest.approx(detail["phases"][1]["t_start_s"])
+    page.click("#stop")
+    page.wait_for_function("document.querySelector('#rec-state').textContent === 'Not recording'")
+    detail = api_get(browser_ctx["base"], f"/sessions/{sid}", token)
+    assert detail["status"] == "completed" and detail["n_samples"] > 4000
+    STATE["sid"] = sid
+
+
+def test_3d_view_connects_through_the_proxy(browser_ctx):
+    page = STATE["page"]
+    base = browser_ctx["base"]
+    frame = page.frame_locator("#viewer")
+    frame.locator("canvas").first.wait_for(timeout=30000)
+    deadline = time.monotonic() + 20
+    viewer_ws = []
+    while time.monotonic() < deadline and not viewer_ws:
+        viewer_ws = [ws for ws in STATE["sockets"] if "/viewer/live/sim-1" in ws.url]
+        time.sleep(0.2)
+    assert viewer_ws, [ws.url for ws in STATE["sockets"]]
+    assert viewer_ws[0].url == base.replace("http", "ws") + "/viewer/live/sim-1"
+    assert not viewer_ws[0].is_closed()
+    _shot(page, "live-3d")
+    page.close()
+
+
+def test_session_review_zoom_and_csv_export(browser_ctx):
+    base = browser_ctx["base"]
+    page = browser_ctx["ctx"].new_page()
+    page.goto(base + "/sessions")
+    page.wait_for_selector("a.session-link")
+    _shot(page, "sessions")
+    page.click(f"a.session-link[href='/sessions/{STATE['sid']}']")
+    _wait(page, "window.__talus && window.__talus.loads >= 1")
+    whole = page.evaluate("window.__talus.range")
+    assert page.evaluate("window.__talus.points") > 100
+    assert "passive" in page.inner_text("#metrics")
+    page.click("#zoom-in")
+    _wait(page, "window.__talus.loads >= 2")
+    zoomed = page.evaluate("window.__talus.range")
+    assert zoomed[1] - zoomed[0] == pytest.approx((whole[1] - whole[0]) / 2, rel=1e-6)
+    page.click("#pan-right")
+    _wait(page, "window.__talus.loads >= 3")
+    panned = page.evaluate("window.__talus.range")
+    assert panned[0] > zoomed[0]
+    # scrub the shared cursor: the 3D view gets the pose under it
+    page.locator("#cursor").fill("500")
+    _wait(page, "(window.__talus.posesSent || 0) >= 1")
+    with page.expect_download() as dl:
+        page.click("#export-csv")
+    text = open(dl.value.path()).read()
+    rows = list(csv.DictReader(io.StringIO(text)))
+    t = [float(r["t_s"]) for r in rows]
+    assert {"t_s", "theta_rad", "tau_robot_nm", "tau_ankle_nm"} <= set(rows[0])
+    assert min(t) >= panned[0] - 1e-9 and max(t) <= panned[1] + 1e-9
+    assert len(rows) == pytest.approx((panned[1] - panned[0]) * 2000, rel=0.02)
+    _shot(page, "review")
+    page.close()
+
+
+def test_subject_progress(browser_ctx):
+    base = browser_ctx["base"]
+    page = browser_ctx["ctx"].new_page()
+    page.goto(base + "/subjects")
+    page.click("a.subject-link")
+    _wait(page, "window.__talus && window.__talus.progress >= 1")
+    assert page.evaluate("window.__talus.bode") is True
+    assert page.evaluate("document.querySelectorAll('#progress .uplot').length") == 4
+    assert "Stiffness K" in page.inner_text("#params")
+    with page.expect_download() as dl:
+        page.click("#export-progress-csv")
+    head = open(dl.value.path()).readline()
+    assert head.startswith("session_id,")
+    _shot(page, "subject")
+    page.close()
+
+
+def test_expired_session_is_announced(browser_ctx):
+    page = browser_ctx["ctx"].new_page()
+    page.goto(browser_ctx["base"] + "/sessions")    # a new tab: its token from the cookie
+    page.wait_for_selector("a.session-link")
+    page.evaluate("sessionStorage.setItem('talus_token', 'e30.eyJleHAiOjF9.x')")  # exp 1970
+    page.reload()
+    page.wait_for_selector(".expired")
+    assert "session has expired" in page.inner_text(".expired")
+    _shot(page, "expired")
+    page.close()
+
+
+def test_no_request_left_our_origin(browser_ctx):
+    own = browser_ctx["base"].split("://", 1)[1]
+    hosts = {h for h in browser_ctx["hosts"] if not h.startswith(("data:", "blob:", "about:"))}
+    assert hosts == {own}
+    assert not browser_ctx["errors"], browser_ctx["errors"]
