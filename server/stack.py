@@ -233,8 +233,10 @@ def run(args) -> int:
         sim = SimRobot(session, protocol=protocol)
         sim.start()
 
+    from uvicorn.config import WS_PROTOCOLS
+    ws = "websockets-sansio" if "websockets-sansio" in WS_PROTOCOLS else "websockets"
     server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning",
-                                           ws="websockets-sansio", lifespan="on"))
+                                           ws=ws, lifespan="on"))
     shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
     robot = f"live/{SIM_ROBOT}" if simulate else "live"
     _say(f"data in {data_dir}; Zenoh router on {endpoint}")
