@@ -44,6 +44,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import struct
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -60,6 +61,7 @@ MAX_COUNT = 1000
 HEADER_DTYPE = np.dtype([("version", "u1"), ("kind", "u1"), ("count", "<u2"),
                          ("flags", "<u4"), ("first_seq", "<u8")])
 HEADER_SIZE = HEADER_DTYPE.itemsize  # 16
+_HEADER = struct.Struct("<BBHIQ")
 
 SAMPLE_FIELDS = ("t_s", "theta_rad", "theta_dot_rad_s", "tau_robot_nm", "theta_ref_rad",
                  "tau_ext_nm")
@@ -153,12 +155,7 @@ class Header:
 
 
 def encode_header(kind: int, count: int, first_seq: int) -> bytes:
-    head = np.zeros(1, HEADER_DTYPE)
-    head["version"] = VERSION
-    head["kind"] = kind
-    head["count"] = count
-    head["first_seq"] = first_seq
-    return head.tobytes()
+    return _HEADER.pack(VERSION, kind, count, 0, first_seq)
 
 
 def decode_header(payload: bytes | bytearray | memoryview, *,
@@ -167,9 +164,7 @@ def decode_header(payload: bytes | bytearray | memoryview, *,
     size = len(payload)
     if size < HEADER_SIZE:
         raise FrameError("short", f"{size} bytes is shorter than the {HEADER_SIZE}-byte header")
-    head = np.frombuffer(payload, HEADER_DTYPE, count=1)[0]
-    version, kind, count = int(head["version"]), int(head["kind"]), int(head["count"])
-    flags, first_seq = int(head["flags"]), int(head["first_seq"])
+    version, kind, count, flags, first_seq = _HEADER.unpack_from(payload)
     if version != VERSION:
         raise FrameError("version", f"version {version} is not {VERSION}")
     if kind not in RECORD_DTYPES or (kinds is not None and kind not in kinds):
@@ -192,7 +187,8 @@ def _records(payload, header: Header) -> np.ndarray:
     records = np.frombuffer(payload, dtype, count=header.count, offset=HEADER_SIZE)
     matrix = records.view("<f8").reshape(header.count, len(dtype.names))
     required = matrix[:, :_REQUIRED[header.kind]]
-    if not np.isfinite(required).all():
+    # Fast path: a finite sum means every value is finite (one reduction, no temporaries).
+    if not math.isfinite(required.sum()) and not np.isfinite(required).all():
         bad = np.argwhere(~np.isfinite(required))[0]
         raise FrameError("non_finite", f"record {int(bad[0])} field "
                                        f"{dtype.names[int(bad[1])]!r} is not finite")

@@ -204,10 +204,11 @@ class RobotPipeline:
         elif verdict.kind == OVERLAP:
             w.rlog.warning((self.robot_id, "overlap"), "robot %s: overlapping frame at seq %d",
                            self.robot_id, frame.first_seq)
-        theta = records["theta_rad"]
+        # One transposed copy gives the estimator contiguous columns.
+        cols = records.view("<f8").reshape(len(records), 6)[:, 1:4].T.copy()
+        theta = cols[0]
         try:
-            out = self.estimator.process(theta, records["theta_dot_rad_s"],
-                                         records["tau_robot_nm"])
+            out = self.estimator.process(theta, cols[1], cols[2])
         except Exception as exc:
             self.errors += 1
             w.rlog.warning((self.robot_id, "estimator"), "robot %s: estimator failed: %r",
@@ -218,8 +219,7 @@ class RobotPipeline:
         payload_out = wire.encode_estimates(first_seq, t_s, out.tau_ankle_nm, tau_passive,
                                             tau_active, out.tau_ankle_std_nm)
         self.pub_estimates.put(payload_out)
-        for msg in self.alerts.check(first_seq, t_s, theta, records["tau_robot_nm"],
-                                     tau_active):
+        for msg in self.alerts.check(first_seq, t_s, theta, cols[2], tau_active):
             self.pub_alerts.put(msg)
             if self.session is not None:
                 body = wire.decode_json(msg)
