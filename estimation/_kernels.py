@@ -48,8 +48,23 @@ def _input_torque(c, theta_dot, tau_robot, tau_rest):
 
 
 @njit(cache=True)
+def first_non_finite(a, b, c):
+    """Index of the first sample where one of the three inputs is not finite, else -1."""
+    for k in range(a.size):
+        if not (math.isfinite(a[k]) and math.isfinite(b[k]) and math.isfinite(c[k])):
+            return k
+    return -1
+
+
+@njit(cache=True)
 def momentum_run(theta, theta_dot, tau_robot, c, s, out_r, out_unfiltered):
-    """Generalized-momentum observer over a frame; ``s = [started, p0, integral, r]``."""
+    """Generalized-momentum observer over a frame; ``s = [started, p0, integral, r]``.
+
+    Returns -1, or the index of a non-finite input (then nothing is changed).
+    """
+    bad = first_non_finite(theta, theta_dot, tau_robot)
+    if bad >= 0:
+        return bad
     dt = c[C_DT]
     inertia = c[C_I]
     k_i = c[M_KI]
@@ -71,6 +86,7 @@ def momentum_run(theta, theta_dot, tau_robot, c, s, out_r, out_unfiltered):
         out_r[k] = r
         out_unfiltered[k] = (r - r_prev) / (dt * k_i) + r
         s[3] = r
+    return -1
 
 
 @njit(cache=True)
@@ -81,8 +97,11 @@ def kalman_run(theta, theta_dot, tau_robot, c, st, x, P, K, out_tau, out_std):
     The state lives in local scalars during the loop (``P`` by its upper triangle);
     the products are those of :func:`estimation.kalman.predict` and
     :func:`estimation.kalman.update` with the zeros and ones of ``F`` and ``I - K H``
-    written out.
+    written out. Returns -1, or the index of a non-finite input (nothing changed).
     """
+    bad = first_non_finite(theta, theta_dot, tau_robot)
+    if bad >= 0:
+        return bad
     dt = c[C_DT]
     inv_i = 1.0 / c[C_I]
     damping, mass, com = c[C_B], c[C_M], c[C_L]
@@ -199,12 +218,19 @@ def kalman_run(theta, theta_dot, tau_robot, c, st, x, P, K, out_tau, out_std):
     P[2, 3] = P[3, 2] = p23
     K[0, 0], K[0, 1], K[1, 0], K[1, 1] = k00, k01, k10, k11
     K[2, 0], K[2, 1], K[3, 0], K[3, 1] = k20, k21, k30, k31
+    return -1
 
 
 @njit(cache=True)
 def kalman_momentum_run(theta, theta_dot, tau_robot, c, st, x, P, K, out_tau, out_std,
                         out_p):
-    """The combined [p, tau_d] filter over a frame (``st[0]``: started flag), ``K`` 2-vector."""
+    """The combined [p, tau_d] filter over a frame (``st[0]``: started flag), ``K`` 2-vector.
+
+    Returns -1, or the index of a non-finite input (then nothing is changed).
+    """
+    bad = first_non_finite(theta, theta_dot, tau_robot)
+    if bad >= 0:
+        return bad
     dt = c[C_DT]
     inertia = c[C_I]
     f11 = 1.0 + dt * c[KM_AD]
@@ -257,3 +283,4 @@ def kalman_momentum_run(theta, theta_dot, tau_robot, c, st, x, P, K, out_tau, ou
         out_tau[k] = -x[1]
         out_std[k] = math.sqrt(max(P[1, 1], 0.0))
         out_p[k] = x[0]
+    return -1

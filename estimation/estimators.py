@@ -197,37 +197,51 @@ def profile_constants(profile: Profile) -> tuple[float, ...]:
             f.static_nm, f.coulomb_nm, f.viscous_nm_s_per_rad, f.stick_velocity_rad_s)
 
 
-def as_frame(theta_rad, theta_dot_rad_s, tau_robot_nm) -> tuple[np.ndarray, ...]:
+_INPUT_LABELS = ("theta_rad", "theta_dot_rad_s", "tau_robot_nm")
+
+
+def refuse_non_finite(arrays, index: int | None = None) -> None:
+    """Raise the error for a frame holding a non-finite value (at ``index`` if known)."""
+    bad = [label for label, a in zip(_INPUT_LABELS, arrays, strict=True)
+           if not np.isfinite(a if index is None else a[index:index + 1]).all()]
+    where = "" if index is None else f" at sample {index} of the frame"
+    raise ParameterError(f"non-finite input in {', '.join(bad) or 'the frame'}{where}; "
+                         f"frame refused, filter state unchanged")
+
+
+def as_frame(theta_rad, theta_dot_rad_s, tau_robot_nm, *, check_finite: bool = True
+             ) -> tuple[np.ndarray, ...]:
     """Three equal-length 1-D contiguous float64 arrays (length >= 1), all finite.
 
-    A NaN would stay in a filter's state for good, so a frame holding one is refused.
+    A NaN would stay in a filter's state for good, so a frame holding one is refused
+    (the compiled kernels check it themselves, before touching the state, so
+    ``Estimator.process`` passes ``check_finite=False`` for them).
     """
-    arrays = []
-    for label, a in (("theta_rad", theta_rad), ("theta_dot_rad_s", theta_dot_rad_s),
-                     ("tau_robot_nm", tau_robot_nm)):
-        arr = np.ascontiguousarray(a, dtype=np.float64)
-        if arr.ndim == 0:
-            arr = arr.reshape(1)
-        if arr.ndim != 1:
-            raise ParameterError(f"{label} must be 1-D, got shape {arr.shape}")
-        arrays.append(arr)
-    n = arrays[0].size
-    if n < 1 or any(a.size != n for a in arrays):
-        raise ParameterError(f"inputs must have one equal length >= 1, got "
-                             f"{[a.size for a in arrays]}")
-    if not math.isfinite(float(arrays[0].sum() + arrays[1].sum() + arrays[2].sum())):
-        bad = [label for label, a in zip(("theta_rad", "theta_dot_rad_s", "tau_robot_nm"),
-                                         arrays, strict=True) if not np.isfinite(a).all()]
-        raise ParameterError(f"non-finite input in {', '.join(bad) or 'the frame'}; "
-                             f"frame refused, filter state unchanged")
-    return tuple(arrays)
+    a = np.ascontiguousarray(theta_rad, dtype=np.float64)
+    b = np.ascontiguousarray(theta_dot_rad_s, dtype=np.float64)
+    c = np.ascontiguousarray(tau_robot_nm, dtype=np.float64)
+    shape = a.shape
+    if not (len(shape) == 1 and shape[0] >= 1 and b.shape == shape and c.shape == shape):
+        a, b, c = (x.reshape(1) if x.ndim == 0 else x for x in (a, b, c))
+        for label, x in zip(_INPUT_LABELS, (a, b, c), strict=True):
+            if x.ndim != 1:
+                raise ParameterError(f"{label} must be 1-D, got shape {x.shape}")
+        if a.size < 1 or b.size != a.size or c.size != a.size:
+            raise ParameterError(f"inputs must have one equal length >= 1, got "
+                                 f"{[a.size, b.size, c.size]}")
+    arrays = (a, b, c)
+    if check_finite and not math.isfinite(float(arrays[0].sum() + arrays[1].sum()
+                                                + arrays[2].sum())):
+        refuse_non_finite(arrays)
+    return arrays
 
 
 class Estimator:
     """Common shape of the estimators: ``process`` frames, ``reset``, inspect the state.
 
     Subclasses set ``name`` and ``has_std`` and implement ``_reset_state`` and
-    ``_run(theta, theta_dot, tau_robot) -> EstimateOutput``. ``compiled=False`` runs
+    ``_run(theta, theta_dot, tau_robot) -> EstimateOutput`` (whose compiled path calls
+    :func:`refuse_non_finite` when the kernel reports a non-finite sample). ``compiled=False`` runs
     the readable Python reference instead of the numba kernel (same numbers).
     """
 
@@ -250,7 +264,8 @@ class Estimator:
 
     def process(self, theta_rad, theta_dot_rad_s, tau_robot_nm) -> EstimateOutput:
         """Estimate one frame of samples, carrying the filter state from the last call."""
-        theta, theta_dot, tau_robot = as_frame(theta_rad, theta_dot_rad_s, tau_robot_nm)
+        theta, theta_dot, tau_robot = as_frame(theta_rad, theta_dot_rad_s, tau_robot_nm,
+                                               check_finite=not self.compiled)
         out = self._run(theta, theta_dot, tau_robot)
         self.samples_seen += theta.size
         return out

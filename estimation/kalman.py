@@ -84,6 +84,7 @@ from estimation.estimators import (
     check_dt,
     estimate_batch,
     profile_constants,
+    refuse_non_finite,
     resolve_params,
 )
 from estimation.model import SAMPLE_TIME_S, friction_torque, gravity_torque, gravity_torque_slope
@@ -240,8 +241,10 @@ class KalmanEstimator(Estimator):
         tau = np.empty(n)
         std = np.empty(n)
         if self.compiled:
-            _kernels.kalman_run(theta, theta_dot, tau_robot, self.c, self._started, self.x,
-                                self.P, self.K, tau, std)
+            bad = _kernels.kalman_run(theta, theta_dot, tau_robot, self.c, self._started, self.x,
+                                      self.P, self.K, tau, std)
+            if bad >= 0:
+                refuse_non_finite((theta, theta_dot, tau_robot), bad)
         else:
             x = self.x if self._started[0] else None
             P = self.P

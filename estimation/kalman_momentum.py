@@ -46,6 +46,7 @@ from estimation.estimators import (
     check_dt,
     estimate_batch,
     profile_constants,
+    refuse_non_finite,
     resolve_params,
 )
 from estimation.model import SAMPLE_TIME_S
@@ -138,8 +139,10 @@ class KalmanMomentumEstimator(Estimator):
         std = np.empty(n)
         p = np.empty(n)
         if self.compiled:
-            _kernels.kalman_momentum_run(theta, theta_dot, tau_robot, self.c, self._started,
-                                         self.x, self.P, self.K, tau, std, p)
+            bad = _kernels.kalman_momentum_run(theta, theta_dot, tau_robot, self.c, self._started,
+                                               self.x, self.P, self.K, tau, std, p)
+            if bad >= 0:
+                refuse_non_finite((theta, theta_dot, tau_robot), bad)
         else:
             x = self.x if self._started[0] else None
             P = self.P

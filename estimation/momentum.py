@@ -46,6 +46,7 @@ from estimation.estimators import (
     check_dt,
     estimate_batch,
     profile_constants,
+    refuse_non_finite,
     resolve_params,
 )
 from estimation.model import SAMPLE_TIME_S, friction_torque, gravity_torque
@@ -119,7 +120,9 @@ class MomentumEstimator(Estimator):
         r = np.empty(n)
         unfiltered = np.empty(n)
         if self.compiled:
-            _kernels.momentum_run(theta, theta_dot, tau_robot, self.c, self.s, r, unfiltered)
+            bad = _kernels.momentum_run(theta, theta_dot, tau_robot, self.c, self.s, r, unfiltered)
+            if bad >= 0:
+                refuse_non_finite((theta, theta_dot, tau_robot), bad)
         else:
             state = tuple(self.s[1:]) if self.s[0] else None
             for k in range(n):

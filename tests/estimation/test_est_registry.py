@@ -74,8 +74,16 @@ def test_make_estimator_errors():
     with pytest.raises(ParameterError, match="equal length"):
         est.process([], [], [])
     assert est.process(0.0, 0.0, 0.0).tau_ankle_nm.shape == (1,)
-    x_before = est.x.copy()
-    with pytest.raises(ParameterError, match="non-finite input in theta_dot_rad_s"):
-        est.process([0.0, 0.0], [0.0, np.nan], [0.0, 0.0])
-    np.testing.assert_array_equal(est.x, x_before)
-    assert est.samples_seen == 1
+
+    for name in ESTIMATOR_NAMES:
+        for compiled in (True, False):
+            est = make_estimator(name, BENCH_PROFILE, compiled=compiled)
+            est.process([0.0], [0.0], [0.0])
+            state = {k: getattr(est, k).copy() for k in ("x", "P", "K", "s") if hasattr(est, k)}
+            with pytest.raises(ParameterError, match="non-finite input in theta_dot_rad_s"):
+                est.process([0.0, 0.0], [0.0, np.nan], [0.0, 0.0])
+            with pytest.raises(ParameterError, match="non-finite input in tau_robot_nm"):
+                est.process([0.0, 0.0], [0.0, 0.0], [np.inf, 0.0])
+            for k, v in state.items():
+                np.testing.assert_array_equal(getattr(est, k), v)
+            assert est.samples_seen == 1
