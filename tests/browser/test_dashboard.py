@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import io
+import re
 import time
 
 import pytest
@@ -92,6 +93,42 @@ def test_recording_and_phases_are_stored(browser_ctx):
     detail = api_get(browser_ctx["base"], f"/sessions/{sid}", token)
     assert detail["status"] == "completed" and detail["n_samples"] > 4000
     STATE["sid"] = sid
+
+
+def _zenoh_endpoint() -> str:
+    log = (ARTIFACTS / "stack.log").read_text()
+    return re.search(r"Zenoh router on (tcp/127\.0\.0\.1:\d+)", log).group(1)
+
+
+def test_safety_alert_banner(browser_ctx):
+    from server import wire, zenoh_config
+
+    page = STATE["page"]
+    # (a loaded machine may already have raised a "stalled" alert: acknowledge it first)
+    if page.locator("#alert-banner").is_visible():
+        page.click("#alert-ack")
+    session = zenoh_config.open_session("client", connect=[_zenoh_endpoint()])
+    try:
+        key = wire.key(wire.ALERTS_KEY, "sim-1")
+        session.put(key, wire.alert_message("sim-1", "rom_dorsiflexion", "raised", 1, 10.0,
+                                            0.46, 0.436, "rad"))
+        page.wait_for_function("document.getElementById('alert-text').textContent"
+                               ".includes('rom dorsiflexion')", timeout=10000)
+        assert page.locator("#alert-banner").is_visible()
+        text = page.inner_text("#alert-banner")
+        assert "SAFETY ALERT" in text and "rom dorsiflexion" in text and "25" in text
+        assert page.title().startswith("⚠ ALERT")
+        _shot(page, "live-alert")
+        session.put(key, wire.alert_message("sim-1", "rom_dorsiflexion", "cleared", 2, 11.0,
+                                            0.40, 0.436, "rad"))
+        page.wait_for_function("!document.getElementById('alert-text').textContent"
+                               ".includes('rom dorsiflexion')", timeout=10000)
+        assert page.locator("#alert-banner").is_visible()      # until acknowledged
+        page.click("#alert-ack")
+        assert page.locator("#alert-banner").is_hidden() or "rom dorsiflexion" not in \
+            page.inner_text("#alert-banner")
+    finally:
+        session.close()
 
 
 def test_3d_view_connects_through_the_proxy(browser_ctx):

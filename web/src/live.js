@@ -270,9 +270,11 @@ function alertText(a) {
     : `${fmt(a.value, 1)} ${a.unit || ""} (limit ${fmt(a.limit, 0)} ${a.unit || ""})`;
   return `${(a.kind || "alert").replace(/_/g, " ")}: ${v}`;
 }
+const baseTitle = document.title;
 function renderBanner() {
   const show = activeAlerts.size > 0 || unacked;
   banner.hidden = !show;
+  document.title = activeAlerts.size ? `⚠ ALERT · ${baseTitle}` : baseTitle;
   if (!show) return;
   const list = [...activeAlerts.values()].map(alertText);
   setText("alert-text", list.length ? `SAFETY ALERT — ${list.join(" · ")}`

@@ -53,14 +53,20 @@ let profiles = [];
 
 function showProfile(p) {
   const body = p.profile || {};
+  const unc = (p.fit_quality && p.fit_quality.uncertainties) || {};
   paramsBox.replaceChildren(...PARAMS.filter(([k]) => get(body, k) != null).map(([k, label, unit, d]) =>
     el("div", { class: "param" }, el("div", { class: "k" }, label),
-      el("div", { class: "v" }, fmt(get(body, k), d), el("span", { class: "u muted" }, ` ${unit}`)))));
+      el("div", { class: "v" }, fmt(get(body, k), d), el("span", { class: "u muted" }, ` ${unit}`)),
+      unc[k] != null ? el("div", { class: "k" }, `± ${fmt(unc[k], d + 1)} (1 s.e.)`) : "")));
   const prov = body.provenance || {};
+  const identified = prov.identified && typeof prov.identified === "object"
+    && !Array.isArray(prov.identified)
+    ? Object.entries(prov.identified).map(([part, r]) => `${part}${r && r.method ? ` — ${r.method}` : ""}`)
+    : [].concat(prov.identified || []);
   provBox.replaceChildren(
     el("div", {}, `Version ${p.version} on robot ${p.robot_id} · source ${p.source || "—"} · ${
       fmtDate(p.created_at)}`),
-    prov.identified ? el("div", {}, `Identified: ${[].concat(prov.identified).join(", ")}`) : "",
+    identified.length ? el("div", {}, `Identified: ${identified.join("; ")}`) : "",
     prov.defaulted ? el("div", {}, `Defaulted: ${[].concat(prov.defaulted).join(", ")}`) : "",
     p.recording ? el("div", {}, `Recording: ${p.recording.name || p.recording.path
       || JSON.stringify(p.recording).slice(0, 120)}`) : "",
