@@ -149,3 +149,20 @@ def test_broken_profile_and_params_are_refused(files, capsys):
                  "--estimator", "ekf"]) == 2
     assert "unknown estimator 'ekf'" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_bench_json_structure(capsys):
+    """``talus bench --json`` rows (figures are printed, never asserted)."""
+    assert main(["bench", "--json", "--samples", "2000", "--estimator", "kalman",
+                 "--estimator", "momentum"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    keys = {"estimator", "mode", "us_per_sample", "samples_per_s", "filterpy_us_per_sample"}
+    assert [(r["estimator"], r["mode"], r.get("frame_samples")) for r in rows] == [
+        (name, mode, fs) for name in ("kalman", "momentum")
+        for mode, fs in (("streaming", 1), ("streaming", 20), ("streaming", 100),
+                         ("batch", None))]
+    for r in rows:
+        assert keys <= set(r)
+        assert r["us_per_sample"] > 0 and r["samples_per_s"] > 0
+        assert (r["filterpy_us_per_sample"] is None) == (r["estimator"] == "momentum")
+    assert main(["bench", "--estimator", "ekf"]) == 2
