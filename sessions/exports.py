@@ -116,9 +116,13 @@ def format_rows(data: Mapping[str, np.ndarray], names: Iterable[str] = CSV_COLUM
         floats[:, j] = data[c]
     ints = np.asarray(data["seq"], dtype=np.int64).reshape(n, 1) if "seq" in names else \
         np.zeros((n, 1), dtype=np.int64)
-    phase = np.asarray(data.get("phase", np.full(n, "", dtype=object))).astype(str)
-    uniq, code = np.unique(phase, return_inverse=True)
-    enc = [u.replace(",", "_").replace("\n", " ").encode() for u in uniq]
+    if "phase_code" in data:   # fast path: codes into phase_names, -1 for none
+        uniq = list(data["phase_names"]) + [""]
+        code = np.where(data["phase_code"] < 0, len(uniq) - 1, data["phase_code"])
+    else:
+        phase = np.asarray(data.get("phase", np.full(n, "", dtype=object))).astype(str)
+        uniq, code = np.unique(phase, return_inverse=True)
+    enc = [str(u).replace(",", "_").replace("\n", " ").encode() for u in uniq]
     lw = max([len(e) for e in enc] + [1])
     labels = np.zeros((len(enc), lw), dtype=np.uint8)
     for i, e in enumerate(enc):

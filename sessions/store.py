@@ -35,7 +35,7 @@ from alembic.util.exc import CommandError
 from sqlalchemy.orm import Session as OrmSession
 
 from estimation.errors import ProfileError
-from estimation.metrics import summarize
+from estimation.metrics import rmse, summarize, time_lag_s
 from estimation.profile import Profile
 from sessions import audit, db, samples
 from sessions.errors import Conflict, NotFound, StoreError, StoreInputError
@@ -157,6 +157,41 @@ def _phase(p: Phase) -> dict[str, Any]:
 def _event(e: Event) -> dict[str, Any]:
     return {"id": e.id, "kind": e.kind, "t_s": e.t_s, "payload": e.payload,
             "created_at": e.created_at, "created_by": e.created_by}
+
+
+#: Phases longer than this (samples: 10 min at 2 kHz) get their lag from the middle window.
+LAG_WINDOW_SAMPLES = 1_200_000
+
+
+def _summary(data: Mapping[str, np.ndarray], idx: np.ndarray | None) -> dict[str, Any]:
+    """estimation.metrics.summarize over ``idx`` (a phase), or overall without the lag.
+
+    The lag of a phase longer than :data:`LAG_WINDOW_SAMPLES` comes from its middle
+    window of that length (``lag_window_s`` says so): the cross-correlation over an hour
+    costs more than the rest of the metrics together and a lag does not drift."""
+    cols = ("t_s", "theta_rad", "tau_robot_nm", "tau_ankle_nm", "tau_passive_nm",
+            "tau_active_nm", "tau_ext_nm")
+    a = {c: np.asarray(data[c], dtype=float) if idx is None else
+         np.asarray(data[c][idx], dtype=float) for c in cols}
+    n = a["t_s"].size
+    direct = idx is not None and n <= LAG_WINDOW_SAMPLES
+    with warnings.catch_warnings():  # all-NaN channels give None metrics
+        warnings.simplefilter("ignore", RuntimeWarning)
+        overall = summarize(a["t_s"], a["theta_rad"], a["tau_robot_nm"], a["tau_ankle_nm"],
+                            a["tau_passive_nm"], a["tau_active_nm"],
+                            tau_ext_nm=a["tau_ext_nm"] if direct else None)["overall"]
+        out = {k: v for k, v in overall.items() if k != "phase"}
+        if not direct:
+            value = rmse(a["tau_ankle_nm"], a["tau_ext_nm"])
+            out["rmse_nm"] = value if math.isfinite(value) else None
+            out["lag_s"] = None
+            if idx is not None and out["rmse_nm"] is not None:
+                mid = slice((n - LAG_WINDOW_SAMPLES) // 2, (n + LAG_WINDOW_SAMPLES) // 2)
+                dt = float(np.median(np.diff(a["t_s"][mid])))
+                lag = time_lag_s(a["tau_ankle_nm"][mid], a["tau_ext_nm"][mid], dt)
+                out["lag_s"] = lag if math.isfinite(lag) else None
+                out["lag_window_s"] = LAG_WINDOW_SAMPLES * dt
+    return out
 
 
 def _pid_alive(pid: int) -> bool:
@@ -613,12 +648,16 @@ class Store:
 
     def iter_samples(self, session_id: int, t0: float | None = None, t1: float | None = None
                      ) -> Iterator[dict[str, np.ndarray]]:
-        """Like :meth:`read_samples` in batches of about a minute (for streaming exports)."""
+        """Like :meth:`read_samples` in batches of about a minute (for streaming exports),
+        with the phase as ``phase_code`` (index into ``phase_names``, -1 for none)."""
         with self.engine.connect() as conn:
             self._check_session(conn, session_id)
             phases = samples.phase_table(conn, session_id)
+            names = [p[1] for p in phases]
             for batch in samples.iter_batches(conn, session_id, t0, t1):
-                batch["phase"] = samples.phase_labels(batch["t_s"], phases)
+                # phase as codes into names (-1: none); exports.format_rows reads these
+                batch["phase_code"] = samples.phase_index(batch["t_s"], phases)
+                batch["phase_names"] = names
                 yield batch
 
     def phases(self, session_id: int) -> list[tuple[int, str, float, float]]:
@@ -647,40 +686,53 @@ class Store:
     # -- metrics --------------------------------------------------------------------------
 
     def compute_metrics(self, session_id: int) -> list[dict[str, Any]]:
-        """(Re)compute the metrics of every closed phase and, once completed, the session."""
-        with self.engine.connect() as conn:
-            data = samples.read(conn, session_id)
-            phases = samples.phase_table(conn, session_id)
+        """Compute the metrics of closed phases (estimation.metrics.summarize, per phase).
+
+        While the session runs, a phase closed by the next one is computed once, from
+        what has been recorded by then. Once the session is completed (or data came in
+        after it: ``metrics_stale``), every phase is recomputed from all its samples and
+        the session's overall row (``label`` "all") is added; the overall row has no
+        ``lag_s`` (a lag across phases of different impedance is not one number).
+        """
         with self.read() as s:
             sess = self._session_row(s, session_id)
-            phase_rows = {p.index: p for p in s.scalars(
-                sa.select(Phase).where(Phase.session_id == session_id))}
             completed = sess.status == "completed"
-        rows: list[Metric] = []
-        if data["t_s"].size:
-            k = samples.phase_index(data["t_s"], phases)
-            labels = np.where(k >= 0, k.astype(str), "")
-            closed = {str(i) for i, (_, _, _, end) in enumerate(phases)
-                      if completed or np.isfinite(end)}
-            labels = np.where(np.isin(labels, list(closed)), labels, "")
-            with warnings.catch_warnings():  # all-NaN channels give None metrics
-                warnings.simplefilter("ignore", RuntimeWarning)
-                summary = summarize(data["t_s"], data["theta_rad"], data["tau_robot_nm"],
-                                    data["tau_ankle_nm"], data["tau_passive_nm"],
-                                    data["tau_active_nm"], tau_ext_nm=data["tau_ext_nm"],
-                                    phase=labels)
-            for m in summary["phases"]:
-                pos = int(m["phase"])
-                p = phase_rows[phases[pos][0]]
-                rows.append(Metric(session_id=session_id, phase_id=p.id, label=p.mode,
-                                   values={k: v for k, v in m.items() if k != "phase"}))
+            full = completed or sess.metrics_stale
+            phase_rows = list(s.scalars(sa.select(Phase).where(Phase.session_id == session_id)
+                                        .order_by(Phase.index)))
+            have = set(s.scalars(sa.select(Metric.phase_id).where(
+                Metric.session_id == session_id, Metric.phase_id.is_not(None))))
+        phases = [(p.index, p.mode, p.t_start_s, math.inf if p.t_end_s is None else p.t_end_s)
+                  for p in phase_rows]
+        closed = [k for k, p in enumerate(phase_rows) if completed or p.t_end_s is not None]
+        todo = closed if full else [k for k in closed if phase_rows[k].id not in have]
+        if not todo and not completed:
+            with self.read() as s:
+                return self._metrics(s, session_id)
+        with self.engine.connect() as conn:
             if completed:
-                overall = {k: v for k, v in summary["overall"].items() if k != "phase"}
-                rows.append(Metric(session_id=session_id, phase_id=None, label="all",
-                                   values=overall))
+                data = samples.read(conn, session_id)
+            else:
+                lo = min(phases[k][2] for k in todo)
+                hi = max(phases[k][3] for k in todo)
+                data = samples.read(conn, session_id, lo, None if math.isinf(hi) else hi)
+        where = samples.phase_index(data["t_s"], phases)
+        new: list[Metric] = []
+        for k in todo:
+            idx = np.flatnonzero(where == k)
+            if idx.size:
+                p = phase_rows[k]
+                new.append(Metric(session_id=session_id, phase_id=p.id, label=p.mode,
+                                  values=_summary(data, idx)))
+        if completed and data["t_s"].size:
+            new.append(Metric(session_id=session_id, phase_id=None, label="all",
+                              values=_summary(data, None)))
         with self.write() as s:
-            s.execute(sa.delete(Metric).where(Metric.session_id == session_id))
-            s.add_all(rows)
+            q = sa.delete(Metric).where(Metric.session_id == session_id)
+            if not full:
+                q = q.where(Metric.phase_id.in_([phase_rows[k].id for k in todo]))
+            s.execute(q)
+            s.add_all(new)
             sess = self._session_row(s, session_id, lock=True)
             sess.metrics_stale = False
             s.flush()
