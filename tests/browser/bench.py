@@ -17,6 +17,7 @@ four plots. Reported:
 from __future__ import annotations
 
 import argparse
+import os
 import secrets
 import statistics
 import tempfile
@@ -73,6 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     from tests.browser._stack import launch
 
     robot = "bench-1"
+    load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as data_dir:
         settings = load_settings(secret_key=secrets.token_urlsafe(48), data_dir=data_dir)
         store = open_store(data_dir=data_dir)
@@ -131,6 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     last = np.array([wall - (b + BUCKET_S) for b, wall in lags]) * 1000
     first = np.array([wall - b for b, wall in lags]) * 1000
     q = lambda a, p: float(np.percentile(a, p)) if a.size else float("nan")  # noqa: E731
+    print(f"load average before the run: {load:.1f} on {os.cpu_count()} cores")
     print(f"live monitor, four plots, 2 kHz samples + 2 kHz estimates over Zenoh, "
           f"3D view {'on' if args.with_3d else 'off'}, {args.seconds:g} s")
     print(f"  frames received from the server: {frames}")
