@@ -6,7 +6,6 @@ from __future__ import annotations
 import gzip
 import hashlib
 import io
-import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -14,18 +13,7 @@ from estimation.errors import TalusInputError
 from estimation.profile import Profile
 from sessions.errors import StoreInputError
 from sessions.recording_csv import parse_recording
-
-
-def _json_safe(obj: Any) -> Any:
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, Mapping):
-        return {str(k): _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    if hasattr(obj, "tolist"):
-        return _json_safe(obj.tolist())
-    return obj
+from sessions.store import json_safe
 
 
 def identify_upload(raw: bytes, filename: str, kind: str, kv_nm_per_rad: float,
@@ -68,4 +56,4 @@ def identify_upload(raw: bytes, filename: str, kind: str, kv_nm_per_rad: float,
             quality = fit.summary()
     except TalusInputError as exc:
         raise StoreInputError(f"file: {exc}", field="file") from None
-    return _json_safe(profile.to_dict()), source, _json_safe(quality)
+    return json_safe(profile.to_dict()), source, json_safe(quality)

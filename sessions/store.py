@@ -67,6 +67,20 @@ SUBJECT_FIELDS = ("code", "body_mass_kg", "foot_length_m", "affected_side", "not
 STALE_AFTER_S = 30.0
 
 
+def json_safe(obj: Any) -> Any:
+    """``obj`` with NaN/inf as None and numpy values as Python ones (PostgreSQL's JSON
+    refuses NaN)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Mapping):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if hasattr(obj, "tolist"):
+        return json_safe(obj.tolist())
+    return obj
+
+
 def _check_match(pattern: re.Pattern, value: Any, field: str) -> str:
     if not isinstance(value, str) or not pattern.fullmatch(value):
         raise StoreInputError(f"{field} {value!r} must match {pattern.pattern}", field=field)
@@ -381,8 +395,8 @@ class Store:
                                    ProfileVersion.robot_id == robot_id))
             p = ProfileVersion(subject_id=subject_id, robot_id=robot_id,
                                version=(last or 0) + 1, profile=checked, source=source,
-                               recording=dict(recording) if recording else None,
-                               fit_quality=dict(fit_quality) if fit_quality else None,
+                               recording=json_safe(recording) if recording else None,
+                               fit_quality=json_safe(fit_quality) if fit_quality else None,
                                created_by=getattr(by, "id", None))
             s.add(p)
             s.flush()
@@ -590,7 +604,7 @@ class Store:
         t_s = _check_number(t_s, "t_s")
         with self.write() as s:
             self._session_row(s, session_id)
-            e = Event(session_id=session_id, kind=kind, t_s=t_s, payload=dict(payload or {}),
+            e = Event(session_id=session_id, kind=kind, t_s=t_s, payload=json_safe(payload or {}),
                       created_by=getattr(by, "id", None))
             s.add(e)
             s.flush()

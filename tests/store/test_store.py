@@ -246,3 +246,16 @@ def test_list_sessions_filters(store):
     assert [x["id"] for x in store.list_sessions(since=since)] == [s2["id"]]
     until = store.session_info(s1["id"])["started_at"]
     assert store.list_sessions(until=until)[0]["id"] == s1["id"]
+
+
+def test_non_finite_values_in_json_payloads_are_stored_as_null(store):
+    s = store.create_subject(SUBJECT)
+    p = store.add_profile(s["id"], "r1", PROFILE, fit_quality={"r2": float("nan"),
+                                                               "se": [1.0, float("inf")]})
+    assert store.get_profile(s["id"], "r1", p["version"])["fit_quality"] == {"r2": None,
+                                                                            "se": [1.0, None]}
+    sess = store.start_session(s["id"], "r1", "kalman", {})
+    e = store.add_event(sess["id"], "alert", 1.0, {"tau_nm": float("nan"), "limit_nm": 23.0})
+    assert store.get_session(sess["id"])["events"][0]["payload"] == {"tau_nm": None,
+                                                                     "limit_nm": 23.0}
+    assert e["kind"] == "alert"
