@@ -26,6 +26,8 @@ def register(sub) -> None:
     p.add_argument("--first-seq", type=int, default=0, help="seq of the first sample")
     _common.add_zenoh_options(p)
     add_config_file_option(p)
+    from server.live._runtime import add_realtime_option
+    add_realtime_option(p)
     p.set_defaults(func=run)
 
 
@@ -48,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
     source = SimSource(args.protocol, subject=args.subject, seed=args.seed, loop=args.loop,
                        friction=not args.no_friction)
     stop = _runtime.stop_event()
+    _runtime.set_realtime(args.realtime)
     session = zenoh_config.open_from_args(args)
     try:
         pub = RobotPublisher(session, args.robot_id)

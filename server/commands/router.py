@@ -22,6 +22,7 @@ def register(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import logging
+    import time
 
     from server import zenoh_config
     from server.live import _runtime
@@ -35,7 +36,8 @@ def run(args: argparse.Namespace) -> int:
                                         config_file=args.zenoh_config)
     try:
         where = ",".join(listen) or zenoh_config.DEFAULT_ENDPOINT
-        _runtime.ready(f"talus router: listening on {where} (zid {session.zid()})")
+        _runtime.ready(f"talus router: listening on {where} (zid {session.zid()}; "
+                       f"monotonic {time.monotonic():.6f})")
         while not stop.wait(1.0):
             pass
         log.info("router stopping")

@@ -34,6 +34,8 @@ def register(sub) -> None:
     _common.add_data_dir(p)
     _common.add_zenoh_options(p)
     add_config_file_option(p)
+    from server.live._runtime import add_realtime_option
+    add_realtime_option(p)
     p.set_defaults(func=run)
 
 
@@ -67,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
     if args.stall_ms <= 0 or args.status_period <= 0 or args.poll <= 0:
         raise TalusInputError("--stall-ms, --status-period and --poll must be > 0")
     stop = _runtime.stop_event()
+    _runtime.set_realtime(args.realtime)
     session = zenoh_config.open_from_args(args)
     log.info("zenoh %s; estimator %s; store %s", zenoh_config.describe(args), args.estimator,
              "on" if store is not None else "off")

@@ -28,6 +28,27 @@ def stop_event() -> threading.Event:
     return stop
 
 
+def add_realtime_option(parser) -> None:
+    parser.add_argument("--realtime", action="store_true",
+                        help="run with SCHED_FIFO priority 20 (Linux; needs CAP_SYS_NICE)")
+
+
+def set_realtime(enabled: bool, priority: int = 20) -> bool:
+    """SCHED_FIFO for this process and the threads it starts from now on (Zenoh's too).
+
+    Call before opening the Zenoh session. The kernel's RT throttling (95 % by default)
+    keeps a runaway loop from locking the machine. Returns whether it took effect.
+    """
+    if not enabled:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, PermissionError, OSError) as exc:
+        logging.getLogger("talus").warning("--realtime: cannot set SCHED_FIFO (%s)", exc)
+        return False
+    return True
+
+
 def ready(message: str) -> None:
     """One line on stdout when the component is up (scripts and tests wait for it)."""
     print(message, flush=True)

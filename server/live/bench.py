@@ -41,11 +41,14 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+REALTIME: list[str] = []   # ["--realtime"] with --realtime
+
+
 class WorkerProcess:
     def __init__(self, endpoint: str, *extra: str):
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "server.cli", "worker", "--zenoh-listen", endpoint,
-             "--estimator", "kalman", *extra], cwd=ROOT, stdout=subprocess.PIPE,
+             "--estimator", "kalman", *REALTIME, *extra], cwd=ROOT, stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL, text=True, env={**os.environ, "TALUS_LOG_LEVEL": "ERROR"})
         for line in self.proc.stdout:
             if "ready" in line:
@@ -253,7 +256,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", choices=("latency", "capacity"), help="run one benchmark")
     p.add_argument("--long", action="store_true", help="the 10-minute, 1.2 M-sample run")
     p.add_argument("--duration", type=float, default=600.0, help="long run length (600 s)")
+    p.add_argument("--realtime", action="store_true",
+                   help="SCHED_FIFO for the worker and this process (see talus worker --help)")
     args = p.parse_args(argv)
+    if args.realtime:
+        from server.live._runtime import set_realtime
+        if set_realtime(True, priority=19):
+            REALTIME.append("--realtime")
     if args.long:
         return bench_long(args.duration, args.spf)
     if args.only in (None, "latency"):

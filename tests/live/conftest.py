@@ -34,7 +34,9 @@ class Component:
     def __init__(self, *args: str, env: dict | None = None, stdin: bool = False):
         self.args = args
         full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
-        full_env.pop("TALUS_DATA_DIR", None)
+        for name in ("TALUS_DATA_DIR", "TALUS_DATABASE_URL", "TALUS_ZENOH_MODE",
+                     "TALUS_ZENOH_CONNECT", "TALUS_ZENOH_LISTEN", "TALUS_ZENOH_CONFIG"):
+            full_env.pop(name, None)
         self.proc = subprocess.Popen([sys.executable, "-m", "server.cli", *args], cwd=ROOT,
                                      stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT,

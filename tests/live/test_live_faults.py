@@ -3,6 +3,7 @@ frozen with SIGSTOP, a router restarted mid-run; and two robots with two live se
 
 from __future__ import annotations
 
+import re
 import signal
 import time
 
@@ -58,6 +59,7 @@ def test_two_sessions_sigkill_marks_interrupted_and_restart_resumes(components, 
     probe.wait(lambda m: (_last_status(m, "ra") or {}).get("state") == "gone", timeout=5,
                what="ra gone")
     seen_gone_s = time.monotonic() - killed_at
+    print(f"SIGKILL: robot seen gone after {seen_gone_s * 1e3:.0f} ms")
     assert seen_gone_s < 1.5, f"robot seen gone after {seen_gone_s:.2f} s"
     info = _wait_store(lambda: (i := store.session_info(sa["id"]))["status"] == "interrupted"
                        and i, what="session ra interrupted")
@@ -108,6 +110,7 @@ def test_frozen_robot_is_noticed_well_before_the_lease(components, probes):
     st = probe.wait(lambda m: (s := _last_status(m, "frozen")) and s["state"] == "stalled"
                     and s, timeout=5, what="stalled status")
     noticed_s = time.monotonic() - stopped_at
+    print(f"SIGSTOP: stall noticed after {noticed_s * 1e3:.0f} ms")
     assert st["alive"] is True        # Zenoh's 10 s lease has not run out
     assert noticed_s < 2.0, f"noticed after {noticed_s:.2f} s"
     from server.wire import decode_json
@@ -139,12 +142,14 @@ def test_router_restart_is_rejoined_within_a_second_and_the_gap_reported(compone
     time.sleep(1.0)   # the router stays down for a second (the outage itself, not a wait)
     assert len(probe.messages["talus/robots/rr/estimates"]) <= down_count + 5
     router = components("router", "--listen", ep)
-    router.wait_for("talus router: listening")
-    back_at = time.monotonic()
+    line = router.wait_for("talus router: listening")
+    back_at = float(re.search(r"monotonic ([0-9.]+)", line).group(1))   # the router's clock
+    assert back_at <= time.monotonic()                  # CLOCK_MONOTONIC is system-wide
     arrival = probe.wait(
         lambda m: next((t for t, _ in m["talus/robots/rr/estimates"][down_count:]
                         if t > back_at), None), timeout=10, what="estimates after the restart")
     rejoin_s = arrival - back_at
+    print(f"router restart: estimates again {rejoin_s * 1e3:.0f} ms after the router's return")
     assert rejoin_s < 1.0, f"rejoined after {rejoin_s:.2f} s"
     st = probe.wait(lambda m: (s := _last_status(m, "rr")) and s["gaps"] >= 1 and s,
                     timeout=10, what="gap in status")
