@@ -68,6 +68,18 @@ def test_live_monitor_plots_move(browser_ctx):
     assert live_ws and live_ws[0].startswith(base.replace("http", "ws"))
 
 
+def test_live_stream_reconnects(browser_ctx):
+    page = STATE["page"]
+    frames = page.evaluate("window.__talus.frames")
+    page.evaluate("window.__talusSocket().close()")
+    page.wait_for_function("document.getElementById('conn').textContent.includes('Reconnecting')",
+                           timeout=5000)
+    page.wait_for_function("window.__talus.connected === true", timeout=15000)
+    _wait(page, f"window.__talus.frames > {frames + 20}")
+    assert page.inner_text("#conn").strip().endswith("Live")
+    assert "Estimator" in page.inner_text("#s-worker")
+
+
 def test_recording_and_phases_are_stored(browser_ctx):
     page = STATE["page"]
     page.select_option("#subject", label="SIM-01")

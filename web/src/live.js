@@ -75,7 +75,8 @@ app.append(
           el("div", {}, "Link", el("b", { id: "s-alive" }, "—")),
           el("div", {}, "Samples/s", el("b", { id: "s-rate" }, "—")),
           el("div", {}, "Gaps", el("b", { id: "s-gaps" }, "—")),
-          el("div", {}, "Rejected", el("b", { id: "s-rejected" }, "—")))),
+          el("div", {}, "Rejected", el("b", { id: "s-rejected" }, "—"))),
+        el("p", { class: "muted", id: "s-worker", style: "margin:.6rem 0 0" }, "")),
       el("div", { class: "card", id: "view3d" }, el("div", { class: "row",
         style: "justify-content:space-between" }, el("h2", {}, "3D view"),
       el("button", { class: "ghost", id: "toggle-3d", onclick: () => toggle3d() }, "Hide"))),
@@ -228,9 +229,23 @@ function showState(st) {
   const ok = st.alive || rate > 0;
   alive.innerHTML = "";
   alive.append(el("span", { class: `pill ${ok ? "ok" : "bad"}` }, ok ? "alive" : "no signal"));
+  const w = st.status || {};
+  const workerRejected = Object.values(w.rejected || {}).reduce((a, b) => a + (b || 0), 0);
   setText("s-rate", rate ? rate.toFixed(0) : "0");
-  setText("s-gaps", String(st.gaps ?? 0));
-  setText("s-rejected", String(st.rejected ?? 0));
+  setText("s-gaps", String(Math.max(st.gaps ?? 0, w.gaps ?? 0)));
+  setText("s-rejected", String((st.rejected ?? 0) + workerRejected));
+  setText("s-worker", w.state
+    ? `Estimator ${w.estimator || "—"} · worker ${w.state}${w.recording ? ` · recording session ${
+      w.session_id}` : ""}${w.queue_depth ? ` · queue ${w.queue_depth}` : ""}`
+    : "No status from the estimation worker.");
+  // an alert raised before this page opened still shows (the worker lists active kinds)
+  for (const kind of w.alerts_active || []) {
+    if (!activeAlerts.has(kind)) {
+      activeAlerts.set(kind, { kind, message: `${kind.replace(/_/g, " ")} (active)` });
+      unacked = true;
+      renderBanner();
+    }
+  }
   const tbody = document.querySelector("#metrics tbody");
   const rows = (st.phases || []).slice().reverse().map((p, i) => el("tr",
     { class: i === 0 ? "current" : "" },
@@ -288,6 +303,7 @@ function acknowledge() {
 // ---- WebSocket with automatic reconnection --------------------------------------------------
 let ws = null;
 let retry = 0;
+window.__talusSocket = () => ws;
 function connect() {
   if (!robotFromPath) return;
   const proto = location.protocol === "https:" ? "wss" : "ws";
