@@ -90,8 +90,18 @@ def open_session(mode: str = "peer", connect: Sequence[str] = (), listen: Sequen
 
 
 def open_from_args(args: argparse.Namespace):
+    """Open the session a command's options describe; bad options are TalusInputError."""
+    import zenoh
+
+    from estimation.errors import TalusInputError
+
     mode, connect, listen = endpoints_from_args(args)
-    return open_session(mode, connect, listen, config_file=getattr(args, "zenoh_config", None))
+    try:
+        return open_session(mode, connect, listen,
+                            config_file=getattr(args, "zenoh_config", None))
+    except (ValueError, zenoh.ZError) as exc:
+        raise TalusInputError(f"cannot open the Zenoh session ({describe(args)}): "
+                              f"{str(exc).split(' at /')[0]}") from None
 
 
 def describe(args: argparse.Namespace) -> str:

@@ -94,11 +94,14 @@ class SimSource:
 def publish_paced(publisher: RobotPublisher, source, *, samples_per_frame: int = 1,
                   max_samples: int | None = None, stop: threading.Event | None = None,
                   first_seq: int = 0, stamps: np.ndarray | None = None,
-                  on_frame: Callable[[int, np.ndarray], None] | None = None) -> dict:
+                  on_frame: Callable[[int, np.ndarray], None] | None = None,
+                  clock: Callable[[], float] = time.perf_counter,
+                  sleep: Callable[[float], None] = time.sleep) -> dict:
     """Publish ``source`` in real time until ``stop``, ``max_samples`` or the source ends.
 
     ``stamps[seq]`` (optional) gets the ``time.perf_counter_ns()`` just before each frame
-    is put, for latency benchmarks. Returns the schedule statistics.
+    is put, for latency benchmarks. ``clock`` and ``sleep`` are injectable (tests run the
+    schedule on a fake clock). Returns the schedule statistics.
     """
     n = int(samples_per_frame)
     if not 1 <= n <= wire.MAX_COUNT:
@@ -108,7 +111,6 @@ def publish_paced(publisher: RobotPublisher, source, *, samples_per_frame: int =
     k = 0
     late = 0
     max_late = 0.0
-    clock = time.perf_counter
     if hasattr(source, "prime"):
         source.prime()
     t0 = clock()
@@ -122,7 +124,7 @@ def publish_paced(publisher: RobotPublisher, source, *, samples_per_frame: int =
         due = t0 + (k + 1) * period
         now = clock()
         if now < due:
-            time.sleep(due - now)
+            sleep(due - now)
         else:
             late += 1
             max_late = max(max_late, now - due)

@@ -226,3 +226,36 @@ def test_store_link_records_interrupts_and_resumes(store):
     data = store.read_samples(sess["id"])
     np.testing.assert_array_equal(data["seq"], np.arange(100))
     np.testing.assert_allclose(data["tau_ankle_nm"], np.arange(100))
+
+
+# --- the publisher's schedule ------------------------------------------------------------------
+
+
+def test_publisher_schedule_is_absolute_so_oversleep_does_not_accumulate():
+    from estimation.sim.pacer import FakeClock
+    from server.live.robot_sim import publish_paced
+
+    clock = FakeClock(seed=1, oversleep_s=0.0004)    # every sleep overshoots up to 0.4 ms
+    released = []
+
+    class Pub:
+        def put_records(self, seq, records):
+            released.append((seq, clock.now))
+
+    class Source:
+        dt_s = 0.0005
+
+        def take(self, n):
+            clock.work(0.00005)                       # 50 us of work per frame
+            return _records(n)
+
+    stats = publish_paced(Pub(), Source(), samples_per_frame=4, max_samples=40000,
+                          clock=clock, sleep=clock.sleep)
+    assert stats["samples"] == 40000 and stats["frames"] == 10000
+    t = np.array([r[1] for r in released])
+    due = (np.arange(10000) + 1) * 4 * 0.0005
+    lateness = t - due
+    assert lateness.min() >= 0.0                       # never early
+    assert lateness.max() < 0.0004 + 0.00005 + 1e-12   # one wake-up's jitter, not a sum
+    assert abs(t[-1] - 20.0) < 0.001                   # 20 s of schedule: no drift
+    assert [r[0] for r in released[:3]] == [0, 4, 8]

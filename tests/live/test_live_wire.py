@@ -120,10 +120,11 @@ def test_robot_id_rule():
 @settings(max_examples=400, deadline=None)
 @given(st.binary(max_size=200))
 def test_random_bytes_raise_only_frame_error(data):
-    try:
-        wire.decode_samples(data)
-    except FrameError as exc:
-        assert exc.reason in wire.REASONS
+    for decode in (wire.decode_samples, wire.decode_estimates):
+        try:
+            decode(data)
+        except FrameError as exc:
+            assert exc.reason in wire.REASONS
 
 
 @settings(max_examples=200, deadline=None)
