@@ -161,6 +161,16 @@ class Recorder:
                          "data": chunks.encode(seq[a:b], t[a:b],
                                                {c: v[a:b] for c, v in cols.items()})})
         now = utcnow()
+        try:
+            self._commit(rows, seq, t, now)
+        except BaseException:
+            # keep the data for the next flush (e.g. the database was busy or away)
+            self._buf.insert(0, (seq, t, cols))
+            self._buffered += int(seq.size)
+            raise
+
+    def _commit(self, rows: list[dict[str, Any]], seq: np.ndarray, t: np.ndarray,
+                now) -> None:
         with self.store.write() as s:
             sess = s.get(Session, self.session_id, with_for_update=True)
             if sess is None:

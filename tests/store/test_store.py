@@ -259,3 +259,24 @@ def test_non_finite_values_in_json_payloads_are_stored_as_null(store):
     assert store.get_session(sess["id"])["events"][0]["payload"] == {"tau_nm": None,
                                                                      "limit_nm": 23.0}
     assert e["kind"] == "alert"
+
+
+def test_a_failed_commit_keeps_the_buffer_for_the_next_flush(store, monkeypatch):
+    from sessions.recorder import Recorder
+    s = store.create_subject(SUBJECT)
+    sess = store.start_session(s["id"], "r1", "kalman", {})
+    seq, smp, est = synthetic_stream(1500)
+    rec = store.recorder(sess["id"])
+    rec.append(seq, smp, est)
+    real = Recorder._commit
+
+    def broken(self, *args):
+        raise ConnectionError("database away")
+
+    monkeypatch.setattr(Recorder, "_commit", broken)
+    with pytest.raises(ConnectionError):
+        rec.flush()
+    monkeypatch.setattr(Recorder, "_commit", real)
+    assert rec.flush() is True
+    rec.close()
+    np.testing.assert_array_equal(store.read_samples(sess["id"])["seq"], seq)
