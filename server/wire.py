@@ -107,6 +107,7 @@ ESTIMATES_KEY = "talus/robots/{robot_id}/estimates"
 ALIVE_KEY = "talus/robots/{robot_id}/alive"
 STATUS_KEY = "talus/robots/{robot_id}/status"
 ALERTS_KEY = "talus/robots/{robot_id}/alerts"
+WORKER_STATUS_KEY = "talus/workers/{worker_id}/status"
 ALL_SAMPLES = "talus/robots/*/samples"
 ALL_ALIVE = "talus/robots/*/alive"
 
@@ -409,9 +410,11 @@ def alert_message(robot_id: str, kind: str, state: str, seq: int, t_s: float, va
     }, separators=(",", ":")).encode()
 
 
-def status_message(robot_id: str, **fields: Any) -> bytes:
-    """The status JSON (docs/protocol.md), published about once a second per robot."""
-    body = {"v": 1, "type": "status", "robot_id": robot_id}
+def status_message(robot_id: str | None, **fields: Any) -> bytes:
+    """The status JSON (docs/protocol.md), about once a second per robot (``robot_id``) or
+    per worker (``robot_id`` None: ``type`` is ``worker_status``)."""
+    body: dict[str, Any] = ({"v": 1, "type": "status", "robot_id": robot_id} if robot_id
+                            else {"v": 1, "type": "worker_status"})
     body.update(fields)
     return json.dumps(body, separators=(",", ":"), default=_json_default).encode()
 

@@ -27,6 +27,7 @@ import logging
 import math
 import os
 import queue
+import re
 import socket
 import threading
 import time
@@ -327,7 +328,8 @@ class Worker:
         self.dt_s = 0.0005
         self.status_period_s = float(status_period_s)
         self.max_robots = int(max_robots)
-        self.worker_id = worker_id or f"{socket.gethostname()}:{os.getpid()}"
+        self.worker_id = re.sub(r"[^A-Za-z0-9_-]", "-",
+                                worker_id or f"{socket.gethostname()}-{os.getpid()}")[:64]
         self.estimator_factory = estimator_factory or _make_estimator
         self.estimator_factory(self.estimator_name, self.profile, self.params)  # fail early
         self.robots: dict[str, RobotPipeline] = {}
@@ -339,6 +341,7 @@ class Worker:
         self._thread: threading.Thread | None = None
         self.store_link = StoreLink(store, self._on_session, poll_s=poll_s) \
             if store is not None else None
+        self._pub_status = None
 
     # -- inputs (any thread) -----------------------------------------------------------------
     def on_samples(self, key: str, payload: bytes) -> None:
@@ -359,6 +362,8 @@ class Worker:
 
     # -- lifecycle -----------------------------------------------------------------------------
     def subscribe(self) -> None:
+        self._pub_status = self.transport.publisher(
+            wire.WORKER_STATUS_KEY.format(worker_id=self.worker_id), priority="low")
         self.transport.subscribe(wire.ALL_SAMPLES, self.on_samples)
         self.transport.subscribe_liveliness(wire.ALL_ALIVE, self.on_alive)
 
@@ -415,6 +420,18 @@ class Worker:
                     next_status = now + self.status_period_s
                     for robot in self.robots.values():
                         robot.publish_status(now)
+                    self.publish_status()
+
+    def publish_status(self) -> None:
+        """``talus/workers/{worker_id}/status``: what no single robot's status can show."""
+        if self._pub_status is None:
+            return
+        self._pub_status.put(wire.status_message(
+            None, worker_id=self.worker_id, robots=sorted(self.robots),
+            rejected_total=self.rejected_total, rejected_bad_key=self.rejected_keys,
+            queue_depth=self.queue_depth(), recording=self.store_link is not None,
+            store_errors=self.store_link.errors if self.store_link else 0,
+            wall_time=round(time.time(), 3)))
 
     def _robot_for_key(self, key: str) -> RobotPipeline | None:
         robot = self._by_key.get(key)

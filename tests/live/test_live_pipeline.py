@@ -92,6 +92,7 @@ def test_malformed_frames_are_counted_and_do_not_disturb_good_ones(components, p
     worker.wait_for("talus worker: ready")
     probe = probes("peer", connect=[ep])
     probe.subscribe("talus/robots/**")
+    probe.subscribe("talus/workers/*/status")
     pub = probe.session.declare_publisher("talus/robots/mal/samples")
     bad_key = probe.session.declare_publisher("talus/robots/not.valid/samples")
     records = np.empty(400, wire.SAMPLE_DTYPE)
@@ -122,4 +123,7 @@ def test_malformed_frames_are_counted_and_do_not_disturb_good_ones(components, p
     # The robot with the invalid id got no pipeline at all.
     assert not statuses(probe.messages, "not.valid")
     assert "talus/robots/not.valid/estimates" not in probe.messages
+    probe.wait(lambda m: any(wire.decode_json(p).get("rejected_bad_key") == 40
+                             for k, v in m.items() if k.startswith("talus/workers/")
+                             for _, p in v), timeout=10, what="worker status")
     json.dumps(last)
