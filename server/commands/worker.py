@@ -29,6 +29,9 @@ def register(sub) -> None:
                    help="call a robot stalled after this long without samples (default 150)")
     p.add_argument("--status-period", type=float, default=1.0, metavar="S",
                    help="seconds between status messages (default 1)")
+    p.add_argument("--shard", metavar="K/N", default=None,
+                   help="handle only robots with crc32(robot_id) %% N == K, to share the "
+                        "robots among N workers (default: all robots)")
     p.add_argument("--poll", type=float, default=0.5, metavar="S",
                    help="seconds between live-session polls of the store (default 0.5)")
     _common.add_data_dir(p)
@@ -66,6 +69,12 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_store and (args.data_dir or args.database_url):
         from sessions.store import open_store
         store = open_store(data_dir=args.data_dir, database_url=args.database_url)
+    shard = None
+    if args.shard:
+        k, sep, n = args.shard.partition("/")
+        if not (sep and k.isdigit() and n.isdigit() and 0 <= int(k) < int(n)):
+            raise TalusInputError(f"--shard must be K/N with 0 <= K < N, got {args.shard!r}")
+        shard = (int(k), int(n))
     if args.stall_ms <= 0 or args.status_period <= 0 or args.poll <= 0:
         raise TalusInputError("--stall-ms, --status-period and --poll must be > 0")
     stop = _runtime.stop_event()
@@ -77,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
         worker = run_worker(
             session, stop=stop, estimator=args.estimator, profile=profile, params=params,
             store=store, geometry=geometry, stall_s=args.stall_ms / 1e3,
-            status_period_s=args.status_period, poll_s=args.poll,
+            status_period_s=args.status_period, poll_s=args.poll, shard=shard,
             ready=lambda: _runtime.ready(f"talus worker: ready ({zenoh_config.describe(args)})"))
         log.info("stopped: %d robots, %d frames rejected", len(worker.robots),
                  worker.rejected_total)

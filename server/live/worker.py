@@ -31,6 +31,7 @@ import re
 import socket
 import threading
 import time
+import zlib
 from collections import Counter
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -318,7 +319,8 @@ class Worker:
                  store=None, geometry: wire.RobotGeometry | None = None,
                  stall_s: float = STALL_S, status_period_s: float = STATUS_PERIOD_S,
                  estimator_factory: Callable | None = None, poll_s: float = 0.5,
-                 max_robots: int = MAX_ROBOTS, worker_id: str | None = None):
+                 max_robots: int = MAX_ROBOTS, worker_id: str | None = None,
+                 shard: tuple[int, int] | None = None):
         self.transport = transport
         self.estimator_name = estimator
         self.profile = profile or Profile.from_dict(DEFAULT_PROFILE)
@@ -336,6 +338,10 @@ class Worker:
         self._by_key: dict[str, RobotPipeline] = {}
         self.rejected_total = 0
         self.rejected_keys = 0
+        if shard is not None and not (shard[1] >= 1 and 0 <= shard[0] < shard[1]):
+            raise ValueError(f"shard must be K/N with 0 <= K < N, got {shard!r}")
+        self.shard = shard if shard is not None and shard[1] > 1 else None
+        self._owned: dict[str, bool] = {}
         self.rlog = RateLimitedLog(log)
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._thread: threading.Thread | None = None
@@ -344,11 +350,24 @@ class Worker:
         self._pub_status = None
 
     # -- inputs (any thread) -----------------------------------------------------------------
+    def owns(self, key: str) -> bool:
+        """Whether this worker's shard holds the robot of ``key`` (``crc32(id) % N == K``)."""
+        own = self._owned.get(key)
+        if own is None:
+            parts = key.split("/")
+            rid = parts[2] if len(parts) > 2 else ""
+            own = zlib.crc32(rid.encode()) % self.shard[1] == self.shard[0]
+            if len(self._owned) < 100_000:
+                self._owned[key] = own
+        return own
+
     def on_samples(self, key: str, payload: bytes) -> None:
-        self._q.put((_SAMPLES, key, payload, time.monotonic()))
+        if self.shard is None or self.owns(key):
+            self._q.put((_SAMPLES, key, payload, time.monotonic()))
 
     def on_alive(self, key: str, alive: bool) -> None:
-        self._q.put((_ALIVE, key, alive, time.monotonic()))
+        if self.shard is None or self.owns(key):
+            self._q.put((_ALIVE, key, alive, time.monotonic()))
 
     def _on_session(self, robot_id: str, session: LiveSession | None) -> None:
         self._q.put((_SESSION, robot_id, session, time.monotonic()))
@@ -430,6 +449,7 @@ class Worker:
             None, worker_id=self.worker_id, robots=sorted(self.robots),
             rejected_total=self.rejected_total, rejected_bad_key=self.rejected_keys,
             queue_depth=self.queue_depth(), recording=self.store_link is not None,
+            shard=f"{self.shard[0]}/{self.shard[1]}" if self.shard else None,
             store_errors=self.store_link.errors if self.store_link else 0,
             wall_time=round(time.time(), 3)))
 
