@@ -179,6 +179,20 @@ def test_session_review_zoom_and_csv_export(browser_ctx):
     _wait(page, "window.__talus.loads >= 3")
     panned = page.evaluate("window.__talus.range")
     assert panned[0] > zoomed[0]
+    # drag across the middle third of the first plot: that range is loaded
+    box = page.locator("#plots .u-over").first.bounding_box()
+    y = box["y"] + box["height"] / 2
+    page.mouse.move(box["x"] + box["width"] / 3, y)
+    page.mouse.down()
+    page.mouse.move(box["x"] + box["width"] / 2, y, steps=5)
+    page.mouse.move(box["x"] + 2 * box["width"] / 3, y, steps=5)
+    page.mouse.up()
+    _wait(page, "window.__talus.loads >= 4")
+    dragged = page.evaluate("window.__talus.range")
+    w = panned[1] - panned[0]
+    assert dragged[0] == pytest.approx(panned[0] + w / 3, abs=0.02 * w)
+    assert dragged[1] == pytest.approx(panned[0] + 2 * w / 3, abs=0.02 * w)
+    panned = dragged
     # scrub the shared cursor: the 3D view gets the pose under it
     page.locator("#cursor").fill("500")
     _wait(page, "(window.__talus.posesSent || 0) >= 1")

@@ -27,7 +27,9 @@ app.append(
     btn("pan-left", "◀ Pan", () => pan(-0.5)), btn("pan-right", "Pan ▶", () => pan(0.5)),
     btn("zoom-in", "Zoom in", () => zoom(0.5)), btn("zoom-out", "Zoom out", () => zoom(2)),
     btn("zoom-reset", "Whole session", () => setRange(null)),
-    rangeLabel, el("div", { class: "spacer" }),
+    rangeLabel, el("span", { class: "muted", style: "font-size:.85rem" },
+      "drag: zoom · Ctrl+wheel: zoom · Shift+wheel: pan · double-click: whole session"),
+    el("div", { class: "spacer" }),
     btn("export-csv", "Export CSV", () => exportAs("csv"), "primary"),
     btn("export-json", "Export JSON", () => exportAs("json"))),
   el("div", { class: "grid live-layout" },
@@ -91,6 +93,33 @@ window.addEventListener("resize", () => {
   for (const p of plots) p.setSize({ width: plotWidth(), height: H });
 });
 plotsBox.addEventListener("dblclick", () => setRange(null));
+// Ctrl+wheel zooms about the pointer, Shift+wheel pans (plain wheel scrolls the page).
+let wheelTarget = null;
+let wheelTimer = null;
+plotsBox.addEventListener("wheel", (e) => {
+  if (!(e.ctrlKey || e.metaKey || e.shiftKey) || !view) return;
+  e.preventDefault();
+  const cur = wheelTarget || view;
+  const u = plots[0];
+  const rect = u.over.getBoundingClientRect();
+  const frac = Math.min(1, Math.max(0, (e.clientX - rect.left) / rect.width));
+  const w = cur[1] - cur[0];
+  const step = (e.deltaY || e.deltaX) > 0 ? 1 : -1;
+  let next;
+  if (e.shiftKey) {
+    next = [cur[0] + step * 0.2 * w, cur[1] + step * 0.2 * w];
+  } else {
+    const nw = Math.min(full[1] - full[0], w * (step > 0 ? 1.25 : 0.8));
+    const at = cur[0] + frac * w;
+    next = [at - frac * nw, at + (1 - frac) * nw];
+  }
+  const nw = next[1] - next[0];
+  if (next[0] < full[0]) next = [full[0], full[0] + nw];
+  if (next[1] > full[1]) next = [full[1] - nw, full[1]];
+  wheelTarget = next;
+  clearTimeout(wheelTimer);
+  wheelTimer = setTimeout(() => { const r = wheelTarget; wheelTarget = null; setRange(r); }, 120);
+}, { passive: false });
 
 /** Columns {name: array} from the samples JSON, whatever its envelope. */
 function columns(resp) {
