@@ -32,6 +32,9 @@ from estimation.profile import Profile
 log = logging.getLogger("talus.worker.store")
 
 EVENTS_PER_S = 5.0
+#: Items queued for the store thread beyond which frames to record are dropped (and
+#: counted) rather than letting memory grow while the database is unavailable.
+MAX_QUEUED = 200_000
 #: Keys of a live session's ``params`` that are for the worker, not the estimator.
 ACTIVE_LIMIT_KEYS = ("active_torque_limit_nm", "max_active_torque_nm")
 
@@ -94,7 +97,9 @@ class StoreLink:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="talus-store", daemon=True)
         self.errors = 0
+        self.dropped_samples = 0
         self.samples_committed = 0
+        self._last_error_log = -1e9
 
     def _default_recorder(self, session_id: int):
         from sessions.recorder import Recorder
@@ -109,6 +114,9 @@ class StoreLink:
 
     def record(self, robot_id: str, session_id: int, samples: np.ndarray,
                estimates: np.ndarray, first_seq: int) -> None:
+        if self._q.qsize() >= MAX_QUEUED:      # the store is not keeping up: shed, count
+            self.dropped_samples += len(samples)
+            return
         self._q.put(("rec", robot_id, session_id, first_seq, samples, estimates))
 
     def event(self, robot_id: str, kind: str, t_s: float | None, payload: dict) -> None:
@@ -160,9 +168,13 @@ class StoreLink:
     def _guard(self, fn, *args) -> None:
         try:
             fn(*args)
-        except Exception:   # the store thread must not die: count, log, carry on
+        except Exception as exc:   # the store thread must not die: count, log, carry on
             self.errors += 1
-            log.exception("store link error")
+            now = time.monotonic()
+            if now - self._last_error_log >= 5.0:
+                self._last_error_log = now
+                log.error("store link: %s failed (%d errors so far): %r",
+                          getattr(fn, "__name__", fn), self.errors, exc)
 
     def _handle(self, item) -> None:
         tag = item[0]

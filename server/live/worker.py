@@ -451,6 +451,7 @@ class Worker:
             queue_depth=self.queue_depth(), recording=self.store_link is not None,
             shard=f"{self.shard[0]}/{self.shard[1]}" if self.shard else None,
             store_errors=self.store_link.errors if self.store_link else 0,
+            store_dropped_samples=self.store_link.dropped_samples if self.store_link else 0,
             wall_time=round(time.time(), 3)))
 
     def _robot_for_key(self, key: str) -> RobotPipeline | None:
