@@ -106,8 +106,41 @@ def decimate(data: dict[str, np.ndarray], max_points: int) -> dict[str, np.ndarr
         raise ValueError("max_points must be >= 2")
     if n <= max_points:
         return data
-    buckets = max_points // 2
-    size = -(-n // buckets)
+    return _decimate_fixed(data, bucket_size(n, max_points))
+
+
+def bucket_size(n: int, max_points: int) -> int:
+    """Samples per bucket so that ``n`` samples give at most ``max_points`` rows."""
+    return max(1, -(-n // max(1, max_points // 2)))
+
+
+def decimate_stream(batches: Iterator[dict[str, np.ndarray]], n_total: int,
+                    max_points: int) -> dict[str, np.ndarray]:
+    """:func:`decimate` over batches of an (estimated) ``n_total`` samples, in bounded
+    memory: equal buckets run across batch boundaries."""
+    if n_total <= max_points:
+        return _concat([{k: b[k] for k in COLUMNS} for b in batches])
+    size = bucket_size(n_total, max_points)
+    parts: list[dict[str, np.ndarray]] = []
+    carry: dict[str, np.ndarray] | None = None
+    for batch in batches:
+        b = {k: batch[k] for k in COLUMNS}
+        if carry is not None:
+            b = _concat([carry, b])
+        whole = (b["t_s"].size // size) * size
+        if whole:
+            parts.append(_decimate_fixed({k: v[:whole] for k, v in b.items()}, size))
+        carry = {k: v[whole:] for k, v in b.items()}
+    if carry is not None and carry["t_s"].size:
+        parts.append(_decimate_fixed(carry, size))
+    out = _concat(parts)
+    if out["t_s"].size > max_points:  # n_total was an underestimate
+        return decimate(out, max_points)
+    return out
+
+
+def _decimate_fixed(data: dict[str, np.ndarray], size: int) -> dict[str, np.ndarray]:
+    n = data["t_s"].size
     buckets = -(-n // size)
     pad = buckets * size - n
 

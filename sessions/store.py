@@ -674,6 +674,27 @@ class Store:
                 batch["phase_names"] = names
                 yield batch
 
+    def decimated_samples(self, session_id: int, max_points: int, t0: float | None = None,
+                          t1: float | None = None) -> dict[str, np.ndarray]:
+        """At most ``max_points`` rows over ``[t0, t1]`` keeping every channel's min and max
+        per bucket (see :mod:`sessions.samples`), read batch by batch; plus ``phase`` and
+        ``decimated`` (a bool: False when the range had at most ``max_points`` samples)."""
+        with self.engine.connect() as conn:
+            self._check_session(conn, session_id)
+            q = sa.select(sa.func.coalesce(sa.func.sum(Chunk.n), 0)).where(
+                Chunk.session_id == session_id)
+            if t1 is not None:
+                q = q.where(Chunk.t0_s <= t1)
+            if t0 is not None:
+                q = q.where(Chunk.t1_s >= t0)
+            n_total = int(conn.scalar(q))
+            data: dict[str, Any] = samples.decimate_stream(
+                samples.iter_batches(conn, session_id, t0, t1), n_total, max_points)
+            data["decimated"] = n_total > max_points
+            data["phase"] = samples.phase_labels(data["t_s"], samples.phase_table(conn,
+                                                                                  session_id))
+        return data
+
     def phases(self, session_id: int) -> list[tuple[int, str, float, float]]:
         """``(index, mode, t_start_s, t_end_s)`` per phase (see sessions.samples)."""
         with self.engine.connect() as conn:

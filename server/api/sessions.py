@@ -25,7 +25,7 @@ from server.api.schemas import (
     SessionStart,
 )
 from server.security import PatientReader, SessionRunner, StoreDep
-from sessions import exports, samples
+from sessions import exports
 from sessions.errors import StoreInputError
 
 router = APIRouter(prefix="/sessions", tags=["sessions"],
@@ -129,13 +129,12 @@ def get_samples(session_id: SessionId, user: PatientReader, store: StoreDep,
             exports.iter_csv(store.iter_samples(session_id, t0, t1)), media_type="text/csv",
             headers={"Content-Disposition":
                      f'attachment; filename="session-{session_id}.csv"'})
-    data = store.read_samples(session_id, t0, t1)
-    decimated = False
-    if max_points is not None and data["t_s"].size > max_points:
-        data.pop("phase")
-        data = samples.decimate(data, max_points)
-        data["phase"] = samples.phase_labels(data["t_s"], store.phases(session_id))
-        decimated = True
+    if max_points is not None:
+        data = store.decimated_samples(session_id, max_points, t0, t1)
+        decimated = bool(data.pop("decimated"))
+    else:
+        data = store.read_samples(session_id, t0, t1)
+        decimated = False
     if format == "csv":
         return Response(b"".join(exports.iter_csv([data])), media_type="text/csv")
     n = int(data["t_s"].size)

@@ -280,3 +280,26 @@ def test_a_failed_commit_keeps_the_buffer_for_the_next_flush(store, monkeypatch)
     assert rec.flush() is True
     rec.close()
     np.testing.assert_array_equal(store.read_samples(sess["id"])["seq"], seq)
+
+
+def test_streamed_decimation_matches_decimation_in_memory(store):
+    s = store.create_subject(SUBJECT)
+    sess = store.start_session(s["id"], "r1", "kalman", {})
+    store.add_phase(sess["id"], "passive", 0.0)
+    _record(store, sess["id"], 30_000, block=1000)
+    whole = store.read_samples(sess["id"])
+    for max_points, t0, t1 in ((600, None, None), (100, 2.0, 9.5), (10**6, None, None)):
+        part = {k: v for k, v in store.read_samples(sess["id"], t0, t1).items()
+                if k != "phase"}
+        expected = samples.decimate(part, max_points)
+        got = store.decimated_samples(sess["id"], max_points, t0, t1)
+        assert got.pop("decimated") is (part["t_s"].size > max_points)
+        assert got["t_s"].size <= max_points
+        assert set(got["phase"]) == {"passive"}
+        for name in ("theta_rad", "tau_ankle_nm", "tau_ext_nm"):
+            assert np.nanmax(got[name]) == np.nanmax(part[name])
+            assert np.nanmin(got[name]) == np.nanmin(part[name])
+        if t0 is None:   # the sample count is exact: the same buckets as in memory
+            for name in samples.COLUMNS:
+                np.testing.assert_array_equal(got[name], expected[name])
+    assert whole["seq"].size == 30_000
