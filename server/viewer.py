@@ -84,7 +84,7 @@ class AnkleScene:
                             brand_color=(20, 90, 160))
         gui.main_panel.minimize()
         self.server.initial_camera.position = (0.34, -0.50, 0.24)
-        self.server.initial_camera.look_at = (0.05, 0.0, 0.10)
+        self.server.initial_camera.look_at = (0.05, 0.0, 0.14)
         s.set_up_direction("+z")
         s.add_grid("/floor", width=1.2, height=1.2, cell_size=0.05, section_size=0.25,
                    position=(0.0, 0.0, -0.09))
@@ -119,7 +119,7 @@ class AnkleScene:
                               dimensions=(0.012, 0.012, 1.0))
             head = s.add_mesh_simple(f"/foot/{name}/head", verts, faces, color=color)
             self.arrows[name] = (root, shaft, head)
-        self.label = s.add_label("/readout", "", position=(0.0, 0.0, SHANK_TOP_M + 0.05),
+        self.label = s.add_label("/readout", "", position=(0.0, 0.0, SHANK_TOP_M + 0.01),
                                  anchor="bottom-center")
         self.set_pose(0.0, 0.0, 0.0, 0.0)
 
