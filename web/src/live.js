@@ -178,7 +178,14 @@ function onData(f) {
   stats.lastT = tEnd;
   sBuf.trim(tEnd - WINDOW_S);
   eBuf.trim(tEnd - WINDOW_S);
-  if (f.st) showState(f.st);
+  if (f.st) {
+    stats.state = f.st;
+    const now = performance.now();
+    if (now - lastStateShown > 250) { // the state panel and metrics need no 50 Hz
+      lastStateShown = now;
+      showState(f.st);
+    }
+  }
   dirty = true;
 }
 
@@ -222,13 +229,16 @@ function setText(id, text) {
 
 // ---- robot state, metrics ----------------------------------------------------------------
 let currentPhase = null;
+let lastStateShown = 0;
 function showState(st) {
-  stats.state = st;
   const alive = document.getElementById("s-alive");
   const rate = st.rate_hz || 0;
   const ok = st.alive || rate > 0;
-  alive.innerHTML = "";
-  alive.append(el("span", { class: `pill ${ok ? "ok" : "bad"}` }, ok ? "alive" : "no signal"));
+  if (alive.dataset.ok !== String(ok)) {
+    alive.dataset.ok = String(ok);
+    alive.replaceChildren(el("span", { class: `pill ${ok ? "ok" : "bad"}` },
+      ok ? "alive" : "no signal"));
+  }
   const w = st.status || {};
   const workerRejected = Object.values(w.rejected || {}).reduce((a, b) => a + (b || 0), 0);
   setText("s-rate", rate ? rate.toFixed(0) : "0");
