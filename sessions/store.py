@@ -135,6 +135,19 @@ def validate_subject(fields: Mapping[str, Any], *, partial: bool = False) -> dic
     return out
 
 
+def _check_estimator(name: str, params: Mapping[str, Any]) -> None:
+    """Refuse an unknown estimator or parameter (estimation.estimators), by field."""
+    from estimation.errors import ParameterError
+    from estimation.estimators import ESTIMATOR_NAMES, resolve_params
+    if name not in ESTIMATOR_NAMES:
+        raise StoreInputError(f"unknown estimator {name!r}; choose one of "
+                              f"{', '.join(ESTIMATOR_NAMES)}", field="estimator")
+    try:
+        resolve_params(name, params)
+    except ParameterError as exc:
+        raise StoreInputError(str(exc), field="params") from None
+
+
 def _user(u: User) -> dict[str, Any]:
     return {"id": u.id, "username": u.username, "role": u.role, "disabled": u.disabled,
             "created_at": u.created_at}
@@ -450,6 +463,7 @@ class Store:
             if not isinstance(k, str) or len(k) > 64:
                 raise StoreInputError(f"parameter name {k!r} is invalid", field="params")
             _check_number(v, f"params.{k}", optional=False)
+        _check_estimator(estimator, params)
         self.ensure_robot(robot_id)
         try:
             with self.write() as s:

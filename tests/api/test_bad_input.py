@@ -88,6 +88,8 @@ def test_session_start_refuses_bad_fields(client, auth, subject, store):
     base = {"robot_id": "robot-bad", "subject_id": subject["id"], "estimator": "kalman"}
     for change, field in (({"estimator": "Kalman Filter"}, "body.estimator"),
                           ({"params": {"k_i": "high"}}, "body.params.k_i"),
+                          ({"estimator": "magic"}, "estimator"),
+                          ({"params": {"no_such_param": 1.0}}, "params"),
                           ({"subject_id": -1}, "body.subject_id"),
                           ({"profile_version": 0}, "body.profile_version"),
                           ({"extra": True}, "body.extra")):

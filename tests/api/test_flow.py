@@ -58,7 +58,7 @@ def test_session_lifecycle_and_review(client, auth, store, new_code):
     assert v1.json()["fit_quality"] == {"r2": 0.97}
 
     r = client.post("/api/v1/sessions", json={"robot_id": "robot-flow", "subject_id": sid,
-                                              "estimator": "kalman", "params": {"k_i": 0.85}},
+                                              "estimator": "kalman", "params": {"q_tau": 0.002}},
                     headers=t)
     assert r.status_code == 201, r.text
     sess = r.json()

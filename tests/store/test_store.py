@@ -72,12 +72,12 @@ def test_profiles_are_versioned_per_subject_and_robot_and_validated(store):
 def test_one_live_session_per_robot(store):
     s = store.create_subject(SUBJECT)
     store.add_profile(s["id"], "r1", PROFILE)
-    a = store.start_session(s["id"], "r1", "kalman", {"k_i": 0.85})
+    a = store.start_session(s["id"], "r1", "kalman", {"q_tau": 0.002})
     with pytest.raises(Conflict):
         store.start_session(s["id"], "r1", "momentum", {})
     live = store.live_session_for_robot("r1")
     assert live["id"] == a["id"] and live["estimator"] == "kalman"
-    assert live["params"] == {"k_i": 0.85} and live["profile_version"] == 1
+    assert live["params"] == {"q_tau": 0.002} and live["profile_version"] == 1
     assert live["profile"]["inertia_kg_m2"] == PROFILE["inertia_kg_m2"]
     assert store.live_session_for_robot("r2") is None
     b = store.start_session(s["id"], "r2", "momentum", {})
@@ -303,3 +303,14 @@ def test_streamed_decimation_matches_decimation_in_memory(store):
             for name in samples.COLUMNS:
                 np.testing.assert_array_equal(got[name], expected[name])
     assert whole["seq"].size == 30_000
+
+
+def test_unknown_estimator_or_parameter_is_refused(store):
+    s = store.create_subject(SUBJECT)
+    with pytest.raises(StoreInputError, match="magic") as err:
+        store.start_session(s["id"], "r1", "magic", {})
+    assert err.value.field == "estimator"
+    with pytest.raises(StoreInputError, match="q_nothing") as err:
+        store.start_session(s["id"], "r1", "kalman", {"q_nothing": 1.0})
+    assert err.value.field == "params"
+    assert store.list_sessions() == []
