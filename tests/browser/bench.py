@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
                 ctx.add_cookies([{"name": COOKIE, "value": token, "url": base}])
                 page = ctx.new_page()
                 page.add_init_script(f"sessionStorage.setItem('talus_token', '{token}')")
-                view = "" if args.with_3d else "?view3d=0"
+                view = "?view3d=1" if args.with_3d else "?view3d=0"
                 page.goto(f"{base}/live/{robot}{view}")
                 page.wait_for_function("window.__talus && window.__talus.draws > 20",
                                        timeout=30000)

@@ -62,7 +62,7 @@ def test_live_monitor_plots_move(browser_ctx):
     assert n == 4
     st = page.evaluate("window.__talus.state")
     assert st["rate_hz"] > 1000 and st["alive"]
-    assert page.inner_text("#conn").strip().endswith("Live")
+    assert "Live" in page.inner_text("#conn")
     assert angle_a != "—"
     live_ws = [ws.url for ws in sockets if "/ws/live/sim-1" in ws.url]
     assert live_ws and live_ws[0].startswith(base.replace("http", "ws"))
@@ -76,7 +76,7 @@ def test_live_stream_reconnects(browser_ctx):
                            timeout=5000)
     page.wait_for_function("window.__talus.connected === true", timeout=15000)
     _wait(page, f"window.__talus.frames > {frames + 20}")
-    assert page.inner_text("#conn").strip().endswith("Live")
+    assert "Live" in page.inner_text("#conn")
     assert "Estimator" in page.inner_text("#s-worker")
 
 
@@ -113,6 +113,8 @@ def _zenoh_endpoint() -> str:
 
 
 def test_safety_alert_banner(browser_ctx):
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
     from server import wire, zenoh_config
 
     page = STATE["page"]
@@ -122,19 +124,32 @@ def test_safety_alert_banner(browser_ctx):
     session = zenoh_config.open_session("client", connect=[_zenoh_endpoint()])
     try:
         key = wire.key(wire.ALERTS_KEY, "sim-1")
-        session.put(key, wire.alert_message("sim-1", "rom_dorsiflexion", "raised", 1, 10.0,
-                                            0.46, 0.436, "rad"))
-        page.wait_for_function("document.getElementById('alert-text').textContent"
-                               ".includes('rom dorsiflexion')", timeout=10000)
+
+        def publish_until(message: bytes, js: str) -> None:
+            # a fresh Zenoh client may drop its first puts until it learns who listens
+            deadline = time.monotonic() + 15
+            while time.monotonic() < deadline:
+                session.put(key, message)
+                try:
+                    page.wait_for_function(js, timeout=1000)
+                    return
+                except PlaywrightTimeout:
+                    continue
+            raise AssertionError(f"the page never showed: {js}")
+
+        publish_until(wire.alert_message("sim-1", "rom_dorsiflexion", "raised", 1, 10.0,
+                                         0.46, 0.436, "rad"),
+                      "document.getElementById('alert-text').textContent"
+                      ".includes('rom dorsiflexion')")
         assert page.locator("#alert-banner").is_visible()
         text = page.inner_text("#alert-banner")
         assert "SAFETY ALERT" in text and "rom dorsiflexion" in text and "25" in text
         assert page.title().startswith("⚠ ALERT")
         _shot(page, "live-alert")
-        session.put(key, wire.alert_message("sim-1", "rom_dorsiflexion", "cleared", 2, 11.0,
-                                            0.40, 0.436, "rad"))
-        page.wait_for_function("!document.getElementById('alert-text').textContent"
-                               ".includes('rom dorsiflexion')", timeout=10000)
+        publish_until(wire.alert_message("sim-1", "rom_dorsiflexion", "cleared", 2, 11.0,
+                                         0.40, 0.436, "rad"),
+                      "!document.getElementById('alert-text').textContent"
+                      ".includes('rom dorsiflexion')")
         assert page.locator("#alert-banner").is_visible()      # until acknowledged
         page.click("#alert-ack")
         assert page.locator("#alert-banner").is_hidden() or "rom dorsiflexion" not in \
@@ -146,6 +161,10 @@ def test_safety_alert_banner(browser_ctx):
 def test_3d_view_connects_through_the_proxy(browser_ctx):
     page = STATE["page"]
     base = browser_ctx["base"]
+    if page.locator("#viewer").count() == 0:
+        # headless chromium draws WebGL in software: the live page pauses the 3D view
+        assert "without a graphics processor" in page.inner_text("#view3d")
+        page.click("#toggle-3d")
     frame = page.frame_locator("#viewer")
     frame.locator("canvas").first.wait_for(timeout=30000)
     deadline = time.monotonic() + 20

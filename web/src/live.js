@@ -90,7 +90,22 @@ app.append(
           el("td", { class: "muted" }, "No alerts."))))))));
 
 // ---- 3D view (an iframe of the viser client, proxied under /viewer/ behind the login) ----
-let show3d = new URLSearchParams(location.search).get("view3d") !== "0" && !!robotFromPath;
+/** True when WebGL runs without a graphics processor: the 3D view would then take the
+ * processor time the live plots need, so it starts hidden (the therapist can show it). */
+function softwareWebGL() {
+  try {
+    const gl = document.createElement("canvas").getContext("webgl");
+    if (!gl) return true;
+    const info = gl.getExtension("WEBGL_debug_renderer_info");
+    const name = info ? gl.getParameter(info.UNMASKED_RENDERER_WEBGL) : "";
+    return /swiftshader|llvmpipe|softpipe|software/i.test(name);
+  } catch {
+    return true;
+  }
+}
+const view3dParam = new URLSearchParams(location.search).get("view3d");
+const software3d = view3dParam === null && softwareWebGL();
+let show3d = !!robotFromPath && (view3dParam === "1" || (view3dParam !== "0" && !software3d));
 function toggle3d(on = !show3d) {
   show3d = on;
   const card = document.getElementById("view3d");
@@ -99,7 +114,10 @@ function toggle3d(on = !show3d) {
   document.getElementById("toggle-3d").textContent = on ? "Hide" : "Show";
   card.append(on ? el("iframe", { class: "viewer", id: "viewer", title: "3D view of the ankle",
     src: `/viewer/live/${encodeURIComponent(robotFromPath)}/` })
-    : el("p", { class: "muted" }, "3D view hidden (it saves processor time on slow computers)."));
+    : el("p", { class: "muted" }, software3d
+      ? "3D view paused: this computer draws 3D without a graphics processor, which would "
+        + "slow the live plots. Press Show to open it anyway."
+      : "3D view hidden (it saves processor time on slow computers)."));
 }
 toggle3d(show3d);
 
@@ -178,6 +196,18 @@ function onData(f) {
   stats.lastT = tEnd;
   sBuf.trim(tEnd - WINDOW_S);
   eBuf.trim(tEnd - WINDOW_S);
+  // a display running behind the robot must say so (clocks: NTP-synchronised machines)
+  const behind = f.sent ? Date.now() / 1000 - f.sent : 0;
+  stats.behind = behind;
+  if (connected) {
+    const late = behind > 1.0;
+    if (late !== shownLate) {
+      shownLate = late;
+      connPill.className = `conn pill ${late ? "warn" : "ok"}`;
+    }
+    if (late) connPill.textContent = `● Live — display ${behind.toFixed(1)} s behind`;
+    else if (connPill.textContent !== "● Live") connPill.textContent = "● Live";
+  }
   if (f.st) {
     stats.state = f.st;
     const now = performance.now();
@@ -313,6 +343,8 @@ function acknowledge() {
 // ---- WebSocket with automatic reconnection --------------------------------------------------
 let ws = null;
 let retry = 0;
+let connected = false;
+let shownLate = false;
 window.__talusSocket = () => ws;
 function connect() {
   if (!robotFromPath) return;
@@ -320,6 +352,8 @@ function connect() {
   ws = new WebSocket(`${proto}://${location.host}/ws/live/${encodeURIComponent(robotFromPath)}`);
   ws.onopen = () => {
     retry = 0;
+    connected = true;
+    shownLate = false;
     stats.connected = true;
     connPill.className = "conn pill ok";
     connPill.textContent = "● Live";
@@ -332,6 +366,7 @@ function connect() {
     else if (m.type === "hello") (m.alerts || []).forEach(onAlert);
   };
   ws.onclose = () => {
+    connected = false;
     stats.connected = false;
     connPill.className = "conn pill warn reconnecting";
     connPill.textContent = "Reconnecting…";
