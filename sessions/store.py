@@ -63,6 +63,8 @@ ESTIMATOR = re.compile(r"[a-z][a-z0-9_-]{0,63}")
 BODY_MASS_KG = (2.0, 400.0)
 FOOT_LENGTH_M = (0.1, 0.4)
 SUBJECT_FIELDS = ("code", "body_mass_kg", "foot_length_m", "affected_side", "notes")
+#: Session params for the worker rather than the estimator (server/live/store_link.py).
+WORKER_PARAMS = ("active_torque_limit_nm", "max_active_torque_nm")
 #: A live session whose recorder has not committed for this long is interrupted by recover().
 STALE_AFTER_S = 30.0
 
@@ -142,8 +144,11 @@ def _check_estimator(name: str, params: Mapping[str, Any]) -> None:
     if name not in ESTIMATOR_NAMES:
         raise StoreInputError(f"unknown estimator {name!r}; choose one of "
                               f"{', '.join(ESTIMATOR_NAMES)}", field="estimator")
+    for key in WORKER_PARAMS:
+        if key in params and not 0.0 < float(params[key]) <= 1000.0:
+            raise StoreInputError(f"params.{key} must be in (0, 1000] N m", field="params")
     try:
-        resolve_params(name, params)
+        resolve_params(name, {k: v for k, v in params.items() if k not in WORKER_PARAMS})
     except ParameterError as exc:
         raise StoreInputError(str(exc), field="params") from None
 

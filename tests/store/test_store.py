@@ -314,3 +314,6 @@ def test_unknown_estimator_or_parameter_is_refused(store):
         store.start_session(s["id"], "r1", "kalman", {"q_nothing": 1.0})
     assert err.value.field == "params"
     assert store.list_sessions() == []
+    ok = store.start_session(s["id"], "r1", "momentum", {"k_i": 3.0,
+                                                         "active_torque_limit_nm": 8.0})
+    assert ok["params"] == {"k_i": 3.0, "active_torque_limit_nm": 8.0}
