@@ -317,3 +317,42 @@ def test_unknown_estimator_or_parameter_is_refused(store):
     ok = store.start_session(s["id"], "r1", "momentum", {"k_i": 3.0,
                                                          "active_torque_limit_nm": 8.0})
     assert ok["params"] == {"k_i": 3.0, "active_torque_limit_nm": 8.0}
+
+
+def test_recording_while_another_store_writes_and_reads(db_url):
+    """Two stores on one database (as the worker and the API are): no lock errors."""
+    import threading
+
+    from sessions.store import open_store
+    worker, api = open_store(database_url=db_url), open_store(database_url=db_url)
+    try:
+        s = api.create_subject(SUBJECT)
+        sess = api.start_session(s["id"], "r1", "kalman", {})
+        seq, smp, est = synthetic_stream(40_000)
+        errors = []
+
+        def record():
+            try:
+                rec = worker.recorder(sess["id"])
+                for i in range(0, 40_000, 200):
+                    rec.append(seq[i:i + 200], {k: v[i:i + 200] for k, v in smp.items()},
+                               {k: v[i:i + 200] for k, v in est.items()})
+                rec.close()
+            except Exception as exc:  # reported below
+                errors.append(exc)
+
+        th = threading.Thread(target=record)
+        th.start()
+        marks = 0
+        while th.is_alive():
+            api.add_event(sess["id"], "mark", float(marks), {"n": marks})
+            api.read_samples(sess["id"], 0.0, 1.0)
+            api.audit(None, "read", f"session:{sess['id']}")
+            marks += 1
+        th.join()
+        assert errors == []
+        assert api.read_samples(sess["id"])["seq"].size == 40_000
+        assert len(api.get_session(sess["id"])["events"]) == marks
+    finally:
+        worker.close()
+        api.close()
