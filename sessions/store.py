@@ -20,6 +20,7 @@ missing record :class:`NotFound`, a conflicting one :class:`Conflict`.
 from __future__ import annotations
 
 import math
+import numbers
 import os
 import re
 import socket
@@ -73,7 +74,9 @@ def json_safe(obj: Any) -> Any:
     """``obj`` with NaN/inf as None and numpy values as Python ones (PostgreSQL's JSON
     refuses NaN)."""
     if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.generic):
+        return json_safe(obj.item())
     if isinstance(obj, Mapping):
         return {str(k): json_safe(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -90,7 +93,7 @@ def _check_match(pattern: re.Pattern, value: Any, field: str) -> str:
 
 
 def _check_range(value: Any, lo: float, hi: float, field: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (
             math.isfinite(value) and lo < value < hi):
         raise StoreInputError(f"{field} must be a number in ({lo:g}, {hi:g}), got {value!r}",
                               field=field)
@@ -100,7 +103,7 @@ def _check_range(value: Any, lo: float, hi: float, field: str) -> float:
 def _check_number(value: Any, field: str, *, optional: bool = True) -> float | None:
     if value is None and optional:
         return None
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
         raise StoreInputError(f"{field} must be a finite number, got {value!r}", field=field)
     return float(value)
 

@@ -356,3 +356,13 @@ def test_recording_while_another_store_writes_and_reads(db_url):
     finally:
         worker.close()
         api.close()
+
+
+def test_numpy_scalars_from_the_worker_are_accepted(store):
+    s = store.create_subject(SUBJECT)
+    sess = store.start_session(s["id"], "r1", "kalman", {})
+    e = store.add_event(sess["id"], "gap", np.float32(1.5), {"first_missing_seq": np.int64(7),
+                                                             "t": np.float32(2.0)})
+    assert e["t_s"] == 1.5 and e["payload"] == {"first_missing_seq": 7, "t": 2.0}
+    store.mark_interrupted(sess["id"], np.float64(3.25), reason="gone")
+    assert store.session_info(sess["id"])["last_sample_t_s"] == 3.25
