@@ -59,6 +59,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m tests.browser.bench", description=__doc__)
     p.add_argument("--seconds", type=float, default=15.0, help="measuring time (default 15)")
     p.add_argument("--with-3d", action="store_true", help="keep the 3D view on the page")
+    p.add_argument("--settle", type=float, default=3.0,
+                   help="seconds between page load and measuring (default 3)")
     args = p.parse_args(argv)
 
     import uvicorn
@@ -108,7 +110,10 @@ def main(argv: list[str] | None = None) -> int:
                 page.goto(f"{base}/live/{robot}{view}")
                 page.wait_for_function("window.__talus && window.__talus.draws > 20",
                                        timeout=30000)
-                time.sleep(2.0)                                   # settle
+                if args.with_3d:   # the 3D client loads its scene and compiles shaders
+                    page.frame_locator("#viewer").locator("canvas").first.wait_for(
+                        timeout=60000)
+                time.sleep(args.settle)
                 page.evaluate("window.__talus.lags = []")
                 d0 = page.evaluate("window.__talus.draws")
                 fps = []

@@ -104,7 +104,8 @@ function softwareWebGL() {
   }
 }
 const view3dParam = new URLSearchParams(location.search).get("view3d");
-const software3d = view3dParam === null && softwareWebGL();
+const softwareGL = softwareWebGL();
+const software3d = view3dParam === null && softwareGL;
 let show3d = !!robotFromPath && (view3dParam === "1" || (view3dParam !== "0" && !software3d));
 function toggle3d(on = !show3d) {
   show3d = on;
@@ -113,7 +114,8 @@ function toggle3d(on = !show3d) {
   card.querySelector(".muted")?.remove();
   document.getElementById("toggle-3d").textContent = on ? "Hide" : "Show";
   card.append(on ? el("iframe", { class: "viewer", id: "viewer", title: "3D view of the ankle",
-    src: `/viewer/live/${encodeURIComponent(robotFromPath)}/` })
+    // drawn in software: a fixed, low pixel ratio keeps its cost down (viser's fixedDpr)
+    src: `/viewer/live/${encodeURIComponent(robotFromPath)}/${softwareGL ? "?fixedDpr=0.5" : ""}` })
     : el("p", { class: "muted" }, software3d
       ? "3D view paused: this computer draws 3D without a graphics processor, which would "
         + "slow the live plots. Press Show to open it anyway."
