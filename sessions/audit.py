@@ -6,7 +6,8 @@ Backoff: each failed login counts against ``user:NAME`` and ``ip:ADDR``. From th
 ``threshold``-th failure of a key on, the key is locked for
 ``base_s * 2**(count - threshold)`` seconds (at most ``max_s``); a login on a
 locked key is refused at once, without checking the password, and a success
-clears the user's key. Nobody sleeps: the caller answers 429 with Retry-After.
+clears the user's key, as does an hour without failures. Nobody sleeps: the caller
+answers 429 with Retry-After.
 """
 
 from __future__ import annotations
@@ -42,6 +43,8 @@ class BackoffPolicy:
     threshold: int = 5
     base_s: float = 1.0
     max_s: float = 300.0
+    #: A key's count starts again after this long without a failure.
+    forget_after_s: float = 3600.0
 
 
 def locked_for_s(s: Session, keys: list[str]) -> float:
@@ -61,6 +64,8 @@ def failed(s: Session, keys: list[tuple[str, BackoffPolicy]]) -> None:
         if row is None:
             row = LoginFailure(key=key, count=0, last_at=now)
             s.add(row)
+        if now - row.last_at > timedelta(seconds=policy.forget_after_s):
+            row.count = 0
         row.count += 1
         row.last_at = now
         if row.count >= policy.threshold:
