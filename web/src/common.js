@@ -230,3 +230,17 @@ export const COLORS = {
 export function qs(name) {
   return new URLSearchParams(location.search).get(name);
 }
+
+/** True when WebGL runs without a graphics processor: the 3D view would then take the
+ * processor time the live plots need, so it starts hidden (the therapist can show it). */
+export function softwareWebGL() {
+  try {
+    const gl = document.createElement("canvas").getContext("webgl");
+    if (!gl) return true;
+    const info = gl.getExtension("WEBGL_debug_renderer_info");
+    const name = info ? gl.getParameter(info.UNMASKED_RENDERER_WEBGL) : "";
+    return /swiftshader|llvmpipe|softpipe|software/i.test(name);
+  } catch {
+    return true;
+  }
+}

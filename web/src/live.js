@@ -2,7 +2,7 @@
 // and the 3D view. Data arrive on /ws/live/{robot_id} (see server/live_ws.py).
 import uPlot from "uplot";
 import {
-  api, chrome, COLORS, DEG, el, fmt, items, notice, timeOpts,
+  api, chrome, COLORS, DEG, el, fmt, items, notice, softwareWebGL, timeOpts,
 } from "./common.js";
 
 const WINDOW_S = 10;
@@ -90,19 +90,6 @@ app.append(
           el("td", { class: "muted" }, "No alerts."))))))));
 
 // ---- 3D view (an iframe of the viser client, proxied under /viewer/ behind the login) ----
-/** True when WebGL runs without a graphics processor: the 3D view would then take the
- * processor time the live plots need, so it starts hidden (the therapist can show it). */
-function softwareWebGL() {
-  try {
-    const gl = document.createElement("canvas").getContext("webgl");
-    if (!gl) return true;
-    const info = gl.getExtension("WEBGL_debug_renderer_info");
-    const name = info ? gl.getParameter(info.UNMASKED_RENDERER_WEBGL) : "";
-    return /swiftshader|llvmpipe|softpipe|software/i.test(name);
-  } catch {
-    return true;
-  }
-}
 const view3dParam = new URLSearchParams(location.search).get("view3d");
 const softwareGL = softwareWebGL();
 const software3d = view3dParam === null && softwareGL;

@@ -3,7 +3,7 @@
 // also moves the 3D view, the per-phase metrics, and CSV/JSON exports.
 import uPlot from "uplot";
 import {
-  api, chrome, COLORS, DEG, download, el, fmt, fmtDate, notice, timeOpts,
+  api, chrome, COLORS, DEG, download, el, fmt, fmtDate, notice, softwareWebGL, timeOpts,
 } from "./common.js";
 
 await chrome("sessions");
@@ -39,7 +39,8 @@ app.append(
     el("div", { class: "grid" },
       el("div", { class: "card" }, el("h2", {}, "3D view at the cursor"),
         el("iframe", { class: "viewer", id: "viewer", title: "3D view at the time cursor",
-          src: `/viewer/review/${encodeURIComponent(sessionId)}/` })),
+          src: `/viewer/review/${encodeURIComponent(sessionId)}/${
+            softwareWebGL() ? "?fixedDpr=0.5" : ""}` })),
       el("div", { class: "card" }, el("h2", {}, "Per-phase metrics"),
         el("table", { id: "metrics" }, el("thead", {}, el("tr", {},
           ["Phase", "Duration (s)", "RMSE (N·m)", "e (%)", "Lag (ms)", "Peak active (N·m)",
