@@ -39,7 +39,8 @@ from fastapi.responses import Response
 from server.live_ws import ROBOT_ID_RE
 
 KINDS = ("live", "review")
-IDLE_STOP_S = 600.0
+IDLE_STOP_S = 600.0            # a scene nobody watched for this long is stopped
+SWEEP_S = 5.0                  # how often idle scenes are looked for
 LIVE_HZ = 30.0
 ARROW_M_PER_NM = 0.012          # arrow length per N m of torque
 SHANK_TOP_M = 0.42
@@ -180,23 +181,29 @@ class ViewerHub:
             if sc is None:
                 sc = self._scenes[key] = AnkleScene(f"Talus {kind} {ident}")
             sc.last_used = time.monotonic()
-            if kind == "live" and self._thread is None:
+            if self._thread is None:  # follows live scenes, stops idle ones
                 self._thread = threading.Thread(target=self._follow_live, daemon=True,
                                                 name="talus-viewer-live")
                 self._thread.start()
             return sc
 
     def _follow_live(self) -> None:
-        """Move every live scene to its robot's newest sample and estimate (~30 Hz)."""
+        """Move every live scene to its robot's newest sample and estimate (~30 Hz); stop
+        the scenes nobody has watched for ``IDLE_STOP_S``."""
+        last_sweep = time.monotonic()
         while not self._stop.wait(1.0 / LIVE_HZ):
             hub = self._live_hub_getter() if self._live_hub_getter else None
+            now = time.monotonic()
             with self._lock:
                 items = [(k, v) for k, v in self._scenes.items() if k.startswith("live/")]
-                idle = [k for k, v in self._scenes.items()
-                        if time.monotonic() - v.last_used > IDLE_STOP_S
-                        and not v.server.get_clients()]
-                for k in idle:
-                    self._scenes.pop(k).stop()
+                idle = []
+                if now - last_sweep >= SWEEP_S:
+                    last_sweep = now
+                    idle = [k for k, v in self._scenes.items()
+                            if now - v.last_used > IDLE_STOP_S and not v.server.get_clients()]
+                stopping = [self._scenes.pop(k) for k in idle]
+            for sc in stopping:
+                sc.stop()
             if hub is None:
                 continue
             for key, sc in items:

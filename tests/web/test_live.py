@@ -143,3 +143,25 @@ def test_review_pose_moves_the_scene(web):
     w, x, y, z = scene.foot.wxyz
     assert (w, x, z) == pytest.approx((math.cos(0.1), 0.0, 0.0))
     assert y == pytest.approx(-math.sin(0.1))              # dorsiflexion lifts the toes
+
+
+def test_idle_views_are_stopped(web, monkeypatch):
+    import time
+
+    from server import viewer
+
+    c = web["client"]
+    c.cookies.set(COOKIE, web["token"])
+    assert c.post("/viewer/review/9/pose", json={"theta_rad": 0.1}).status_code == 200
+    hub = web["app"].state.talus_viewer_hub
+    port = hub.scene("review", "9").port
+    monkeypatch.setattr(viewer, "IDLE_STOP_S", 0.0)
+    monkeypatch.setattr(viewer, "SWEEP_S", 0.0)
+    deadline = time.monotonic() + 10
+    while "review/9" in hub._scenes and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert "review/9" not in hub._scenes
+    import socket
+    with socket.socket() as s, pytest.raises(OSError):
+        s.settimeout(1)
+        s.connect(("127.0.0.1", port))       # its viser server is gone
