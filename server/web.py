@@ -184,7 +184,13 @@ def _router() -> APIRouter:
     def robots(request: Request):
         if cookie_user(request) is None:
             raise HTTPException(401, "not logged in")
-        return {"robots": live_hub(request.app).robots()}
+        robots = {r["robot_id"]: r for r in live_hub(request.app).robots()}
+        store = getattr(request.app.state, "store", None)
+        if store is not None:  # registered robots that are offline now
+            for r in store.list_robots():
+                robots.setdefault(r["id"], {"robot_id": r["id"], "alive": False,
+                                            "rate_hz": 0.0})
+        return {"robots": [robots[k] for k in sorted(robots)]}
 
     @r.websocket("/ws/live/{robot_id}")
     async def live_ws(websocket: WebSocket, robot_id: str):

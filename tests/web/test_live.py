@@ -165,3 +165,12 @@ def test_idle_views_are_stopped(web, monkeypatch):
     with socket.socket() as s, pytest.raises(OSError):
         s.settimeout(1)
         s.connect(("127.0.0.1", port))       # its viser server is gone
+
+
+def test_robot_list_has_live_and_registered_robots(web):
+    web["store"].ensure_robot("room2-bot")
+    _feed(web["hub"], 0.0, 400, 0)
+    web["client"].cookies.set(COOKIE, web["token"])
+    robots = web["client"].get("/web/robots").json()["robots"]
+    assert [r["robot_id"] for r in robots] == ["room2-bot", "sim-1"]
+    assert robots[0]["alive"] is False

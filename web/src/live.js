@@ -426,11 +426,14 @@ async function loadChoices() {
     const ids = robots.map((x) => x.robot_id);
     if (robotFromPath && !ids.includes(robotFromPath)) ids.unshift(robotFromPath);
     if (!robotFromPath && ids.length) {
-      location.replace(`/live/${encodeURIComponent(ids[0])}`);
+      const first = robots.find((x) => x.alive || x.rate_hz > 0) || robots[0];
+      location.replace(`/live/${encodeURIComponent(first.robot_id)}`);
       return;
     }
+    const online = new Set(robots.filter((x) => x.alive || x.rate_hz > 0).map((x) => x.robot_id));
     robotSel.replaceChildren(...(ids.length ? ids.map((id) => el("option",
-      { value: id, selected: id === robotFromPath ? "" : null }, id))
+      { value: id, selected: id === robotFromPath ? "" : null },
+      online.has(id) || id === robotFromPath ? id : `${id} (offline)`))
       : [el("option", { value: "" }, "no robot online")]));
     if (!robotFromPath) notice("No robot is online yet; this page will not update until one is.", "info");
   } catch { /* shown by the connection state */ }
