@@ -222,7 +222,13 @@ def test_session_review_zoom_and_csv_export(browser_ctx):
     t = [float(r["t_s"]) for r in rows]
     assert {"t_s", "theta_rad", "tau_robot_nm", "tau_ankle_nm"} <= set(rows[0])
     assert min(t) >= panned[0] - 1e-9 and max(t) <= panned[1] + 1e-9
-    assert len(rows) == pytest.approx((panned[1] - panned[0]) * 2000, rel=0.02)
+    # every stored sample of the range, at full rate (the API's own count of the range)
+    token = api_token(base)
+    q = f"t0={panned[0]!r}&t1={panned[1]!r}&format=json"
+    stored = api_get(base, f"/sessions/{STATE['sid']}/samples?{q}", token)
+    assert len(rows) == stored["n"] > 0.5 * (panned[1] - panned[0]) * 2000
+    dt = sorted(b - a for a, b in zip(t, t[1:], strict=False))
+    assert dt[0] > 0 and dt[len(dt) // 2] == pytest.approx(0.0005)
     _shot(page, "review")
     page.close()
 
