@@ -24,6 +24,7 @@ cookie); when the token expires they show a banner that says so and link to the 
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from pathlib import Path
@@ -250,6 +251,10 @@ def include_web(app: FastAPI, settings: Any) -> None:
 
     app.state.talus_web_settings = settings
     STATIC_DIR.mkdir(parents=True, exist_ok=True)
+    if not (STATIC_DIR / "vendor" / "live.js").exists():
+        logging.getLogger("talus.web").warning(
+            "the dashboard's scripts are not built: run `npm ci && npm run build` in %s "
+            "(scripts/setup does it)", WEB_DIR)
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     app.include_router(_router())
     app.include_router(viewer.router())
