@@ -4,16 +4,17 @@ the one dependency that enforces roles.
 Who may do what (:data:`POLICY`; every route names one permission)::
 
     permission       admin  therapist  clinician
-    patient:read       -       yes        yes     subjects, profiles, sessions, samples, progress
-    patient:write      -       yes         -      create/edit subjects and profiles
-    session:run        -       yes         -      start/stop/resume sessions, phases, marks
+    patient:read      yes      yes        yes     subjects, profiles, sessions, samples, progress
+    patient:write     yes      yes         -      create/edit subjects and profiles
+    session:run       yes      yes         -      start/stop/resume sessions, phases, marks
     robots:read       yes      yes        yes     the robot list (no patient data)
     users:manage      yes       -          -      list, create, disable, enable users
     audit:read        yes       -          -      the audit log
 
-Admins manage accounts and read the audit log but do not read patient data (least
-privilege: an account administrator need not see clinical records); give a person
-who needs both two accounts.
+The admin has every permission: it manages accounts and reads the audit log, and it may
+also read patient data and run sessions (the one-command demo's ``admin`` uses the
+dashboard directly). Whatever it reads, exports or changes is in the audit log like
+anyone else's.
 
 Errors: no or a bad/expired token, or a disabled user: 401. A role without the
 route's permission: 403, decided before anything is looked up, so the answer is the
@@ -39,9 +40,9 @@ from sessions.errors import NotFound
 from sessions.store import Store
 
 POLICY: dict[str, frozenset[str]] = {
-    "patient:read": frozenset({"therapist", "clinician"}),
-    "patient:write": frozenset({"therapist"}),
-    "session:run": frozenset({"therapist"}),
+    "patient:read": frozenset({"admin", "therapist", "clinician"}),
+    "patient:write": frozenset({"admin", "therapist"}),
+    "session:run": frozenset({"admin", "therapist"}),
     "robots:read": frozenset({"admin", "therapist", "clinician"}),
     "users:manage": frozenset({"admin"}),
     "audit:read": frozenset({"admin"}),

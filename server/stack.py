@@ -8,9 +8,9 @@ as child processes that connect to that router. Everything listens on 127.0.0.1 
 ``--host`` says otherwise; the viser servers always stay on 127.0.0.1 behind the login.
 
 First start: the admin password comes from ``TALUS_ADMIN_PASSWORD`` or is asked for
-(getpass, twice); the user is ``admin``. With ``--simulate`` a ``therapist`` account
-with the same password, a demo subject and its profile on the simulated robot are made
-too, so the live monitor can record at once (an admin account cannot read patient data).
+(getpass, twice); the user is ``admin``, who has every permission (users, audit, patient
+data, sessions). With ``--simulate`` a demo subject and its profile on the simulated
+robot are made too, so the admin can record from the live monitor at once.
 Secrets follow :mod:`server.settings`: without ``TALUS_SECRET_KEY``, ``--simulate``
 writes a random ``secret.key`` (mode 0600) into the data folder and says so.
 """
@@ -63,16 +63,12 @@ def _admin_password() -> str:
 
 
 def ensure_accounts(store, simulate: bool) -> None:
-    """The first start's admin (and, simulating, a therapist, a subject and its profile)."""
+    """The first start's admin (and, simulating, a demo subject and its profiles)."""
     from server.security import hash_password
     if store.user_count() == 0:
         pw = _admin_password()
         store.create_user("admin", hash_password(pw), "admin")
         _say("created user 'admin'")
-        if simulate:
-            store.create_user("therapist", hash_password(pw), "therapist")
-            _say("created user 'therapist' (role therapist, same password) for the "
-                 "simulated robot")
     if simulate:
         store.ensure_robot(SIM_ROBOT, "simulated Anklebot")
         if not any(s["code"] == SIM_SUBJECT for s in store.list_subjects()):

@@ -10,8 +10,10 @@ import pytest
 from server import security
 from sessions.testing import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, synthetic_stream
 
-READ = {"therapist", "clinician"}
-WRITE = {"therapist"}
+# the admin has every permission; the therapist reads and writes patient data and runs
+# sessions; the clinician only reads
+READ = {"admin", "therapist", "clinician"}
+WRITE = {"admin", "therapist"}
 ADMIN = {"admin"}
 ALL = {"admin", "therapist", "clinician"}
 PUBLIC = {("GET", "/api/v1/health"), ("POST", "/api/v1/auth/token")}
@@ -135,22 +137,41 @@ def test_route_access(client, app, settings, users, tokens, world, route, caller
         assert r.status_code not in (401, 403) and r.status_code < 500, r.text
 
 
-@pytest.mark.parametrize("caller", ["admin", "clinician"])
-def test_a_refused_role_learns_nothing_about_which_subjects_exist(client, world, auth, caller):
+def test_a_refused_role_learns_nothing_about_which_subjects_exist(client, world, auth):
     sid = world["subject"]["id"]
     for method, template, body in (("PATCH", S, {"notes": "x"}),
                                    ("POST", S + "/profiles", {"robot_id": "r",
                                                               "profile": EXAMPLE_PROFILE})):
         real = client.request(method, template.format(subject_id=sid), json=body,
-                              headers=auth[caller])
+                              headers=auth["clinician"])
         fake = client.request(method, template.format(subject_id=99_999), json=body,
-                              headers=auth[caller])
+                              headers=auth["clinician"])
         assert real.status_code == fake.status_code == 403
         assert real.json() == fake.json()
-    if caller == "admin":
-        real = client.get(S.format(subject_id=sid), headers=auth[caller])
-        fake = client.get(S.format(subject_id=99_999), headers=auth[caller])
-        assert real.status_code == fake.status_code == 403 and real.json() == fake.json()
+
+
+def test_the_admin_reads_and_runs_and_is_audited(client, world, auth, store, new_code):
+    """The admin may read patient data and run sessions; each of those is in the audit log
+    under its own name, like anyone else's."""
+    sid = world["subject"]["id"]
+    r = client.get(S.format(subject_id=sid), headers=auth["admin"])
+    assert r.status_code == 200 and r.json()["code"] == world["subject"]["code"]
+    assert client.get(S.format(subject_id=99_999), headers=auth["admin"]).status_code == 404
+    robot = new_code("robot-adm-")
+    r = client.post("/api/v1/sessions", json={"robot_id": robot, "subject_id": sid,
+                                              "estimator": "kalman"}, headers=auth["admin"])
+    assert r.status_code == 201, r.text
+    xid = r.json()["id"]
+    assert client.post(f"/api/v1/sessions/{xid}/stop", headers=auth["admin"]).status_code == 200
+    r = client.get(f"/api/v1/sessions/{world['session']['id']}/samples?format=csv",
+                   headers=auth["admin"])
+    assert r.status_code == 200
+    audit = client.get("/api/v1/audit", params={"limit": 1000}, headers=auth["admin"]).json()
+    mine = [e for e in audit if e.get("username") == "admin-1"]
+    targets = {(e["action"], e["target"]) for e in mine}
+    assert ("read", f"subject:{sid}") in targets, mine[:5]
+    assert any(t == f"session:{xid}" for _, t in targets), mine[:5]
+    assert any(t == f"session:{world['session']['id']}" and a != "read" for a, t in targets)
 
 
 def test_missing_subject_is_404_without_data(client, auth, world):
@@ -167,7 +188,7 @@ def test_refused_writes_change_nothing(client, auth, world, store, new_code):
     assert store.get_subject(sid)["body_mass_kg"] == before["body_mass_kg"]
     n = len(store.list_subjects())
     r = client.post("/api/v1/subjects", json={**EXAMPLE_SUBJECT, "code": new_code("NO")},
-                    headers=auth["admin"])
+                    headers=auth["clinician"])
     assert r.status_code == 403 and len(store.list_subjects()) == n
 
 

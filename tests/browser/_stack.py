@@ -67,7 +67,7 @@ def running_stack(extra_args: list[str] | None = None, log_name: str = "stack.lo
             log.close()
 
 
-def api_token(base: str, username: str = "therapist", password: str = PASSWORD) -> str:
+def api_token(base: str, username: str = "admin", password: str = PASSWORD) -> str:
     body = urllib.parse.urlencode({"username": username, "password": password}).encode()
     req = urllib.request.Request(base + "/api/v1/auth/token", data=body)
     with urllib.request.urlopen(req) as r:
@@ -86,7 +86,7 @@ def launch(playwright):
     return playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
 
 
-def login(page, base: str, username: str = "therapist", next_path: str = "/live") -> None:
+def login(page, base: str, username: str = "admin", next_path: str = "/live") -> None:
     page.goto(f"{base}/login?next={urllib.parse.quote(next_path, safe='')}")
     page.fill("#username", username)
     page.fill("#password", PASSWORD)

@@ -35,7 +35,7 @@ def test_unauthenticated_browser_is_sent_to_login(browser_ctx):
     page = browser_ctx["ctx"].new_page()
     page.goto(browser_ctx["base"] + "/live/sim-1")
     assert "/login?next=" in page.url
-    page.fill("#username", "therapist")
+    page.fill("#username", "admin")
     page.fill("#password", "wrong-password")
     page.click("#login-button")
     page.wait_for_selector("#notice:not([hidden])")
