@@ -14,6 +14,7 @@ def setup_logging(verbose: bool = False) -> None:
         logging, os.environ.get("TALUS_LOG_LEVEL", "INFO").upper(), logging.INFO)
     logging.basicConfig(level=level, stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.getLogger("alembic").setLevel(logging.WARNING)   # no migration chatter on start
 
 
 def stop_event() -> threading.Event:

@@ -65,10 +65,11 @@ class SimSource:
     """Samples from :class:`estimation.sim.Simulation`, simulated a block ahead."""
 
     def __init__(self, protocol: str = "mockup-test2", *, subject: str | None = None,
-                 seed: int = 0, loop: bool = True, friction: bool = True):
+                 seed: int = 0, loop: bool = True, friction: bool = True,
+                 friction_scale: float = 1.0):
         from estimation.sim import Simulation
         self.sim = Simulation(protocol=protocol, subject=subject, seed=seed, friction=friction,
-                              loop=loop)
+                              loop=loop, friction_scale=friction_scale)
         self.dt_s = self.sim.dt_s
         self._buf = np.empty(0, wire.SAMPLE_DTYPE)
         self._pos = 0

@@ -482,7 +482,7 @@ class Worker:
 
 def _make_estimator(name: str, profile: Profile, params: Mapping[str, Any]):
     from estimation.estimators import make_estimator
-    return make_estimator(name, profile, dt_s=0.0005, params=dict(params) or None)
+    return make_estimator(name, profile, dt_s=0.0005, params=dict(params or {}) or None)
 
 
 def warm_up(estimator: str, profile: Profile, params: Mapping[str, Any] | None = None) -> None:
