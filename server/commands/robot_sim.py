@@ -21,6 +21,8 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="simulator seed (default 0)")
     p.add_argument("--loop", action="store_true", help="start the protocol over when it ends")
     p.add_argument("--no-friction", action="store_true", help="frictionless actuator")
+    p.add_argument("--friction-scale", type=float, default=1.0, metavar="X",
+                   help="scale the thesis friction by X (default 1)")
     p.add_argument("--max-samples", type=int, default=None, metavar="N",
                    help="stop after N samples")
     p.add_argument("--first-seq", type=int, default=0, help="seq of the first sample")
@@ -47,8 +49,10 @@ def run(args: argparse.Namespace) -> int:
         raise TalusInputError(str(exc)) from None
     if not 1 <= args.samples_per_frame <= wire.MAX_COUNT:
         raise TalusInputError(f"--samples-per-frame must be in 1..{wire.MAX_COUNT}")
+    if not (args.friction_scale >= 0.0):
+        raise TalusInputError(f"--friction-scale must be >= 0, got {args.friction_scale}")
     source = SimSource(args.protocol, subject=args.subject, seed=args.seed, loop=args.loop,
-                       friction=not args.no_friction)
+                       friction=not args.no_friction, friction_scale=args.friction_scale)
     stop = _runtime.stop_event()
     _runtime.set_realtime(args.realtime)
     session = zenoh_config.open_from_args(args)
