@@ -123,9 +123,6 @@ class KalmanMomentumEstimator(Estimator):
     name = NAME
     has_std = True
 
-    def __init__(self, profile, dt_s: float = SAMPLE_TIME_S, params=None, *, compiled=True):
-        super().__init__(profile, dt_s, params, compiled=compiled)
-
     def _reset_state(self) -> None:
         self.c = constants(self.profile, self.dt_s, self.params)
         self._started = np.zeros(1)

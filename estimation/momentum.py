@@ -104,9 +104,6 @@ class MomentumEstimator(Estimator):
     name = NAME
     has_std = False
 
-    def __init__(self, profile, dt_s: float = SAMPLE_TIME_S, params=None, *, compiled=True):
-        super().__init__(profile, dt_s, params, compiled=compiled)
-
     def _reset_state(self) -> None:
         self.c = constants(self.profile, self.dt_s, self.params)
         self.s = np.zeros(4)   # [started, p0, S, r]
