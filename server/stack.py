@@ -29,8 +29,15 @@ from pathlib import Path
 
 SIM_ROBOT = "sim-1"
 SIM_SUBJECT = "SIM-01"
-SIM_PROTOCOL = "ankle-test1"
-ESTIMATOR = "kalman-momentum"
+#: passive then active-2 (Table 4, K_v 30, B_v 5): shows both parts of the ankle torque
+SIM_PROTOCOL = "ankle-test3"
+#: the thesis's choice (and the registry's best on its protocols)
+ESTIMATOR = "kalman"
+#: the simulated robot's friction, as a fraction of the thesis's (static 3.88 N m): a
+#: tenth, like the independent reference simulator's mock-up recordings. With the full
+#: friction the joint sticks in the active phases and the ankle torque inside +/-3.88 N m
+#: is unobservable from the robot's own sensors.
+FRICTION_SCALE = 0.1
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -62,7 +69,22 @@ def _admin_password() -> str:
         print("the two passwords differ")
 
 
-def ensure_accounts(store, simulate: bool) -> None:
+def _friction_scale(args) -> float:
+    scale = getattr(args, "simulate_friction_scale", None)
+    scale = FRICTION_SCALE if scale is None else float(scale)
+    if not scale >= 0.0:
+        raise SystemExit(f"talus serve: --simulate-friction-scale must be >= 0, got {scale}")
+    return scale
+
+
+def sim_profile(protocol: str = SIM_PROTOCOL, friction_scale: float = FRICTION_SCALE):
+    """The nominal profile of the plant the simulated robot runs (same friction)."""
+    from estimation.sim import Simulation
+    return Simulation(protocol=protocol, friction_scale=friction_scale).profile
+
+
+def ensure_accounts(store, simulate: bool, protocol: str = SIM_PROTOCOL,
+                    friction_scale: float = FRICTION_SCALE) -> None:
     """The first start's admin (and, simulating, a demo subject and its profiles)."""
     from server.security import hash_password
     if store.user_count() == 0:
@@ -72,13 +94,13 @@ def ensure_accounts(store, simulate: bool) -> None:
     if simulate:
         store.ensure_robot(SIM_ROBOT, "simulated Anklebot")
         if not any(s["code"] == SIM_SUBJECT for s in store.list_subjects()):
-            from estimation.sim import Simulation
             subj = store.create_subject({"code": SIM_SUBJECT, "body_mass_kg": 72.0,
                                          "foot_length_m": 0.26, "affected_side": "left",
                                          "notes": "simulated subject"})
-            nominal = Simulation(protocol=SIM_PROTOCOL).profile
+            nominal = sim_profile(protocol, friction_scale)
             store.add_profile(subj["id"], SIM_ROBOT, nominal.to_dict(), source="simulator",
-                              recording={"name": f"simulator protocol {SIM_PROTOCOL}"})
+                              recording={"name": f"simulator protocol {protocol}, friction "
+                                                 f"x{friction_scale:g}"})
             _say(f"created subject {SIM_SUBJECT} with its nominal profile on {SIM_ROBOT}")
             _identify_demo(store, subj["id"], nominal)
 
@@ -129,12 +151,13 @@ class SimRobot(threading.Thread):
     """In-process simulated robot (used when ``talus robot-sim`` is not installed): the
     protocol in a loop, paced at 2 kHz, 20 samples a frame, with its liveliness token."""
 
-    def __init__(self, session, robot_id: str = SIM_ROBOT, protocol: str = SIM_PROTOCOL):
+    def __init__(self, session, robot_id: str = SIM_ROBOT, protocol: str = SIM_PROTOCOL,
+                 friction_scale: float = FRICTION_SCALE):
         super().__init__(daemon=True, name="talus-sim-robot")
         from estimation.sim import Simulation
         self.session = session
         self.robot_id = robot_id
-        self.sim = Simulation(protocol=protocol, loop=True)
+        self.sim = Simulation(protocol=protocol, loop=True, friction_scale=friction_scale)
         self.stop_event = threading.Event()
 
     def run(self) -> None:
@@ -158,8 +181,8 @@ class SimRobot(threading.Thread):
             pub.undeclare()
 
 
-def _children(args, zenoh_endpoint: str, data_dir: Path, protocol: str
-              ) -> list[subprocess.Popen]:
+def _children(args, zenoh_endpoint: str, data_dir: Path, protocol: str,
+              friction_scale: float = FRICTION_SCALE) -> list[subprocess.Popen]:
     """``talus worker`` and ``talus robot-sim`` connected to our router."""
     import json
 
@@ -173,16 +196,17 @@ def _children(args, zenoh_endpoint: str, data_dir: Path, protocol: str
         extra = []
         if getattr(args, "simulate", False):
             # robots without a live session are estimated with the simulated plant's profile
-            from estimation.sim import Simulation
             path = data_dir / "sim-profile.json"
-            path.write_text(json.dumps(Simulation(protocol=protocol).profile.to_dict()))
+            path.write_text(json.dumps(sim_profile(protocol, friction_scale).to_dict()))
             extra = ["--profile", str(path), "--estimator", ESTIMATOR]
         procs.append(subprocess.Popen([*exe, "worker", *store_opts, *extra, *zen], env=env))
     else:
         _say("talus worker is not installed: no live estimates")
     if getattr(args, "simulate", False) and _has_command("robot_sim"):
         procs.append(subprocess.Popen([*exe, "robot-sim", "--robot-id", SIM_ROBOT,
-                                       "--protocol", protocol, "--loop", *zen], env=env))
+                                       "--protocol", protocol, "--loop",
+                                       "--friction-scale", repr(friction_scale), *zen],
+                                      env=env))
     return procs
 
 
@@ -210,8 +234,12 @@ def run(args) -> int:
     except SettingsError as exc:
         print(f"talus serve: error: {exc}", file=sys.stderr)
         return 2
+    import logging
+    logging.getLogger("alembic").setLevel(logging.WARNING)   # no migration chatter on start
     store = open_store(data_dir=settings.data_dir, database_url=settings.database_url)
-    ensure_accounts(store, simulate)
+    protocol = getattr(args, "simulate_protocol", None) or SIM_PROTOCOL
+    friction_scale = _friction_scale(args)
+    ensure_accounts(store, simulate, protocol, friction_scale)
 
     zport = free_port()
     endpoint = f"tcp/127.0.0.1:{zport}"
@@ -222,11 +250,10 @@ def run(args) -> int:
         include_web(app, settings)
     app.state.talus_live_hub = hub
 
-    protocol = getattr(args, "simulate_protocol", None) or SIM_PROTOCOL
-    procs = _children(args, endpoint, data_dir, protocol)
+    procs = _children(args, endpoint, data_dir, protocol, friction_scale)
     sim = None
     if simulate and not _has_command("robot_sim"):
-        sim = SimRobot(session, protocol=protocol)
+        sim = SimRobot(session, protocol=protocol, friction_scale=friction_scale)
         sim.start()
 
     from uvicorn.config import WS_PROTOCOLS
@@ -272,6 +299,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--data-dir", default=os.environ.get("TALUS_DATA_DIR"))
     p.add_argument("--simulate-protocol", default=None)
+    p.add_argument("--simulate-friction-scale", type=float, default=FRICTION_SCALE)
     p.add_argument("--database-url", default=os.environ.get("TALUS_DATABASE_URL"))
     return run(p.parse_args(argv))
 

@@ -35,6 +35,9 @@ def register(sub) -> None:
                    help="the whole stack on this machine with a simulated robot")
     p.add_argument("--simulate-protocol", default=None, metavar="NAME",
                    help="protocol the simulated robot runs (see talus simulate --list)")
+    p.add_argument("--simulate-friction-scale", type=float, default=0.1, metavar="X",
+                   help="the simulated robot's friction as a fraction of the thesis's "
+                        "(default 0.1; 1 is the thesis's static 3.88 N m)")
     _common.add_zenoh_options(p)
     p.set_defaults(func=run)
 

@@ -68,3 +68,19 @@ def test_serve_binds_loopback_by_default():
     assert args.host == "127.0.0.1" and args.simulate is False
     args = build_parser().parse_args(["serve", "--simulate", "--simulate-protocol", "p"])
     assert args.simulate and args.simulate_protocol == "p"
+
+
+def test_simulated_demo_profile_matches_the_simulated_plant(tmp_path):
+    from estimation.sim import Simulation
+    from server import stack
+    from server.cli import build_parser
+    args = build_parser().parse_args(["serve", "--simulate"])
+    assert args.simulate_friction_scale == pytest.approx(0.1)
+    args = build_parser().parse_args(["robot-sim", "--robot-id", "r", "--friction-scale", "0.1"])
+    assert args.friction_scale == pytest.approx(0.1)
+    assert stack.ESTIMATOR == "kalman"
+    # the profile handed to the worker has the friction of the plant robot-sim runs
+    plant = Simulation(protocol=stack.SIM_PROTOCOL, friction_scale=0.1).plant.friction
+    prof = stack.sim_profile(stack.SIM_PROTOCOL, 0.1).friction
+    assert prof.static_nm == pytest.approx(plant.static_nm) == pytest.approx(0.388)
+    assert prof.coulomb_nm == pytest.approx(plant.coulomb_nm)

@@ -7,7 +7,7 @@ import {
 
 const WINDOW_S = 10;
 const PHASES = ["passive", "active-1", "active-2", "active-3"];
-const ESTIMATORS = ["kalman-momentum", "kalman", "momentum"];
+const ESTIMATORS = ["kalman", "kalman-momentum", "momentum"];   // the first is the default
 
 await chrome("live");
 const app = document.getElementById("app");
