@@ -55,7 +55,7 @@ def running_stack(extra_args: list[str] | None = None, log_name: str = "stack.lo
             cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
         base = f"http://127.0.0.1:{port}"
         try:
-            wait_http(base + "/api/v1/health", proc=proc)
+            wait_http(base + "/api/v1/health", timeout_s=180.0, proc=proc)
             yield base, Path(data_dir)
         finally:
             proc.terminate()

@@ -29,6 +29,9 @@ def browser_ctx(stack):
         browser = launch(p)
         ctx = browser.new_context(viewport={"width": 1500, "height": 1100},
                                   accept_downloads=True)
+        # a slow shared machine: every wait, click and navigation may take a while
+        ctx.set_default_timeout(60_000)
+        ctx.set_default_navigation_timeout(60_000)
         hosts: set[str] = set()
         ctx.on("request", lambda req: hosts.add(urlsplit(req.url).netloc or req.url))
         errors: list[str] = []

@@ -3,7 +3,9 @@ login, the live monitor (plots move, recording, phases stored), the 3D view thro
 proxy, session review (zoom, CSV export), the subject's progress, the expired-session
 banner, and no request to any other host. Screenshots go to test-artifacts/.
 
-The tests run in file order and share one browser context and one stack.
+The tests run in file order and share one browser context and one stack. They wait on
+conditions (page state, sample time, stored rows) with generous timeouts, never for a
+fixed time, so a slow shared machine makes them slower, not red.
 """
 
 from __future__ import annotations
@@ -17,14 +19,37 @@ import pytest
 
 from tests.browser._stack import ARTIFACTS, api_get, api_token, login
 
-pytestmark = [pytest.mark.browser, pytest.mark.timeout(120)]
+pytestmark = [pytest.mark.browser, pytest.mark.timeout(300)]
 
 STATE: dict = {}
+#: how long any one condition may take on a loaded machine (it is met in well under 1 s
+#: on an idle one)
+WAIT_S = 60.0
 
 
-def _wait(page, expr: str, timeout_s: float = 20.0):
-    page.wait_for_function(expr, timeout=timeout_s * 1000)
+def _wait(page, expr: str, timeout_s: float = WAIT_S):
+    # poll on a timer, not on animation frames: a busy renderer delays those
+    page.wait_for_function(expr, timeout=timeout_s * 1000, polling=100)
     return page.evaluate(expr)
+
+
+def _sample_time_passes(page, seconds: float) -> None:
+    """Wait until the robot's sample time (what phase marks use) moves ``seconds`` on."""
+    now = "(window.__talus.state && window.__talus.state.last_t_s)"
+    t = _wait(page, now)
+    _wait(page, f"{now} >= {t + seconds}")
+
+
+def _until(fn, timeout_s: float = WAIT_S, what: str = "condition"):
+    """Poll ``fn()`` until it returns something truthy; return it."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        out = fn()
+        if out:
+            return out
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(0.2)
 
 
 def _shot(page, name: str) -> None:
@@ -38,7 +63,7 @@ def test_unauthenticated_browser_is_sent_to_login(browser_ctx):
     page.fill("#username", "admin")
     page.fill("#password", "wrong-password")
     page.click("#login-button")
-    page.wait_for_selector("#notice:not([hidden])")
+    page.wait_for_selector("#notice:not([hidden])", timeout=WAIT_S * 1000)
     assert "Wrong user name or password" in page.inner_text("#notice")
     _shot(page, "login")
     page.close()
@@ -54,7 +79,6 @@ def test_live_monitor_plots_move(browser_ctx):
     _wait(page, "window.__talus && window.__talus.draws > 5 && window.__talus.lastT > 0")
     t_a = page.evaluate("window.__talus.lastT")
     angle_a = page.inner_text("#r-angle")
-    time.sleep(1.5)
     t_b = _wait(page, f"window.__talus.lastT > {t_a + 0.5} && window.__talus.lastT")
     assert t_b - t_a > 0.5
     # four plots, each with data over the last seconds
@@ -72,9 +96,8 @@ def test_live_stream_reconnects(browser_ctx):
     page = STATE["page"]
     frames = page.evaluate("window.__talus.frames")
     page.evaluate("window.__talusSocket().close()")
-    page.wait_for_function("document.getElementById('conn').textContent.includes('Reconnecting')",
-                           timeout=5000)
-    page.wait_for_function("window.__talus.connected === true", timeout=15000)
+    _wait(page, "document.getElementById('conn').textContent.includes('Reconnecting')")
+    _wait(page, "window.__talus.connected === true")
     _wait(page, f"window.__talus.frames > {frames + 20}")
     assert "Live" in page.inner_text("#conn")
     assert "Estimator" in page.inner_text("#s-worker")
@@ -88,12 +111,13 @@ def test_recording_and_phases_are_stored(browser_ctx):
     _wait(page, "window.__talus.session && window.__talus.session.id")
     sid = page.evaluate("window.__talus.session.id")
     assert "Recording session" in page.inner_text("#rec-state")
-    time.sleep(1.0)
+    _sample_time_passes(page, 1.0)
     page.click("button[data-phase=passive]")
-    time.sleep(2.0)
+    _wait(page, "window.__talus.state.phases.length >= 1")   # stored before the next mark
+    _sample_time_passes(page, 2.0)
     page.click("button[data-phase=active-1]")
     _wait(page, "window.__talus.state.phases.length >= 2")
-    time.sleep(1.5)
+    _sample_time_passes(page, 1.5)
     _shot(page, "live-monitor")
     token = api_token(browser_ctx["base"])
     detail = api_get(browser_ctx["base"], f"/sessions/{sid}", token)
@@ -101,8 +125,10 @@ def test_recording_and_phases_are_stored(browser_ctx):
     assert modes == [("passive", 30.0), ("active-1", 30.0)]
     assert detail["phases"][0]["t_end_s"] == pytest.approx(detail["phases"][1]["t_start_s"])
     page.click("#stop")
-    page.wait_for_function("document.querySelector('#rec-state').textContent === 'Not recording'")
-    detail = api_get(browser_ctx["base"], f"/sessions/{sid}", token)
+    _wait(page, "document.querySelector('#rec-state').textContent === 'Not recording'")
+    # samples still in flight when the session stops are stored for a few seconds more
+    detail = _until(lambda: (d := api_get(browser_ctx["base"], f"/sessions/{sid}", token))
+                    ["n_samples"] > 4000 and d, what="the session's stored samples")
     assert detail["status"] == "completed" and detail["n_samples"] > 4000
     STATE["sid"] = sid
 
@@ -127,11 +153,11 @@ def test_safety_alert_banner(browser_ctx):
 
         def publish_until(message: bytes, js: str) -> None:
             # a fresh Zenoh client may drop its first puts until it learns who listens
-            deadline = time.monotonic() + 15
+            deadline = time.monotonic() + WAIT_S
             while time.monotonic() < deadline:
                 session.put(key, message)
                 try:
-                    page.wait_for_function(js, timeout=1000)
+                    page.wait_for_function(js, timeout=2000, polling=100)
                     return
                 except PlaywrightTimeout:
                     continue
@@ -166,13 +192,10 @@ def test_3d_view_connects_through_the_proxy(browser_ctx):
         assert "without a graphics processor" in page.inner_text("#view3d")
         page.click("#toggle-3d")
     frame = page.frame_locator("#viewer")
-    frame.locator("canvas").first.wait_for(timeout=30000)
-    deadline = time.monotonic() + 20
-    viewer_ws = []
-    while time.monotonic() < deadline and not viewer_ws:
-        viewer_ws = [ws for ws in STATE["sockets"] if "/viewer/live/sim-1" in ws.url]
-        time.sleep(0.2)
-    assert viewer_ws, [ws.url for ws in STATE["sockets"]]
+    frame.locator("canvas").first.wait_for(timeout=2 * WAIT_S * 1000)
+    viewer_ws = _until(lambda: [ws for ws in STATE["sockets"]
+                                if "/viewer/live/sim-1" in ws.url],
+                       what="the 3D view's WebSocket through /viewer/live/sim-1")
     assert viewer_ws[0].url == base.replace("http", "ws") + "/viewer/live/sim-1"
     assert not viewer_ws[0].is_closed()
     _shot(page, "live-3d")
