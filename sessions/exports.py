@@ -6,7 +6,9 @@ name, empty outside phases), then ``tau_ankle_nm, tau_passive_nm, tau_active_nm,
 tau_ankle_std_nm`` and ``seq``. Numbers are written with 6 decimals (trailing zeros
 dropped: 1 us, 1 urad, 1 uN m, finer than the float32 the store keeps); an absent
 value is an empty field, which :func:`sessions.recording_csv.read_recording` reads as
-NaN. The formatter is compiled (numba, cached) so an hour at 2 kHz takes seconds.
+NaN. The formatter is compiled (numba, cached) so an hour at 2 kHz takes seconds;
+:func:`format_table` is also what :func:`sessions.recording_csv.write_csv_atomic` writes
+recordings with (9 decimals there).
 """
 
 from __future__ import annotations
@@ -26,6 +28,11 @@ CSV_COLUMNS = ("t_s", "theta_rad", "theta_dot_rad_s", "tau_robot_nm", "theta_ref
                "tau_ext_nm", "phase") + chunks.ESTIMATE_CHANNELS + ("seq",)
 DECIMALS = 6
 _FILL_LIMIT = 1e11  # beyond this magnitude a value is written by the slow general path
+
+
+def _fill_limit(decimals: int) -> float:
+    """The largest magnitude the fixed-point path writes (``x * 10**decimals`` in int64)."""
+    return min(_FILL_LIMIT, 1e18 / 10 ** decimals)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -48,14 +55,27 @@ def _put_uint(out, pos, x):
 
 
 @numba.njit(cache=True, nogil=True)
-def _format_block(floats, labels, label_len, label_code, ints, kinds, src, decimals, out):
+def _put_text(out, pos, text):
+    for w in range(text.size):
+        out[pos] = text[w]
+        pos += 1
+    return pos
+
+
+@numba.njit(cache=True, nogil=True)
+def _format_block(floats, labels, label_len, label_code, ints, kinds, src, decimals, limit,
+                  nan_text, out):
     """Write CSV rows into ``out``; returns (bytes used, any value too large for this path).
 
-    ``kinds[k]`` is 0 (float column ``floats[:, src[k]]``), 1 (the label column) or 2
-    (int column ``ints[:, src[k]]``)."""
+    ``kinds[k]`` is 0 (float column ``floats[:, src[k]]``), 1 (label column: row ``i``
+    holds ``labels[label_code[i, src[k]]]``) or 2 (int column ``ints[:, src[k]]``).
+    Floats get ``decimals`` decimals, trailing zeros dropped; a non-finite float is an
+    empty field, or with ``nan_text`` ``nan``, ``inf``, ``-inf``."""
     n = floats.shape[0]
     ncol = kinds.size
     scale = 10 ** decimals
+    nan_b = np.array([110, 97, 110], dtype=np.uint8)
+    inf_b = np.array([105, 110, 102], dtype=np.uint8)
     pos = 0
     big = False
     for i in range(n):
@@ -65,7 +85,7 @@ def _format_block(floats, labels, label_len, label_code, ints, kinds, src, decim
                 x = floats[i, src[k]]
                 if math.isfinite(x):
                     a = abs(x)
-                    if a >= 1e11:
+                    if a >= limit:
                         big = True
                     else:
                         scaled = np.int64(math.floor(a * scale + 0.5))
@@ -87,8 +107,16 @@ def _format_block(floats, labels, label_len, label_code, ints, kinds, src, decim
                                 out[end - 1 - w] = 48 + fp % 10
                                 fp //= 10
                             pos = end
+                elif nan_text:
+                    if math.isnan(x):
+                        pos = _put_text(out, pos, nan_b)
+                    else:
+                        if x < 0:
+                            out[pos] = 45
+                            pos += 1
+                        pos = _put_text(out, pos, inf_b)
             elif kind == 1:
-                c = label_code[i]
+                c = label_code[i, src[k]]
                 for w in range(label_len[c]):
                     out[pos] = labels[c, w]
                     pos += 1
@@ -104,59 +132,102 @@ def _format_block(floats, labels, label_len, label_code, ints, kinds, src, decim
     return pos, big
 
 
+def factorize(values: np.ndarray) -> tuple[list[str], np.ndarray]:
+    """(distinct texts, code of each value) of a text (or any) column."""
+    uniq, code = np.unique(np.asarray(values).astype(str), return_inverse=True)
+    return [str(u) for u in uniq], code.reshape(-1)
+
+
+def format_table(columns: list[tuple[str, Any]], decimals: int = DECIMALS, *,
+                 nan_text: bool = False) -> bytes:
+    """CSV rows (no header) of equal-length columns, compiled: the one formatter of the
+    samples export and of recording CSV files.
+
+    Each column is ``("f", floats)``, ``("i", ints)`` or ``("l", (texts, codes))`` (codes
+    index ``texts``). Floats get ``decimals`` decimals with trailing zeros dropped; one too
+    large for fixed point (>= 1e11, or 1e18 / 10**decimals) is written ``%.10g``; a
+    non-finite one is an empty field, or ``nan``/``inf``/``-inf`` with ``nan_text``.
+    Commas and newlines in texts become ``_`` and a space."""
+    if not columns:
+        return b""
+    n = len(columns[0][1][1]) if columns[0][0] == "l" else len(columns[0][1])
+    if n == 0:
+        return b""
+    fcols = [np.asarray(v, dtype=np.float64) for kind, v in columns if kind == "f"]
+    icols = [np.asarray(v, dtype=np.int64) for kind, v in columns if kind == "i"]
+    lcols = [v for kind, v in columns if kind == "l"]
+    floats = np.empty((n, max(len(fcols), 1)), dtype=np.float64)
+    for j, c in enumerate(fcols):
+        floats[:, j] = c
+    ints = np.empty((n, max(len(icols), 1)), dtype=np.int64)
+    for j, c in enumerate(icols):
+        ints[:, j] = c
+    enc: list[bytes] = []
+    codes = np.zeros((n, max(len(lcols), 1)), dtype=np.int64)
+    for j, (texts, code) in enumerate(lcols):
+        codes[:, j] = np.asarray(code, dtype=np.int64) + len(enc)
+        enc += [str(u).replace(",", "_").replace("\n", " ").encode() for u in texts]
+    lw = max([len(e) for e in enc] + [1])
+    labels = np.zeros((max(len(enc), 1), lw), dtype=np.uint8)
+    for i, e in enumerate(enc):
+        labels[i, :len(e)] = np.frombuffer(e, dtype=np.uint8)
+    label_len = np.array([len(e) for e in enc] or [0], dtype=np.int64)
+    kind_code = {"f": 0, "l": 1, "i": 2}
+    kinds = np.array([kind_code[k] for k, _ in columns], dtype=np.int64)
+    seen = {"f": 0, "l": 0, "i": 0}
+    src = np.empty(len(columns), dtype=np.int64)
+    for k, (kind, _) in enumerate(columns):
+        src[k] = seen[kind]
+        seen[kind] += 1
+    out = np.empty(n * (len(columns) * (decimals + 16) + lw + 2), dtype=np.uint8)
+    used, big = _format_block(floats, labels, label_len, codes, ints, kinds, src, decimals,
+                              _fill_limit(decimals), nan_text, out)
+    body = out[:used].tobytes()
+    if big:
+        body = _slow_fix(body, floats, kinds, src, ints, codes, enc, decimals, nan_text)
+    return body
+
+
 def format_rows(data: Mapping[str, np.ndarray], names: Iterable[str] = CSV_COLUMNS) -> bytes:
-    """CSV rows (no header) of the columns ``names`` of ``data``."""
+    """CSV rows (no header) of the columns ``names`` of ``data`` (6 decimals; ``phase`` a
+    text, empty outside phases, ``seq`` an integer, an absent value an empty field)."""
     names = list(names)
     n = int(np.asarray(data["t_s"]).size)
     if n == 0:
         return b""
-    float_names = [c for c in names if c not in ("phase", "seq")]
-    floats = np.empty((n, max(len(float_names), 1)), dtype=np.float64)
-    for j, c in enumerate(float_names):
-        floats[:, j] = data[c]
-    ints = np.asarray(data["seq"], dtype=np.int64).reshape(n, 1) if "seq" in names else \
-        np.zeros((n, 1), dtype=np.int64)
-    if "phase_code" in data:   # fast path: codes into phase_names, -1 for none
-        uniq = list(data["phase_names"]) + [""]
-        code = np.where(data["phase_code"] < 0, len(uniq) - 1, data["phase_code"])
-    else:
-        phase = np.asarray(data.get("phase", np.full(n, "", dtype=object))).astype(str)
-        uniq, code = np.unique(phase, return_inverse=True)
-    enc = [str(u).replace(",", "_").replace("\n", " ").encode() for u in uniq]
-    lw = max([len(e) for e in enc] + [1])
-    labels = np.zeros((len(enc), lw), dtype=np.uint8)
-    for i, e in enumerate(enc):
-        labels[i, :len(e)] = np.frombuffer(e, dtype=np.uint8)
-    label_len = np.array([len(e) for e in enc], dtype=np.int64)
-    kinds = np.array([1 if c == "phase" else 2 if c == "seq" else 0 for c in names],
-                     dtype=np.int64)
-    src = np.array([float_names.index(c) if c in float_names else 0 for c in names],
-                   dtype=np.int64)
-    out = np.empty(n * (len(names) * 22 + lw + 2), dtype=np.uint8)
-    used, big = _format_block(floats, labels, label_len, code.astype(np.int64).reshape(-1),
-                              ints, kinds, src, DECIMALS, out)
-    body = out[:used].tobytes()
-    return _slow_fix(body, data, names) if big else body
+    cols: list[tuple[str, Any]] = []
+    for c in names:
+        if c == "phase":
+            if "phase_code" in data:   # fast path: codes into phase_names, -1 for none
+                uniq = list(data["phase_names"]) + [""]
+                code = np.where(data["phase_code"] < 0, len(uniq) - 1, data["phase_code"])
+            else:
+                uniq, code = factorize(data.get("phase", np.full(n, "", dtype=object)))
+            cols.append(("l", (uniq, code)))
+        elif c == "seq":
+            cols.append(("i", data["seq"]))
+        else:
+            cols.append(("f", data[c]))
+    return format_table(cols, DECIMALS)
 
 
-def _slow_fix(text: bytes, data: Mapping[str, np.ndarray], names: list[str]) -> bytes:
+def _slow_fix(text: bytes, floats, kinds, src, ints, codes, enc, decimals: int,
+              nan_text: bool) -> bytes:
     """Rewrite the rare rows holding a value too large for the fast path (``%.10g``)."""
-    big = np.zeros(np.asarray(data["t_s"]).size, dtype=bool)
-    for name in names:
-        if name not in ("phase", "seq"):
-            col = np.asarray(data[name], dtype=float)
-            big |= np.isfinite(col) & (np.abs(col) >= _FILL_LIMIT)
+    limit = _fill_limit(decimals)
+    fl = floats[:, [src[k] for k in range(kinds.size) if kinds[k] == 0]]
+    big = (np.isfinite(fl) & (np.abs(fl) >= limit)).any(axis=1)
     lines = text.split(b"\n")
     for i in np.flatnonzero(big):
         cells = []
-        for name in names:
-            x = data[name][i] if name in data else ""
-            if name == "phase":
-                cells.append(str(x))
-            elif name == "seq":
-                cells.append(str(int(x)))
+        for k in range(kinds.size):
+            if kinds[k] == 1:
+                cells.append(enc[codes[i, src[k]]].decode())
+            elif kinds[k] == 2:
+                cells.append(str(int(ints[i, src[k]])))
             else:
-                cells.append("" if not math.isfinite(float(x)) else f"{float(x):.10g}")
+                x = float(floats[i, src[k]])
+                cells.append(f"{x:.10g}" if math.isfinite(x) or nan_text else "")
         lines[i] = ",".join(cells).encode()
     return b"\n".join(lines)
 

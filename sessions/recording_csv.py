@@ -277,24 +277,51 @@ def recording_columns(rec: Recording) -> dict[str, np.ndarray]:
     return cols
 
 
-def format_columns(columns: Mapping[str, np.ndarray]) -> Iterable[str]:
-    """CSV text (header, then rows) of equal-length columns; floats with 10 significant digits."""
+#: Decimals of the numbers in a written recording (1 ns, 1 nrad, 1 nN m).
+DECIMALS = 9
+_CHUNK_ROWS = 1 << 18
+
+
+def _table_columns(columns: Mapping[str, np.ndarray], start: int, stop: int,
+                   texts: dict[str, tuple[list[str], np.ndarray]]) -> list[tuple[str, object]]:
+    out: list[tuple[str, object]] = []
+    for name, col in columns.items():
+        col = np.asarray(col)
+        if name in texts:
+            uniq, code = texts[name]
+            out.append(("l", (uniq, code[start:stop])))
+        elif col.dtype.kind == "f":
+            out.append(("f", col[start:stop]))
+        else:
+            out.append(("i", col[start:stop]))
+    return out
+
+
+def format_bytes(columns: Mapping[str, np.ndarray], decimals: int = DECIMALS
+                 ) -> Iterable[bytes]:
+    """CSV (header, then rows in chunks) of equal-length columns, with the compiled
+    formatter of :mod:`sessions.exports`: floats with ``decimals`` decimals (trailing zeros
+    dropped; NaN as ``nan``), integers as integers, anything else as text."""
+    from sessions.exports import factorize, format_table
     names = list(columns)
-    yield ",".join(names) + "\n"
-    n = len(next(iter(columns.values()))) if columns else 0
-    chunk = 65536
-    for start in range(0, n, chunk):
-        parts = []
-        for name in names:
-            col = np.asarray(columns[name])[start:start + chunk]
-            if col.dtype.kind == "f":
-                parts.append(np.char.mod("%.10g", col))
-            else:
-                parts.append(col.astype(str))
-        rows = parts[0]
-        for p in parts[1:]:
-            rows = np.char.add(np.char.add(rows, ","), p)
-        yield "\n".join(rows.tolist()) + "\n"
+    yield (",".join(names) + "\n").encode()
+    n = len(np.asarray(next(iter(columns.values())))) if columns else 0
+    texts = {}
+    for name in names:
+        col = np.asarray(columns[name])
+        if col.dtype.kind not in "fi" and not (col.dtype.kind == "u" and col.itemsize < 8):
+            texts[name] = factorize(col)
+    for start in range(0, n, _CHUNK_ROWS):
+        stop = min(n, start + _CHUNK_ROWS)
+        yield format_table(_table_columns(columns, start, stop, texts), decimals,
+                           nan_text=True)
+
+
+def format_columns(columns: Mapping[str, np.ndarray], decimals: int = DECIMALS
+                   ) -> Iterable[str]:
+    """The text of :func:`format_bytes` (header, then rows in chunks)."""
+    for chunk in format_bytes(columns, decimals):
+        yield chunk.decode("utf-8")
 
 
 def write_csv_atomic(path: str | os.PathLike, columns: Mapping[str, np.ndarray]) -> None:
@@ -303,9 +330,9 @@ def write_csv_atomic(path: str | os.PathLike, columns: Mapping[str, np.ndarray])
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            for text in format_columns(columns):
-                fh.write(text)
+        with os.fdopen(fd, "wb") as fh:
+            for chunk in format_bytes(columns):
+                fh.write(chunk)
         os.replace(tmp, path)
     except BaseException:
         try:

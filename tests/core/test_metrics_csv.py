@@ -90,3 +90,28 @@ def test_atomic_write_round_trip(tmp_path):
     np.testing.assert_allclose(rec.theta_rad, t * 2)
     assert list(rec.phase) == list("aabbb")
     assert [p.name for p in tmp_path.iterdir()] == ["o.csv"]
+
+
+def test_atomic_write_values_and_precision(tmp_path):
+    # 9 decimals (rounded), NaN/inf kept, huge values by the general path, ints as ints
+    from sessions.recording_csv import format_columns
+    t = np.arange(6) * 0.0005
+    x = np.array([1.2345678915e-5, -0.0000000004, np.nan, 3e12, -np.inf, 123.4567890126])
+    cols = {"t_s": t, "theta_rad": x, "theta_dot_rad_s": t, "tau_robot_nm": t,
+            "count": np.array([0, -1, 2**40, 3, 4, 5]),
+            "phase": np.array(["passive", "passive", "a,b", "a,b", "", "x"], dtype=object)}
+    rows = "".join(format_columns(cols)).splitlines()
+    assert rows[0] == "t_s,theta_rad,theta_dot_rad_s,tau_robot_nm,count,phase"
+    assert [r.split(",")[1] for r in rows[1:]] == ["0.000012346", "0", "nan", "3e+12", "-inf",
+                                                   "123.456789013"]
+    assert [r.split(",")[4:] for r in rows[1:4]] == [["0", "passive"], ["-1", "passive"],
+                                                     [str(2**40), "a_b"]]
+    out = tmp_path / "v.csv"
+    rng = np.random.default_rng(1)
+    t = np.arange(20_000) * 0.0005
+    y = rng.standard_normal(t.size) * 10.0 ** rng.integers(-6, 3, t.size)
+    write_csv_atomic(out, {"t_s": t, "theta_rad": y, "theta_dot_rad_s": -y, "tau_robot_nm": y})
+    rec = read_recording(out)
+    np.testing.assert_allclose(rec.t_s, t, atol=1e-12, rtol=0)
+    np.testing.assert_allclose(rec.theta_rad, y, atol=5.001e-10, rtol=0)
+    np.testing.assert_allclose(rec.theta_dot_rad_s, -y, atol=5.001e-10, rtol=0)
