@@ -87,9 +87,11 @@ class StoreLink:
     """See the module docstring. ``on_session`` is called from this thread."""
 
     def __init__(self, store, on_session: Callable[[str, LiveSession | None], None], *,
-                 poll_s: float = 0.5, recorder_factory: Callable | None = None):
+                 poll_s: float = 0.5, recorder_factory: Callable | None = None,
+                 on_looked_up: Callable[[str], None] | None = None):
         self.store = store
         self.on_session = on_session
+        self.on_looked_up = on_looked_up
         self.poll_s = float(poll_s)
         self._recorder_factory = recorder_factory or self._default_recorder
         self._q: queue.SimpleQueue = queue.SimpleQueue()
@@ -179,7 +181,13 @@ class StoreLink:
     def _handle(self, item) -> None:
         tag = item[0]
         if tag == "robot":
-            self._robots.setdefault(item[1], _Robot())
+            rid = item[1]
+            robot = self._robots.setdefault(rid, _Robot())
+            try:
+                self._poll_robot(rid, robot)   # at once: a session may be waiting for it
+            finally:
+                if self.on_looked_up is not None:
+                    self.on_looked_up(rid)
         elif tag == "rec":
             _, rid, sid, first_seq, samples, estimates = item
             robot = self._robots.setdefault(rid, _Robot())
@@ -201,19 +209,22 @@ class StoreLink:
     # -- sessions ---------------------------------------------------------------------------
     def _poll(self) -> None:
         for rid, robot in self._robots.items():
-            info = self.store.live_session_for_robot(rid)
-            current = robot.session
-            if info is None:
-                if current is not None and robot.interrupted_id is None:
-                    self._end(rid, robot)      # stopped by the API
-                continue
-            if current is not None and current.id == info["id"]:
-                continue
-            if robot.interrupted_id == info["id"]:
-                continue                       # our own resume in flight
-            if current is not None:
-                self._end(rid, robot)
-            self._begin(rid, robot, LiveSession.from_store(info))
+            self._poll_robot(rid, robot)
+
+    def _poll_robot(self, rid: str, robot: _Robot) -> None:
+        info = self.store.live_session_for_robot(rid)
+        current = robot.session
+        if info is None:
+            if current is not None and robot.interrupted_id is None:
+                self._end(rid, robot)      # stopped by the API
+            return
+        if current is not None and current.id == info["id"]:
+            return
+        if robot.interrupted_id == info["id"]:
+            return                         # our own resume in flight
+        if current is not None:
+            self._end(rid, robot)
+        self._begin(rid, robot, LiveSession.from_store(info))
 
     def _begin(self, rid: str, robot: _Robot, session: LiveSession) -> None:
         robot.session = session

@@ -62,7 +62,10 @@ STATUS_PERIOD_S = 1.0
 TICK_S = 0.02
 MAX_ROBOTS = 256
 
-_SAMPLES, _ALIVE, _SESSION, _STOP, _CALL = range(5)
+_SAMPLES, _ALIVE, _SESSION, _STOP, _CALL, _LOOKED_UP = range(6)
+#: A new robot's first frames wait this long at most for its live-session lookup, so a
+#: session started before the robot is recorded (and estimated as it says) from sample 0.
+LOOKUP_HOLD_S = 1.0
 
 
 class RateLimitedLog:
@@ -144,6 +147,19 @@ class RobotPipeline:
         self._rate_samples = 0
         self._rate_time = time.monotonic()
         self.samples_per_s = 0.0
+        self._held: list[tuple[bytes, float]] | None = None
+        self._hold_until = 0.0
+
+    def hold_until_looked_up(self, now: float) -> None:
+        """Buffer frames until the store has said whether this robot has a live session."""
+        self._held = []
+        self._hold_until = now + LOOKUP_HOLD_S
+
+    def release(self) -> None:
+        """Process the frames held while the session lookup was under way, in order."""
+        held, self._held = self._held, None
+        for payload, t_rx in held or ():
+            self.handle(payload, t_rx)
 
     # -- configuration ---------------------------------------------------------------------
     def configure(self, session: LiveSession | None) -> None:
@@ -174,6 +190,11 @@ class RobotPipeline:
 
     # -- the hot path ------------------------------------------------------------------------
     def handle(self, payload: bytes, now: float) -> None:
+        if self._held is not None:
+            if now < self._hold_until:
+                self._held.append((payload, now))
+                return
+            self.release()
         w = self.worker
         try:
             frame = wire.decode_samples(payload, w.geometry)
@@ -266,6 +287,8 @@ class RobotPipeline:
         self.publish_status(now)
 
     def tick(self, now: float) -> None:
+        if self._held is not None and now >= self._hold_until:
+            self.release()   # the store is slow to answer: go on with the defaults
         if self.state == "streaming" and now - self.last_rx > self.worker.stall_s:
             self._set_state("stalled", now)
 
@@ -345,7 +368,8 @@ class Worker:
         self.rlog = RateLimitedLog(log)
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._thread: threading.Thread | None = None
-        self.store_link = StoreLink(store, self._on_session, poll_s=poll_s) \
+        self.store_link = StoreLink(store, self._on_session, poll_s=poll_s,
+                                    on_looked_up=self._on_looked_up) \
             if store is not None else None
         self._pub_status = None
 
@@ -371,6 +395,9 @@ class Worker:
 
     def _on_session(self, robot_id: str, session: LiveSession | None) -> None:
         self._q.put((_SESSION, robot_id, session, time.monotonic()))
+
+    def _on_looked_up(self, robot_id: str) -> None:
+        self._q.put((_LOOKED_UP, robot_id, None, time.monotonic()))
 
     def call(self, fn: Callable[[], Any]) -> None:
         """Run ``fn`` on the processing thread (tests, benchmarks)."""
@@ -427,6 +454,10 @@ class Worker:
                 if robot is not None:
                     robot.configure(value)
                     robot.publish_status(now)
+            elif tag == _LOOKED_UP:
+                robot = self.robots.get(key)
+                if robot is not None:
+                    robot.release()
             elif tag == _CALL:
                 value()
             elif tag == _STOP:
@@ -474,6 +505,7 @@ class Worker:
             robot = RobotPipeline(robot_id, self)
             self.robots[robot_id] = robot
             if self.store_link is not None:
+                robot.hold_until_looked_up(time.monotonic())
                 self.store_link.add_robot(robot_id)
             log.info("robot %s: new (estimator %s)", robot_id, robot.estimator_name)
         self._by_key[key] = robot
