@@ -69,8 +69,8 @@ class Recording:
 def _open_text(path: str | os.PathLike) -> io.TextIOBase:
     p = Path(path)
     if p.suffix == ".gz":
-        return io.TextIOWrapper(gzip.open(p, "rb"), encoding="utf-8", newline="")
-    return open(p, encoding="utf-8", newline="")
+        return io.TextIOWrapper(gzip.open(p, "rb"), encoding="utf-8-sig", newline="")
+    return open(p, encoding="utf-8-sig", newline="")
 
 
 def read_recording(path: str | os.PathLike, *, sample_rate_hz: float | None = 2000.0

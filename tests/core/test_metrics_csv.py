@@ -115,3 +115,13 @@ def test_atomic_write_values_and_precision(tmp_path):
     np.testing.assert_allclose(rec.t_s, t, atol=1e-12, rtol=0)
     np.testing.assert_allclose(rec.theta_rad, y, atol=5.001e-10, rtol=0)
     np.testing.assert_allclose(rec.theta_dot_rad_s, -y, atol=5.001e-10, rtol=0)
+
+
+def test_bom_and_crlf_are_read(tmp_path):
+    path = tmp_path / "excel.csv"
+    rows = "".join(f"{i * 0.0005:.4f},0.1,0.0,1.0,0.5,passive\r\n" for i in range(10))
+    path.write_bytes(b"\xef\xbb\xbf" + (HEADER.replace("\n", "\r\n") + rows).encode())
+    rec = read_recording(path)
+    assert len(rec) == 10
+    np.testing.assert_array_equal(rec.theta_rad, 0.1)
+    assert set(rec.phase) == {"passive"}
