@@ -27,7 +27,9 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from string import Template
 from typing import Any
 from urllib.parse import quote, urlsplit
 
@@ -41,8 +43,27 @@ STATIC_DIR = WEB_DIR / "static"
 TEMPLATES_DIR = WEB_DIR / "templates"
 COOKIE = "talus_session"
 
-PAGES = {"live": "live.html", "sessions": "sessions.html", "review": "review.html",
-         "subjects": "subjects.html", "subject": "subject.html"}
+
+
+@dataclass(frozen=True)
+class Page:
+    """One page: ``templates/layout.html`` filled with its title, stylesheets and body.
+
+    ``script`` names its bundle (``web/src/<script>.js``, built into ``/static/vendor``);
+    ``body`` is a template file holding the page's own markup, or None for the element
+    the script renders the page into.
+    """
+
+    title: str
+    script: str
+    body: str | None = None
+    stylesheets: tuple[str, ...] = ("vendor/uPlot.min.css", "talus.css")
+
+
+PAGES = {"live": Page("Live monitor", "live"), "sessions": Page("Sessions", "sessions"),
+         "review": Page("Session review", "review"), "subjects": Page("Subjects", "subjects"),
+         "subject": Page("Subject", "subject")}
+LOGIN = Page("Log in", "login", body="login.html", stylesheets=("talus.css",))
 
 
 # --- who is asking ------------------------------------------------------------------------
@@ -98,8 +119,21 @@ async def ws_guard(ws: WebSocket) -> dict | None:
 
 # --- pages --------------------------------------------------------------------------------
 
-def _page(name: str) -> str:
-    return (TEMPLATES_DIR / PAGES[name]).read_text(encoding="utf-8")
+def _template(name: str) -> str:
+    return (TEMPLATES_DIR / name).read_text(encoding="utf-8")
+
+
+def render_page(page: Page) -> str:
+    """The page's HTML: the shared layout around its own content."""
+    body = _template(page.body).rstrip("\n") if page.body else '  <main id="app"></main>'
+    stylesheets = "\n".join(f'  <link rel="stylesheet" href="/static/{s}">'
+                             for s in page.stylesheets)
+    return Template(_template("layout.html")).substitute(
+        title=page.title, stylesheets=stylesheets, body=body, script=page.script)
+
+
+def _html(page: Page) -> HTMLResponse:
+    return HTMLResponse(render_page(page), headers={"Cache-Control": "no-store"})
 
 
 def _login_redirect(request: Request) -> RedirectResponse:
@@ -110,7 +144,7 @@ def _login_redirect(request: Request) -> RedirectResponse:
 def _serve_page(request: Request, name: str):
     if cookie_user(request) is None:
         return _login_redirect(request)
-    return HTMLResponse(_page(name), headers={"Cache-Control": "no-store"})
+    return _html(PAGES[name])
 
 
 def _router() -> APIRouter:
@@ -123,8 +157,7 @@ def _router() -> APIRouter:
 
     @r.get("/login")
     def login_page():
-        return HTMLResponse((TEMPLATES_DIR / "login.html").read_text(encoding="utf-8"),
-                            headers={"Cache-Control": "no-store"})
+        return _html(LOGIN)
 
     @r.get("/live")
     @r.get("/live/{robot_id}")
