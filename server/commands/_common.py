@@ -46,3 +46,15 @@ def add_zenoh_options(parser: argparse.ArgumentParser) -> None:
                         help="endpoint to listen on, repeatable (env TALUS_ZENOH_LISTEN)")
     parser.set_defaults(_zenoh_env_connect=env_list("TALUS_ZENOH_CONNECT"),
                         _zenoh_env_listen=env_list("TALUS_ZENOH_LISTEN"))
+
+
+def add_live_options(parser: argparse.ArgumentParser, *, realtime: bool = True) -> None:
+    """The options of a live process: Zenoh (:func:`add_zenoh_options`), its config file
+    and, with ``realtime``, ``--realtime``."""
+    from server.live._runtime import add_realtime_option
+    from server.zenoh_config import add_config_file_option
+
+    add_zenoh_options(parser)
+    add_config_file_option(parser)
+    if realtime:
+        add_realtime_option(parser)

@@ -8,7 +8,6 @@ from server.commands import _common
 
 
 def register(sub) -> None:
-    from server.zenoh_config import add_config_file_option
     p = _common.add_parser(
         sub, "robot-bridge",
         "read v1 sample / raw-actuator frames from UDP or stdin and publish them for a robot",
@@ -20,8 +19,7 @@ def register(sub) -> None:
     src.add_argument("--stdin", action="store_true", help="read frames back to back from stdin")
     p.add_argument("--geometry",
                    help="robot geometry JSON (x_length_m, ...) to accept raw-actuator frames")
-    _common.add_zenoh_options(p)
-    add_config_file_option(p)
+    _common.add_live_options(p, realtime=False)
     p.set_defaults(func=run)
 
 

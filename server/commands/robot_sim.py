@@ -8,7 +8,6 @@ from server.commands import _common
 
 
 def register(sub) -> None:
-    from server.zenoh_config import add_config_file_option
     p = _common.add_parser(
         sub, "robot-sim", "publish a simulated robot's samples in real time (2 kHz)",
         "talus robot-sim --robot-id robot-1 --protocol mockup-test2 --samples-per-frame 20 --loop")
@@ -26,10 +25,7 @@ def register(sub) -> None:
     p.add_argument("--max-samples", type=int, default=None, metavar="N",
                    help="stop after N samples")
     p.add_argument("--first-seq", type=int, default=0, help="seq of the first sample")
-    _common.add_zenoh_options(p)
-    add_config_file_option(p)
-    from server.live._runtime import add_realtime_option
-    add_realtime_option(p)
+    _common.add_live_options(p)
     p.set_defaults(func=run)
 
 
@@ -53,9 +49,7 @@ def run(args: argparse.Namespace) -> int:
         raise TalusInputError(f"--friction-scale must be >= 0, got {args.friction_scale}")
     source = SimSource(args.protocol, subject=args.subject, seed=args.seed, loop=args.loop,
                        friction=not args.no_friction, friction_scale=args.friction_scale)
-    stop = _runtime.stop_event()
-    _runtime.set_realtime(args.realtime)
-    session = zenoh_config.open_from_args(args)
+    stop, session = _runtime.start(args)
     try:
         pub = RobotPublisher(session, args.robot_id)
         _runtime.ready(f"talus robot-sim: publishing {wire.key(wire.SAMPLES_KEY, args.robot_id)}"

@@ -8,15 +8,13 @@ from server.commands import _common
 
 
 def register(sub) -> None:
-    from server.zenoh_config import add_config_file_option
     p = _common.add_parser(
         sub, "router", "run a Zenoh router that robots, workers and servers join",
         "talus router --listen tcp/127.0.0.1:7447")
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help="endpoint to listen on, repeatable (default tcp/127.0.0.1:7447); "
                         "same as --zenoh-listen")
-    _common.add_zenoh_options(p)
-    add_config_file_option(p)
+    _common.add_live_options(p, realtime=False)
     p.set_defaults(func=run, zenoh_mode="router")
 
 

@@ -9,7 +9,6 @@ from server.commands import _common
 
 
 def register(sub) -> None:
-    from server.zenoh_config import add_config_file_option
     p = _common.add_parser(
         sub, "worker", "estimate ankle torque live for every robot on talus/robots/*/samples",
         "talus worker --estimator kalman --profile p.json --data-dir data "
@@ -35,10 +34,7 @@ def register(sub) -> None:
     p.add_argument("--poll", type=float, default=0.5, metavar="S",
                    help="seconds between live-session polls of the store (default 0.5)")
     _common.add_data_dir(p)
-    _common.add_zenoh_options(p)
-    add_config_file_option(p)
-    from server.live._runtime import add_realtime_option
-    add_realtime_option(p)
+    _common.add_live_options(p)
     p.set_defaults(func=run)
 
 
@@ -77,9 +73,7 @@ def run(args: argparse.Namespace) -> int:
         shard = (int(k), int(n))
     if args.stall_ms <= 0 or args.status_period <= 0 or args.poll <= 0:
         raise TalusInputError("--stall-ms, --status-period and --poll must be > 0")
-    stop = _runtime.stop_event()
-    _runtime.set_realtime(args.realtime)
-    session = zenoh_config.open_from_args(args)
+    stop, session = _runtime.start(args)
     log.info("zenoh %s; estimator %s; store %s", zenoh_config.describe(args), args.estimator,
              "on" if store is not None else "off")
     try:

@@ -1,4 +1,4 @@
-"""Process plumbing shared by the live commands: logging and stop signals."""
+"""Process plumbing shared by the live commands: logging, stop signals, the Zenoh session."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import os
 import signal
 import sys
 import threading
+from typing import Any
 
 
 def setup_logging(verbose: bool = False) -> None:
@@ -53,3 +54,14 @@ def set_realtime(enabled: bool, priority: int = 20) -> bool:
 def ready(message: str) -> None:
     """One line on stdout when the component is up (scripts and tests wait for it)."""
     print(message, flush=True)
+
+
+def start(args) -> tuple[threading.Event, Any]:
+    """A live command's start: the stop event (:func:`stop_event`), ``--realtime``
+    (:func:`set_realtime`, before the session's threads start), then the Zenoh session
+    of its options (:func:`server.zenoh_config.open_from_args`); returns both."""
+    from server import zenoh_config
+
+    stop = stop_event()
+    set_realtime(args.realtime)
+    return stop, zenoh_config.open_from_args(args)
