@@ -48,6 +48,15 @@ def _input_torque(c, theta_dot, tau_robot, tau_rest):
 
 
 @njit(cache=True)
+def _model_torque(c, theta, theta_dot, tau_robot, tau_ankle_hat):
+    """``tau_bar = tau_robot - B theta_dot - tau_G(theta) - tau_fric`` (eq. 2.5, 2.30), as
+    :func:`estimation.momentum.model_torque`; ``tau_ankle_hat`` enters the friction's
+    applied torque when ``C_FLOAD = 1``."""
+    tau_gb = gravity_torque(theta, c[C_M], c[C_L]) + c[C_B] * theta_dot
+    return _input_torque(c, theta_dot, tau_robot, tau_ankle_hat - tau_gb) - tau_gb
+
+
+@njit(cache=True)
 def first_non_finite(a, b, c):
     """Index of the first sample where one of the three inputs is not finite, else -1."""
     for k in range(a.size):
@@ -79,8 +88,7 @@ def momentum_run(theta, theta_dot, tau_robot, c, s, out_r, out_unfiltered):
             out_unfiltered[k] = 0.0
             continue
         r_prev = s[3]
-        tau_gb = gravity_torque(theta[k], c[C_M], c[C_L]) + c[C_B] * theta_dot[k]
-        tau_bar = _input_torque(c, theta_dot[k], tau_robot[k], r_prev - tau_gb) - tau_gb
+        tau_bar = _model_torque(c, theta[k], theta_dot[k], tau_robot[k], r_prev)
         s[2] = s[2] + dt * (tau_bar + r_prev)
         r = k_i * (p - s[1] - s[2])
         out_r[k] = r
@@ -248,8 +256,7 @@ def kalman_momentum_run(theta, theta_dot, tau_robot, c, st, x, P, K, out_tau, ou
         else:
             # time update: x = A x + B u with A = [[1, -Ts], [0, 1 + A_d Ts]], u = tau_bar
             x0, x1 = x[0], x[1]
-            tau_gb = gravity_torque(theta[k], c[C_M], c[C_L]) + c[C_B] * theta_dot[k]
-            u = _input_torque(c, theta_dot[k], tau_robot[k], -x1 - tau_gb) - tau_gb
+            u = _model_torque(c, theta[k], theta_dot[k], tau_robot[k], -x1)
             x[0] = x0 - dt * x1 + dt * u
             x[1] = f11 * x1
             # P = F P F' + Q

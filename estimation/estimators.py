@@ -197,6 +197,17 @@ def profile_constants(profile: Profile) -> tuple[float, ...]:
             f.static_nm, f.coulomb_nm, f.viscous_nm_s_per_rad, f.stick_velocity_rad_s)
 
 
+def kernel_constants(profile: Profile, dt_s: float, params: Mapping[str, float],
+                     *own: float) -> np.ndarray:
+    """A kernel's constant array: ``(Ts, *profile_constants, friction_load, *own)``.
+
+    The shared prefix is the ``C_*`` layout of :mod:`estimation._kernels`; ``own`` are
+    the estimator's constants that follow it (its ``*_`` indices there).
+    """
+    return np.array((check_dt(dt_s), *profile_constants(profile), params["friction_load"],
+                     *own), dtype=np.float64)
+
+
 _INPUT_LABELS = ("theta_rad", "theta_dot_rad_s", "tau_robot_nm")
 
 

@@ -81,9 +81,8 @@ from estimation.estimators import (
     EstimateOutput,
     Estimator,
     ParamSpec,
-    check_dt,
     estimate_batch,
-    profile_constants,
+    kernel_constants,
     refuse_non_finite,
     resolve_params,
 )
@@ -120,12 +119,10 @@ PARAMS = {
 def constants(profile, dt_s: float, params: dict[str, float]) -> np.ndarray:
     """The kernel's constant array (layout: :mod:`estimation._kernels`)."""
     w0 = 2.0 * math.pi * params["disturbance_hz"]
-    return np.array((check_dt(dt_s), *profile_constants(profile), params["friction_load"],
-                     w0 * w0,
-                     params["q_theta_dot"], params["q_theta"], params["q_tau"],
-                     params["q_int_tau"], params["r_theta_dot"], params["r_theta"],
-                     params["propagation"], params["p0_tau"], params["p0_int_tau"]),
-                    dtype=np.float64)
+    return kernel_constants(profile, dt_s, params, w0 * w0,
+                            params["q_theta_dot"], params["q_theta"], params["q_tau"],
+                            params["q_int_tau"], params["r_theta_dot"], params["r_theta"],
+                            params["propagation"], params["p0_tau"], params["p0_int_tau"])
 
 
 # --- the readable reference: pure functions ------------------------------------------------

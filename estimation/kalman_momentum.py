@@ -43,9 +43,8 @@ from estimation.estimators import (
     EstimateOutput,
     Estimator,
     ParamSpec,
-    check_dt,
     estimate_batch,
-    profile_constants,
+    kernel_constants,
     refuse_non_finite,
     resolve_params,
 )
@@ -70,10 +69,8 @@ PARAMS = {
 
 def constants(profile, dt_s: float, params: dict[str, float]) -> np.ndarray:
     """The kernel's constant array (layout: :mod:`estimation._kernels`)."""
-    return np.array((check_dt(dt_s), *profile_constants(profile), params["friction_load"],
-                     params["a_d"],
-                     params["q_p"], params["q_tau"], params["r_p"], params["p0_tau"]),
-                    dtype=np.float64)
+    return kernel_constants(profile, dt_s, params, params["a_d"],
+                            params["q_p"], params["q_tau"], params["r_p"], params["p0_tau"])
 
 
 # --- the readable reference: pure functions ------------------------------------------------

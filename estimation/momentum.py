@@ -43,9 +43,8 @@ from estimation.estimators import (
     EstimateOutput,
     Estimator,
     ParamSpec,
-    check_dt,
     estimate_batch,
-    profile_constants,
+    kernel_constants,
     refuse_non_finite,
     resolve_params,
 )
@@ -62,8 +61,7 @@ PARAMS = {
 
 def constants(profile, dt_s: float, params: dict[str, float]) -> np.ndarray:
     """The kernel's constant array (layout: :mod:`estimation._kernels`)."""
-    return np.array((check_dt(dt_s), *profile_constants(profile), params["friction_load"],
-                     params["k_i"]), dtype=np.float64)
+    return kernel_constants(profile, dt_s, params, params["k_i"])
 
 
 def model_torque(theta_rad: float, theta_dot_rad_s: float, tau_robot_nm: float,
