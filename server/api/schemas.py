@@ -9,6 +9,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
+from fastapi import Path
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
 from sessions.store import BODY_MASS_KG, FOOT_LENGTH_M
@@ -26,6 +27,8 @@ FootLength = Annotated[float, Field(gt=FOOT_LENGTH_M[0], lt=FOOT_LENGTH_M[1],
                                     description="foot length in m, in (0.1, 0.4)")]
 SampleTime = Annotated[float, Field(ge=-1e9, le=1e9, description="sample time, s")]
 Impedance = Annotated[float, Field(ge=0, le=10000)]
+#: A stored row's id in a path (``/subjects/{subject_id}``): the store's key range.
+RowId = Annotated[int, Path(ge=1, le=2**31 - 1)]
 
 
 class In(BaseModel):
@@ -38,6 +41,12 @@ class Out(BaseModel):
 
 class Message(Out):
     detail: str
+
+
+#: The error answers of every route behind the login (a router's ``responses``).
+LOGIN_RESPONSES = {401: {"model": Message}, 403: {"model": Message}}
+#: The error answer of a route that names a stored row.
+NOT_FOUND = {404: {"model": Message}}
 
 
 class Health(Out):

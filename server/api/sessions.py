@@ -11,15 +11,18 @@ from datetime import datetime
 from typing import Annotated, Literal
 
 import numpy as np
-from fastapi import APIRouter, Path, Query, status
+from fastapi import APIRouter, Query, status
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 
 from server.api.schemas import (
+    LOGIN_RESPONSES,
+    NOT_FOUND,
     MarkCreate,
     Message,
     PhaseMark,
     PhasePublic,
     RobotId,
+    RowId,
     SessionDetail,
     SessionPublic,
     SessionStart,
@@ -28,10 +31,8 @@ from server.security import PatientReader, SessionRunner, StoreDep
 from sessions import exports
 from sessions.errors import StoreInputError
 
-router = APIRouter(prefix="/sessions", tags=["sessions"],
-                   responses={401: {"model": Message}, 403: {"model": Message}})
-SessionId = Annotated[int, Path(ge=1, le=2**31 - 1)]
-NOT_FOUND = {404: {"model": Message}}
+router = APIRouter(prefix="/sessions", tags=["sessions"], responses=LOGIN_RESPONSES)
+SessionId = RowId
 CONFLICT = {409: {"model": Message}}
 #: Largest JSON sample answer without decimation (rows).
 MAX_JSON_ROWS = 200_000

@@ -4,14 +4,17 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, File, Form, Path, Query, UploadFile, status
+from fastapi import APIRouter, File, Form, Query, UploadFile, status
 from fastapi.responses import Response
 
 from server.api.schemas import (
+    LOGIN_RESPONSES,
+    NOT_FOUND,
     Message,
     ProfileCreate,
     ProfilePublic,
     RobotId,
+    RowId,
     SubjectCreate,
     SubjectPublic,
     SubjectUpdate,
@@ -20,10 +23,8 @@ from server.security import PatientReader, PatientWriter, StoreDep
 from sessions import exports
 from sessions.errors import NotFound
 
-router = APIRouter(prefix="/subjects", tags=["subjects"],
-                   responses={401: {"model": Message}, 403: {"model": Message}})
-SubjectId = Annotated[int, Path(ge=1, le=2**31 - 1)]
-NOT_FOUND = {404: {"model": Message}}
+router = APIRouter(prefix="/subjects", tags=["subjects"], responses=LOGIN_RESPONSES)
+SubjectId = RowId
 
 
 @router.get("", response_model=list[SubjectPublic])
@@ -91,7 +92,7 @@ def profile_versions(subject_id: SubjectId, robot_id: RobotId, user: PatientRead
 @router.get("/{subject_id}/profiles/{robot_id}/versions/{version}",
             response_model=ProfilePublic, responses=NOT_FOUND)
 def profile_version(subject_id: SubjectId, robot_id: RobotId,
-                    version: Annotated[int, Path(ge=1, le=2**31 - 1)], user: PatientReader,
+                    version: RowId, user: PatientReader,
                     store: StoreDep) -> dict:
     out = store.get_profile(subject_id, robot_id, version)
     store.audit(user, "read", f"subject:{subject_id}", {"profile": out["id"]})

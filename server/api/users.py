@@ -2,17 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Annotated
-
-from fastapi import APIRouter, Path, status
+from fastapi import APIRouter, status
 
 from server import security
-from server.api.schemas import Message, UserCreate, UserPublic
+from server.api.schemas import LOGIN_RESPONSES, Message, RowId, UserCreate, UserPublic
 from server.security import StoreDep, UserAdmin
 
-router = APIRouter(prefix="/users", tags=["users"],
-                   responses={401: {"model": Message}, 403: {"model": Message}})
-UserId = Annotated[int, Path(ge=1, le=2**31 - 1)]
+router = APIRouter(prefix="/users", tags=["users"], responses=LOGIN_RESPONSES)
+UserId = RowId
 
 
 @router.get("", response_model=list[UserPublic])
