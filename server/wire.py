@@ -287,13 +287,11 @@ def load_cell_to_samples(raw: np.ndarray, geometry: RobotGeometry | None = None)
 
 # --- samples ------------------------------------------------------------------------------
 
-@dataclass(frozen=True)
-class SampleFrame:
-    """A decoded sample frame: ``records`` is a SAMPLE_DTYPE array (read-only when viewed)."""
+class _Frame:
+    """What every decoded frame (``first_seq`` and its ``records``) tells."""
 
     first_seq: int
     records: np.ndarray
-    kind: int = KIND_SAMPLES
 
     @property
     def count(self) -> int:
@@ -303,6 +301,15 @@ class SampleFrame:
     def end_seq(self) -> int:
         """One past the last record's seq."""
         return self.first_seq + len(self.records)
+
+
+@dataclass(frozen=True)
+class SampleFrame(_Frame):
+    """A decoded sample frame: ``records`` is a SAMPLE_DTYPE array (read-only when viewed)."""
+
+    first_seq: int
+    records: np.ndarray
+    kind: int = KIND_SAMPLES
 
 
 def decode_samples(payload, geometry: RobotGeometry | None = None) -> SampleFrame:
@@ -356,17 +363,9 @@ def encode_samples(first_seq: int, t_s, theta_rad, theta_dot_rad_s, tau_robot_nm
 # --- estimates ----------------------------------------------------------------------------
 
 @dataclass(frozen=True)
-class EstimateFrame:
+class EstimateFrame(_Frame):
     first_seq: int
     records: np.ndarray  # ESTIMATE_DTYPE
-
-    @property
-    def count(self) -> int:
-        return len(self.records)
-
-    @property
-    def end_seq(self) -> int:
-        return self.first_seq + len(self.records)
 
 
 def encode_estimates(first_seq: int, t_s, tau_ankle_nm, tau_passive_nm, tau_active_nm,
