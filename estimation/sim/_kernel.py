@@ -24,9 +24,11 @@ import math
 import numba
 import numpy as np
 
+from estimation.sim.friction import slip_direction as _direction_py
 from estimation.sim.friction import stribeck_slip_torque as _slip_py
 
 _slip = numba.njit(cache=True)(_slip_py)
+_direction = numba.njit(cache=True)(_direction_py)
 
 
 @numba.njit(cache=True)
@@ -34,13 +36,7 @@ def _friction_truth(v, stuck, f_other, ts, tc, tv, vs):
     """Same numbers as :func:`estimation.sim.friction.friction_truth`."""
     if stuck:
         return min(max(f_other, -ts), ts)
-    if v > 0.0:
-        d = 1.0
-    elif v < 0.0:
-        d = -1.0
-    else:
-        d = 1.0 if f_other >= 0.0 else -1.0
-    return _slip(v, d, ts, tc, tv, vs) + tv * v
+    return _slip(v, _direction(v, f_other), ts, tc, tv, vs) + tv * v
 
 (P_I, P_B, P_MGL, P_TS, P_TC, P_TV, P_VS, P_K, P_TMAX, P_STOPS, P_THMAX, P_THMIN, P_KSTOP,
  P_BSTOP, P_Q, P_DT, P_NSUB, P_F_B0, P_F_B1, P_F_B2, P_F_A1, P_F_A2, P_KH, P_BH, P_ALPHA,
@@ -163,12 +159,7 @@ def run_block(p, state, hist, kv, bv, ref, pert, active, ff, tgt, tgt_d, mnoise,
                     fc = direction * ts
                     w_new = (w + h / inertia * (fx - fc)) / (1.0 + h * bsum / inertia)
                 else:
-                    if w > 0.0:
-                        direction = 1.0
-                    elif w < 0.0:
-                        direction = -1.0
-                    else:
-                        direction = 1.0 if fx >= 0.0 else -1.0
+                    direction = _direction(w, fx)
                     fc = _slip(w, direction, ts, tc, tv, vs)
                     w_new = (w + h / inertia * (fx - fc)) / (1.0 + h * bsum / inertia)
                     if w_new * direction <= 0.0 and abs(fx) <= ts:

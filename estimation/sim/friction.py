@@ -36,6 +36,15 @@ def stribeck_slip_torque(v_rad_s: float, direction: float, static_nm: float, cou
     return direction * (coulomb_nm + drop)
 
 
+def slip_direction(v_rad_s: float, f_other_nm: float) -> float:
+    """The sense (+1/-1) a joint slips in: its velocity's, at rest that of the other torques."""
+    if v_rad_s > 0.0:
+        return 1.0
+    if v_rad_s < 0.0:
+        return -1.0
+    return 1.0 if f_other_nm >= 0.0 else -1.0
+
+
 def friction_truth(v_rad_s: float, stuck: bool, f_other_nm: float, static_nm: float,
                    coulomb_nm: float, viscous_nm_s_per_rad: float,
                    stribeck_velocity_rad_s: float) -> float:
@@ -46,11 +55,6 @@ def friction_truth(v_rad_s: float, stuck: bool, f_other_nm: float, static_nm: fl
         if f_other_nm < -static_nm:
             return -static_nm
         return f_other_nm
-    if v_rad_s > 0.0:
-        d = 1.0
-    elif v_rad_s < 0.0:
-        d = -1.0
-    else:
-        d = 1.0 if f_other_nm >= 0.0 else -1.0
+    d = slip_direction(v_rad_s, f_other_nm)
     return (stribeck_slip_torque(v_rad_s, d, static_nm, coulomb_nm, viscous_nm_s_per_rad,
                                  stribeck_velocity_rad_s) + viscous_nm_s_per_rad * v_rad_s)
