@@ -174,6 +174,14 @@ def _profile(p: ProfileVersion) -> dict[str, Any]:
             "created_by": p.created_by, "created_at": p.created_at}
 
 
+def _row(s: OrmSession, model: type, row_id: int, what: str, lock: bool = False) -> Any:
+    """Row ``row_id`` of ``model`` (``lock``: SELECT ... FOR UPDATE); NotFound if absent."""
+    row = s.get(model, row_id, with_for_update=lock)
+    if row is None:
+        raise NotFound(f"no {what} {row_id}")
+    return row
+
+
 def _session(s: Session, profile: ProfileVersion | None) -> dict[str, Any]:
     return {"id": s.id, "subject_id": s.subject_id, "robot_id": s.robot_id,
             "estimator": s.estimator, "params": s.params, "profile_id": s.profile_id,
@@ -294,9 +302,7 @@ class Store:
 
     def get_user(self, user_id: int) -> dict[str, Any]:
         with self.read() as s:
-            u = s.get(User, user_id)
-            if u is None:
-                raise NotFound(f"no user {user_id}")
+            u = _row(s, User, user_id, "user")
             return _user(u)
 
     def user_credentials(self, username: str) -> tuple[dict[str, Any], str] | None:
@@ -307,9 +313,7 @@ class Store:
 
     def set_password_hash(self, user_id: int, password_hash: str) -> None:
         with self.write() as s:
-            u = s.get(User, user_id)
-            if u is None:
-                raise NotFound(f"no user {user_id}")
+            u = _row(s, User, user_id, "user")
             u.password_hash = password_hash
 
     def list_users(self) -> list[dict[str, Any]]:
@@ -318,9 +322,7 @@ class Store:
 
     def set_user_disabled(self, user_id: int, disabled: bool, by: Any = None) -> dict[str, Any]:
         with self.write() as s:
-            u = s.get(User, user_id)
-            if u is None:
-                raise NotFound(f"no user {user_id}")
+            u = _row(s, User, user_id, "user")
             u.disabled = disabled
             audit.record(s, by, "disable" if disabled else "enable", f"user:{user_id}")
             return _user(u)
@@ -354,9 +356,7 @@ class Store:
 
     def get_subject(self, subject_id: int) -> dict[str, Any]:
         with self.read() as s:
-            subj = s.get(Subject, subject_id)
-            if subj is None:
-                raise NotFound(f"no subject {subject_id}")
+            subj = _row(s, Subject, subject_id, "subject")
             return _subject(subj)
 
     def list_subjects(self, limit: int = 1000, offset: int = 0) -> list[dict[str, Any]]:
@@ -368,9 +368,7 @@ class Store:
                        by: Any = None) -> dict[str, Any]:
         values = validate_subject(changes, partial=True)
         with self.write() as s:
-            subj = s.get(Subject, subject_id, with_for_update=True)
-            if subj is None:
-                raise NotFound(f"no subject {subject_id}")
+            subj = _row(s, Subject, subject_id, "subject", lock=True)
             if "code" in values and values["code"] != subj.code and s.scalar(
                     sa.select(Subject.id).where(Subject.code == values["code"])):
                 raise Conflict("a subject with this code already exists")
@@ -409,8 +407,7 @@ class Store:
             raise StoreInputError(str(exc), field="profile") from None
         self.ensure_robot(robot_id)
         with self.write() as s:
-            if s.get(Subject, subject_id) is None:
-                raise NotFound(f"no subject {subject_id}")
+            _row(s, Subject, subject_id, "subject")
             last = s.scalar(sa.select(sa.func.max(ProfileVersion.version))
                             .where(ProfileVersion.subject_id == subject_id,
                                    ProfileVersion.robot_id == robot_id))
@@ -427,8 +424,7 @@ class Store:
 
     def list_profiles(self, subject_id: int, robot_id: str | None = None) -> list[dict[str, Any]]:
         with self.read() as s:
-            if s.get(Subject, subject_id) is None:
-                raise NotFound(f"no subject {subject_id}")
+            _row(s, Subject, subject_id, "subject")
             q = sa.select(ProfileVersion).where(ProfileVersion.subject_id == subject_id)
             if robot_id is not None:
                 q = q.where(ProfileVersion.robot_id == robot_id)
@@ -475,8 +471,7 @@ class Store:
         self.ensure_robot(robot_id)
         try:
             with self.write() as s:
-                if s.get(Subject, subject_id) is None:
-                    raise NotFound(f"no subject {subject_id}")
+                _row(s, Subject, subject_id, "subject")
                 live = s.scalar(sa.select(Session.id).where(Session.robot_id == robot_id,
                                                             Session.status == "live"))
                 if live is not None:
@@ -500,10 +495,7 @@ class Store:
             raise Conflict(f"robot {robot_id!r} already has a live session") from None
 
     def _session_row(self, s: OrmSession, session_id: int, lock: bool = False) -> Session:
-        sess = s.get(Session, session_id, with_for_update=lock)
-        if sess is None:
-            raise NotFound(f"no session {session_id}")
-        return sess
+        return _row(s, Session, session_id, "session", lock)
 
     def session_info(self, session_id: int) -> dict[str, Any]:
         with self.read() as s:
