@@ -100,7 +100,8 @@ def test_live_stream_reconnects(browser_ctx):
     _wait(page, "window.__talus.connected === true")
     _wait(page, f"window.__talus.frames > {frames + 20}")
     assert "Live" in page.inner_text("#conn")
-    assert "Estimator" in page.inner_text("#s-worker")
+    # the state panel redraws at 4 Hz and the worker reports once a second
+    _wait(page, "document.getElementById('s-worker').textContent.includes('Estimator')")
 
 
 def test_recording_and_phases_are_stored(browser_ctx):
