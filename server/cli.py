@@ -50,6 +50,13 @@ def main(argv: list[str] | None = None) -> int:
     except TalusInputError as exc:
         print(f"talus {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        if exc.filename is None:
+            raise
+        # a file or folder that cannot be read or written: one line naming it
+        print(f"talus {args.command}: error: {exc.filename!s}: {exc.strerror}",
+              file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         return 130
 

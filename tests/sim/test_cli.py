@@ -67,3 +67,14 @@ def test_simulate_console_script_exit_code(tmp_path):
                            "-o", str(tmp_path / "x.csv")], capture_output=True, text=True)
     assert proc.returncode == 2
     assert "unknown protocol 'bad'" in proc.stderr
+
+
+def test_unwritable_output_is_one_line_naming_the_path(tmp_path, capsys):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    for argv in (["simulate", "--protocol", "ankle-test4", "-o", str(blocker / "x.csv")],
+                 ["reproduce", "-o", str(blocker / "out")]):
+        assert main(argv) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "Traceback" not in err[0]
+        assert err[0].startswith(f"talus {argv[0]}: error: ") and str(blocker) in err[0]
