@@ -88,6 +88,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"talus estimate: error: cannot write {os.fspath(args.output)!r}: "
               f"{exc.strerror}", file=sys.stderr)
         return 1
+    print(f"talus estimate: wrote {os.fspath(args.output)} ({n} samples, {args.estimator})",
+          file=sys.stderr)
     if args.json:
         summary = summarize(rec.t_s, rec.theta_rad, rec.tau_robot_nm, tau_ankle,
                             passive, active, rec.tau_ext_nm, rec.phase)

@@ -63,7 +63,9 @@ def test_estimate_writes_columns_and_json(files, columns, capsys, name, std):
     # passive = -K_ankle * theta, active = the rest (DESIGN.md)
     np.testing.assert_allclose(data[:, 2], -1.2 * columns["theta_rad"], rtol=1e-8, atol=1e-9)
     np.testing.assert_allclose(data[:, 1], data[:, 2] + data[:, 3], rtol=1e-8, atol=1e-8)
-    summary = json.loads(capsys.readouterr().out)
+    captured = capsys.readouterr()
+    assert f"talus estimate: wrote {out} ({N} samples, {name})" in captured.err
+    summary = json.loads(captured.out)
     assert summary["estimator"] == name
     assert summary["reference"] == "tau_ext_nm"
     assert summary["n_samples"] == N
