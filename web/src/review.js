@@ -220,8 +220,8 @@ function moveCursor(t, fromSlider) {
   const c = data;
   const v = (k) => (c[k] ? c[k][i] : null);
   cursorLabel.textContent = `t = ${fmt(t, 3)} s · angle ${fmt(v("theta_rad") * DEG, 1)}° · ankle ${
-    fmt(v("tau_ankle_nm"), 2)} N·m · passive ${fmt(v("tau_passive_nm"), 2)} · active ${
-    fmt(v("tau_active_nm"), 2)}`;
+    fmt(v("tau_ankle_nm"), 2)} N·m · passive ${fmt(v("tau_passive_nm"), 2)} N·m · active ${
+    fmt(v("tau_active_nm"), 2)} N·m`;
   posePending = { theta_rad: v("theta_rad"), theta_ref_rad: v("theta_ref_rad"),
     tau_passive_nm: v("tau_passive_nm"), tau_active_nm: v("tau_active_nm") };
   if (!poseTimer) poseTimer = setTimeout(sendPose, 80);
