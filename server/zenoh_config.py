@@ -9,7 +9,14 @@ control) that the options then override. On top of Zenoh's defaults we set:
 - ``connect/retry``: 100 ms first retry, at most 250 ms between retries (Zenoh's default
   backoff grows to several seconds), so a restarted router is rejoined within a second;
 - ``connect/timeout_ms: -1`` and ``connect/exit_on_failure: false``: a client started
-  before its router waits for it instead of failing.
+  before its router waits for it instead of failing;
+- a peer without ``--zenoh-listen`` listens on port 0 of the local address it reaches its
+  ``--zenoh-connect`` endpoints from (:func:`peer_listeners`), ``tcp/127.0.0.1:0`` without
+  endpoints. Zenoh 1.9+ routers do not forward data between the peers attached to them
+  (their peers form one region, assumed fully meshed; ``routing/peer/mode`` and
+  ``peers_failover_brokering`` are gone): a router only introduces its peers to each other
+  by gossip (``scouting/gossip``, on by default), and they then connect directly, to the
+  locators they listen on. A loopback-only listener would make that fail across machines.
 
 The embedded default (peer mode with no endpoints) is a rendezvous on
 ``tcp/127.0.0.1:7447``: the first process listens there, and later ones connect to it and
@@ -20,7 +27,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
+import socket
 from collections.abc import Sequence
 
 #: The embedded default's rendezvous endpoint (loopback only).
@@ -54,13 +63,61 @@ def build_config(mode: str = "peer", connect: Sequence[str] = (), listen: Sequen
     if connect:
         config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     if not listen and mode == "peer" and not config_file:
-        listen = ["tcp/127.0.0.1:0"]   # Zenoh's default peer listener binds every interface
+        listen = peer_listeners(connect)   # Zenoh's default peer listener binds every interface
     if listen:
         config.insert_json5("listen/endpoints", json.dumps(list(listen)))
     config.insert_json5("connect/retry", json.dumps(retry or RETRY))
     config.insert_json5("connect/timeout_ms", json.dumps({m: -1 for m in MODES}))
     config.insert_json5("connect/exit_on_failure", json.dumps({m: False for m in MODES}))
     return config
+
+
+def _host_port(endpoint: str) -> tuple[str, int] | None:
+    """(host, port) of ``proto/host:port[?metadata][#config]``, or None."""
+    address = endpoint.split("/", 1)[1].split("?", 1)[0].split("#", 1)[0]
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        return None
+    return host.strip("[]"), int(port)
+
+
+def _source_address(host: str, port: int) -> str | None:
+    """The local address the kernel would send from to reach ``host`` (no packet is sent)."""
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+    except OSError:
+        return None
+    for family, kind, proto, _, sockaddr in infos:
+        try:
+            with socket.socket(family, kind, proto) as s:
+                s.connect(sockaddr)
+                return s.getsockname()[0]
+        except OSError:
+            continue
+    return None
+
+
+def peer_listeners(connect: Sequence[str] = ()) -> list[str]:
+    """A peer's listeners: ``tcp/ADDR:0`` for each local address it reaches ``connect`` from.
+
+    Peers that meet through a router (by gossip) then connect to each other on these; the
+    router itself never carries data between two peers (module docstring). Loopback
+    (``tcp/127.0.0.1:0``) when there are no endpoints or none has a route.
+    """
+    listen: list[str] = []
+    for endpoint in connect:
+        hp = _host_port(endpoint)
+        source = _source_address(*hp) if hp else None
+        if source is None:
+            logging.getLogger("talus.zenoh").warning(
+                "no route to %s: this peer listens on loopback only, so peers on other "
+                "machines cannot connect to it (give --zenoh-listen, or use client mode)",
+                endpoint)
+            continue
+        addr = f"[{source}]" if ":" in source else source
+        if f"tcp/{addr}:0" not in listen:
+            listen.append(f"tcp/{addr}:0")
+    return listen or ["tcp/127.0.0.1:0"]
 
 
 def endpoints_from_args(args: argparse.Namespace) -> tuple[str, list[str], list[str]]:
