@@ -59,6 +59,20 @@ export class ApiError extends Error {
   }
 }
 
+/** An error body's ``detail`` as a sentence: a validation error (a list of
+ *  ``{loc, msg}``) names each field, "k_v: Input should be greater than or equal to 0". */
+function detailText(detail) {
+  if (typeof detail === "string") return detail;
+  if (Array.isArray(detail)) {
+    return detail.map((d) => {
+      const loc = (d && Array.isArray(d.loc) ? d.loc : []).filter((x) => x !== "body");
+      const msg = d && d.msg ? d.msg : JSON.stringify(d);
+      return loc.length ? `${loc.join(".")}: ${msg}` : msg;
+    }).join("; ");
+  }
+  return JSON.stringify(detail);
+}
+
 /** fetch() under /api/v1 with the bearer token; JSON in and out. */
 export async function api(path, { method = "GET", body, raw = false, params } = {}) {
   const headers = { Authorization: `Bearer ${token()}` };
@@ -85,7 +99,7 @@ export async function api(path, { method = "GET", body, raw = false, params } = 
     let msg = `${resp.status} ${resp.statusText}`;
     try {
       const j = await resp.json();
-      if (j.detail) msg = typeof j.detail === "string" ? j.detail : JSON.stringify(j.detail);
+      if (j.detail) msg = detailText(j.detail);
     } catch { /* not JSON */ }
     throw new ApiError(resp.status, msg);
   }
