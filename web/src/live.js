@@ -402,6 +402,7 @@ function renderRecording() {
   recPill.textContent = on ? `● Recording session ${session.id}` : "Not recording";
   stats.session = session;
 }
+let phaseErrorShown = false;
 async function markPhase(name) {
   currentPhase = name;
   for (const b of phaseButtons) b.classList.toggle("current", b.dataset.phase === name);
@@ -413,8 +414,12 @@ async function markPhase(name) {
       mode: name, k_v: Number.isFinite(kv) ? kv : null,
       t_s: stats.state?.last_t_s ?? undefined,
     } });
+    // a stored phase takes away the error of an earlier one (it no longer holds)
+    if (phaseErrorShown) notice("");
+    phaseErrorShown = false;
   } catch (err) {
     notice(`Could not store the phase: ${err.message}`);
+    phaseErrorShown = true;
   }
 }
 
