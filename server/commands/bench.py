@@ -11,8 +11,8 @@ EXAMPLE = "talus bench --json --samples 7200000"
 
 
 def register(sub) -> None:
-    p = _common.add_parser(sub, "bench", "Measure estimator speed (streaming frames, batch, "
-                           "filterpy for scale).", EXAMPLE)
+    p = _common.add_parser(sub, "bench", "measure estimator speed (streaming frames, batch, "
+                           "filterpy for scale)", EXAMPLE)
     p.add_argument("--samples", type=int, default=7_200_000,
                    help="samples of the batch run (default 7,200,000: one hour at 2 kHz)")
     p.add_argument("--estimator", action="append", default=None,

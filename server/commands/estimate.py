@@ -17,7 +17,7 @@ PROGRESS_MIN_S = 5.0
 
 
 def register(sub) -> None:
-    p = _common.add_parser(sub, "estimate", "Estimate the ankle torque over a recording CSV.",
+    p = _common.add_parser(sub, "estimate", "estimate the ankle torque over a recording CSV",
                            EXAMPLE)
     p.add_argument("recording", metavar="REC.csv", help="recording CSV (.csv or .csv.gz)")
     p.add_argument("--profile", required=True, metavar="P.json", help="profile JSON")
