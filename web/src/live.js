@@ -189,13 +189,13 @@ function onData(f) {
   const behind = f.sent ? Date.now() / 1000 - f.sent : 0;
   stats.behind = behind;
   if (connected) {
+    // "Live" only while the robot sends: a connected page of a silent robot says so
+    if (f.st) robotAlive = !!(f.st.alive || f.st.rate_hz > 0);
     const late = behind > 1.0;
-    if (late !== shownLate) {
-      shownLate = late;
-      connPill.className = `conn pill ${late ? "warn" : "ok"}`;
-    }
-    if (late) connPill.textContent = `● Live — display ${behind.toFixed(1)} s behind`;
-    else if (connPill.textContent !== "● Live") connPill.textContent = "● Live";
+    const [cls, text] = !robotAlive ? ["bad", "● Connected — no signal from the robot"]
+      : late ? ["warn", `● Live — display ${behind.toFixed(1)} s behind`] : ["ok", "● Live"];
+    if (connPill.className !== `conn pill ${cls}`) connPill.className = `conn pill ${cls}`;
+    if (connPill.textContent !== text) connPill.textContent = text;
   }
   if (f.st) {
     stats.state = f.st;
@@ -333,7 +333,7 @@ function acknowledge() {
 let ws = null;
 let retry = 0;
 let connected = false;
-let shownLate = false;
+let robotAlive = true;
 window.__talusSocket = () => ws;
 function connect() {
   if (!robotFromPath) return;
@@ -342,7 +342,6 @@ function connect() {
   ws.onopen = () => {
     retry = 0;
     connected = true;
-    shownLate = false;
     stats.connected = true;
     connPill.className = "conn pill ok";
     connPill.textContent = "● Live";
