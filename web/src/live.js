@@ -376,6 +376,8 @@ async function startRecording() {
     } });
     notice("");
     renderRecording();
+    // the phase on screen is the recording's first one, not an unstored highlight
+    if (currentPhase) await markPhase(currentPhase);
   } catch (err) {
     notice(`Could not start recording: ${err.message}`);
   }
