@@ -274,6 +274,49 @@ def test_subject_progress(browser_ctx):
     page.close()
 
 
+def test_admin_adds_a_subject(browser_ctx):
+    base = browser_ctx["base"]
+    page = browser_ctx["ctx"].new_page()
+    page.goto(base + "/subjects")
+    page.wait_for_selector("a.subject-link")
+    before = page.evaluate("document.querySelectorAll('a.subject-link').length")
+    # a foot length of 3 m: the API's field message, and nothing added
+    page.fill("#new-code", "BR-BAD-1")
+    page.fill("#new-body-mass", "70")
+    page.fill("#new-foot-length", "3")
+    page.select_option("#new-side", "left")
+    page.click("#add-subject-button")
+    page.wait_for_selector("#new-subject-error:not([hidden])")
+    assert "foot_length_m" in page.inner_text("#new-subject-error")
+    assert page.evaluate("document.querySelectorAll('a.subject-link').length") == before
+    token = api_token(base)
+    codes = {s["code"] for s in _items(api_get(base, "/subjects", token))}
+    assert "BR-BAD-1" not in codes
+    page.fill("#new-code", "BR-NEW-1")
+    page.fill("#new-foot-length", "0.26")
+    page.click("#add-subject-button")
+    page.wait_for_selector("a.subject-link:text('BR-NEW-1')")
+    assert page.is_hidden("#new-subject-error")
+    codes = {s["code"] for s in _items(api_get(base, "/subjects", token))}
+    assert "BR-NEW-1" in codes
+    _shot(page, "subjects-add")
+    page.click("a.subject-link:text('BR-NEW-1')")
+    page.click("#edit-subject-button")
+    page.fill("#edit-foot-length", "0.27")
+    page.fill("#edit-notes", "edited in the browser")
+    page.click("#save-subject")
+    page.wait_for_function(
+        "(document.getElementById('subject-summary') || {}).textContent?.includes('27.0 cm')")
+    assert "edited in the browser" in page.inner_text("#subject-summary")
+    page.close()
+
+
+def _items(resp):
+    if isinstance(resp, list):
+        return resp
+    return next(v for v in resp.values() if isinstance(v, list))
+
+
 def test_expired_session_is_announced(browser_ctx):
     page = browser_ctx["ctx"].new_page()
     page.goto(browser_ctx["base"] + "/sessions")    # a new tab: its token from the cookie

@@ -1,7 +1,7 @@
 // Subject: profile parameters with versions and provenance, the identification Bode plot,
 // and progress across sessions (active torque, passive stiffness, range of motion, e).
 import uPlot from "uplot";
-import { api, chrome, DEG, download, el, fmt, fmtDate, items, notice } from "./common.js";
+import { api, chrome, claims, DEG, download, el, fmt, fmtDate, items, notice } from "./common.js";
 
 await chrome("subjects");
 const app = document.getElementById("app");
@@ -193,14 +193,56 @@ async function exportProgress(format) {
   }
 }
 
+// ---- header and edit (therapist, admin) ---------------------------------------------------
+const canWrite = ["admin", "therapist"].includes((claims() || {}).role);
+
+function showHead(s) {
+  const line = el("p", { class: "sub", id: "subject-summary" }, `Affected side ${
+    s.affected_side ?? "—"} · body mass ${fmt(s.body_mass_kg, 1, "kg")} · foot length ${
+    fmt(s.foot_length_m == null ? null : s.foot_length_m * 100, 1, "cm")}${
+    s.notes ? ` · ${s.notes}` : ""}`);
+  head.replaceChildren(el("h1", {}, `Subject ${s.code || s.id}`), line);
+  if (!canWrite) return;
+  const mass = el("input", { id: "edit-body-mass", type: "number", step: "any",
+    value: s.body_mass_kg ?? "" });
+  const foot = el("input", { id: "edit-foot-length", type: "number", step: "any",
+    value: s.foot_length_m ?? "" });
+  const side = el("select", { id: "edit-side" },
+    ...["left", "right", "both", "none"].map((v) => el("option", { value: v }, v)));
+  if (s.affected_side) side.value = s.affected_side;
+  const notes = el("input", { id: "edit-notes", value: s.notes ?? "" });
+  const err = el("div", { id: "edit-subject-error", class: "notice error", role: "alert",
+    hidden: true });
+  const form = el("form", { id: "edit-subject", class: "controls card", hidden: true,
+    style: "margin-bottom:1rem" },
+    el("label", {}, "Body mass (kg)", mass), el("label", {}, "Foot length (m)", foot),
+    el("label", {}, "Affected side", side), el("label", {}, "Notes", notes),
+    el("button", { id: "save-subject", class: "primary", type: "submit" }, "Save"),
+    el("button", { type: "button", onclick: () => { form.hidden = true; } }, "Cancel"), err);
+  const num = (i) => (i.value.trim() === "" ? null : Number(i.value));
+  form.addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    err.hidden = true;
+    const body = { notes: notes.value.trim(), affected_side: side.value };
+    if (num(mass) !== null) body.body_mass_kg = num(mass);
+    if (num(foot) !== null) body.foot_length_m = num(foot);
+    try {
+      showHead(await api(`/subjects/${subjectId}`, { method: "PATCH", body }));
+    } catch (e) {
+      if (e.status === 401) return;
+      err.textContent = `Could not save: ${e.message}`;
+      err.hidden = false;
+    }
+  });
+  line.append(" ", el("button", { id: "edit-subject-button", type: "button",
+    onclick: () => { form.hidden = false; } }, "Edit"));
+  head.append(form);
+}
+
 // ---- start -------------------------------------------------------------------------------
 (async () => {
   try {
-    const s = await api(`/subjects/${subjectId}`);
-    head.replaceChildren(el("h1", {}, `Subject ${s.code || s.id}`),
-      el("p", { class: "sub" }, `Affected side ${s.affected_side ?? "—"} · body mass ${
-        fmt(s.body_mass_kg, 1, "kg")} · foot length ${fmt(s.foot_length_m == null ? null
-        : s.foot_length_m * 100, 1, "cm")}${s.notes ? ` · ${s.notes}` : ""}`));
+    showHead(await api(`/subjects/${subjectId}`));
   } catch (err) {
     notice(`Could not load subject ${subjectId}: ${err.message}`);
     return;

@@ -1,15 +1,18 @@
-// Subjects: the list, each opening the subject's profile and progress page.
-import { api, chrome, el, fmt, fmtDate, items, notice } from "./common.js";
+// Subjects: the list, each opening the subject's profile and progress page, and (for a
+// therapist or an admin) a form adding a subject.
+import { api, chrome, claims, el, fmt, fmtDate, items, notice } from "./common.js";
 
 await chrome("subjects");
 const app = document.getElementById("app");
 const tbody = el("tbody", {});
+const canWrite = ["admin", "therapist"].includes((claims() || {}).role);
 app.append(el("h1", {}, "Subjects"),
   el("p", { class: "sub" }, "Identified profiles and progress across sessions."),
   el("div", { class: "card" }, el("table", { id: "subjects" }, el("thead", {}, el("tr", {},
     ["Code", "Affected side", "Body mass", "Foot length", "Created"].map((h) => el("th", {}, h)))),
   tbody)));
-(async () => {
+
+async function load() {
   try {
     const rows = items(await api("/subjects"));
     tbody.replaceChildren(...(rows.length ? rows.map((s) => el("tr", {},
@@ -21,4 +24,41 @@ app.append(el("h1", {}, "Subjects"),
   } catch (err) {
     notice(`Could not load subjects: ${err.message}`);
   }
-})();
+}
+
+// ---- add a subject (therapist, admin) -----------------------------------------------------
+if (canWrite) {
+  const code = el("input", { id: "new-code", required: true, maxlength: 64 });
+  const mass = el("input", { id: "new-body-mass", type: "number", step: "any" });
+  const foot = el("input", { id: "new-foot-length", type: "number", step: "any" });
+  const side = el("select", { id: "new-side" },
+    ...["", "left", "right", "both", "none"].map((v) => el("option", { value: v }, v || "—")));
+  const notes = el("input", { id: "new-notes" });
+  const err = el("div", { id: "new-subject-error", class: "notice error", role: "alert", hidden: true });
+  const num = (i) => (i.value.trim() === "" ? undefined : Number(i.value));
+  const form = el("form", { id: "add-subject", class: "controls" },
+    el("label", {}, "Code", code), el("label", {}, "Body mass (kg)", mass),
+    el("label", {}, "Foot length (m)", foot), el("label", {}, "Affected side", side),
+    el("label", {}, "Notes", notes),
+    el("button", { id: "add-subject-button", class: "primary", type: "submit" }, "Add subject"));
+  form.addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    err.hidden = true;
+    const body = { code: code.value.trim(), body_mass_kg: num(mass), foot_length_m: num(foot),
+      affected_side: side.value || undefined, notes: notes.value.trim() || undefined };
+    for (const k of Object.keys(body)) if (body[k] === undefined) delete body[k];
+    try {
+      await api("/subjects", { method: "POST", body });
+      form.reset();
+      await load();
+    } catch (e) {
+      if (e.status === 401) return;
+      err.textContent = `Could not add the subject: ${e.message}`;
+      err.hidden = false;
+    }
+  });
+  app.append(el("div", { class: "card", style: "margin-top:1rem" },
+    el("h2", {}, "Add subject"), form, err));
+}
+
+load();
