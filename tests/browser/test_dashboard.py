@@ -257,6 +257,18 @@ def test_session_review_zoom_and_csv_export(browser_ctx):
     page.close()
 
 
+def test_missing_session_says_not_found(browser_ctx):
+    page = browser_ctx["ctx"].new_page()
+    requests: list[str] = []
+    page.on("request", lambda req: requests.append(req.url))
+    page.goto(browser_ctx["base"] + "/sessions/987654")
+    page.wait_for_selector("#session-not-found")
+    assert "Session 987654 not found" in page.inner_text("#session-not-found")
+    assert page.evaluate("document.querySelectorAll('.uplot, iframe').length") == 0
+    assert not [u for u in requests if "/viewer/" in u]
+    page.close()
+
+
 def test_subject_progress(browser_ctx):
     base = browser_ctx["base"]
     page = browser_ctx["ctx"].new_page()

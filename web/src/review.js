@@ -12,6 +12,24 @@ const sessionId = decodeURIComponent(location.pathname.split("/")[2] || "");
 const stats = { loads: 0, range: null, points: 0, cursor: null };
 window.__talus = stats;
 
+// The session first: one that does not exist (or that this account may not see) gets a
+// card saying so, and neither plots nor the 3D viewer start.
+let session = null;
+try {
+  session = await api(`/sessions/${sessionId}`);
+} catch (err) {
+  if ([403, 404, 422].includes(err.status)) {
+    stats.notFound = true;
+    app.append(el("div", { class: "card", id: "session-not-found" },
+      el("h1", {}, `Session ${sessionId} not found`),
+      el("p", { class: "muted" }, "There is no such session, or this account may not see it. "),
+      el("a", { href: "/sessions" }, "All sessions")));
+  } else if (err.status !== 401) {
+    notice(`Could not load session ${sessionId}: ${err.message}`);
+  }
+  await new Promise(() => {}); // stop here: nothing below (plots, 3D view) runs
+}
+
 const head = el("div", { id: "head" });
 const plotsBox = el("div", { id: "plots" });
 const metricsBody = el("tbody", {});
@@ -274,7 +292,7 @@ function showMetrics(s) {
 
 (async () => {
   try {
-    const s = await api(`/sessions/${sessionId}`);
+    const s = session;
     stats.session = s;
     let subject = s.subject_id;
     try { subject = (await api(`/subjects/${s.subject_id}`)).code || subject; } catch { /* */ }
