@@ -84,6 +84,10 @@ def test_live_monitor_plots_move(browser_ctx):
     # four plots, each with data over the last seconds
     n = page.evaluate("document.querySelectorAll('#plots .uplot').length")
     assert n == 4
+    # DESIGN.md's sign convention right under the angle plot
+    assert page.evaluate(
+        "document.querySelector('#plots > .plot:first-child + .sign-convention').textContent") == (
+        "θ > 0: dorsiflexion; torques positive in the same sense")
     st = page.evaluate("window.__talus.state")
     assert st["rate_hz"] > 1000 and st["alive"]
     assert "Live" in page.inner_text("#conn")
@@ -214,6 +218,10 @@ def test_session_review_zoom_and_csv_export(browser_ctx):
     whole = page.evaluate("window.__talus.range")
     assert page.evaluate("window.__talus.points") > 100
     assert "passive" in page.inner_text("#metrics")
+    # DESIGN.md's sign convention right under the angle plot
+    assert page.evaluate(
+        "document.querySelector('#plots > .plot:first-child + .sign-convention').textContent") == (
+        "θ > 0: dorsiflexion; torques positive in the same sense")
     page.click("#zoom-in")
     _wait(page, "window.__talus.loads >= 2")
     zoomed = page.evaluate("window.__talus.range")

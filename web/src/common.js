@@ -159,6 +159,12 @@ export function fmtDate(v) {
 
 export const DEG = 180 / Math.PI;
 
+/** DESIGN.md's sign convention, as the caption under an angle plot. */
+export function signCaption() {
+  return el("p", { class: "muted sign-convention", style: "font-size:.85rem;margin:.2rem 0 .6rem" },
+    "θ > 0: dorsiflexion; torques positive in the same sense");
+}
+
 export function notice(msg, kind = "error") {
   let box = document.getElementById("notice");
   if (!box) {

@@ -2,7 +2,7 @@
 // and the 3D view. Data arrive on /ws/live/{robot_id} (see server/live_ws.py).
 import uPlot from "uplot";
 import {
-  api, chrome, COLORS, DEG, el, fmt, items, notice, softwareWebGL, timeOpts,
+  api, chrome, COLORS, DEG, el, fmt, items, notice, signCaption, softwareWebGL, timeOpts,
 } from "./common.js";
 
 const WINDOW_S = 10;
@@ -122,9 +122,11 @@ const mk = (title, ylabel, series, extra = {}) => {
 };
 const line = (label, stroke, extra = {}) => ({ label, stroke, width: 1.6, points: { show: false },
   ...extra });
+const anglePlot = mk("Ankle angle and reference", "deg", [line("angle", COLORS.angle),
+  line("reference", COLORS.ref, { dash: [6, 4] })]);
+plotsBox.append(signCaption());
 const plots = {
-  angle: mk("Ankle angle and reference", "deg", [line("angle", COLORS.angle),
-    line("reference", COLORS.ref, { dash: [6, 4] })]),
+  angle: anglePlot,
   robot: mk("Robot torque", "N·m", [line("τ robot", COLORS.robot)]),
   ankle: mk("Estimated ankle torque (±2σ band)", "N·m", [line("τ ankle", COLORS.ankle),
     line("−2σ", "rgba(0,0,0,0)", { width: 0 }), line("+2σ", "rgba(0,0,0,0)", { width: 0 })],

@@ -3,7 +3,8 @@
 // also moves the 3D view, the per-phase metrics, and CSV/JSON exports.
 import uPlot from "uplot";
 import {
-  api, chrome, COLORS, DEG, download, el, fmt, fmtDate, notice, softwareWebGL, timeOpts,
+  api, chrome, COLORS, DEG, download, el, fmt, fmtDate, notice, signCaption, softwareWebGL,
+  timeOpts,
 } from "./common.js";
 
 await chrome("sessions");
@@ -97,9 +98,11 @@ const mk = (title, ylabel, series, extra = {}) => {
     cursor: { y: false, sync: { key: sync.key }, drag: { x: true, y: false, setScale: false } },
   }), [[], ...series.map(() => [])], box);
 };
+const anglePlot = mk("Ankle angle and reference", "deg", [line("angle", COLORS.angle),
+  line("reference", COLORS.ref, { dash: [6, 4] })]);
+plotsBox.append(signCaption());
 const plots = [
-  mk("Ankle angle and reference", "deg", [line("angle", COLORS.angle),
-    line("reference", COLORS.ref, { dash: [6, 4] })]),
+  anglePlot,
   mk("Robot torque", "N·m", [line("τ robot", COLORS.robot)]),
   mk("Estimated ankle torque (±2σ band) and load cell", "N·m", [line("τ ankle", COLORS.ankle),
     line("−2σ", "rgba(0,0,0,0)", { width: 0 }), line("+2σ", "rgba(0,0,0,0)", { width: 0 }),
