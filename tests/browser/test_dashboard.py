@@ -84,6 +84,12 @@ def test_live_monitor_plots_move(browser_ctx):
     # four plots, each with data over the last seconds
     n = page.evaluate("document.querySelectorAll('#plots .uplot').length")
     assert n == 4
+    # e is the thesis's RMS comparison with the robot's torque, not accuracy: RMSE first
+    heads = page.evaluate(
+        "[...document.querySelectorAll('#metrics th')].map(h => [h.textContent, h.title])")
+    names = [h[0] for h in heads]
+    e_col = names.index("e (eq. 5.1, RMS vs robot torque) (%)")
+    assert names.index("RMSE (N·m)") < e_col and "not an accuracy measure" in heads[e_col][1]
     # DESIGN.md's sign convention right under the angle plot
     assert page.evaluate(
         "document.querySelector('#plots > .plot:first-child + .sign-convention').textContent") == (
@@ -218,6 +224,12 @@ def test_session_review_zoom_and_csv_export(browser_ctx):
     whole = page.evaluate("window.__talus.range")
     assert page.evaluate("window.__talus.points") > 100
     assert "passive" in page.inner_text("#metrics")
+    # e is the thesis's RMS comparison with the robot's torque, not accuracy: RMSE first
+    heads = page.evaluate(
+        "[...document.querySelectorAll('#metrics th')].map(h => [h.textContent, h.title])")
+    names = [h[0] for h in heads]
+    e_col = names.index("e (eq. 5.1, RMS vs robot torque) (%)")
+    assert names.index("RMSE (N·m)") < e_col and "not an accuracy measure" in heads[e_col][1]
     # DESIGN.md's sign convention right under the angle plot
     assert page.evaluate(
         "document.querySelector('#plots > .plot:first-child + .sign-convention').textContent") == (
@@ -286,6 +298,9 @@ def test_subject_progress(browser_ctx):
     assert page.evaluate("window.__talus.bode") is True
     assert page.evaluate("document.querySelectorAll('#progress .uplot').length") == 4
     assert "Stiffness K" in page.inner_text("#params")
+    e_plot = page.locator("#progress .plot[title]")
+    assert "e (eq. 5.1, RMS vs robot torque)" in e_plot.inner_text()
+    assert "not an accuracy measure" in e_plot.get_attribute("title")
     with page.expect_download() as dl:
         page.click("#export-progress-csv")
     head = open(dl.value.path()).readline()

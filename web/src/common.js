@@ -159,6 +159,14 @@ export function fmtDate(v) {
 
 export const DEG = 180 / Math.PI;
 
+/** The thesis's e (eq. 5.1): the RMS of the estimate against the RMS of the robot's torque.
+ *  Not an accuracy measure when the robot does not carry the ankle torque (RMSE against
+ *  a load cell is). Header text and tooltip wherever e is shown. */
+export const E_LABEL = "e (eq. 5.1, RMS vs robot torque)";
+export const E_TITLE = "e (thesis eq. 5.1) compares the RMS of the estimated ankle torque "
+  + "with the RMS of the robot's torque. It is not an accuracy measure when the robot does "
+  + "not carry the ankle torque; where a load cell exists, RMSE against it is.";
+
 /** DESIGN.md's sign convention, as the caption under an angle plot. */
 export function signCaption() {
   return el("p", { class: "muted sign-convention", style: "font-size:.85rem;margin:.2rem 0 .6rem" },

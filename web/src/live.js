@@ -3,6 +3,7 @@
 import uPlot from "uplot";
 import {
   api, chrome, COLORS, DEG, el, fmt, items, notice, signCaption, softwareWebGL, timeOpts,
+  E_LABEL, E_TITLE,
 } from "./common.js";
 
 const WINDOW_S = 10;
@@ -80,10 +81,10 @@ app.append(
       el("div", { class: "card", id: "view3d" }, el("div", { class: "row",
         style: "justify-content:space-between" }, el("h2", {}, "3D view"),
       el("button", { class: "ghost", id: "toggle-3d", onclick: () => toggle3d() }, "Hide"))),
-      el("div", { class: "card" }, el("h2", {}, "Phase metrics (RMSE vs load cell, e eq. 5.1)"),
+      el("div", { class: "card" }, el("h2", {}, "Phase metrics (RMSE vs load cell; e eq. 5.1, RMS vs robot torque)"),
         el("table", { id: "metrics" },
           el("thead", {}, el("tr", {}, el("th", {}, "Phase"), el("th", { class: "num" }, "Start (s)"),
-            el("th", { class: "num" }, "RMSE (N·m)"), el("th", { class: "num" }, "e (%)"))),
+            el("th", { class: "num" }, "RMSE (N·m)"), el("th", { class: "num", title: E_TITLE }, `${E_LABEL} (%)`))),
           el("tbody", {}))),
       el("div", { class: "card" }, el("h2", {}, "Alerts"),
         el("table", { id: "alert-log" }, el("tbody", {}, el("tr", {},

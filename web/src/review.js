@@ -4,7 +4,7 @@
 import uPlot from "uplot";
 import {
   api, chrome, COLORS, DEG, download, el, fmt, fmtDate, notice, signCaption, softwareWebGL,
-  timeOpts,
+  timeOpts, E_LABEL, E_TITLE,
 } from "./common.js";
 
 await chrome("sessions");
@@ -62,8 +62,9 @@ app.append(
             softwareWebGL() ? "?fixedDpr=0.5" : ""}` })),
       el("div", { class: "card" }, el("h2", {}, "Per-phase metrics"),
         el("table", { id: "metrics" }, el("thead", {}, el("tr", {},
-          ["Phase", "Duration (s)", "RMSE (N·m)", "e (%)", "Lag (ms)", "Peak active (N·m)",
-            "ROM (°)"].map((h, i) => el("th", { class: i ? "num" : "" }, h)))), metricsBody)))));
+          ["Phase", "Duration (s)", "RMSE (N·m)", `${E_LABEL} (%)`, "Lag (ms)",
+            "Peak active (N·m)", "ROM (°)"].map((h, i) => el("th", { class: i ? "num" : "",
+            title: i === 3 ? E_TITLE : undefined }, h)))), metricsBody)))));
 
 // ---- plots -------------------------------------------------------------------------------
 const H = 180;

@@ -1,7 +1,9 @@
 // Subject: profile parameters with versions and provenance, the identification Bode plot,
 // and progress across sessions (active torque, passive stiffness, range of motion, e).
 import uPlot from "uplot";
-import { api, chrome, claims, DEG, download, el, fmt, fmtDate, items, notice } from "./common.js";
+import {
+  api, chrome, claims, DEG, download, E_LABEL, E_TITLE, el, fmt, fmtDate, items, notice,
+} from "./common.js";
 
 await chrome("subjects");
 const app = document.getElementById("app");
@@ -125,7 +127,7 @@ const PROGRESS = [
   ["peak_active_nm", "Active torque (peak)", "N·m", 1],
   ["stiffness_nm_per_rad", "Passive stiffness", "N·m/rad", 1],
   ["rom_rad", "Range of motion", "°", DEG],
-  ["e_percent", "Estimation error e (eq. 5.1)", "%", 1],
+  ["e_percent", E_LABEL, "%", 1],
 ];
 
 /** One point per session out of the progress rows (one row per session and phase, plus
@@ -167,7 +169,7 @@ function showProgress(rows) {
   const x = rows.map((_, i) => i + 1);
   const w = Math.max(320, (progressBox.clientWidth || 900) / 2 - 30);
   for (const [k, label, unit, scale] of PROGRESS) {
-    const box = el("div", { class: "plot" });
+    const box = el("div", { class: "plot", title: k === "e_percent" ? E_TITLE : undefined });
     progressBox.append(box);
     const y = rows.map((r) => (r[k] == null ? null : r[k] * scale));
     // eslint-disable-next-line no-new
