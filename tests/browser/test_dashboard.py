@@ -135,8 +135,15 @@ def test_recording_and_phases_are_stored(browser_ctx):
     modes = [(p["mode"], p["k_v"]) for p in detail["phases"]]
     assert modes == [("passive", 30.0), ("active-1", 30.0)]
     assert detail["phases"][0]["t_end_s"] == pytest.approx(detail["phases"][1]["t_start_s"])
+    assert "active-1 (current)" in page.inner_text("#metrics tbody")
+    assert page.evaluate("document.querySelectorAll('button.phase.current').length") == 1
     page.click("#stop")
     _wait(page, "document.querySelector('#rec-state').textContent === 'Not recording'")
+    # a stopped recording has no current phase: neither in the table nor on the buttons
+    _wait(page, "!document.querySelector('#metrics tbody').textContent.includes('(current)')")
+    assert "passive" in page.inner_text("#metrics tbody")
+    assert page.evaluate("document.querySelectorAll('button.phase.current, "
+                         "#metrics tr.current').length") == 0
     # samples still in flight when the session stops are stored for a few seconds more
     detail = _until(lambda: (d := api_get(browser_ctx["base"], f"/sessions/{sid}", token))
                     ["n_samples"] > 4000 and d, what="the session's stored samples")

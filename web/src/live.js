@@ -279,13 +279,14 @@ function showState(st) {
     }
   }
   const tbody = document.querySelector("#metrics tbody");
+  // only a recording has a current phase: after Stop the last one is closed
   const rows = (st.phases || []).slice().reverse().map((p, i) => el("tr",
-    { class: i === 0 ? "current" : "" },
-    el("td", {}, p.name + (i === 0 ? " (current)" : "")),
+    { class: i === 0 && session ? "current" : "" },
+    el("td", {}, p.name + (i === 0 && session ? " (current)" : "")),
     el("td", { class: "num" }, fmt(p.t_start, 1)),
     el("td", { class: "num" }, fmt(p.rmse_nm, 3)),
     el("td", { class: "num" }, fmt(p.e_percent, 1))));
-  const sig = JSON.stringify(st.phases || []);
+  const sig = JSON.stringify([!!session, st.phases || []]);
   if (tbody.dataset.sig !== sig) {
     tbody.dataset.sig = sig;
     tbody.replaceChildren(...(rows.length ? rows
@@ -391,7 +392,10 @@ async function stopRecording() {
     await api(`/sessions/${session.id}/stop`, { method: "POST" });
     notice(`Session ${session.id} saved.`, "info");
     session = null;
+    currentPhase = null;
+    for (const b of phaseButtons) b.classList.remove("current");
     renderRecording();
+    if (stats.state) showState(stats.state);
   } catch (err) {
     notice(`Could not stop recording: ${err.message}`);
   }
