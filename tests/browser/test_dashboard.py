@@ -353,6 +353,32 @@ def test_admin_adds_a_subject(browser_ctx):
     page.close()
 
 
+def test_clinician_sees_no_subject_controls(browser_ctx):
+    import json
+    import urllib.request
+
+    from tests.browser._stack import PASSWORD
+
+    base = browser_ctx["base"]
+    body = json.dumps({"username": "clin-1", "password": PASSWORD, "role": "clinician"}).encode()
+    req = urllib.request.Request(base + "/api/v1/users", data=body, headers={
+        "Authorization": f"Bearer {api_token(base)}", "Content-Type": "application/json"})
+    urllib.request.urlopen(req).close()
+    ctx = browser_ctx["ctx"].browser.new_context()
+    ctx.set_default_timeout(60_000)
+    ctx.set_default_navigation_timeout(60_000)
+    try:
+        page = ctx.new_page()
+        login(page, base, username="clin-1", next_path="/subjects")
+        page.wait_for_selector("a.subject-link")
+        assert page.locator("#add-subject").count() == 0
+        page.click("a.subject-link")
+        page.wait_for_selector("#subject-summary")
+        assert page.locator("#edit-subject-button, #edit-subject").count() == 0
+    finally:
+        ctx.close()
+
+
 def _items(resp):
     if isinstance(resp, list):
         return resp
