@@ -33,6 +33,20 @@ def _wait(page, expr: str, timeout_s: float = WAIT_S):
     return page.evaluate(expr)
 
 
+def _check_metrics_header_and_sign_convention(page) -> None:
+    """The live and review pages label e and the sign convention the same way."""
+    # e is the thesis's RMS comparison with the robot's torque, not accuracy: RMSE first
+    heads = page.evaluate(
+        "[...document.querySelectorAll('#metrics th')].map(h => [h.textContent, h.title])")
+    names = [h[0] for h in heads]
+    e_col = names.index("e (eq. 5.1, RMS vs robot torque) (%)")
+    assert names.index("RMSE (N·m)") < e_col and "not an accuracy measure" in heads[e_col][1]
+    # DESIGN.md's sign convention right under the angle plot
+    assert page.evaluate(
+        "document.querySelector('#plots > .plot:first-child + .sign-convention').textContent") == (
+        "θ > 0: dorsiflexion; torques positive in the same sense")
+
+
 def _sample_time_passes(page, seconds: float) -> None:
     """Wait until the robot's sample time (what phase marks use) moves ``seconds`` on."""
     now = "(window.__talus.state && window.__talus.state.last_t_s)"
@@ -84,16 +98,7 @@ def test_live_monitor_plots_move(browser_ctx):
     # four plots, each with data over the last seconds
     n = page.evaluate("document.querySelectorAll('#plots .uplot').length")
     assert n == 4
-    # e is the thesis's RMS comparison with the robot's torque, not accuracy: RMSE first
-    heads = page.evaluate(
-        "[...document.querySelectorAll('#metrics th')].map(h => [h.textContent, h.title])")
-    names = [h[0] for h in heads]
-    e_col = names.index("e (eq. 5.1, RMS vs robot torque) (%)")
-    assert names.index("RMSE (N·m)") < e_col and "not an accuracy measure" in heads[e_col][1]
-    # DESIGN.md's sign convention right under the angle plot
-    assert page.evaluate(
-        "document.querySelector('#plots > .plot:first-child + .sign-convention').textContent") == (
-        "θ > 0: dorsiflexion; torques positive in the same sense")
+    _check_metrics_header_and_sign_convention(page)
     st = page.evaluate("window.__talus.state")
     assert st["rate_hz"] > 1000 and st["alive"]
     assert "Live" in page.inner_text("#conn")
@@ -231,16 +236,7 @@ def test_session_review_zoom_and_csv_export(browser_ctx):
     whole = page.evaluate("window.__talus.range")
     assert page.evaluate("window.__talus.points") > 100
     assert "passive" in page.inner_text("#metrics")
-    # e is the thesis's RMS comparison with the robot's torque, not accuracy: RMSE first
-    heads = page.evaluate(
-        "[...document.querySelectorAll('#metrics th')].map(h => [h.textContent, h.title])")
-    names = [h[0] for h in heads]
-    e_col = names.index("e (eq. 5.1, RMS vs robot torque) (%)")
-    assert names.index("RMSE (N·m)") < e_col and "not an accuracy measure" in heads[e_col][1]
-    # DESIGN.md's sign convention right under the angle plot
-    assert page.evaluate(
-        "document.querySelector('#plots > .plot:first-child + .sign-convention').textContent") == (
-        "θ > 0: dorsiflexion; torques positive in the same sense")
+    _check_metrics_header_and_sign_convention(page)
     page.click("#zoom-in")
     _wait(page, "window.__talus.loads >= 2")
     zoomed = page.evaluate("window.__talus.range")
