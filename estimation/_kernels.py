@@ -7,8 +7,9 @@ and a whole batch go through the same code. Tests compare them to 1e-12.
 
 The model's scalar functions are those of :mod:`estimation.model`, wrapped with
 ``numba.njit``, not copied. Constants come in one float64 array ``c`` whose layout
-is given by the ``C_*`` indices below (the profile's model first, see
-:func:`estimation.estimators.profile_constants`).
+is given by the ``C_*`` indices below: the fields of the estimator's constants
+NamedTuple in order (:data:`estimation.base.MODEL_FIELDS`, then its own fields, e.g.
+:data:`estimation.kalman.KalmanConstants`), which the readable reference reads by name.
 """
 
 from __future__ import annotations

@@ -19,17 +19,21 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
 from estimation.estimators import ESTIMATOR_NAMES, estimate_batch, make_estimator
 from estimation.model import SAMPLE_TIME_S, gravity_torque
-from estimation.profile import FrictionParams, GravityParams, Profile
+from estimation.profile import MOCKUP_PROFILE, Profile
 
-#: The mock-up/Anklebot model of sec. 4.1 with a tenth of the thesis's friction.
-BENCH_PROFILE = Profile(inertia_kg_m2=0.0281, damping_nm_s_per_rad=0.761,
-                        gravity=GravityParams(0.272, 0.047),
-                        friction=FrictionParams(0.388, 0.376, 0.61, 0.05))
+#: The mock-up/Anklebot model of sec. 4.1 (:data:`estimation.profile.MOCKUP_PROFILE`) with a
+#: tenth of the thesis's static and Coulomb friction.
+BENCH_PROFILE = Profile(
+    inertia_kg_m2=MOCKUP_PROFILE.inertia_kg_m2,
+    damping_nm_s_per_rad=MOCKUP_PROFILE.damping_nm_s_per_rad, gravity=MOCKUP_PROFILE.gravity,
+    friction=replace(MOCKUP_PROFILE.friction, static_nm=MOCKUP_PROFILE.friction.static_nm / 10,
+                     coulomb_nm=MOCKUP_PROFILE.friction.coulomb_nm / 10))
 ONE_HOUR_SAMPLES = 7_200_000
 
 
@@ -82,7 +86,6 @@ def time_filterpy(name: str, inputs, samples: int = 4000,
     """Seconds per sample of filterpy's KalmanFilter on the same model (None: no KF form)."""
     from filterpy.kalman import KalmanFilter
 
-    from estimation import _kernels as kn
     from estimation import kalman, kalman_momentum
     from estimation.estimators import resolve_params
     from estimation.momentum import model_torque
@@ -92,8 +95,8 @@ def time_filterpy(name: str, inputs, samples: int = 4000,
     if name == "kalman":
         c = kalman.constants(profile, dt, resolve_params(name, None))
         kf = KalmanFilter(dim_x=4, dim_z=2, dim_u=1)
-        kf.Q = np.diag(c[kn.K_Q0:kn.K_Q3 + 1])
-        kf.R = np.diag(c[kn.K_R0:kn.K_R1 + 1])
+        kf.Q = np.diag([c.q_theta_dot, c.q_theta, c.q_tau, c.q_int_tau])
+        kf.R = np.diag([c.r_theta_dot, c.r_theta])
         kf.H = kalman.H.copy()
         B = kalman.input_matrix(c).reshape(4, 1)
 
@@ -103,7 +106,8 @@ def time_filterpy(name: str, inputs, samples: int = 4000,
             kf.update(np.array([[theta_dot[0]], [theta[0]]]))
             for k in range(1, samples):
                 xk = kf.x[:, 0]
-                tau_gb = gravity_torque(xk[1], c[kn.C_M], c[kn.C_L]) + c[kn.C_B] * xk[0]
+                tau_gb = (gravity_torque(xk[1], c.mass_kg, c.com_distance_m)
+                          + c.damping_nm_s_per_rad * xk[0])
                 u = kalman.input_torque(theta_dot[k], tau_robot[k], -xk[2] - tau_gb, c)
                 kf.predict(u=u, B=B, F=kalman.jacobian(xk, c))
                 kf.update(np.array([[theta_dot[k]], [theta[k]]]))
@@ -112,14 +116,14 @@ def time_filterpy(name: str, inputs, samples: int = 4000,
         kf = KalmanFilter(dim_x=2, dim_z=1, dim_u=1)
         F, G = kalman_momentum.transition(c)
         kf.F, kf.B = F, G.reshape(2, 1)
-        kf.Q = np.diag([c[kn.KM_QP], c[kn.KM_QTAU]])
-        kf.R = np.array([[c[kn.KM_RP]]])
+        kf.Q = np.diag([c.q_p, c.q_tau])
+        kf.R = np.array([[c.r_p]])
         kf.H = kalman_momentum.H.copy()
         inertia = profile.inertia_kg_m2
 
         def go():
             kf.x = np.array([[inertia * theta_dot[0]], [0.0]])
-            kf.P = np.diag([c[kn.KM_RP], c[kn.KM_P0_TAU]])
+            kf.P = np.diag([c.r_p, c.p0_tau])
             kf.update(inertia * theta_dot[0])
             for k in range(1, samples):
                 u = model_torque(theta[k], theta_dot[k], tau_robot[k], -kf.x[1, 0], c)

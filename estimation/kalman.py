@@ -48,8 +48,8 @@ Kalman filter. ``propagation = 0`` ("linear") is the thesis's ``x = A x + B u`` 
 the relinearized ``A``: it treats the Jacobian as if the model were linear, so the
 gravity torque ``M g l cos(theta)`` itself never enters the prediction (only its slope
 times theta) and shows up as a bias of up to ``M g l`` in the estimate. The extended
-form is the default because it has no such bias: on the reference mock-up recording
-(shared/reference/recordings) its RMSE per phase against the truth is 0.072 / 0.031 /
+form is the default because it has no such bias: on the independent reference recording
+of mock-up test 2 (light friction) its RMSE per phase against the truth is 0.072 / 0.031 /
 0.020 N m, the linear form's 0.173 / 0.140 / 0.132. The linear form is kept as the
 faithful one.
 
@@ -75,18 +75,15 @@ import math
 
 import numpy as np
 
-from estimation import _kernels
-from estimation.estimators import (
+from estimation.base import (
     FRICTION_LOAD,
     EstimateOutput,
     Estimator,
     ParamSpec,
-    estimate_batch,
-    kernel_constants,
-    refuse_non_finite,
-    resolve_params,
+    constants_type,
+    model_constants,
 )
-from estimation.model import SAMPLE_TIME_S, friction_torque, gravity_torque, gravity_torque_slope
+from estimation.model import friction_torque, gravity_torque, gravity_torque_slope
 
 NAME = "kalman"
 
@@ -116,64 +113,70 @@ PARAMS = {
 }
 
 
-def constants(profile, dt_s: float, params: dict[str, float]) -> np.ndarray:
-    """The kernel's constant array (layout: :mod:`estimation._kernels`)."""
+#: The filter's constants: the model's fields, then ``w0^2``, the diagonals of Q and R,
+#: ``propagation`` and the initial variances (the ``K_*`` indices of the kernels).
+KalmanConstants = constants_type("KalmanConstants", (
+    "w0_sq", "q_theta_dot", "q_theta", "q_tau", "q_int_tau", "r_theta_dot", "r_theta",
+    "propagation", "p0_tau", "p0_int_tau"))
+
+
+def constants(profile, dt_s: float, params: dict[str, float]) -> KalmanConstants:
+    """The filter's constants (flat, they are the kernel's array, :mod:`estimation._kernels`)."""
     w0 = 2.0 * math.pi * params["disturbance_hz"]
-    return kernel_constants(profile, dt_s, params, w0 * w0,
-                            params["q_theta_dot"], params["q_theta"], params["q_tau"],
-                            params["q_int_tau"], params["r_theta_dot"], params["r_theta"],
-                            params["propagation"], params["p0_tau"], params["p0_int_tau"])
+    return KalmanConstants(*model_constants(profile, dt_s, params), w0 * w0,
+                           params["q_theta_dot"], params["q_theta"], params["q_tau"],
+                           params["q_int_tau"], params["r_theta_dot"], params["r_theta"],
+                           params["propagation"], params["p0_tau"], params["p0_int_tau"])
 
 
 # --- the readable reference: pure functions ------------------------------------------------
 
-def jacobian(x: np.ndarray, c: np.ndarray) -> np.ndarray:
+def jacobian(x: np.ndarray, c: KalmanConstants) -> np.ndarray:
     """``F = I + Ts A_c`` at the estimate ``x`` (eq. 4.5 with eq. 2.17's row 2, eq. 4.7)."""
-    dt, inertia, damping, mass, com = c[:5]
-    w0sq = c[_kernels.K_W0SQ]
+    inertia = c.inertia_kg_m2
     A_c = np.array([
-        [-damping / inertia, -gravity_torque_slope(x[1], mass, com) / inertia,
-         -1.0 / inertia, 0.0],
+        [-c.damping_nm_s_per_rad / inertia,
+         -gravity_torque_slope(x[1], c.mass_kg, c.com_distance_m) / inertia, -1.0 / inertia, 0.0],
         [1.0, 0.0, 0.0, 0.0],
-        [0.0, 0.0, 0.0, -w0sq],
+        [0.0, 0.0, 0.0, -c.w0_sq],
         [0.0, 0.0, 1.0, 0.0],
     ])
-    return np.eye(4) + dt * A_c
+    return np.eye(4) + c.dt_s * A_c
 
 
-def input_matrix(c: np.ndarray) -> np.ndarray:
+def input_matrix(c: KalmanConstants) -> np.ndarray:
     """``G = Ts B_c``, ``B_c = [1/I, 0, 0, 0]'``."""
-    return np.array([c[_kernels.C_DT] / c[_kernels.C_I], 0.0, 0.0, 0.0])
+    return np.array([c.dt_s / c.inertia_kg_m2, 0.0, 0.0, 0.0])
 
 
 def input_torque(theta_dot_rad_s: float, tau_robot_nm: float, tau_rest_nm: float,
-                 c: np.ndarray) -> float:
+                 c: KalmanConstants) -> float:
     """``u = tau_robot - tau_fric(theta_dot, tau_app)``, ``tau_app`` per ``friction_load``.
 
     ``tau_rest_nm = tau_ankle_hat - tau_G - B theta_dot`` is added to the robot's torque
     when ``friction_load`` is 1 ("net").
     """
-    tau_app = tau_robot_nm + tau_rest_nm if c[_kernels.C_FLOAD] != 0.0 else tau_robot_nm
-    return tau_robot_nm - friction_torque(theta_dot_rad_s, tau_app, *c[5:9])
+    tau_app = tau_robot_nm + tau_rest_nm if c.friction_load != 0.0 else tau_robot_nm
+    return tau_robot_nm - friction_torque(theta_dot_rad_s, tau_app, c.static_nm, c.coulomb_nm,
+                                          c.viscous_nm_s_per_rad, c.stick_velocity_rad_s)
 
 
-def dynamics(x: np.ndarray, u: float, c: np.ndarray) -> np.ndarray:
+def dynamics(x: np.ndarray, u: float, c: KalmanConstants) -> np.ndarray:
     """The nonlinear model ``f(x, u)`` (eq. 2.10-2.17)."""
-    _, inertia, damping, mass, com = c[:5]
-    w0sq = c[_kernels.K_W0SQ]
-    return np.array([(u - (gravity_torque(x[1], mass, com) + damping * x[0]) - x[2]) / inertia,
-                     x[0], -w0sq * x[3], x[2]])
+    tau_gb = (gravity_torque(x[1], c.mass_kg, c.com_distance_m)
+              + c.damping_nm_s_per_rad * x[0])
+    return np.array([(u - tau_gb - x[2]) / c.inertia_kg_m2, x[0], -c.w0_sq * x[3], x[2]])
 
 
-def predict(x: np.ndarray, P: np.ndarray, u: float, c: np.ndarray
+def predict(x: np.ndarray, P: np.ndarray, u: float, c: KalmanConstants
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Time update; returns ``(x-, P-, F)``."""
     F = jacobian(x, c)
-    if c[_kernels.K_PROP] != 0.0:
-        x_prior = x + c[_kernels.C_DT] * dynamics(x, u, c)   # x- = x + Ts f(x, u)
+    if c.propagation != 0.0:
+        x_prior = x + c.dt_s * dynamics(x, u, c)             # x- = x + Ts f(x, u)
     else:
         x_prior = F @ x + input_matrix(c) * u                # x- = A x + B u  (2.25)
-    Q = np.diag(c[_kernels.K_Q0:_kernels.K_Q3 + 1])
+    Q = np.diag([c.q_theta_dot, c.q_theta, c.q_tau, c.q_int_tau])
     P_prior = F @ P @ F.T + Q                                # P- = A P A' + Q  (2.26)
     return x_prior, P_prior, F
 
@@ -192,26 +195,25 @@ def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray
     return x, P, K
 
 
-def initial_state(theta_rad: float, theta_dot_rad_s: float, c: np.ndarray
+def initial_state(theta_rad: float, theta_dot_rad_s: float, c: KalmanConstants
                   ) -> tuple[np.ndarray, np.ndarray]:
     x = np.array([theta_dot_rad_s, theta_rad, 0.0, 0.0])
-    P = np.diag([c[_kernels.K_R0], c[_kernels.K_R1], c[_kernels.K_P0_TAU],
-                 c[_kernels.K_P0_INT]])
+    P = np.diag([c.r_theta_dot, c.r_theta, c.p0_tau, c.p0_int_tau])
     return x, P
 
 
 def step(x: np.ndarray | None, P: np.ndarray | None, theta_rad: float,
-         theta_dot_rad_s: float, tau_robot_nm: float, c: np.ndarray
+         theta_dot_rad_s: float, tau_robot_nm: float, c: KalmanConstants
          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One sample (``x is None``: the first); returns ``(x, P, K)``."""
     if x is None:
         x, P = initial_state(theta_rad, theta_dot_rad_s, c)
     else:
-        _, _, damping, mass, com = c[:5]
-        tau_gb = gravity_torque(x[1], mass, com) + damping * x[0]
+        tau_gb = (gravity_torque(x[1], c.mass_kg, c.com_distance_m)
+                  + c.damping_nm_s_per_rad * x[0])
         x, P, _ = predict(x, P, input_torque(theta_dot_rad_s, tau_robot_nm, -x[2] - tau_gb, c),
                           c)
-    R = np.diag(c[_kernels.K_R0:_kernels.K_R1 + 1])
+    R = np.diag([c.r_theta_dot, c.r_theta])
     return update(x, P, np.array([theta_dot_rad_s, theta_rad]), R)
 
 
@@ -222,41 +224,35 @@ class KalmanEstimator(Estimator):
 
     name = NAME
     has_std = True
+    PARAMS = PARAMS
+    kernel_name = "kalman_run"
+    n_outputs = 2            # tau_ankle, its std
+    make_constants = staticmethod(constants)
 
     def _reset_state(self) -> None:
-        self.c = constants(self.profile, self.dt_s, self.params)
         self._started = np.zeros(1)
         self.x = np.zeros(4)
         self.P = np.zeros((4, 4))
         self.K = np.zeros((4, 2))
+        self.kernel_state = (self._started, self.x, self.P, self.K)
 
-    def _run(self, theta, theta_dot, tau_robot) -> EstimateOutput:
-        n = theta.size
-        tau = np.empty(n)
-        std = np.empty(n)
-        if self.compiled:
-            bad = _kernels.kalman_run(theta, theta_dot, tau_robot, self.c, self._started, self.x,
-                                      self.P, self.K, tau, std)
-            if bad >= 0:
-                refuse_non_finite((theta, theta_dot, tau_robot), bad)
-        else:
-            x = self.x if self._started[0] else None
-            P = self.P
-            for k in range(n):
-                x, P, K = step(x, P, theta[k], theta_dot[k], tau_robot[k], self.c)
-                tau[k] = -x[2]
-                std[k] = math.sqrt(max(P[2, 2], 0.0))
-            self.x[:], self.P[:], self.K[:] = x, P, K
-            self._started[0] = 1.0
+    def _load_state(self):
+        return (self.x if self._started[0] else None), self.P, self.K
+
+    def _store_state(self, state) -> None:
+        self.x[:], self.P[:], self.K[:] = state
+        self._started[0] = 1.0
+
+    def _reference_sample(self, state, theta_rad, theta_dot_rad_s, tau_robot_nm):
+        x, P, K = step(state[0], state[1], theta_rad, theta_dot_rad_s, tau_robot_nm,
+                       self.constants)
+        return (x, P, K), (-x[2], math.sqrt(max(P[2, 2], 0.0)))
+
+    def _output(self, tau, std) -> EstimateOutput:
         return EstimateOutput(tau, std, {})
 
 
 ESTIMATOR_CLASS = KalmanEstimator
 
-
-def estimate(profile, theta_rad, theta_dot_rad_s, tau_robot_nm, dt_s: float = SAMPLE_TIME_S,
-             params=None, progress=None) -> EstimateOutput:
-    """Batch entry point: the filter over whole arrays."""
-    resolve_params(NAME, params)
-    return estimate_batch(NAME, profile, theta_rad, theta_dot_rad_s, tau_robot_nm, dt_s,
-                          params, progress)
+#: Batch entry point: the filter over whole arrays (:meth:`Estimator.estimate`).
+estimate = KalmanEstimator.estimate

@@ -4,7 +4,7 @@ The momentum ``p = I theta_dot`` obeys eq. 2.30-2.32 and the disturbance gets th
 first-order model of eq. 2.33 (``tau_d = -tau_ankle``)::
 
     p_dot     = tau_bar - tau_d + w_p,     tau_bar = tau_robot - B theta_dot - tau_G(theta)
-                                                     - tau_fric(theta_dot, tau_robot)
+                                                     - tau_fric(theta_dot, tau_app)
     tau_d_dot = A_d tau_d + w_d
 
 so that (eq. 2.34-2.35, 4.10)::
@@ -37,18 +37,14 @@ import math
 
 import numpy as np
 
-from estimation import _kernels
-from estimation.estimators import (
+from estimation.base import (
     FRICTION_LOAD,
     EstimateOutput,
     Estimator,
     ParamSpec,
-    estimate_batch,
-    kernel_constants,
-    refuse_non_finite,
-    resolve_params,
+    constants_type,
+    model_constants,
 )
-from estimation.model import SAMPLE_TIME_S
 from estimation.momentum import model_torque
 
 NAME = "kalman-momentum"
@@ -67,10 +63,17 @@ PARAMS = {
 }
 
 
-def constants(profile, dt_s: float, params: dict[str, float]) -> np.ndarray:
-    """The kernel's constant array (layout: :mod:`estimation._kernels`)."""
-    return kernel_constants(profile, dt_s, params, params["a_d"],
-                            params["q_p"], params["q_tau"], params["r_p"], params["p0_tau"])
+#: The filter's constants: the model's fields, then ``A_d``, the diagonal of Q, R and the
+#: initial variance of ``tau_d`` (the ``KM_*`` indices of the kernels).
+KalmanMomentumConstants = constants_type("KalmanMomentumConstants",
+                                         ("a_d", "q_p", "q_tau", "r_p", "p0_tau"))
+
+
+def constants(profile, dt_s: float, params: dict[str, float]) -> KalmanMomentumConstants:
+    """The filter's constants (flat, they are the kernel's array, :mod:`estimation._kernels`)."""
+    return KalmanMomentumConstants(*model_constants(profile, dt_s, params), params["a_d"],
+                                   params["q_p"], params["q_tau"], params["r_p"],
+                                   params["p0_tau"])
 
 
 # --- the readable reference: pure functions ------------------------------------------------
@@ -78,16 +81,16 @@ def constants(profile, dt_s: float, params: dict[str, float]) -> np.ndarray:
 H = np.array([[1.0, 0.0]])
 
 
-def transition(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def transition(c: KalmanMomentumConstants) -> tuple[np.ndarray, np.ndarray]:
     """``F = I + Ts A_c`` and ``G = Ts B_c`` (eq. 4.10 discretized)."""
-    dt = c[_kernels.C_DT]
-    A_c = np.array([[0.0, -1.0], [0.0, c[_kernels.KM_AD]]])
+    dt = c.dt_s
+    A_c = np.array([[0.0, -1.0], [0.0, c.a_d]])
     return np.eye(2) + dt * A_c, np.array([dt, 0.0])
 
 
-def predict(x, P, u: float, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def predict(x, P, u: float, c: KalmanMomentumConstants) -> tuple[np.ndarray, np.ndarray]:
     F, G = transition(c)
-    Q = np.diag([c[_kernels.KM_QP], c[_kernels.KM_QTAU]])
+    Q = np.diag([c.q_p, c.q_tau])
     return F @ x + G * u, F @ P @ F.T + Q                   # (2.25), (2.26)
 
 
@@ -102,16 +105,16 @@ def update(x, P, z: float, r: float) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 
 def step(x, P, theta_rad: float, theta_dot_rad_s: float, tau_robot_nm: float,
-         c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+         c: KalmanMomentumConstants) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One sample (``x is None``: the first); returns ``(x, P, K)``."""
-    z = c[_kernels.C_I] * theta_dot_rad_s
+    z = c.inertia_kg_m2 * theta_dot_rad_s                   # p measured = I theta_dot
     if x is None:
         x = np.array([z, 0.0])
-        P = np.diag([c[_kernels.KM_RP], c[_kernels.KM_P0_TAU]])
+        P = np.diag([c.r_p, c.p0_tau])
     else:
         u = model_torque(theta_rad, theta_dot_rad_s, tau_robot_nm, -x[1], c)
         x, P = predict(x, P, u, c)
-    return update(x, P, z, c[_kernels.KM_RP])
+    return update(x, P, z, c.r_p)
 
 
 class KalmanMomentumEstimator(Estimator):
@@ -119,43 +122,35 @@ class KalmanMomentumEstimator(Estimator):
 
     name = NAME
     has_std = True
+    PARAMS = PARAMS
+    kernel_name = "kalman_momentum_run"
+    n_outputs = 3            # tau_ankle, its std, the filtered momentum p
+    make_constants = staticmethod(constants)
 
     def _reset_state(self) -> None:
-        self.c = constants(self.profile, self.dt_s, self.params)
         self._started = np.zeros(1)
         self.x = np.zeros(2)
         self.P = np.zeros((2, 2))
         self.K = np.zeros(2)
+        self.kernel_state = (self._started, self.x, self.P, self.K)
 
-    def _run(self, theta, theta_dot, tau_robot) -> EstimateOutput:
-        n = theta.size
-        tau = np.empty(n)
-        std = np.empty(n)
-        p = np.empty(n)
-        if self.compiled:
-            bad = _kernels.kalman_momentum_run(theta, theta_dot, tau_robot, self.c, self._started,
-                                               self.x, self.P, self.K, tau, std, p)
-            if bad >= 0:
-                refuse_non_finite((theta, theta_dot, tau_robot), bad)
-        else:
-            x = self.x if self._started[0] else None
-            P = self.P
-            for k in range(n):
-                x, P, K = step(x, P, theta[k], theta_dot[k], tau_robot[k], self.c)
-                tau[k] = -x[1]
-                std[k] = math.sqrt(max(P[1, 1], 0.0))
-                p[k] = x[0]
-            self.x[:], self.P[:], self.K[:] = x, P, K
-            self._started[0] = 1.0
+    def _load_state(self):
+        return (self.x if self._started[0] else None), self.P, self.K
+
+    def _store_state(self, state) -> None:
+        self.x[:], self.P[:], self.K[:] = state
+        self._started[0] = 1.0
+
+    def _reference_sample(self, state, theta_rad, theta_dot_rad_s, tau_robot_nm):
+        x, P, K = step(state[0], state[1], theta_rad, theta_dot_rad_s, tau_robot_nm,
+                       self.constants)
+        return (x, P, K), (-x[1], math.sqrt(max(P[1, 1], 0.0)), x[0])
+
+    def _output(self, tau, std, p) -> EstimateOutput:
         return EstimateOutput(tau, std, {"p_nm_s": p})
 
 
 ESTIMATOR_CLASS = KalmanMomentumEstimator
 
-
-def estimate(profile, theta_rad, theta_dot_rad_s, tau_robot_nm, dt_s: float = SAMPLE_TIME_S,
-             params=None, progress=None) -> EstimateOutput:
-    """Batch entry point: the filter over whole arrays."""
-    resolve_params(NAME, params)
-    return estimate_batch(NAME, profile, theta_rad, theta_dot_rad_s, tau_robot_nm, dt_s,
-                          params, progress)
+#: Batch entry point: the filter over whole arrays (:meth:`Estimator.estimate`).
+estimate = KalmanMomentumEstimator.estimate

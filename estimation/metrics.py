@@ -50,6 +50,45 @@ def rms_error_percent(tau_estimate_nm: np.ndarray, tau_robot_nm: np.ndarray) -> 
     return abs((rms(tau_estimate_nm) - r) / r) * 100.0
 
 
+@dataclass
+class RunningError:
+    """Eq. 4.13 and eq. 5.1 accumulated batch by batch (the live feed's per-phase figures).
+
+    Keeps sums of squares only, so :meth:`add` costs one pass over a batch. A sample counts
+    for eq. 5.1 when the estimate and the robot torque are finite, and for eq. 4.13 when
+    the reference torque is finite too; over the same samples the results equal
+    :func:`rmse` and :func:`rms_error_percent` of the whole series.
+    """
+
+    sq_err_nm2: float = 0.0     # sum (tau_hat - tau_ext)^2 where tau_ext is known
+    n_ref: int = 0
+    sq_hat_nm2: float = 0.0     # sum tau_hat^2
+    sq_robot_nm2: float = 0.0   # sum tau_robot^2
+    count: int = 0
+
+    def add(self, tau_hat_nm: np.ndarray, tau_robot_nm: np.ndarray,
+            tau_ext_nm: np.ndarray) -> None:
+        ok = np.isfinite(tau_hat_nm) & np.isfinite(tau_robot_nm)
+        fin = ok & np.isfinite(tau_ext_nm)
+        self.sq_err_nm2 += float(np.sum((tau_hat_nm[fin] - tau_ext_nm[fin]) ** 2))
+        self.n_ref += int(fin.sum())
+        self.sq_hat_nm2 += float(np.sum(tau_hat_nm[ok] ** 2))
+        self.sq_robot_nm2 += float(np.sum(tau_robot_nm[ok] ** 2))
+        self.count += int(ok.sum())
+
+    def rmse_nm(self) -> float | None:
+        """Eq. 4.13 so far; None before any sample with a reference."""
+        return math.sqrt(self.sq_err_nm2 / self.n_ref) if self.n_ref else None
+
+    def e_percent(self) -> float | None:
+        """Eq. 5.1 so far; None before any sample or while the robot torque is all zero."""
+        if not (self.count and self.sq_robot_nm2 > 0):
+            return None
+        rms_hat = math.sqrt(self.sq_hat_nm2 / self.count)
+        rms_robot = math.sqrt(self.sq_robot_nm2 / self.count)
+        return abs((rms_hat - rms_robot) / rms_robot) * 100.0
+
+
 def time_lag_s(estimate: np.ndarray, reference: np.ndarray, dt_s: float,
                max_lag_s: float = 2.0) -> float:
     """Lag of ``estimate`` behind ``reference`` by cross-correlation (positive = late)."""

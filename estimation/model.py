@@ -1,4 +1,4 @@
-"""The ankle/Anklebot model of the thesis, chapter 3, in the sign convention of DESIGN.md.
+"""The ankle/Anklebot model of the thesis, chapter 3, in the sign convention of docs/design.md.
 
 theta > 0 is dorsiflexion and every torque is positive in the same sense::
 
@@ -14,9 +14,9 @@ Anthropometrics (eq. 3.16, Table 1)::
     M = m_fp + m_foot,  l = (m_fp * x_fp + m_foot * x_foot) / M
 
 Table 1 prints l = 0.0505 m; eq. 3.16 with its own inputs gives 0.1093 m, which is
-what :func:`anthropometric_gravity` returns (DESIGN.md, errata).
+what :func:`anthropometric_gravity` returns (docs/errata.md).
 
-Friction (eq. 3.7), with the errata of DESIGN.md handled::
+Friction (eq. 3.7), with the errata of docs/errata.md handled::
 
     |theta_d| <= delta and |tau_app| <  tau_s :  tau_fric = tau_app           (sticking: balances)
     |theta_d| <= delta and |tau_app| >= tau_s :  tau_fric = tau_c * sgn(tau_app)  (breakaway)
@@ -27,8 +27,10 @@ every negative velocity "sticking") and returns the constant ``tau_s`` while sti
 (which would push a joint at rest); a sticking joint's friction instead balances the
 applied torque up to ``tau_s``. At breakaway inside the stick band the velocity's sign
 is noise, so the Coulomb term takes the sign of the applied torque that breaks the
-joint loose. ``tau_app`` is the torque the friction resists: for the estimators, as in
-the thesis, the robot's torque ``tau_robot``.
+joint loose. ``tau_app`` is the torque the friction resists: for the estimators by
+default the net torque on the joint (``tau_robot + tau_ankle_hat - tau_G - B theta_dot``,
+``friction_load=net``), or, as in the thesis, the robot's torque ``tau_robot``
+(``friction_load=robot``); see :mod:`estimation.kalman`.
 
 Impedance control (eq. 3.5, with the sign that eq. 3.13 implies)::
 
@@ -145,6 +147,6 @@ def anthropometric_gravity(body_mass_kg: float, foot_length_m: float,
 
 def passive_active_split(tau_ankle_nm: np.ndarray, theta_rad: np.ndarray,
                          stiffness_nm_per_rad: float) -> tuple[np.ndarray, np.ndarray]:
-    """DESIGN.md: passive = ``-K_ankle * theta`` (damping sits inside B), active = the rest."""
+    """docs/design.md: passive = ``-K_ankle * theta`` (damping sits inside B), active = the rest."""
     tau_passive = -stiffness_nm_per_rad * np.asarray(theta_rad, dtype=float)
     return tau_passive, np.asarray(tau_ankle_nm, dtype=float) - tau_passive

@@ -1,10 +1,10 @@
 """Generalized-momentum disturbance observer (thesis sec. 2.1, tuned in sec. 4.2.1).
 
 For the 1-DoF ankle the generalized momentum is ``p = I theta_dot`` (eq. 2.3) and,
-in DESIGN.md's convention (``tau_ankle = -tau_d``), eq. 2.5 reads::
+in the convention of docs/design.md (``tau_ankle = -tau_d``), eq. 2.5 reads::
 
     p_dot = tau_bar + tau_ankle,   tau_bar = tau_robot - B theta_dot - tau_G(theta)
-                                             - tau_fric(theta_dot, tau_robot)
+                                             - tau_fric(theta_dot, tau_app)
 
 The observer (eq. 2.6) integrates the model and feeds back the residual
 ``r = k_i (p - p_hat)``::
@@ -37,18 +37,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from estimation import _kernels
-from estimation.estimators import (
+from estimation.base import (
     FRICTION_LOAD,
     EstimateOutput,
     Estimator,
     ParamSpec,
-    estimate_batch,
-    kernel_constants,
-    refuse_non_finite,
-    resolve_params,
+    constants_type,
+    model_constants,
 )
-from estimation.model import SAMPLE_TIME_S, friction_torque, gravity_torque
+from estimation.model import friction_torque, gravity_torque
 
 NAME = "momentum"
 
@@ -59,32 +56,41 @@ PARAMS = {
 }
 
 
-def constants(profile, dt_s: float, params: dict[str, float]) -> np.ndarray:
-    """The kernel's constant array (layout: :mod:`estimation._kernels`)."""
-    return kernel_constants(profile, dt_s, params, params["k_i"])
+#: The observer's constants: the model's fields, then ``k_i`` (``M_KI`` in the kernels).
+MomentumConstants = constants_type("MomentumConstants", ("k_i",))
+
+
+def constants(profile, dt_s: float, params: dict[str, float]) -> MomentumConstants:
+    """The observer's constants (flat, they are the kernel's array, :mod:`estimation._kernels`)."""
+    return MomentumConstants(*model_constants(profile, dt_s, params), params["k_i"])
 
 
 def model_torque(theta_rad: float, theta_dot_rad_s: float, tau_robot_nm: float,
-                 tau_ankle_hat_nm: float, c: np.ndarray) -> float:
+                 tau_ankle_hat_nm: float, c) -> float:
     """``tau_bar = tau_robot - B theta_dot - tau_G(theta) - tau_fric`` (eq. 2.5, 2.30).
 
     The friction's applied torque is ``tau_robot`` (``friction_load`` 0) or the net
     ``tau_robot + tau_ankle_hat - tau_G - B theta_dot`` (1), see :mod:`estimation.kalman`.
+    ``c`` is any estimator's constants (all start with
+    :data:`~estimation.base.MODEL_FIELDS`).
     """
-    _, _, damping, mass, com, fs, fc, fv, delta, load = c[:10]
-    tau_gb = gravity_torque(theta_rad, mass, com) + damping * theta_dot_rad_s
-    tau_app = tau_robot_nm + (tau_ankle_hat_nm - tau_gb) if load != 0.0 else tau_robot_nm
-    return (tau_robot_nm - friction_torque(theta_dot_rad_s, tau_app, fs, fc, fv, delta)
+    tau_gb = (gravity_torque(theta_rad, c.mass_kg, c.com_distance_m)
+              + c.damping_nm_s_per_rad * theta_dot_rad_s)
+    tau_app = (tau_robot_nm + (tau_ankle_hat_nm - tau_gb) if c.friction_load != 0.0
+               else tau_robot_nm)
+    return (tau_robot_nm - friction_torque(theta_dot_rad_s, tau_app, c.static_nm, c.coulomb_nm,
+                                           c.viscous_nm_s_per_rad, c.stick_velocity_rad_s)
             - tau_gb)
 
 
 def step(state: tuple[float, float, float] | None, theta_rad: float, theta_dot_rad_s: float,
-         tau_robot_nm: float, c: np.ndarray) -> tuple[tuple[float, float, float], float, float]:
+         tau_robot_nm: float, c: MomentumConstants
+         ) -> tuple[tuple[float, float, float], float, float]:
     """One sample; ``state = (p0, S, r)`` (``None`` at the first sample).
 
     Returns ``(state, r, tau_unfiltered)``.
     """
-    dt, inertia, k_i = c[_kernels.C_DT], c[_kernels.C_I], c[_kernels.M_KI]
+    dt, inertia, k_i = c.dt_s, c.inertia_kg_m2, c.k_i
     p = inertia * theta_dot_rad_s                                   # p = I theta_dot (2.3)
     if state is None:
         return (p, 0.0, 0.0), 0.0, 0.0
@@ -97,44 +103,41 @@ def step(state: tuple[float, float, float] | None, theta_rad: float, theta_dot_r
 
 
 class MomentumEstimator(Estimator):
-    """Keeps the observer state ``(p0, S, r)`` between frames."""
+    """Keeps the observer state ``s = [started, p0, S, r]`` between frames."""
 
     name = NAME
     has_std = False
+    PARAMS = PARAMS
+    kernel_name = "momentum_run"
+    n_outputs = 2            # r, tau_unfiltered
+    make_constants = staticmethod(constants)
 
     def _reset_state(self) -> None:
-        self.c = constants(self.profile, self.dt_s, self.params)
         self.s = np.zeros(4)   # [started, p0, S, r]
+        self.kernel_state = (self.s,)
 
     @property
     def r_nm(self) -> float:
         return float(self.s[3])
 
-    def _run(self, theta, theta_dot, tau_robot) -> EstimateOutput:
-        n = theta.size
-        r = np.empty(n)
-        unfiltered = np.empty(n)
-        if self.compiled:
-            bad = _kernels.momentum_run(theta, theta_dot, tau_robot, self.c, self.s, r, unfiltered)
-            if bad >= 0:
-                refuse_non_finite((theta, theta_dot, tau_robot), bad)
-        else:
-            state = tuple(self.s[1:]) if self.s[0] else None
-            for k in range(n):
-                state, r[k], unfiltered[k] = step(state, theta[k], theta_dot[k],
-                                                  tau_robot[k], self.c)
-            self.s[0] = 1.0
-            self.s[1:] = state
-        return EstimateOutput(r, np.full(n, np.nan),
+    def _load_state(self):
+        return tuple(self.s[1:]) if self.s[0] else None
+
+    def _store_state(self, state) -> None:
+        self.s[0] = 1.0
+        self.s[1:] = state
+
+    def _reference_sample(self, state, theta_rad, theta_dot_rad_s, tau_robot_nm):
+        state, r, tau_hat = step(state, theta_rad, theta_dot_rad_s, tau_robot_nm,
+                                 self.constants)
+        return state, (r, tau_hat)
+
+    def _output(self, r, unfiltered) -> EstimateOutput:
+        return EstimateOutput(r, np.full(r.size, np.nan),
                               {"r_nm": r.copy(), "tau_unfiltered_nm": unfiltered})
 
 
 ESTIMATOR_CLASS = MomentumEstimator
 
-
-def estimate(profile, theta_rad, theta_dot_rad_s, tau_robot_nm, dt_s: float = SAMPLE_TIME_S,
-             params=None, progress=None) -> EstimateOutput:
-    """Batch entry point: the observer over whole arrays."""
-    resolve_params(NAME, params)
-    return estimate_batch(NAME, profile, theta_rad, theta_dot_rad_s, tau_robot_nm, dt_s,
-                          params, progress)
+#: Batch entry point: the observer over whole arrays (:meth:`Estimator.estimate`).
+estimate = MomentumEstimator.estimate

@@ -1,6 +1,6 @@
 """The estimator profile: the ankle(+mock-up)/Anklebot model an estimator is given.
 
-The JSON form is the contract of DESIGN.md::
+The JSON form is the contract of docs/design.md::
 
     {"inertia_kg_m2": 0.0281, "damping_nm_s_per_rad": 0.761, "stiffness_nm_per_rad": 1.2,
      "gravity": {"mass_kg": 0.272, "com_distance_m": 0.047},
@@ -179,3 +179,19 @@ class Profile:
 
     def without_friction(self) -> Profile:
         return replace(self, friction=NO_FRICTION)
+
+
+#: The thesis's mock-up + Anklebot (sec. 4.1, fig. 15: inertia, damping and the foot-plate's
+#: gravity; the friction of eq. 3.9-3.11; the 1.2 N m/rad of the fitted spring), in the
+#: profile JSON form. The one home of these numbers: ``talus bench``
+#: (:mod:`estimation.bench`), the simulator's mock-up and actuator plants
+#: (:mod:`estimation.sim.plant`), the identification benchmark and the tests' example
+#: profile read it.
+MOCKUP_PROFILE_JSON: dict[str, Any] = {
+    "inertia_kg_m2": 0.0281, "damping_nm_s_per_rad": 0.761, "stiffness_nm_per_rad": 1.2,
+    "gravity": {"mass_kg": 0.272, "com_distance_m": 0.047},
+    "friction": {"static_nm": 3.88, "coulomb_nm": 3.76, "viscous_nm_s_per_rad": 0.61,
+                 "stick_velocity_rad_s": 0.05}}
+
+#: :data:`MOCKUP_PROFILE_JSON` as a :class:`Profile`.
+MOCKUP_PROFILE = Profile.from_dict(MOCKUP_PROFILE_JSON)

@@ -16,7 +16,7 @@ of the estimator over the training part (:func:`estimation.estimators.estimate_b
 The held-out RMSE is then read on one run over the whole recording, so the filter
 enters the held-out part with the state it has at the end of the training part.
 
-    result = tune("kalman", profile, theta, theta_dot, tau_robot, tau_ext, dt_s=0.0005)
+    result = tune("kalman", profile, theta, theta_dot, tau_robot, tau_ext, dt_s=SAMPLE_TIME_S)
     result.params          # the tuned values, ready for --param name=value
     result.before, result.after   # {"train_rmse_nm": ..., "test_rmse_nm": ...}
 """

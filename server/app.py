@@ -16,62 +16,12 @@ from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
+from server import contract, headers
 from server.api import router
+from server.limits import BodyGate
 from server.settings import Settings
 from sessions.errors import Conflict, NotFound, StoreError, StoreInputError
 from sessions.store import Store, open_store
-
-#: Routes whose body is a recording upload (the larger limit applies).
-UPLOAD_SUFFIXES = ("/identify",)
-
-
-def _too_large(limit: int) -> JSONResponse:
-    return JSONResponse(status_code=422, content={"detail": [{
-        "loc": ["body"], "type": "too_large",
-        "msg": f"request body is larger than the limit of {limit} bytes"}]})
-
-
-class BodyLimit:
-    """ASGI middleware: refuse a request body over the limit with 422 (``loc: body``)."""
-
-    def __init__(self, app, max_body_bytes: int, max_upload_bytes: int):
-        self.app = app
-        self.max_body = max_body_bytes
-        self.max_upload = max_upload_bytes
-
-    async def __call__(self, scope, receive, send):
-        if scope["type"] != "http" or scope["method"] in ("GET", "HEAD", "OPTIONS"):
-            return await self.app(scope, receive, send)
-        limit = self.max_upload if scope["path"].endswith(UPLOAD_SUFFIXES) else self.max_body
-        headers = dict(scope.get("headers") or [])
-        declared = headers.get(b"content-length")
-        if declared is not None:
-            try:
-                if int(declared) > limit:
-                    return await _too_large(limit)(scope, receive, send)
-            except ValueError:
-                return await _too_large(limit)(scope, receive, send)
-        body = bytearray()
-        more = True
-        while more:
-            message = await receive()
-            if message["type"] == "http.disconnect":
-                return
-            body += message.get("body", b"")
-            more = message.get("more_body", False)
-            if len(body) > limit:
-                return await _too_large(limit)(scope, receive, send)
-        sent = False
-
-        async def replay():
-            nonlocal sent
-            if not sent:
-                sent = True
-                return {"type": "http.request", "body": bytes(body), "more_body": False}
-            return await receive()
-
-        return await self.app(scope, replay, send)
-
 
 def _validation_error(_request: Request, exc: RequestValidationError) -> JSONResponse:
     errors = []
@@ -93,7 +43,7 @@ def _store_error(_request: Request, exc: StoreError) -> JSONResponse:
 def create_app(settings: Settings, store: Store | None = None, *, web: bool = True) -> FastAPI:
     """The API app over ``store`` (default: the store the settings name, migrated).
 
-    With ``web`` (default) the dashboard (:func:`server.web.include_web`) is added when
+    With ``web`` (default) the dashboard (:func:`server.dashboard.include_web`) is added when
     it is installed; the API tests leave it out."""
     own_store = store is None
 
@@ -103,7 +53,8 @@ def create_app(settings: Settings, store: Store | None = None, *, web: bool = Tr
         if own_store:
             app.state.store.close()
 
-    app = FastAPI(title="Talus", version="0.1.0", lifespan=lifespan,
+    app = FastAPI(title="Talus", version="0.1.0", lifespan=lifespan, docs_url=None,
+                  redoc_url=None, openapi_url="/openapi.json" if settings.api_docs else None,
                   description="Ankle torque estimation for the Anklebot: subjects, parameter "
                               "profiles, sessions, exports. Every route but /api/v1/health "
                               "needs a bearer token from /api/v1/auth/token.")
@@ -115,12 +66,18 @@ def create_app(settings: Settings, store: Store | None = None, *, web: bool = Tr
     app.include_router(router)
     if web:
         try:
-            from server.web import include_web
+            from server.dashboard import include_web
         except ModuleNotFoundError as exc:  # the dashboard is not part of this install
-            if exc.name != "server.web":
+            if exc.name != "server.dashboard":
                 raise
         else:
             include_web(app, settings)
-    app.add_middleware(BodyLimit, max_body_bytes=settings.max_body_bytes,
+    contract.install(app)
+    app.add_middleware(BodyGate, settings=settings, max_body_bytes=settings.max_body_bytes,
                        max_upload_bytes=settings.max_upload_bytes)
+    headers.install(app, settings)
+    if settings.forwarded_allow_ips:
+        from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
+        app.add_middleware(ProxyHeadersMiddleware,
+                           trusted_hosts=settings.forwarded_allow_ips)
     return app

@@ -1,5 +1,9 @@
-"""Passwords (argon2), access tokens (JWT, HS256, signed with the settings' secret) and
-the one dependency that enforces roles.
+"""Passwords (argon2) and access tokens (JWT, HS256, signed with the settings' secret).
+
+:func:`decode_token` is the one place a token is checked (signature, issuer, expiry,
+required claims); the API's bearer dependency (:mod:`server.deps`) and the dashboard's
+cookie (:mod:`server.dashboard.cookie_auth`) both call it. The role policy that
+:mod:`server.deps` enforces is :data:`POLICY`.
 
 Who may do what (:data:`POLICY`; every route names one permission)::
 
@@ -26,18 +30,13 @@ from __future__ import annotations
 
 import time
 import uuid
-from dataclasses import dataclass
-from typing import Annotated
+from typing import Any
 
 import jwt
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError, VerifyMismatchError
-from fastapi import Depends, HTTPException, Request, status
-from fastapi.security import OAuth2PasswordBearer
 
 from server.settings import Settings
-from sessions.errors import NotFound
-from sessions.store import Store
 
 POLICY: dict[str, frozenset[str]] = {
     "patient:read": frozenset({"admin", "therapist", "clinician"}),
@@ -73,83 +72,40 @@ def needs_rehash(password_hash: str) -> bool:
 
 
 def create_token(settings: Settings, user_id: int, role: str,
-                 expires_in_s: float | None = None) -> str:
+                 expires_in_s: float | None = None, version: int = 0) -> str:
+    """A signed token; ``version`` is the user's token version (``ver``: revocation)."""
     now = int(time.time())
     ttl = settings.token_expire_minutes * 60 if expires_in_s is None else expires_in_s
     claims = {"sub": str(user_id), "role": role, "iat": now, "exp": now + int(ttl),
-              "iss": ISSUER, "jti": uuid.uuid4().hex}
+              "iss": ISSUER, "jti": uuid.uuid4().hex, "ver": int(version)}
     return jwt.encode(claims, settings.secret_key.get_secret_value(),
                       algorithm=settings.jwt_algorithm)
 
 
-def _unauthorized(message: str) -> HTTPException:
-    return HTTPException(status.HTTP_401_UNAUTHORIZED, detail=message,
-                         headers={"WWW-Authenticate": "Bearer"})
+class TokenError(ValueError):
+    """A token that cannot be used: bad signature or issuer, a claim missing or malformed."""
 
 
-oauth2_scheme = OAuth2PasswordBearer(tokenUrl="/api/v1/auth/token", auto_error=False)
+class TokenExpired(TokenError):
+    """A well-signed token past its ``exp``."""
 
 
-@dataclass(frozen=True)
-class CurrentUser:
-    id: int
-    username: str
-    role: str
-
-
-def get_settings(request: Request) -> Settings:
-    return request.app.state.settings
-
-
-def get_store(request: Request) -> Store:
-    return request.app.state.store
-
-
-StoreDep = Annotated[Store, Depends(get_store)]
-SettingsDep = Annotated[Settings, Depends(get_settings)]
-
-
-def current_user(store: StoreDep, settings: SettingsDep,
-                 token: Annotated[str | None, Depends(oauth2_scheme)]) -> CurrentUser:
-    """The user of a valid, unexpired token whose account is enabled (else 401)."""
-    if not token:
-        raise _unauthorized("not authenticated: send Authorization: Bearer <token>")
+def decode_token(settings: Settings, token: str) -> dict[str, Any]:
+    """The claims of a valid access token (signature, issuer, ``exp``, ``sub``, ``iat``;
+    ``sub`` an integer user id), else :class:`TokenExpired` or :class:`TokenError`."""
     try:
         claims = jwt.decode(token, settings.secret_key.get_secret_value(),
                             algorithms=[settings.jwt_algorithm], issuer=ISSUER,
                             options={"require": ["exp", "sub", "iat"]})
-        user_id = int(claims["sub"])
+        int(claims["sub"])
     except jwt.ExpiredSignatureError:
-        raise _unauthorized("the token has expired: log in again") from None
-    except (jwt.InvalidTokenError, ValueError):
-        raise _unauthorized("the token is invalid") from None
-    try:
-        user = store.get_user(user_id)
-    except NotFound:
-        raise _unauthorized("the token is invalid") from None
-    if user["disabled"]:
-        raise _unauthorized("the account is disabled")
-    return CurrentUser(user["id"], user["username"], user["role"])
+        raise TokenExpired("the token has expired") from None
+    except (jwt.InvalidTokenError, ValueError) as exc:
+        raise TokenError(f"the token is invalid: {exc}") from None
+    return claims
 
 
-def allow(permission: str):
-    """A dependency that yields the current user if their role has ``permission`` (else 403)."""
-    roles = POLICY[permission]
-
-    def check(user: Annotated[CurrentUser, Depends(current_user)]) -> CurrentUser:
-        if user.role not in roles:
-            raise HTTPException(status.HTTP_403_FORBIDDEN,
-                                detail=f"the {user.role} role may not do this ({permission})")
-        return user
-
-    check.__name__ = f"allow_{permission.replace(':', '_')}"
-    return Depends(check)
-
-
-PatientReader = Annotated[CurrentUser, allow("patient:read")]
-PatientWriter = Annotated[CurrentUser, allow("patient:write")]
-SessionRunner = Annotated[CurrentUser, allow("session:run")]
-RobotReader = Annotated[CurrentUser, allow("robots:read")]
-UserAdmin = Annotated[CurrentUser, allow("users:manage")]
-AuditReader = Annotated[CurrentUser, allow("audit:read")]
-AnyUser = Annotated[CurrentUser, Depends(current_user)]
+def token_current(claims: dict[str, Any], user: dict[str, Any]) -> bool:
+    """Whether a token's version is the user's current one (not revoked)."""
+    ver = claims.get("ver", 0)
+    return isinstance(ver, int) and ver == int(user.get("token_version", 0) or 0)

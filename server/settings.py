@@ -2,7 +2,10 @@
 
 Environment: ``TALUS_SECRET_KEY`` (required: signs the access tokens),
 ``TALUS_DATA_DIR`` or ``TALUS_DATABASE_URL`` (the store), ``TALUS_TOKEN_EXPIRE_MINUTES``,
-``TALUS_MAX_BODY_BYTES``, ``TALUS_MAX_UPLOAD_BYTES``, ``TALUS_LOGIN_*`` (backoff).
+``TALUS_MAX_BODY_BYTES``, ``TALUS_MAX_UPLOAD_BYTES``, ``TALUS_LOGIN_*`` (backoff), and the
+hardening settings of issue 15 (``TALUS_FORWARDED_ALLOW_IPS``, ``TALUS_MAX_INFLATED_BYTES``,
+``TALUS_MAX_INFLATE_RATIO``, ``TALUS_API_DOCS``, ``TALUS_LIVE_STREAMS_*``,
+``TALUS_VIEWERS_*``, ``TALUS_VIEWER_IDLE_S``; docs/deployment.md lists them all).
 
 There is no shipped secret. A missing ``TALUS_SECRET_KEY`` is refused with a
 :class:`SettingsError`, unless the data folder holds a ``secret.key`` file that the
@@ -44,6 +47,23 @@ class Settings(BaseSettings):
     login_base_delay_s: float = Field(1.0, gt=0)
     login_max_delay_s: float = Field(300.0, gt=0)
     jwt_algorithm: str = "HS256"
+    # -- hardening (issue 15; docs/deployment.md, "Settings") --------------------------------
+    #: Proxies whose X-Forwarded-For/-Proto are believed (comma-separated addresses or
+    #: networks, ``*`` for any); empty: none, the peer address is the client's.
+    forwarded_allow_ips: str = ""
+    #: Largest inflated size of a gzipped upload, and largest inflated/compressed ratio.
+    max_inflated_bytes: int = Field(512 * 1024 * 1024, gt=0)
+    max_inflate_ratio: float = Field(100.0, gt=1)
+    #: Serve the API docs (/docs, /openapi.json) to logged-in users; off in production if
+    #: wanted (the document then 404s).
+    api_docs: bool = True
+    #: Live WebSocket streams and 3D views: at most this many per user and in total.
+    live_streams_per_user: int = Field(8, ge=1)
+    live_streams_total: int = Field(64, ge=1)
+    viewers_per_user: int = Field(4, ge=1)
+    viewers_total: int = Field(16, ge=1)
+    #: A 3D view nobody has watched for this long is stopped (its thread and port freed).
+    viewer_idle_s: float = Field(60.0, gt=0)
 
 
 def secret_path(data_dir: str | os.PathLike) -> Path:

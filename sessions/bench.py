@@ -21,11 +21,32 @@ from pathlib import Path
 
 import numpy as np
 
+#: A plausible subject (the benchmark gives it a code of its own).
+EXAMPLE_SUBJECT = {"code": "S01", "body_mass_kg": 70.0, "foot_length_m": 0.26,
+                   "affected_side": "left"}
+
+
+def synthetic_stream(n: int, seed: int = 0, t0: float = 0.0, seq0: int = 0):
+    """A 2 kHz stream like the mock-up's: seq, samples, estimates (seeded noise)."""
+    rng = np.random.default_rng(seed)
+    t = t0 + np.arange(n) / 2000.0
+    theta = 0.3 * np.sin(2 * np.pi * 0.4 * t) + 2e-4 * rng.standard_normal(n)
+    theta_dot = 0.3 * 2 * np.pi * 0.4 * np.cos(2 * np.pi * 0.4 * t) + 5e-3 * rng.standard_normal(n)
+    tau_robot = 20.0 * (0.1 * np.sin(2 * np.pi * 0.4 * t) - theta) + 0.05 * rng.standard_normal(n)
+    tau_ext = -1.2 * theta + 0.5 * np.sin(2 * np.pi * 1.1 * t) + 0.02 * rng.standard_normal(n)
+    tau_ankle = tau_ext + 0.1 * rng.standard_normal(n)
+    samples = {"t_s": t, "theta_rad": theta, "theta_dot_rad_s": theta_dot,
+               "tau_robot_nm": tau_robot, "theta_ref_rad": 0.1 * np.sin(2 * np.pi * 0.4 * t),
+               "tau_ext_nm": tau_ext}
+    estimates = {"tau_ankle_nm": tau_ankle, "tau_passive_nm": -1.2 * theta,
+                 "tau_active_nm": tau_ankle + 1.2 * theta,
+                 "tau_ankle_std_nm": 0.05 + 0.001 * rng.standard_normal(n)}
+    return seq0 + np.arange(n, dtype=np.int64), samples, estimates
+
 
 def main(argv: list[str] | None = None) -> int:
     from sessions import exports
     from sessions.store import open_store
-    from sessions.testing import EXAMPLE_SUBJECT, synthetic_stream
 
     p = argparse.ArgumentParser(prog="python -m sessions.bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -1,17 +1,24 @@
 """Compressed sample chunks: at most one second of one robot's stream in one blob.
 
-A chunk holds ``n`` samples of every channel. Layout of codec ``"s1z"`` (version 1,
+A chunk holds ``n`` samples of every channel. Layout of codec ``"s2z"`` (version 2,
 byte-shuffled columns, zlib)::
 
     zlib( seq deltas    int64[n]   (seq[0] - seq0, then seq[i] - seq[i-1]; mostly 1)
         | t bit deltas  int64[n]   (t_s viewed as int64 bits, delta-encoded: exact)
-        | CHANNELS      float32[9][n] )
+        | CHANNELS      float32[16][n] )
 
 Every column is byte-shuffled (all first bytes, then all second bytes, ...) before
 compression, which groups the slowly changing sign/exponent bytes together. ``t_s``
-and ``seq`` round-trip exactly; the nine signal channels are stored as float32
+and ``seq`` round-trip exactly; the signal channels are stored as float32
 (about 7 significant digits: 1e-7 rad at 1 rad, 2e-6 N m at 20 N m), and an
 absent channel is NaN (which compresses to almost nothing).
+
+Codec ``"s1z"`` (sessions recorded before the 95 % intervals) is the same with only the
+first nine channels (:data:`CHANNELS_V1`); it still reads, the interval channels NaN.
+The interval channels: ``tau_ankle_lo_nm, tau_ankle_hi_nm`` (the 95 % interval),
+``held`` (1 where the joint may be held by friction, 0 where it moves, NaN unknown) and
+the split's bands ``tau_passive_lo_nm, tau_passive_hi_nm, tau_active_lo_nm,
+tau_active_hi_nm``.
 """
 
 from __future__ import annotations
@@ -26,11 +33,18 @@ from sessions.errors import StoreInputError
 #: Sample channels (the recording CSV contract) then the estimate channels.
 SAMPLE_CHANNELS = ("theta_rad", "theta_dot_rad_s", "tau_robot_nm", "theta_ref_rad",
                    "tau_ext_nm")
-ESTIMATE_CHANNELS = ("tau_ankle_nm", "tau_passive_nm", "tau_active_nm", "tau_ankle_std_nm")
+#: The estimate channels of codec s1z, then the intervals (codec s2z).
+ESTIMATE_CHANNELS_V1 = ("tau_ankle_nm", "tau_passive_nm", "tau_active_nm", "tau_ankle_std_nm")
+INTERVAL_CHANNELS = ("tau_ankle_lo_nm", "tau_ankle_hi_nm", "held", "tau_passive_lo_nm",
+                     "tau_passive_hi_nm", "tau_active_lo_nm", "tau_active_hi_nm")
+ESTIMATE_CHANNELS = ESTIMATE_CHANNELS_V1 + INTERVAL_CHANNELS
+CHANNELS_V1 = SAMPLE_CHANNELS + ESTIMATE_CHANNELS_V1
 CHANNELS = SAMPLE_CHANNELS + ESTIMATE_CHANNELS
 #: Keys the recorder accepts in ``samples`` (``t_s`` is required).
 SAMPLE_KEYS = ("t_s",) + SAMPLE_CHANNELS
-CODEC = "s1z"
+CODEC = "s2z"
+#: The channels each codec stores, in their order.
+CODEC_CHANNELS = {"s1z": CHANNELS_V1, "s2z": CHANNELS}
 #: A chunk never holds more than this many samples (one second at 2 kHz).
 MAX_CHUNK_SAMPLES = 2000
 ZLIB_LEVEL = 6
@@ -63,10 +77,14 @@ def encode(seq: np.ndarray, t_s: np.ndarray, channels: Mapping[str, np.ndarray])
     return zlib.compress(b"".join(parts), ZLIB_LEVEL)
 
 
-def decode(blob: bytes, n: int, seq0: int) -> dict[str, np.ndarray]:
-    """The columns of one chunk: ``seq`` (int64), ``t_s`` (float64) and :data:`CHANNELS`."""
+def decode(blob: bytes, n: int, seq0: int, codec: str = CODEC) -> dict[str, np.ndarray]:
+    """The columns of one chunk: ``seq`` (int64), ``t_s`` (float64) and :data:`CHANNELS`
+    (those a chunk of an older ``codec`` does not hold are NaN)."""
+    if codec not in CODEC_CHANNELS:
+        raise ValueError(f"unknown chunk codec {codec!r}")
+    stored = CODEC_CHANNELS[codec]
     raw = memoryview(zlib.decompress(blob))
-    expected = n * (8 + 8 + 4 * len(CHANNELS))
+    expected = n * (8 + 8 + 4 * len(stored))
     if len(raw) != expected:
         raise ValueError(f"corrupt chunk: {len(raw)} bytes, expected {expected}")
     dseq = _unshuffle(raw[0:8 * n], n, np.int64)
@@ -76,9 +94,11 @@ def decode(blob: bytes, n: int, seq0: int) -> dict[str, np.ndarray]:
         "t_s": np.cumsum(dt).view(np.float64),
     }
     off = 16 * n
-    for name in CHANNELS:
+    for name in stored:
         out[name] = _unshuffle(raw[off:off + 4 * n], n, np.float32)
         off += 4 * n
+    for name in CHANNELS[len(stored):]:
+        out[name] = np.full(n, np.nan, dtype=np.float32)
     return out
 
 

@@ -3,12 +3,15 @@
 Samples CSV columns, in this order: the recording contract ``t_s, theta_rad,
 theta_dot_rad_s, tau_robot_nm, theta_ref_rad, tau_ext_nm, phase`` (phase = mode
 name, empty outside phases), then ``tau_ankle_nm, tau_passive_nm, tau_active_nm,
-tau_ankle_std_nm`` and ``seq``. Numbers are written with 6 decimals (trailing zeros
-dropped: 1 us, 1 urad, 1 uN m, finer than the float32 the store keeps); an absent
-value is an empty field, which :func:`sessions.recording_csv.read_recording` reads as
-NaN. The formatter is compiled (numba, cached) so an hour at 2 kHz takes seconds;
-:func:`format_table` is also what :func:`sessions.recording_csv.write_csv_atomic` writes
-recordings with (9 decimals there).
+tau_ankle_std_nm``, the intervals ``tau_ankle_lo_nm, tau_ankle_hi_nm, held,
+tau_passive_lo_nm, tau_passive_hi_nm, tau_active_lo_nm, tau_active_hi_nm``
+(:data:`sessions.chunks.ESTIMATE_CHANNELS`; ``held`` 1 where the joint may be held by
+friction, 0 where it moves, a share in a decimated answer) and ``seq``. Numbers are
+written with 6 decimals (trailing zeros dropped: 1 us, 1 urad, 1 uN m, finer than the
+float32 the store keeps); an absent value is an empty field, which
+:func:`sessions.recording_csv.read_recording` reads as NaN. The formatter is compiled
+(numba, cached) so an hour at 2 kHz takes seconds; :func:`format_table` is also what
+:func:`sessions.recording_csv.write_csv_atomic` writes recordings with (9 decimals there).
 """
 
 from __future__ import annotations
@@ -249,7 +252,8 @@ PROGRESS_COLUMNS = ("session_id", "date", "started_at", "robot_id", "estimator",
                     "phase_index", "mode", "k_v_nm_per_rad", "b_v_nm_s_per_rad", "t_start_s",
                     "t_end_s", "n_samples", "rmse_nm", "e_percent", "lag_s", "peak_active_nm",
                     "mean_active_nm", "peak_passive_nm", "mean_passive_nm", "rom_rad",
-                    "profile_version", "stiffness_nm_per_rad")
+                    "observable_share", "coverage_95", "profile_version",
+                    "stiffness_nm_per_rad")
 
 
 def progress_rows(sessions: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
@@ -276,7 +280,7 @@ def progress_rows(sessions: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]
 
 def _metric_cells(m: Mapping[str, Any], phase: Mapping[str, Any] | None) -> dict[str, Any]:
     keys = ("n_samples", "rmse_nm", "e_percent", "lag_s", "peak_active_nm", "mean_active_nm",
-            "peak_passive_nm", "mean_passive_nm", "rom_rad")
+            "peak_passive_nm", "mean_passive_nm", "rom_rad", "observable_share", "coverage_95")
     out = {k: m.get(k) for k in keys}
     out["t_start_s"] = m.get("t_start_s", phase["t_start_s"] if phase else None)
     out["t_end_s"] = m.get("t_end_s", phase["t_end_s"] if phase else None)

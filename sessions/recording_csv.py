@@ -1,4 +1,4 @@
-"""The recording CSV contract of DESIGN.md: read it strictly, write it atomically.
+"""The recording CSV contract (docs/design.md): read it strictly, write it atomically.
 
 Columns (header row, SI units, one row per sample): ``t_s, theta_rad,
 theta_dot_rad_s, tau_robot_nm`` required; ``theta_ref_rad``, ``tau_ext_nm``

@@ -4,11 +4,15 @@ Decimation keeps spikes: the range is cut into ``max_points // 2`` buckets of eq
 sample count, and each bucket yields two rows, the first at the bucket's first
 sample time and the second at its last. For every channel independently the two
 rows carry the bucket's minimum and maximum, in the order they occur, so a plot
-through the rows passes through every extreme.
+through the rows passes through every extreme. The interval channels are bands, not
+lines: both rows of a bucket carry the minimum of a lower edge (``*_lo_nm``) and the
+maximum of an upper edge (``*_hi_nm``), so the band drawn holds every sample's interval,
+and ``held`` becomes the share of the bucket's samples held by friction (0 to 1).
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterator, Sequence
 
 import numpy as np
@@ -18,6 +22,8 @@ from sessions import chunks
 from sessions.models import Chunk, Phase
 
 COLUMNS = ("seq", "t_s") + chunks.CHANNELS
+#: Band edges: decimated to the bucket's envelope (min of ``_lo``, max of ``_hi``).
+_ENVELOPE = tuple(c for c in chunks.INTERVAL_CHANNELS if c.endswith(("_lo_nm", "_hi_nm")))
 #: Chunks decoded per batch when streaming (about a minute of data at 2 kHz).
 BATCH_CHUNKS = 60
 
@@ -46,13 +52,13 @@ def iter_batches(conn: sa.Connection, session_id: int, t0: float | None = None,
     index = conn.execute(q.order_by(Chunk.t0_s, Chunk.seq0)).all()
     for start in range(0, len(index), batch_chunks):
         ids = [r.id for r in index[start:start + batch_chunks]]
-        rows = conn.execute(sa.select(Chunk.id, Chunk.n, Chunk.seq0, Chunk.data)
+        rows = conn.execute(sa.select(Chunk.id, Chunk.n, Chunk.seq0, Chunk.codec, Chunk.data)
                             .where(Chunk.id.in_(ids))).all()
         by_id = {r.id: r for r in rows}
         parts = []
         for i in ids:
             r = by_id[i]
-            part = chunks.decode(r.data, r.n, r.seq0)
+            part = chunks.decode(r.data, r.n, r.seq0, r.codec)
             if t0 is not None or t1 is not None:
                 t = part["t_s"]
                 keep = np.ones(t.size, dtype=bool)
@@ -156,6 +162,15 @@ def _decimate_fixed(data: dict[str, np.ndarray], size: int) -> dict[str, np.ndar
     }
     for name in chunks.CHANNELS:
         a = np.asarray(data[name], dtype=np.float64)
+        if name in _ENVELOPE or name == "held":
+            src = shaped(a, np.nan)
+            with warnings.catch_warnings():   # an all-NaN bucket stays NaN
+                warnings.simplefilter("ignore", RuntimeWarning)
+                v = (np.nanmean(src, axis=1) if name == "held"
+                     else np.nanmin(src, axis=1) if name.endswith("_lo_nm")
+                     else np.nanmax(src, axis=1))
+            out[name] = np.repeat(v, 2)
+            continue
         lo_src = shaped(np.where(np.isnan(a), np.inf, a), np.inf)
         hi_src = shaped(np.where(np.isnan(a), -np.inf, a), -np.inf)
         i_lo = lo_src.argmin(axis=1)

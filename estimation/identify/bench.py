@@ -14,9 +14,11 @@ import numpy as np
 from scipy import signal
 
 from estimation.identify import identify_friction, identify_impedance
+from estimation.model import SAMPLE_TIME_S
+from estimation.profile import MOCKUP_PROFILE
 
 
-def impedance_run(duration_s: float = 60.0, fs_hz: float = 2000.0, *, inertia=0.04,
+def impedance_run(duration_s: float = 60.0, fs_hz: float = 1.0 / SAMPLE_TIME_S, *, inertia=0.04,
                   damping=1.992, stiffness=29.78, kv=5.0, bv=0.0, amplitude_nm=7.7,
                   bandwidth_hz=100.0, theta_noise_rad=1.5e-4, seed=0):
     """Sec. 3.4.1's run on a linear plant: ``(t, theta, theta_dot, tau_robot)``."""
@@ -36,8 +38,10 @@ def impedance_run(duration_s: float = 60.0, fs_hz: float = 2000.0, *, inertia=0.
     return np.arange(n) * dt, theta_m, theta_dot, tau_robot
 
 
-def ramp_run(duration_s: float = 60.0, fs_hz: float = 2000.0, *, slope_nm_per_s=10.0,
-             inertia=0.0281, static=3.88, coulomb=3.76, viscous=0.61,
+def ramp_run(duration_s: float = 60.0, fs_hz: float = 1.0 / SAMPLE_TIME_S, *, slope_nm_per_s=10.0,
+             inertia=MOCKUP_PROFILE.inertia_kg_m2, static=MOCKUP_PROFILE.friction.static_nm,
+             coulomb=MOCKUP_PROFILE.friction.coulomb_nm,
+             viscous=MOCKUP_PROFILE.friction.viscous_nm_s_per_rad,
              velocity_noise=0.005, seed=0):
     """Eq. 3.8 on eq. 3.7's friction, solved in closed form: ``(t, theta, theta_dot, tau)``."""
     rng = np.random.default_rng(seed)

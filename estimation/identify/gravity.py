@@ -8,8 +8,8 @@
 
 The arithmetic lives in :func:`estimation.model.anthropometric_gravity`; this module
 wraps it as an identification with provenance. Table 1 prints l = 0.0505 m; eq. 3.16
-with its own inputs (68 kg, 0.253 m) gives 0.1093 m, which is what we return (DESIGN.md,
-errata). For the mock-up only the foot-plate counts (``M = m_fp``, ``l = x_fp``).
+with its own inputs (68 kg, 0.253 m) gives 0.1093 m, which is what we return (docs/errata.md).
+For the mock-up only the foot-plate counts (``M = m_fp``, ``l = x_fp``).
 """
 
 from __future__ import annotations

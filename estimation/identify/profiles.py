@@ -14,7 +14,7 @@ identified, how, from what, and how well::
 - a **subject profile** carries ``I, B, K`` from a perturbation run and the gravity from
   anthropometrics;
 - :func:`combine_profiles` takes the model (inertia, damping, stiffness, gravity) from
-  the subject and the friction from the robot: the estimator profile of DESIGN.md.
+  the subject and the friction from the robot: the estimator profile of docs/design.md.
 
 Parts not identified come from a ``base`` profile when one is given, else from neutral
 defaults (no gravity, no friction) that the provenance lists under ``defaulted``.
@@ -105,7 +105,8 @@ def subject_profile(impedance: ImpedanceFit | None = None, gravity: GravityFit |
     if impedance is not None:
         body.update(impedance.values())
         prov["identified"]["impedance"] = _record(
-            "closed-loop frequency response (eq. 3.12-3.14), Welch H1, weighted LS",
+            getattr(impedance, "method_description",
+                    "closed-loop frequency response (eq. 3.12-3.14), Welch H1, weighted LS"),
             impedance.summary(), impedance.uncertainties(), source, date)
         prov["uncertainties"].update(impedance.uncertainties())
     if gravity is not None:

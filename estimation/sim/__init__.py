@@ -6,8 +6,10 @@ Public API::
     sim = Simulation(protocol="mockup-test2", subject=None, seed=0, friction=True, loop=True)
     block = sim.step(n)      # dict of 1-D arrays: CSV contract columns + truth columns
     sim.profile              # nominal estimation.profile.Profile
-    sim.dt_s                 # 0.0005
+    sim.dt_s                 # estimation.model.SAMPLE_TIME_S
     result = run_protocol("mockup-test2", seed=0)   # result.columns, result.profile
+    sim.command(mode="active-2", kv_nm_per_rad=60.0)  # from the next sample (controller.py)
+    sim.pop_controller_changes()                      # [ControllerState(seq=..., ...)]
 
     for block in RealTimePacer(sim, block_samples=20):   # absolute schedule, no drift
         publish(block)
@@ -20,6 +22,8 @@ Modules: :mod:`~estimation.sim.plant` (parameters, set-ups, nominal profile),
 No I/O here except reading protocol and subject JSON files.
 """
 
+from estimation.sim.controller import MODES as CONTROLLER_MODES
+from estimation.sim.controller import ControllerError, ControllerState
 from estimation.sim.pacer import RealTimePacer
 from estimation.sim.plant import PlantParams, actuator_plant, mockup_plant
 from estimation.sim.protocols import (
@@ -40,7 +44,8 @@ from estimation.sim.simulation import (
 from estimation.sim.subject import PRESETS, SubjectError, SubjectParams, list_subjects, load_subject
 
 __all__ = [
-    "CONTRACT_COLUMNS", "PRESETS", "PROTOCOLS", "PlantParams", "Protocol", "ProtocolError",
+    "CONTRACT_COLUMNS", "CONTROLLER_MODES", "ControllerError", "ControllerState", "PRESETS",
+    "PROTOCOLS", "PlantParams", "Protocol", "ProtocolError",
     "RealTimePacer", "SimResult", "Simulation", "SubjectError", "SubjectParams", "TRUTH_COLUMNS",
     "actuator_plant", "list_protocols", "list_subjects", "load_protocol", "load_subject",
     "mockup_plant", "protocol_from_dict", "run_protocol",

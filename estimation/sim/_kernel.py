@@ -4,7 +4,7 @@ Per 0.5 ms sample ``k`` (the control period):
 
 1. sensors: encoder quantisation of the true angle, backward difference, a biquad
    low-pass (2nd-order Butterworth) for the velocity;
-2. control (eq. 3.5 with DESIGN.md's sign) on the measured signals, plus the open-loop
+2. control (eq. 3.5 with the sign of docs/design.md) on the measured signals, plus the open-loop
    torque, saturated at ``tau_max``;
 3. subject: delayed feedback on the tracking error (ring buffer), activation low-pass,
    strength limits, impedance rise with effort (:mod:`estimation.sim.subject`);

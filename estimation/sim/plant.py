@@ -1,6 +1,6 @@
 """The simulated Anklebot plant: parameters, the two set-ups of the thesis, the nominal profile.
 
-Equation of motion integrated by :mod:`estimation.sim._kernel` (eq. 3.6 / 4.3, DESIGN.md
+Equation of motion integrated by :mod:`estimation.sim._kernel` (eq. 3.6 / 4.3, docs/design.md
 signs, theta > 0 dorsiflexion)::
 
     I*theta_dd + B*theta_d + tau_G(theta) + tau_fric = tau_robot + tau_ext + tau_stop
@@ -20,7 +20,7 @@ Set-ups (:func:`mockup_plant`, :func:`actuator_plant`):
   0.272 kg at 0.047 m, thesis friction). The spring stiffness is a parameter, default
   **20 N m/rad**: the thesis's frequency fit gives 1.2 N m/rad (sec. 4.1), but a 1.2 N m/rad
   spring deflected 0.1 rad makes 0.12 N m, far below the several N m of load-cell torque
-  in fig. 16 and the RMSE of Table 3; the reference recording in ``shared/reference`` uses
+  in fig. 16 and the RMSE of Table 3; the independent reference recordings use
   20 N m/rad, and so do we (``--spring-stiffness`` changes it).
 - ``actuator``: the actuator on its own for the friction ramp of eq. 3.8 (I 0.0281, no
   other damping, no gravity, no spring, no hard stops): the ramp of fig. 7 reaches
@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+from estimation import loadcell
 from estimation.model import (
     DORSIFLEXION_LIMIT_RAD,
     FOOT_PLATE_COM_M,
@@ -40,19 +41,18 @@ from estimation.model import (
     MAX_TORQUE_NM,
     PLANTARFLEXION_LIMIT_RAD,
 )
-from estimation.profile import NO_FRICTION, FrictionParams, GravityParams, Profile
+from estimation.profile import MOCKUP_PROFILE, NO_FRICTION, FrictionParams, GravityParams, Profile
 
 #: Rotary encoder resolution (sec. 3.1): 0.00878 deg.
 ENCODER_RESOLUTION_RAD = math.radians(0.00878)
-#: Thesis friction (eq. 3.9-3.11).
-THESIS_FRICTION = FrictionParams(static_nm=3.88, coulomb_nm=3.76, viscous_nm_s_per_rad=0.61,
-                                 stick_velocity_rad_s=0.05)
+#: Thesis friction (eq. 3.9-3.11), that of the mock-up profile.
+THESIS_FRICTION: FrictionParams = MOCKUP_PROFILE.friction
 #: Default mock-up spring (see the module docstring).
 MOCKUP_SPRING_NM_PER_RAD = 20.0
-#: Load cell (eq. 4.1-4.2): F = gain * V + offset, tau = F * d.
-LOAD_CELL_GAIN_N_PER_V = 48.577
-LOAD_CELL_OFFSET_N = -97.487
-LOAD_CELL_LEVER_M = 0.15
+#: Load cell (eq. 4.1-4.2): F = gain * V + offset, tau = F * d (estimation.loadcell).
+LOAD_CELL_GAIN_N_PER_V = loadcell.GAIN_N_PER_V
+LOAD_CELL_OFFSET_N = loadcell.OFFSET_N
+LOAD_CELL_LEVER_M = loadcell.LEVER_ARM_M
 
 
 @dataclass(frozen=True)
@@ -104,7 +104,7 @@ class PlantParams:
         return f.static_nm > 0.0 or f.coulomb_nm > 0.0 or f.viscous_nm_s_per_rad > 0.0
 
     def profile(self, stiffness_nm_per_rad: float = 0.0, note: str = "") -> Profile:
-        """The estimator profile (DESIGN.md) that matches this plant's own parameters."""
+        """The estimator profile (docs/design.md) that matches this plant's own parameters."""
         return Profile(
             inertia_kg_m2=self.inertia_kg_m2,
             damping_nm_s_per_rad=self.damping_nm_s_per_rad,
@@ -118,22 +118,24 @@ class PlantParams:
 
 def mockup_plant(spring_stiffness_nm_per_rad: float = MOCKUP_SPRING_NM_PER_RAD) -> PlantParams:
     """Mock-up + Anklebot of chapter 4 (sec. 4.1, fig. 15)."""
-    return PlantParams(inertia_kg_m2=0.0281, damping_nm_s_per_rad=0.761,
+    return PlantParams(inertia_kg_m2=MOCKUP_PROFILE.inertia_kg_m2,
+                       damping_nm_s_per_rad=MOCKUP_PROFILE.damping_nm_s_per_rad,
                        gravity_mass_kg=FOOT_PLATE_MASS_KG, gravity_com_m=FOOT_PLATE_COM_M,
                        spring_stiffness_nm_per_rad=spring_stiffness_nm_per_rad, setup="mockup")
 
 
 def actuator_plant() -> PlantParams:
     """The actuator alone, for the friction ramp (see the module docstring)."""
-    return PlantParams(inertia_kg_m2=0.0281, damping_nm_s_per_rad=0.0, gravity_mass_kg=0.0,
+    return PlantParams(inertia_kg_m2=MOCKUP_PROFILE.inertia_kg_m2, damping_nm_s_per_rad=0.0,
+                       gravity_mass_kg=0.0,
                        gravity_com_m=0.0, hard_stops=False, setup="actuator")
 
 
 def load_cell_volts(tau_ext_nm, lever_m: float = LOAD_CELL_LEVER_M):
     """Eq. 4.1-4.2 inverted: the load-cell voltage that reads ``tau_ext``."""
-    return (tau_ext_nm / lever_m - LOAD_CELL_OFFSET_N) / LOAD_CELL_GAIN_N_PER_V
+    return loadcell.load_cell_volts(tau_ext_nm, lever_arm_m=lever_m)
 
 
 def load_cell_torque_nm(volts, lever_m: float = LOAD_CELL_LEVER_M):
     """Eq. 4.2 then 4.1: ``tau_ext = (48.577 V - 97.487) * 0.15``."""
-    return (LOAD_CELL_GAIN_N_PER_V * volts + LOAD_CELL_OFFSET_N) * lever_m
+    return loadcell.load_cell_torque_nm(volts, lever_arm_m=lever_m)

@@ -7,7 +7,7 @@ kernel (:mod:`estimation.sim._kernel`) integrates it block by block. A run cut i
 blocks of any size is therefore identical to the same run in one piece, and a seed
 fixes the recording exactly.
 
-Columns of a block (the recording CSV contract of DESIGN.md first)::
+Columns of a block (the recording CSV contract of docs/design.md first)::
 
     t_s, theta_rad, theta_dot_rad_s, tau_robot_nm, theta_ref_rad, tau_ext_nm, phase,
     theta_true_rad, theta_dot_true_rad_s, tau_robot_true_nm, tau_passive_true_nm,
@@ -19,6 +19,17 @@ Columns of a block (the recording CSV contract of DESIGN.md first)::
 difference, ``tau_robot_nm`` the measured total actuator torque (control plus open-loop
 torque, saturated, plus noise); ``tau_ext_nm`` is the truth to estimate: the mock-up
 spring's torque, or the subject's total ankle torque (passive + active).
+
+The controller obeys commands between blocks (issue 14, :mod:`estimation.sim.controller`):
+``command(mode=, kv_nm_per_rad=, bv_nm_s_per_rad=)``, ``start_protocol(name)`` and
+``stop()`` take effect at the next sample. A command leaves the protocol for *manual*
+control: the schedule from the next sample on is rebuilt for the commanded state in
+segments of :data:`MANUAL_SEGMENT_S` (the thesis sine continuing the reference's phase,
+identification's random torque, the subject in the commanded mode), from a second
+generator seeded by the run's seed, so a run without commands is unchanged and a run with
+the same commands at the same samples is the same. The controller's state changes (phase
+boundaries, passes, commands) are stamped with the seq of the first sample under them and
+collected for :meth:`Simulation.pop_controller_changes`.
 """
 
 from __future__ import annotations
@@ -34,13 +45,22 @@ from scipy import signal
 from estimation.model import SAMPLE_TIME_S
 from estimation.profile import Profile
 from estimation.sim import _kernel as K
+from estimation.sim import controller as C
+from estimation.sim.controller import ControllerError, ControllerState
 from estimation.sim.plant import (
     PlantParams,
     actuator_plant,
     load_cell_volts,
     mockup_plant,
 )
-from estimation.sim.protocols import Protocol, load_protocol
+from estimation.sim.protocols import (
+    REF_AMPLITUDE_RAD,
+    REF_FREQUENCY_HZ,
+    Phase,
+    Protocol,
+    ProtocolError,
+    load_protocol,
+)
 from estimation.sim.sensors import lowpass_noise, velocity_filter
 from estimation.sim.subject import SubjectParams, load_subject
 
@@ -52,6 +72,8 @@ TRUTH_COLUMNS = ("theta_true_rad", "theta_dot_true_rad_s", "tau_robot_true_nm",
                  "stiffness_true_nm_per_rad", "tau_perturbation_nm", "kv_nm_per_rad",
                  "bv_nm_s_per_rad")
 _G = 9.81
+#: Length of one schedule segment under manual (commanded) control, s.
+MANUAL_SEGMENT_S = 20.0
 
 
 def plant_for(protocol: Protocol, subject: SubjectParams | None,
@@ -76,28 +98,31 @@ class Simulation:
     """A protocol run that yields its samples block by block (see the module docstring).
 
     ``step(n)`` returns the next ``n`` samples as a dict of 1-D arrays; with ``loop=True``
-    the protocol starts over when it ends (time keeps increasing, new random draws), else
-    the last block is shorter and later ones are empty (``done`` is then true).
+    the protocol starts over when it ends (time keeps increasing, new random draws); with
+    ``hold=True`` the robot stays in the last phase's mode and gains under manual control
+    (a robot that keeps running); else the last block is shorter and later ones are empty
+    (``done`` is then true). Commands: see the module docstring.
     """
 
     def __init__(self, protocol: str | Protocol | dict = "mockup-test2",
                  subject: str | SubjectParams | dict | None = None, seed: int = 0,
                  friction: bool = True, loop: bool = False, *, friction_scale: float = 1.0,
                  spring_stiffness_nm_per_rad: float | None = None,
-                 plant: PlantParams | None = None, dt_s: float = SAMPLE_TIME_S):
+                 plant: PlantParams | None = None, dt_s: float = SAMPLE_TIME_S,
+                 hold: bool = False):
         self.protocol = load_protocol(protocol)
         self.subject = load_subject(subject) if self.protocol.setup == "ankle" else None
         base = plant if plant is not None else plant_for(self.protocol, self.subject,
                                                          spring_stiffness_nm_per_rad)
         self.plant = base.with_friction(friction, friction_scale)
         self.loop = bool(loop)
+        self.hold = bool(hold)
         self.seed = int(seed)
         self.dt_s = float(dt_s)
         self._rng = np.random.default_rng(self.seed)
         self._n_protocol = int(round(self.protocol.duration_s / self.dt_s))
         if self._n_protocol < 1:
             raise ValueError("the protocol is shorter than one sample")
-        self._labels = np.array([ph.label for ph in self.protocol.phases], dtype=object)
         self._p = self._params()
         delay = int(round(self.subject.delay_s / self.dt_s)) if self.subject else 0
         self._state, self._hist = K.new_state(self.plant.initial_theta_rad,
@@ -105,7 +130,14 @@ class Simulation:
         self._k = 0          # samples produced so far
         self._pos = 0        # position inside the current pass
         self._pass = 0
+        self._manual = False          # under commanded (manual) control
+        self._ref_origin = 0          # sample at which the reference's time is 0
+        self._manual_rng = np.random.default_rng([self.seed, 14])
+        self._ff_gain0: float | None = None
+        self._n_seg = self._n_protocol
         self._sched = self._schedule()
+        self._current = self._scheduled_state(0)
+        self._changes: list[ControllerState] = [self._current]
         self.columns = list(CONTRACT_COLUMNS + TRUTH_COLUMNS) + (
             ["load_cell_v"] if self.protocol.setup == "mockup" else [])
 
@@ -128,7 +160,83 @@ class Simulation:
 
     @property
     def done(self) -> bool:
-        return not self.loop and self._pos >= self._n_protocol
+        return (not self.loop and not self.hold and not self._manual
+                and self._pos >= self._n_seg)
+
+    @property
+    def samples_produced(self) -> int:
+        """Samples produced so far: the seq of the next sample."""
+        return self._k
+
+    @property
+    def controller(self) -> ControllerState:
+        """The controller state the next sample runs under (its ``seq`` is when it began)."""
+        if not self._manual and self._pos < self._n_seg:
+            nxt = self._scheduled_state(self._pos)
+            if not nxt.same_control(self._current):
+                return nxt.at(self._k, self._k * self.dt_s)
+        return self._current
+
+    def pop_controller_changes(self) -> list[ControllerState]:
+        """The controller states that began since the last call, in order of ``seq``
+        (a command makes one at once, for the next sample; two with the same seq: the
+        later replaced the earlier before any sample ran under it)."""
+        out, self._changes = self._changes, []
+        return out
+
+    def command(self, mode: str | None = None, kv_nm_per_rad: float | None = None,
+                bv_nm_s_per_rad: float | None = None) -> ControllerState:
+        """Set any of mode, K_v, B_v from the next sample on (manual control); what is left
+        out keeps its value. Raise :class:`ControllerError` naming the field if refused."""
+        cur = self.controller
+        new_mode = cur.mode if mode is None else C.check_mode(mode)
+        kv = cur.kv_nm_per_rad if kv_nm_per_rad is None else C.check_kv(kv_nm_per_rad)
+        bv = cur.bv_nm_s_per_rad if bv_nm_s_per_rad is None else C.check_bv(bv_nm_s_per_rad)
+        if cur.mode == "idle" and mode is None:
+            raise ControllerError(C.FIELD_MODE, "the controller is idle: send a mode with the "
+                                                "gains to start it")
+        if new_mode == "idle":
+            if (kv_nm_per_rad or 0.0) != 0.0 or (bv_nm_s_per_rad or 0.0) != 0.0:
+                field = C.FIELD_KV if (kv_nm_per_rad or 0.0) != 0.0 else C.FIELD_BV
+                raise ControllerError(field, f"{field}: the controller has no gains in idle "
+                                             "(send a mode with the gains)")
+            kv = bv = 0.0
+        new = ControllerState(self._k, self._k * self.dt_s, new_mode, kv, bv, None, new_mode)
+        C.check_torque_limit(new_mode, kv, bv, self._manual_ref_rad(new_mode),
+                             *self._present_motion(), limit_nm=self.plant.max_torque_nm)
+        self._begin_manual(new)
+        return self._set_current(new)
+
+    def stop(self) -> ControllerState:
+        """Controller off (mode ``idle``, no torque) from the next sample on; always taken."""
+        new = ControllerState(self._k, self._k * self.dt_s, "idle", 0.0, 0.0, None, "idle")
+        self._begin_manual(new)
+        return self._set_current(new)
+
+    def start_protocol(self, protocol: str | Protocol | dict) -> ControllerState:
+        """Run ``protocol`` from its start at the next sample (same set-up only: the plant
+        stays); ControllerError naming ``protocol`` or the gains if refused."""
+        try:
+            proto = load_protocol(protocol)
+        except ProtocolError as exc:
+            raise ControllerError(C.FIELD_PROTOCOL, f"{C.FIELD_PROTOCOL}: {exc}") from None
+        if proto.setup != self.protocol.setup:
+            raise ControllerError(C.FIELD_PROTOCOL,
+                                  f"{C.FIELD_PROTOCOL} {proto.name!r} is for the {proto.setup} "
+                                  f"set-up; this robot is the {self.protocol.setup}")
+        n = int(round(proto.duration_s / self.dt_s))
+        if n < 1:
+            raise ControllerError(C.FIELD_PROTOCOL, "the protocol is shorter than one sample")
+        ph = proto.phases[0]
+        mode = _phase_mode(ph)
+        kv, bv = (ph.kv_nm_per_rad, ph.bv_nm_s_per_rad) if ph.controller else (0.0, 0.0)
+        C.check_torque_limit(mode, kv, bv, ph.reference.offset_rad, *self._present_motion(),
+                             limit_nm=self.plant.max_torque_nm)
+        self.protocol = proto
+        self._n_protocol = n
+        self._pass = 0
+        self._begin_pass()
+        return self._set_current(self._scheduled_state(0))
 
     def step(self, n: int) -> dict[str, np.ndarray]:
         n = int(n)
@@ -136,13 +244,22 @@ class Simulation:
             raise ValueError(f"n must be >= 0, got {n}")
         parts = []
         while n > 0:
-            if self._pos >= self._n_protocol:
-                if not self.loop:
+            if self._pos >= self._n_seg:
+                if self._manual:
+                    self._begin_manual(self._current)
+                elif self.loop:
+                    self._pass += 1
+                    self._begin_pass()
+                elif self.hold:
+                    last = self._current
+                    held = ControllerState(self._k, self._k * self.dt_s, last.mode,
+                                           last.kv_nm_per_rad, last.bv_nm_s_per_rad, None,
+                                           last.mode)
+                    self._begin_manual(held)
+                    self._set_current(held)
+                else:
                     break
-                self._pass += 1
-                self._pos = 0
-                self._sched = self._schedule()
-            m = min(n, self._n_protocol - self._pos)
+            m = min(n, self._n_seg - self._pos)
             parts.append(self._run(m))
             n -= m
         if not parts:
@@ -153,9 +270,104 @@ class Simulation:
 
     def run_all(self) -> dict[str, np.ndarray]:
         """The rest of the current pass (the whole protocol for a fresh simulation)."""
-        return self.step(self._n_protocol - self._pos)
+        return self.step(self._n_seg - self._pos)
 
-    # --- internals --------------------------------------------------------------------
+    # --- internals: controller --------------------------------------------------------
+    def _set_current(self, state: ControllerState) -> ControllerState:
+        self._current = state
+        self._changes.append(state)
+        return state
+
+    def _present_motion(self) -> tuple[float, float]:
+        """(theta, theta_dot) at the next sample (the integrator's state)."""
+        return float(self._state[K.S_THETA]), float(self._state[K.S_W])
+
+    def _manual_ref_rad(self, mode: str, k: int | None = None) -> float:
+        """The manual reference of ``mode`` at sample ``k`` (default: the next)."""
+        if mode in ("idle", "identification"):
+            return 0.0
+        k = self._k if k is None else k
+        t = (k - self._ref_origin) * self.dt_s
+        return REF_AMPLITUDE_RAD * math.sin(2.0 * math.pi * REF_FREQUENCY_HZ * t)
+
+    def _scheduled_state(self, pos: int) -> ControllerState:
+        """The protocol's state at position ``pos`` of the current pass (seq: its phase's
+        start in this pass)."""
+        s = self._sched
+        i = int(s["phase_idx"][pos])
+        start = int(np.searchsorted(s["phase_idx"], i))
+        k = self._k - self._pos + start
+        return _state_of(s["states"][i], k, k * self.dt_s)
+
+    def _begin_pass(self) -> None:
+        self._pos = 0
+        self._manual = False
+        self._ref_origin = self._k
+        self._n_seg = self._n_protocol
+        self._sched = self._schedule()
+
+    def _begin_manual(self, state: ControllerState) -> None:
+        self._manual = True
+        self._pos = 0
+        self._n_seg = int(round(MANUAL_SEGMENT_S / self.dt_s))
+        self._sched = self._manual_schedule(state, self._n_seg)
+
+    def _manual_schedule(self, state: ControllerState, n: int) -> dict[str, np.ndarray]:
+        """Inputs of ``n`` samples under ``state`` from the next sample on."""
+        dt, rng, sj = self.dt_s, self._manual_rng, self.subject
+        t = (self._k - self._ref_origin + np.arange(n)) * dt
+        s = {name: np.zeros(n) for name in
+             ("kv", "bv", "ref", "ref_d", "ref_dd", "pert", "active", "tgt", "tgt_d",
+              "tgt_dd", "ff", "mnoise")}
+        mode = state.mode
+        if mode != "idle":
+            s["kv"][:] = state.kv_nm_per_rad
+            s["bv"][:] = state.bv_nm_s_per_rad
+        if mode == "identification":
+            x = rng.standard_normal(n)
+            b, a = signal.butter(4, C.IDENTIFICATION_BANDWIDTH_HZ * 2.0 * dt)
+            y = signal.lfilter(b, a, x)
+            peak = float(np.max(np.abs(y)))
+            s["pert"] = y * (C.IDENTIFICATION_TORQUE_NM / peak) if peak > 0 else s["pert"]
+        elif mode != "idle":
+            wr = 2.0 * math.pi * REF_FREQUENCY_HZ
+            s["ref"] = REF_AMPLITUDE_RAD * np.sin(wr * t)
+            s["ref_d"] = REF_AMPLITUDE_RAD * wr * np.cos(wr * t)
+            s["ref_dd"] = -REF_AMPLITUDE_RAD * wr * wr * np.sin(wr * t)
+        if sj is not None:
+            if mode in C.SUBJECT_MODES:
+                s["active"][:] = 1.0
+                sign = {"active-1": 0.0, "active-2": -sj.opposite_amplitude,
+                        "active-3": 1.0}[mode]
+                for a_, b_ in (("tgt", "ref"), ("tgt_d", "ref_d"), ("tgt_dd", "ref_dd")):
+                    s[a_] = sign * s[b_]
+            if self._ff_gain0 is None:
+                self._ff_gain0 = sj.feedforward_gain + sj.feedforward_gain_sd * \
+                    rng.standard_normal()
+            gain = self._ff_gain0 * (1.0 + lowpass_noise(rng, n, 0.3, dt,
+                                                         sj.feedforward_variation))
+            s["ff"] = s["active"] * gain * _inverse_model(sj, s)
+            s["mnoise"] = lowpass_noise(rng, n, 5.0, dt, sj.motor_noise)
+        s["torque_noise"] = self.plant.torque_noise_nm * rng.standard_normal(n)
+        s["load_cell_noise"] = self.plant.load_cell_noise_v * rng.standard_normal(n)
+        s["phase_idx"] = np.zeros(n, dtype=np.int64)
+        s["labels"] = np.array([state.phase], dtype=object)
+        s["states"] = [_control_of(state)]
+        return s
+
+    def _record_changes(self, idx: np.ndarray) -> None:
+        """Controller changes inside the block whose phase indices are ``idx``."""
+        if len(idx) == 0:
+            return
+        states = self._sched["states"]
+        cuts = np.concatenate([[0], np.flatnonzero(np.diff(idx)) + 1])
+        for j in cuts:
+            k = self._k + int(j)
+            st = _state_of(states[int(idx[j])], k, k * self.dt_s)
+            if not st.same_control(self._current):
+                self._set_current(st)
+
+    # --- internals: plant and schedule -------------------------------------------------
     def _params(self) -> np.ndarray:
         pl, sj = self.plant, self.subject
         p = np.zeros(K.N_PARAMS)
@@ -198,6 +410,9 @@ class Simulation:
              ("kv", "bv", "ref", "ref_d", "ref_dd", "pert", "active", "tgt", "tgt_d",
               "tgt_dd", "ff", "mnoise")}
         phase_idx = np.zeros(n, dtype=np.int64)
+        s_states = [(_phase_mode(ph), ph.kv_nm_per_rad if ph.controller else 0.0,
+                     ph.bv_nm_s_per_rad if ph.controller else 0.0, self.protocol.name,
+                     ph.label) for ph in self.protocol.phases]
         start = 0
         t_start = 0.0
         for i, ph in enumerate(self.protocol.phases):
@@ -239,22 +454,20 @@ class Simulation:
         if sj is not None:
             gain0 = sj.feedforward_gain + sj.feedforward_gain_sd * rng.standard_normal()
             gain = gain0 * (1.0 + lowpass_noise(rng, n, 0.3, dt, sj.feedforward_variation))
-            mass, com = sj.gravity
-            tgt = s["tgt"]
-            inverse = (sj.inertia_kg_m2 * s["tgt_dd"] + sj.damping_nm_s_per_rad * s["tgt_d"]
-                       + sj.stiffness_nm_per_rad * tgt + mass * com * _G * np.cos(tgt)
-                       - (s["kv"] * (s["ref"] - tgt) - s["bv"] * s["tgt_d"]))
-            s["ff"] = s["active"] * gain * inverse
+            s["ff"] = s["active"] * gain * _inverse_model(sj, s)
             s["mnoise"] = lowpass_noise(rng, n, 5.0, dt, sj.motor_noise)
         s["torque_noise"] = self.plant.torque_noise_nm * rng.standard_normal(n)
         s["load_cell_noise"] = self.plant.load_cell_noise_v * rng.standard_normal(n)
         s["phase_idx"] = phase_idx
+        s["labels"] = np.array([ph.label for ph in self.protocol.phases], dtype=object)
+        s["states"] = s_states
         return s
 
     def _run(self, m: int) -> dict[str, np.ndarray]:
         a, b = self._pos, self._pos + m
         s = self._sched
         out = np.empty((m, K.N_OUT))
+        self._record_changes(s["phase_idx"][a:b])
         K.run_block(self._p, self._state, self._hist, s["kv"][a:b], s["bv"][a:b],
                     s["ref"][a:b], s["pert"][a:b], s["active"][a:b], s["ff"][a:b],
                     s["tgt"][a:b], s["tgt_d"][a:b], s["mnoise"][a:b], out)
@@ -265,7 +478,7 @@ class Simulation:
             "tau_robot_nm": out[:, K.O_TAU_R] + s["torque_noise"][a:b],
             "theta_ref_rad": s["ref"][a:b].copy(),
             "tau_ext_nm": out[:, K.O_TAU_EXT],
-            "phase": self._labels[s["phase_idx"][a:b]].astype(str),
+            "phase": s["labels"][s["phase_idx"][a:b]].astype(str),
             "theta_true_rad": out[:, K.O_THETA],
             "theta_dot_true_rad_s": out[:, K.O_W],
             "tau_robot_true_nm": out[:, K.O_TAU_R],
@@ -286,6 +499,38 @@ class Simulation:
         self._pos = b
         self._k += m
         return cols
+
+
+def _inverse_model(sj: SubjectParams, s: dict[str, np.ndarray]) -> np.ndarray:
+    """The subject's internal model of the limb and the robot's law (subject.py's u_ff
+    without the gain): ``I th_T'' + B th_T' + K th_T + tau_G(th_T) - (K_v (theta_ref - th_T)
+    - B_v th_T')``."""
+    mass, com = sj.gravity
+    tgt = s["tgt"]
+    return (sj.inertia_kg_m2 * s["tgt_dd"] + sj.damping_nm_s_per_rad * s["tgt_d"]
+            + sj.stiffness_nm_per_rad * tgt + mass * com * _G * np.cos(tgt)
+            - (s["kv"] * (s["ref"] - tgt) - s["bv"] * s["tgt_d"]))
+
+
+def _phase_mode(ph: Phase) -> str:
+    """The controller mode a protocol phase runs in (open loop: idle; random torque:
+    identification; else the phase's mode)."""
+    if not ph.controller:
+        return "idle"
+    if ph.perturbation.kind == "random":
+        return "identification"
+    return ph.mode
+
+
+def _control_of(state: ControllerState) -> tuple:
+    return (state.mode, state.kv_nm_per_rad, state.bv_nm_s_per_rad, state.protocol,
+            state.phase)
+
+
+def _state_of(control: tuple, seq: int, t_s: float) -> ControllerState:
+    mode, kv, bv, protocol, phase = control
+    return ControllerState(int(seq), float(t_s), mode, float(kv), float(bv), protocol,
+                           str(phase))
 
 
 @dataclass

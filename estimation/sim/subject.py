@@ -3,7 +3,7 @@
 The ankle (+ Anklebot) of sec. 3.4 is a second-order impedance about 0 rad::
 
     tau_ankle = -K_eff(a) * theta - dB(a) * theta_d + tau_vol          (total, eq. 3.6's tau_ankle)
-    tau_passive = -K * theta                                           (DESIGN.md's passive part)
+    tau_passive = -K * theta                                           (docs/design.md's passive)
     tau_active  = tau_ankle - tau_passive = tau_vol - (K_eff - K) theta - dB theta_d
 
 The combined inertia and damping (I 0.04, B 1.992 for the case study) are the plant's

@@ -4,13 +4,22 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, HTTPException, Query, Request, status
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
 from fastapi.security import OAuth2PasswordRequestForm
 
-from server import security
-from server.api.schemas import AuditPublic, Health, Message, RobotPublic, Token, UserPublic
-from server.security import AnyUser, AuditReader, RobotReader, SettingsDep, StoreDep
-from sessions.audit import BackoffPolicy
+from server import deps, security, throttle
+from server.api.schemas import (
+    AuditPublic,
+    Health,
+    Message,
+    PasswordChange,
+    RobotPublic,
+    Token,
+    UserPublic,
+)
+from server.deps import AnyUser, AuditReader, RobotReader, SettingsDep, StoreDep
+from server.passwords import PasswordPolicyError, check_password
+from sessions.errors import StoreInputError
 
 router = APIRouter()
 AUTH_ERRORS = {401: {"model": Message}, 403: {"model": Message}}
@@ -33,43 +42,71 @@ def login(request: Request, form: Annotated[OAuth2PasswordRequestForm, Depends()
           store: StoreDep, settings: SettingsDep) -> Token:
     """Exchange a username and password for a bearer token.
 
-    Repeated failures lock the username (and, with many more, the client address) for
-    a growing time; a locked login is answered 429 with Retry-After, unchecked."""
+    Repeated failures slow that username from that address, and many failures slow the
+    address (:mod:`server.throttle`); a slowed login is answered 429 with Retry-After,
+    unchecked. The same user from another address is not affected."""
     ip = request.client.host if request.client else "unknown"
-    user_key, ip_key = f"user:{form.username[:100]}", f"ip:{ip}"
-    wait = store.login_locked_for_s([user_key, ip_key])
+    name = form.username[:64]
+    wait = throttle.refused_for_s(store, form.username, ip)
     if wait:
+        store.audit(None, "login-refused", f"user:{name}", {"ip": ip, "retry_after_s": wait})
         raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS,
                             detail=f"too many failed logins: retry in {int(wait)} s",
                             headers={"Retry-After": str(int(wait))})
     found = store.user_credentials(form.username)
     ok = security.verify_password(found[1] if found else None, form.password)
     if not ok or found is None or found[0]["disabled"]:
-        store.login_failed([
-            (user_key, BackoffPolicy(settings.login_user_threshold, settings.login_base_delay_s,
-                                     settings.login_max_delay_s)),
-            (ip_key, BackoffPolicy(settings.login_ip_threshold, settings.login_base_delay_s,
-                                   settings.login_max_delay_s)),
-        ])
-        store.audit(None, "login-failed", f"user:{form.username[:64]}", {"ip": ip})
+        throttle.failed(store, settings, form.username, ip)
+        store.audit(None, "login-failed", f"user:{name}", {"ip": ip})
         raise HTTPException(status.HTTP_401_UNAUTHORIZED,
                             detail="wrong username or password, or the account is disabled",
                             headers={"WWW-Authenticate": "Bearer"})
     user, password_hash = found
-    store.login_succeeded([user_key])
+    throttle.succeeded(store, form.username, ip)
     if security.needs_rehash(password_hash):
         store.set_password_hash(user["id"], security.hash_password(form.password))
-    store.audit(security.CurrentUser(user["id"], user["username"], user["role"]), "login",
+    store.audit(deps.CurrentUser(user["id"], user["username"], user["role"]), "login",
                 f"user:{user['id']}", {"ip": ip})
     ttl = int(settings.token_expire_minutes * 60)
-    return Token(access_token=security.create_token(settings, user["id"], user["role"]),
+    return Token(access_token=security.create_token(settings, user["id"], user["role"],
+                                                    version=user.get("token_version", 0)),
+                 token_type="bearer", expires_in=ttl)
+
+
+@router.post("/auth/logout", status_code=status.HTTP_204_NO_CONTENT, tags=["auth"],
+             responses=AUTH_ERRORS)
+def logout(user: AnyUser, store: StoreDep) -> Response:
+    """Revoke every token of this account issued so far (this one included)."""
+    store.revoke_tokens(user.id, by=user, reason="logout")
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+@router.post("/auth/password", response_model=Token, tags=["auth"], responses=AUTH_ERRORS)
+def change_password(body: PasswordChange, user: AnyUser, store: StoreDep,
+                    settings: SettingsDep) -> Token:
+    """Change your password (the current one is checked; the new one must pass the
+    policy of :mod:`server.passwords`). Every older token is revoked; the answer is a
+    new token."""
+    found = store.user_credentials(user.username)
+    if found is None or not security.verify_password(found[1], body.current_password):
+        raise StoreInputError("the current password is wrong", field="current_password")
+    try:
+        check_password(body.new_password, user.username)
+    except PasswordPolicyError as exc:
+        raise StoreInputError(str(exc), field="new_password") from None
+    version = store.change_password(user.id, security.hash_password(body.new_password), by=user)
+    ttl = int(settings.token_expire_minutes * 60)
+    return Token(access_token=security.create_token(settings, user.id, user.role,
+                                                    version=version),
                  token_type="bearer", expires_in=ttl)
 
 
 @router.get("/auth/me", response_model=UserPublic, tags=["auth"], responses=AUTH_ERRORS)
 def me(user: AnyUser, store: StoreDep) -> dict:
     """The account behind the token."""
-    return store.get_user(user.id)
+    out = store.get_user(user.id)
+    store.audit(user, "read", f"user:{user.id}")
+    return out
 
 
 @router.get("/robots", response_model=list[RobotPublic], tags=["robots"], responses=AUTH_ERRORS)
@@ -83,4 +120,6 @@ def audit_log(user: AuditReader, store: StoreDep,
               limit: Annotated[int, Query(ge=1, le=1000)] = 100,
               offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0) -> list[dict]:
     """Who read, exported or changed what, newest first (admin)."""
-    return store.audit_entries(limit, offset)
+    out = store.audit_entries(limit, offset)
+    store.audit(user, "read", "audit", {"count": len(out), "offset": offset})
+    return out

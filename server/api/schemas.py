@@ -10,13 +10,14 @@ from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from fastapi import Path
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, create_model
 
+from sessions.ids import MODE_PATTERN, ROBOT_ID_PATTERN, anchored
 from sessions.store import BODY_MASS_KG, FOOT_LENGTH_M
 
 Code = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]
-RobotId = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
-Mode = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_-]{0,31}$")]
+RobotId = Annotated[str, StringConstraints(pattern=anchored(ROBOT_ID_PATTERN))]
+Mode = Annotated[str, StringConstraints(pattern=anchored(MODE_PATTERN))]
 EstimatorName = Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_-]{0,63}$")]
 ParamName = Annotated[str, StringConstraints(pattern=r"^[A-Za-z_][A-Za-z0-9_.]{0,63}$")]
 Side = Literal["left", "right", "both", "none"]
@@ -32,7 +33,18 @@ RowId = Annotated[int, Path(ge=1, le=2**31 - 1)]
 
 
 class In(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    # strict: ``false`` is not a number and ``"1"`` is not an integer (the schema's types)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
+
+
+def _drop_default(schema: dict[str, Any]) -> None:
+    schema.pop("default", None)
+
+
+def optional(**constraints: Any) -> Any:
+    """An optional body field that may be left out but not sent as ``null`` (the schema
+    says neither ``null`` nor a default)."""
+    return Field(None, json_schema_extra=_drop_default, **constraints)
 
 
 class Out(BaseModel):
@@ -63,10 +75,25 @@ class Token(Out):
 
 # -- users ---------------------------------------------------------------------------------
 
+def _password_schema(schema: dict[str, Any]) -> None:
+    from server.passwords import schema_constraints
+    schema.update(schema_constraints())
+
+
+#: A new password (server.passwords: NIST SP 800-63B; the common list is in the schema).
+Password = Annotated[str, Field(min_length=8, max_length=256,
+                                json_schema_extra=_password_schema)]
+
+
 class UserCreate(In):
     username: Code
-    password: Annotated[str, Field(min_length=8, max_length=256)]
+    password: Password
     role: Role
+
+
+class PasswordChange(In):
+    current_password: Annotated[str, Field(min_length=1, max_length=256)]
+    new_password: Password
 
 
 class UserPublic(Out):
@@ -88,11 +115,11 @@ class SubjectCreate(In):
 
 
 class SubjectUpdate(In):
-    code: Code | None = None
-    body_mass_kg: BodyMass | None = None
-    foot_length_m: FootLength | None = None
-    affected_side: Side | None = None
-    notes: Annotated[str, Field(max_length=4000)] | None = None
+    code: Code = optional()
+    body_mass_kg: BodyMass = optional()
+    foot_length_m: FootLength = optional()
+    affected_side: Side = optional()
+    notes: Annotated[str, Field(max_length=4000)] = optional()
 
 
 class SubjectPublic(Out):
@@ -108,9 +135,43 @@ class SubjectPublic(Out):
 
 # -- profiles --------------------------------------------------------------------------------
 
+def _limit(path: str) -> float:
+    from estimation.profile import _LIMITS
+    return _LIMITS[path]
+
+
+class GravityIn(In):
+    mass_kg: Annotated[float, Field(ge=0, le=_limit("gravity.mass_kg"))]
+    com_distance_m: Annotated[float, Field(ge=-_limit("gravity.com_distance_m"),
+                                           le=_limit("gravity.com_distance_m"))]
+
+
+class FrictionIn(In):
+    static_nm: Annotated[float, Field(ge=0, le=_limit("friction.static_nm"))]
+    coulomb_nm: Annotated[float, Field(ge=0, le=_limit("friction.coulomb_nm"))]
+    viscous_nm_s_per_rad: Annotated[float, Field(ge=0,
+                                                 le=_limit("friction.viscous_nm_s_per_rad"))]
+    stick_velocity_rad_s: Annotated[float, Field(gt=0,
+                                                 le=_limit("friction.stick_velocity_rad_s"))]
+
+
+class ProfileIn(In):
+    """The profile JSON contract (docs/design.md), as :meth:`estimation.profile.Profile.
+    from_dict` checks it; unknown top-level fields are kept (``extra``)."""
+
+    model_config = ConfigDict(extra="allow", allow_inf_nan=False, strict=True)
+    inertia_kg_m2: Annotated[float, Field(gt=0, le=_limit("inertia_kg_m2"))]
+    damping_nm_s_per_rad: Annotated[float, Field(ge=0, le=_limit("damping_nm_s_per_rad"))]
+    stiffness_nm_per_rad: Annotated[float, Field(ge=0, le=_limit("stiffness_nm_per_rad"))] = \
+        optional()
+    gravity: GravityIn
+    friction: FrictionIn
+    provenance: dict[str, Any] = optional()
+
+
 class ProfileCreate(In):
     robot_id: RobotId
-    profile: dict[str, Any] = Field(description="the profile JSON (DESIGN.md contract)")
+    profile: ProfileIn = Field(description="the profile JSON (docs/design.md contract)")
     fit_quality: dict[str, Any] | None = None
     recording: dict[str, Any] | None = Field(
         None, description="provenance: the identification recording (name, sha256, ...)")
@@ -131,25 +192,59 @@ class ProfilePublic(Out):
 
 # -- sessions --------------------------------------------------------------------------------
 
-class SessionStart(In):
-    robot_id: RobotId
-    subject_id: Annotated[int, Field(ge=1, le=2**31 - 1)]
-    estimator: EstimatorName
-    params: dict[ParamName, Annotated[float, Field(ge=-1e9, le=1e9)]] = Field(
-        default_factory=dict, max_length=64)
-    profile_version: Annotated[int, Field(ge=1, le=2**31 - 1)] | None = Field(
-        None, description="the subject's profile version on this robot (default: latest)")
+def _param_type(spec: Any) -> Any:
+    """The JSON Schema of one estimator parameter: its range (``ParamSpec.check``)."""
+    if spec.choices is not None:
+        values = sorted(set(spec.choices.values()))
+        return Annotated[float, Field(ge=values[0], le=values[-1], multiple_of=1,
+                                      description=spec.doc)]
+    lo = max(spec.minimum, -1e9)
+    hi = min(spec.maximum, 1e9)
+    if spec.strictly_positive and lo <= 0:
+        return Annotated[float, Field(gt=0, le=hi, description=spec.doc)]
+    return Annotated[float, Field(ge=lo, le=hi, description=spec.doc)]
+
+
+def _session_start(estimator: str) -> type[In]:
+    from estimation.estimators import param_specs
+    from sessions.store import WORKER_PARAMS
+    fields: dict[str, Any] = {k: (_param_type(v), optional())
+                              for k, v in param_specs(estimator).items()}
+    for k in WORKER_PARAMS:
+        fields[k] = (Annotated[float, Field(gt=0, le=1000, description="N m")], optional())
+    title = "".join(p.capitalize() for p in estimator.split("-"))
+    params = create_model(f"{title}Params", __base__=In, **fields)
+    return create_model(
+        f"SessionStart{title}", __base__=In,
+        robot_id=(RobotId, ...),
+        subject_id=(Annotated[int, Field(ge=1, le=2**31 - 1)], ...),
+        estimator=(Literal[estimator], ...),
+        params=(params, Field(default_factory=params)),
+        profile_version=(Annotated[int, Field(ge=1, le=2**31 - 1)], optional(
+            description="the subject's profile version on this robot (default: latest)")))
+
+
+def _session_start_union() -> Any:
+    from typing import Union
+
+    from estimation.estimators import ESTIMATOR_NAMES
+    models = tuple(_session_start(n) for n in ESTIMATOR_NAMES)
+    return Annotated[Union[models], Field(discriminator="estimator")]  # noqa: UP007
+
+
+#: Start a session: one body model per estimator, each with that estimator's parameters.
+SessionStart = _session_start_union()
 
 
 class PhaseMark(In):
     mode: Mode = Field(description="passive, active-1, active-2, active-3, ...")
-    k_v: Impedance | None = Field(None, description="impedance stiffness K_v, N m/rad")
-    b_v: Impedance | None = Field(None, description="impedance damping B_v, N m s/rad")
-    t_s: SampleTime | None = Field(None, description="start (sample time); default: now")
+    k_v: Impedance = optional(description="impedance stiffness K_v, N m/rad")
+    b_v: Impedance = optional(description="impedance damping B_v, N m s/rad")
+    t_s: SampleTime = optional(description="start (sample time); default: now")
 
 
 class MarkCreate(In):
-    t_s: SampleTime | None = None
+    t_s: SampleTime = optional()
     label: Annotated[str, Field(max_length=200)] = ""
     kind: Literal["mark", "alert", "note"] = "mark"
 

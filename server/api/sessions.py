@@ -12,6 +12,7 @@ from typing import Annotated, Literal
 
 import numpy as np
 from fastapi import APIRouter, Query, status
+from pydantic import BeforeValidator
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 
 from server.api.schemas import (
@@ -27,7 +28,8 @@ from server.api.schemas import (
     SessionPublic,
     SessionStart,
 )
-from server.security import PatientReader, SessionRunner, StoreDep
+from server.contract import rfc3339
+from server.deps import PatientReader, SessionRunner, StoreDep
 from sessions import exports
 from sessions.errors import StoreInputError
 
@@ -44,7 +46,8 @@ def list_sessions(user: PatientReader, store: StoreDep,
                   status_: Annotated[Literal["live", "completed", "interrupted"] | None,
                                      Query(alias="status")] = None,
                   robot_id: RobotId | None = None,
-                  since: datetime | None = None, until: datetime | None = None,
+                  since: Annotated[datetime, BeforeValidator(rfc3339)] | None = None,
+                  until: Annotated[datetime, BeforeValidator(rfc3339)] | None = None,
                   limit: Annotated[int, Query(ge=1, le=1000)] = 100,
                   offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0) -> list[dict]:
     """Sessions, newest first; filter by subject, status, robot and start date range."""
@@ -58,7 +61,8 @@ def list_sessions(user: PatientReader, store: StoreDep,
              responses={**NOT_FOUND, **CONFLICT})
 def start_session(body: SessionStart, user: SessionRunner, store: StoreDep) -> dict:
     """Start a live session on a robot (409 if the robot already has one)."""
-    return store.start_session(body.subject_id, body.robot_id, body.estimator, body.params,
+    return store.start_session(body.subject_id, body.robot_id, body.estimator,
+                               body.params.model_dump(exclude_unset=True),
                                body.profile_version, by=user)
 
 
@@ -97,6 +101,8 @@ def add_mark(session_id: SessionId, body: MarkCreate, user: SessionRunner,
              store: StoreDep) -> dict:
     """A therapist's mark (or note, or alert) at sample time ``t_s``."""
     e = store.add_event(session_id, body.kind, body.t_s, {"label": body.label}, by=user)
+    store.audit(user, "create", f"session:{session_id}",
+                {"event": e["id"], "kind": body.kind, "t_s": e["t_s"]})
     return {**e, "created_at": e["created_at"].isoformat()}
 
 
@@ -115,12 +121,11 @@ def get_samples(session_id: SessionId, user: PatientReader, store: StoreDep,
                 t1: Annotated[float | None, Query(ge=-1e9, le=1e9, allow_inf_nan=False)] = None,
                 max_points: Annotated[int | None, Query(ge=2, le=1_000_000)] = None
                 ) -> Response:
-    """Samples and estimates in ``[t0, t1]`` (sample time, s) as recording CSV or JSON.
+    """Samples and estimates in ``[t0, t1]`` (sample time, s) as recording CSV or JSON
+    (``t1 < t0`` is an empty interval: no rows).
 
     ``max_points`` decimates: each bucket keeps every channel's min and max, so spikes
     survive. JSON without ``max_points`` is limited to 200000 rows."""
-    if t0 is not None and t1 is not None and t1 < t0:
-        raise StoreInputError("t1 must not be before t0", field="t1")
     info = store.session_info(session_id)
     store.audit(user, "export", f"session:{session_id}",
                 {"subject_id": info["subject_id"], "format": format, "t0": t0, "t1": t1,

@@ -19,7 +19,7 @@ from server.api.schemas import (
     SubjectPublic,
     SubjectUpdate,
 )
-from server.security import PatientReader, PatientWriter, StoreDep
+from server.deps import PatientReader, PatientWriter, StoreDep
 from sessions import exports
 from sessions.errors import NotFound
 

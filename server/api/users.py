@@ -6,7 +6,9 @@ from fastapi import APIRouter, status
 
 from server import security
 from server.api.schemas import LOGIN_RESPONSES, Message, RowId, UserCreate, UserPublic
-from server.security import StoreDep, UserAdmin
+from server.deps import StoreDep, UserAdmin
+from server.passwords import PasswordPolicyError, check_password
+from sessions.errors import StoreInputError
 
 router = APIRouter(prefix="/users", tags=["users"], responses=LOGIN_RESPONSES)
 UserId = RowId
@@ -14,12 +16,19 @@ UserId = RowId
 
 @router.get("", response_model=list[UserPublic])
 def list_users(user: UserAdmin, store: StoreDep) -> list[dict]:
-    return store.list_users()
+    out = store.list_users()
+    store.audit(user, "read", "users", {"count": len(out)})
+    return out
 
 
 @router.post("", response_model=UserPublic, status_code=status.HTTP_201_CREATED,
-             responses={409: {"model": Message}, 422: {"model": Message}})
+             responses={409: {"model": Message}})
 def create_user(body: UserCreate, user: UserAdmin, store: StoreDep) -> dict:
+    """A new account; the password must pass :mod:`server.passwords` (NIST SP 800-63B)."""
+    try:
+        check_password(body.password, body.username)
+    except PasswordPolicyError as exc:
+        raise StoreInputError(str(exc), field="password") from None
     created = store.create_user(body.username, security.hash_password(body.password), body.role)
     store.audit(user, "create", f"user:{created['id']}", {"role": body.role})
     return created

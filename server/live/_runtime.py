@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import logging
+import math
 import os
 import signal
 import sys
 import threading
+import time
+from collections import Counter
 from typing import Any
 
 
@@ -59,9 +62,28 @@ def ready(message: str) -> None:
 def start(args) -> tuple[threading.Event, Any]:
     """A live command's start: the stop event (:func:`stop_event`), ``--realtime``
     (:func:`set_realtime`, before the session's threads start), then the Zenoh session
-    of its options (:func:`server.zenoh_config.open_from_args`); returns both."""
-    from server import zenoh_config
+    of its options (:func:`server.live.zenoh_config.open_from_args`); returns both."""
+    from server.live import zenoh_config
 
     stop = stop_event()
     set_realtime(args.realtime)
     return stop, zenoh_config.open_from_args(args)
+
+
+class RateLimitedLog:
+    """At most one line per key every ``period_s``, saying how many were left out."""
+
+    def __init__(self, logger: logging.Logger, period_s: float = 5.0):
+        self.logger = logger
+        self.period_s = period_s
+        self._last: dict[Any, float] = {}
+        self._suppressed: Counter = Counter()
+
+    def warning(self, key: Any, msg: str, *args: Any) -> None:
+        now = time.monotonic()
+        if now - self._last.get(key, -math.inf) < self.period_s:
+            self._suppressed[key] += 1
+            return
+        more = self._suppressed.pop(key, 0)
+        self._last[key] = now
+        self.logger.warning(msg + (f" (+{more} similar)" if more else ""), *args)

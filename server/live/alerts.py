@@ -1,4 +1,4 @@
-"""Safety alerts, checked on every sample of every frame (DESIGN.md, "Numbers to hold").
+"""Safety alerts, checked on every sample of every frame (the Anklebot's limits, sec. 3.1).
 
 =====================  ==========================  ====================================
 kind                   raised when                 cleared when
@@ -13,6 +13,13 @@ The active-torque limit is the subject's, given by the live session. The hystere
 a value that hovers at a limit from flooding the alert topic. The common case (every
 sample inside every limit) costs one vectorised comparison per limit and frame. Only
 frames where a state changes are walked sample by sample.
+
+The active torque is an estimate with a 95 % interval ``[lo, hi]``
+(:mod:`server.live.intervals_adapter`). Its alert is raised by the point estimate, as
+before, and says how sure it is: the limit is **certainly** crossed when the whole
+interval lies beyond it (``lo > limit`` or ``hi < -limit``), else only **possibly** (the
+joint may be held by friction, and the torque is then known only within a wide band).
+The alert JSON carries ``"certain": true | false`` and ``"interval": [lo, hi]``.
 """
 
 from __future__ import annotations
@@ -23,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimation.model import DORSIFLEXION_LIMIT_RAD, MAX_TORQUE_NM, PLANTARFLEXION_LIMIT_RAD
-from server import wire
+from server.live import wire
 
 ROM_HYSTERESIS_RAD = math.radians(0.5)
 TORQUE_HYSTERESIS_NM = 0.5
@@ -63,6 +70,7 @@ class AlertChecker:
                    max_torque_nm - TORQUE_HYSTERESIS_NM, "N m"),
         ]
         self._active: _Limit | None = None
+        self._band: tuple = (None, None)
         self.set_active_limit(active_torque_limit_nm)
 
     def set_active_limit(self, limit_nm: float | None) -> None:
@@ -75,8 +83,11 @@ class AlertChecker:
             self._limits.append(self._active)
 
     def check(self, first_seq: int, t_s: np.ndarray, theta_rad: np.ndarray,
-              tau_robot_nm: np.ndarray, tau_active_nm: np.ndarray) -> list[bytes]:
+              tau_robot_nm: np.ndarray, tau_active_nm: np.ndarray,
+              tau_active_lo_nm: np.ndarray | None = None,
+              tau_active_hi_nm: np.ndarray | None = None) -> list[bytes]:
         channels = {"theta": theta_rad, "tau_robot": tau_robot_nm, "tau_active": tau_active_nm}
+        self._band = (tau_active_lo_nm, tau_active_hi_nm)
         out: list[bytes] = []
         for lim in self._limits:
             x = lim.signal(channels[lim.channel])
@@ -91,15 +102,29 @@ class AlertChecker:
                     lim.active = True
                     self.raised += 1
                     out.append(self._message(lim, "raised", first_seq + i, t_s[i],
-                                             channels[lim.channel][i]))
+                                             channels[lim.channel][i], i))
                 elif lim.active and xi < lim.clear_below:
                     lim.active = False
                     out.append(self._message(lim, "cleared", first_seq + i, t_s[i],
-                                             channels[lim.channel][i]))
+                                             channels[lim.channel][i], i))
         return out
 
-    def _message(self, lim: _Limit, state: str, seq: int, t_s: float, value: float) -> bytes:
+    def _message(self, lim: _Limit, state: str, seq: int, t_s: float, value: float,
+                 i: int) -> bytes:
         limit = lim.raise_above if lim.sign >= 0 else -lim.raise_above
+        extra: dict = {}
+        if lim.kind == "active_torque" and self._band[0] is not None \
+                and math.isfinite(self._band[0][i]) and math.isfinite(self._band[1][i]):
+            lo, hi = float(self._band[0][i]), float(self._band[1][i])
+            certain = lo > lim.raise_above or hi < -lim.raise_above
+            extra = {"certain": certain, "interval": [wire.json_float(lo), wire.json_float(hi)]}
+            if state == "raised":
+                how = "certainly beyond" if certain else "possibly beyond"
+                text = (f"active torque {value:.2f} N m {how} {lim.raise_above:g} N m "
+                        f"(95 % interval {lo:.2f} to {hi:.2f} N m"
+                        + (")" if certain else "; the limit may not be crossed)"))
+                return wire.alert_message(self.robot_id, lim.kind, state, seq, t_s, value,
+                                          limit, lim.unit, self.session_id, text, **extra)
         if lim.unit == "rad":
             text = (f"angle {math.degrees(value):.1f} deg "
                     f"{'beyond' if state == 'raised' else 'back within'} "
@@ -108,7 +133,7 @@ class AlertChecker:
             text = (f"{lim.kind.replace('_', ' ')} {value:.2f} N m "
                     f"{'beyond' if state == 'raised' else 'back within'} {lim.raise_above:g} N m")
         return wire.alert_message(self.robot_id, lim.kind, state, seq, t_s, value, limit,
-                                  lim.unit, self.session_id, text)
+                                  lim.unit, self.session_id, text, **extra)
 
     def active_kinds(self) -> list[str]:
         return [lim.kind for lim in self._limits if lim.active]

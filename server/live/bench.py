@@ -8,6 +8,13 @@
   per frame) into one worker. A step passes when every estimate arrives (no loss) and the
   p99 latency stays under 50 ms, i.e. the worker keeps up instead of building a backlog.
   The worker's CPU comes from /proc, which gives the CPU per robot.
+- **floor** (``--echo PATH``): the cost floor of the stack. A Zenoh router
+  (``talus router``) in its own process, then, one after the other in the same run, the
+  echo script at PATH (a bare Python Zenoh client that answers each sample frame with an
+  estimate-shaped frame and does nothing else) and ``talus worker`` as a Zenoh client,
+  each fed one robot at 2 kHz, one sample per frame, by this process (also a client). It
+  prints both CPU figures, their ratio and both p99 latencies. Without ``--echo`` it says
+  so and skips: the echo script is not part of this repository.
 - **long** (``--long``): 10 minutes of one robot, 1.2 M samples, recorded to a store. It
   checks that every sample is published, estimated, received and stored once.
 
@@ -27,11 +34,12 @@ from pathlib import Path
 
 import numpy as np
 
-from server import wire
-from server.zenoh_config import open_session
+from estimation.model import SAMPLE_TIME_S
+from server.live import wire
+from server.live.zenoh_config import open_session
 
 ROOT = Path(__file__).resolve().parents[2]
-DT_S = 0.0005
+DT_S = SAMPLE_TIME_S
 
 
 def _free_port() -> int:
@@ -45,16 +53,20 @@ REALTIME: list[str] = []   # ["--realtime"] with --realtime
 
 
 class WorkerProcess:
-    def __init__(self, endpoint: str, *extra: str):
+    """A process that prints a line with ``ready`` once up (the worker by default)."""
+
+    def __init__(self, endpoint: str, *extra: str, argv: list[str] | None = None):
+        if argv is None:
+            argv = [sys.executable, "-m", "server.cli", "worker", "--zenoh-listen", endpoint,
+                    "--estimator", "kalman", *REALTIME, *extra]
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "server.cli", "worker", "--zenoh-listen", endpoint,
-             "--estimator", "kalman", *REALTIME, *extra], cwd=ROOT, stdout=subprocess.PIPE,
+            argv, cwd=ROOT, stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL, text=True, env={**os.environ, "TALUS_LOG_LEVEL": "ERROR"})
         for line in self.proc.stdout:
             if "ready" in line:
                 break
         else:
-            raise RuntimeError("the worker did not start")
+            raise RuntimeError(f"{argv[1:3]} did not start")
         self._cpu0 = self.cpu_s()
 
     def cpu_s(self) -> float:
@@ -154,10 +166,16 @@ def _latencies_ms(stamps, receiver, spf: int) -> np.ndarray:
 
 
 def run_step(n_robots: int, spf: int, seconds: float, block: np.ndarray,
-             endpoint: str | None = None) -> dict:
-    endpoint = endpoint or f"tcp/127.0.0.1:{_free_port()}"
-    worker = WorkerProcess(endpoint, "--no-store", "--status-period", "5")
-    session = open_session("peer", [endpoint], [])
+             endpoint: str | None = None, *, target: list[str] | None = None) -> dict:
+    """One step: ``n_robots`` at 2 kHz into the worker (or ``target``: an argv that joins
+    a router at ``endpoint`` as a client; this process is then a client too)."""
+    if target is None:
+        endpoint = endpoint or f"tcp/127.0.0.1:{_free_port()}"
+        worker = WorkerProcess(endpoint, "--no-store", "--status-period", "5")
+        session = open_session("peer", [endpoint], [])
+    else:
+        worker = WorkerProcess(endpoint, argv=target)
+        session = open_session("client", [endpoint], [])
     try:
         n = int(seconds / DT_S) // spf * spf
         robot_ids = [f"bench{i}" for i in range(n_robots)]
@@ -191,6 +209,53 @@ def bench_latency(seconds: float) -> None:
           f"p50 {r['p50_ms']:.3f} ms, p99 {r['p99_ms']:.3f} ms, p99.9 {r['p999_ms']:.3f} ms, "
           f"max {r['max_ms']:.1f} ms; lost {r['lost']}, duplicates {r['duplicates']}; "
           f"worker CPU {r['worker_cpu_percent']:.1f} %")
+
+
+def bench_floor(echo: str | None, seconds: float, rounds: int = 1) -> dict | None:
+    """The worker against the echo floor, in one run (module docstring, **floor**)."""
+    if not echo:
+        print("floor: skipped (give --echo PATH: a Python Zenoh echo taking ENDPOINT ROBOT_ID; "
+              "it is not part of this repository)")
+        return None
+    if not Path(echo).is_file():
+        print(f"floor: skipped: no echo script at {echo}")
+        return None
+    block = _replay_block()
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    router = WorkerProcess(endpoint, argv=[sys.executable, "-m", "server.cli", "router",
+                                           "--listen", endpoint])
+    targets = {
+        "echo": [sys.executable, str(Path(echo).resolve()), endpoint, "bench0"],
+        "worker": [sys.executable, "-m", "server.cli", "worker", "--zenoh-mode", "client",
+                   "--zenoh-connect", endpoint, "--no-store", "--estimator", "kalman",
+                   "--status-period", "5", *REALTIME]}
+    results: dict[str, list[dict]] = {"echo": [], "worker": []}
+    try:
+        for _ in range(rounds):
+            for name, argv in targets.items():
+                results[name].append(run_step(1, 1, seconds, block, endpoint, target=argv))
+    finally:
+        router.stop()
+    print(f"floor: 1 robot at 2 kHz, 1 sample/frame, {seconds:g} s per process, {rounds} "
+          f"round(s), router + clients on loopback:")
+    print("  process  CPU %   p50 ms   p99 ms   p99.9 ms  lost  duplicates")
+    summary = {}
+    for name, rows in results.items():
+        cpu = float(np.median([r["worker_cpu_percent"] for r in rows]))
+        p50 = float(np.median([r["p50_ms"] for r in rows]))
+        p99 = float(np.median([r["p99_ms"] for r in rows]))
+        p999 = float(np.median([r["p999_ms"] for r in rows]))
+        lost = sum(r["lost"] for r in rows)
+        dups = sum(r["duplicates"] for r in rows)
+        summary[name] = {"cpu_percent": cpu, "p50_ms": p50, "p99_ms": p99, "p999_ms": p999,
+                         "lost": lost, "duplicates": dups}
+        print(f"  {name:7s} {cpu:6.1f} {p50:8.3f} {p99:8.3f} {p999:10.3f} {lost:5d} {dups:11d}")
+    ratio = summary["worker"]["cpu_percent"] / max(summary["echo"]["cpu_percent"], 1e-9)
+    extra = summary["worker"]["p99_ms"] - summary["echo"]["p99_ms"]
+    print(f"  cost ratio (worker CPU / echo CPU): {ratio:.2f} (limit 1.5); p99 worker - echo: "
+          f"{extra:+.3f} ms (limit +0.5 ms)")
+    summary["cpu_ratio"], summary["p99_extra_ms"] = ratio, extra
+    return summary
 
 
 def bench_capacity(spf: int, steps: list[int], seconds: float) -> None:
@@ -253,7 +318,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--spf", type=int, default=20, help="samples per frame, capacity (20)")
     p.add_argument("--steps", default="1,10,20,30,40,60,80",
                    help="robot counts of the capacity ramp")
-    p.add_argument("--only", choices=("latency", "capacity"), help="run one benchmark")
+    p.add_argument("--only", choices=("latency", "capacity", "floor"),
+                   help="run one benchmark")
+    p.add_argument("--echo", metavar="PATH", default=None,
+                   help="the echo script of the floor benchmark (default: none, skipped)")
+    p.add_argument("--floor-seconds", type=float, default=10.0, help="per floor process (10 s)")
+    p.add_argument("--rounds", type=int, default=1,
+                   help="floor: echo then worker, this many times; medians (1)")
     p.add_argument("--long", action="store_true", help="the 10-minute, 1.2 M-sample run")
     p.add_argument("--duration", type=float, default=600.0, help="long run length (600 s)")
     p.add_argument("--realtime", action="store_true",
@@ -265,6 +336,8 @@ def main(argv: list[str] | None = None) -> int:
             REALTIME.append("--realtime")
     if args.long:
         return bench_long(args.duration, args.spf)
+    if args.only in (None, "floor"):
+        bench_floor(args.echo, args.floor_seconds, args.rounds)
     if args.only in (None, "latency"):
         bench_latency(args.seconds)
     if args.only in (None, "capacity"):

@@ -3,7 +3,7 @@
 A driver only writes bytes: v1 sample frames (kind 1), raw-actuator frames (kind 3,
 converted with the robot geometry by eq. 3.1-3.2) or load-cell-volts frames (kind 4,
 eq. 4.1-4.2); see docs/protocol.md. The bridge checks every frame with
-:func:`server.wire.decode_samples`. It republishes good kind-1 frames byte for byte and
+:func:`server.live.wire.decode_samples`. It republishes good kind-1 frames byte for byte and
 re-encodes kinds 3 and 4 as kind 1. It counts rejected frames by reason, logs them at a
 limited rate, and holds the robot's liveliness token while it runs.
 
@@ -25,8 +25,8 @@ from typing import BinaryIO
 
 import numpy as np
 
-from server import wire
-from server.live.worker import RateLimitedLog
+from server.live import wire
+from server.live._runtime import RateLimitedLog
 
 log = logging.getLogger("talus.bridge")
 

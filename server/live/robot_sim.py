@@ -17,7 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from server import wire
+from server.live import wire
 
 #: Samples simulated per call to ``Simulation.step`` (about 0.1 s).
 SIM_BLOCK = 200

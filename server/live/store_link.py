@@ -11,7 +11,12 @@ The processing thread never waits on the database. It hands this thread frames t
 - marks a session interrupted when its robot disappears (``store.mark_interrupted``) and
   resumed when it comes back (``store.mark_resumed``);
 - writes events (gaps, restarts, stalls, alerts), at most :data:`EVENTS_PER_S` a second
-  per session, counting the ones it leaves out.
+  per session, counting the ones it leaves out;
+- for a handover between workers (server/live/membership.py): releases a robot (flush,
+  close its recorder, forget it) and, taking one over, reports the last stored seq of its
+  session (``on_taken``); it also sets ``live`` again an interrupted session of a robot it
+  estimates once more (``store.resumable_session``: no estimating worker, robot or
+  recorder gone, recently).
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ import numpy as np
 
 from estimation.errors import ProfileError
 from estimation.profile import Profile
+from server.live import wire
 
 log = logging.getLogger("talus.worker.store")
 
@@ -88,10 +94,12 @@ class StoreLink:
 
     def __init__(self, store, on_session: Callable[[str, LiveSession | None], None], *,
                  poll_s: float = 0.5, recorder_factory: Callable | None = None,
-                 on_looked_up: Callable[[str], None] | None = None):
+                 on_looked_up: Callable[[str], None] | None = None,
+                 on_taken: Callable[[str, tuple[int, float] | None], None] | None = None):
         self.store = store
         self.on_session = on_session
         self.on_looked_up = on_looked_up
+        self.on_taken = on_taken
         self.poll_s = float(poll_s)
         self._recorder_factory = recorder_factory or self._default_recorder
         self._q: queue.SimpleQueue = queue.SimpleQueue()
@@ -129,6 +137,14 @@ class StoreLink:
 
     def robot_back(self, robot_id: str) -> None:
         self._q.put(("back", robot_id))
+
+    def take_over(self, robot_id: str) -> None:
+        """A robot gained from another worker: look up its session, then ``on_taken``."""
+        self._q.put(("take", robot_id))
+
+    def release(self, robot_id: str, done: Callable[[], None]) -> None:
+        """A robot handed to another worker: flush and close its recording, then ``done()``."""
+        self._q.put(("release", robot_id, done))
 
     def stop(self, timeout: float = 5.0) -> None:
         self._q.put(("stop",))
@@ -184,10 +200,30 @@ class StoreLink:
             rid = item[1]
             robot = self._robots.setdefault(rid, _Robot())
             try:
-                self._poll_robot(rid, robot)   # at once: a session may be waiting for it
+                self._poll_robot(rid, robot, first=True)   # at once: a session may wait
             finally:
                 if self.on_looked_up is not None:
                     self.on_looked_up(rid)
+        elif tag == "take":
+            rid = item[1]
+            robot = self._robots.setdefault(rid, _Robot())
+            stored = None
+            try:
+                self._poll_robot(rid, robot, first=True)
+                if robot.session is not None:
+                    stored = self.store.last_recorded(robot.session.id)
+            finally:
+                if self.on_taken is not None:
+                    self.on_taken(rid, stored)
+        elif tag == "release":
+            robot = self._robots.pop(item[1], None)
+            try:
+                if robot is not None:
+                    self._flush_robot(robot)
+                    if robot.recorder is not None:
+                        robot.recorder.close()
+            finally:
+                item[2]()
         elif tag == "rec":
             _, rid, sid, first_seq, samples, estimates = item
             robot = self._robots.setdefault(rid, _Robot())
@@ -211,10 +247,13 @@ class StoreLink:
         for rid, robot in self._robots.items():
             self._poll_robot(rid, robot)
 
-    def _poll_robot(self, rid: str, robot: _Robot) -> None:
+    def _poll_robot(self, rid: str, robot: _Robot, first: bool = False) -> None:
         info = self.store.live_session_for_robot(rid)
         current = robot.session
         if info is None:
+            if robot.interrupted_id is None and not robot.gone \
+                    and (first or current is not None) and self._resume(rid, robot):
+                return                     # interrupted by someone else: estimated again
             if current is not None and robot.interrupted_id is None:
                 self._end(rid, robot)      # stopped by the API
             return
@@ -225,6 +264,23 @@ class StoreLink:
         if current is not None:
             self._end(rid, robot)
         self._begin(rid, robot, LiveSession.from_store(info))
+
+    def _resume(self, rid: str, robot: _Robot) -> bool:
+        """Set the robot's recently interrupted session live again (we estimate it)."""
+        from sessions.errors import Conflict
+        found = self.store.resumable_session(rid)
+        current = robot.session
+        if found is None or (current is not None and found["id"] != current.id):
+            return False
+        try:
+            info = self.store.mark_resumed(found["id"])
+        except Conflict:
+            return False
+        log.warning("robot %s: session %s live again (was interrupted: %s)", rid,
+                    found["id"], found["reason"])
+        if current is None:
+            self._begin(rid, robot, LiveSession.from_store(info))
+        return True
 
     def _begin(self, rid: str, robot: _Robot, session: LiveSession) -> None:
         robot.session = session
@@ -293,9 +349,12 @@ class StoreLink:
         estimates = np.concatenate([p[3] for p in rows])
         seq = np.concatenate([np.arange(p[1], p[1] + len(p[2]), dtype=np.int64) for p in rows])
         robot.last_t_s = float(samples["t_s"][-1])
+        est = {name: estimates[name] for name in estimates.dtype.names
+               if name not in ("t_s", "flags")}
+        if "flags" in estimates.dtype.names:     # a kind-5 record: bit 0 is "held"
+            est["held"] = wire.held_flags(estimates).astype(np.float64)
         live = robot.recorder.append(
-            seq, {name: samples[name] for name in samples.dtype.names},
-            {name: estimates[name] for name in estimates.dtype.names if name != "t_s"})
+            seq, {name: samples[name] for name in samples.dtype.names}, est)
         robot.committed += len(seq)
         self.samples_committed += len(seq)
         if not live:   # stopped: the next poll sees no live session

@@ -17,32 +17,35 @@ the database. The same thread publishes each robot's status once a second and ca
 robot ``stalled`` when it has sent no samples for ``stall_s`` (150 ms). A robot is
 ``gone`` when its liveliness token goes.
 
+Workers share the robots by membership (:mod:`server.live.membership`): a worker takes only
+the robots it owns by rendezvous hashing over the live workers' tokens, keeps a short ring
+of the others' frames, and hands robots over when the set of workers changes.
+
 The transport (:class:`ZenohTransport`) is a small interface, so unit tests can drive a
-:class:`Worker` with a fake one and no network.
+:class:`Worker` with a fake one and no network. One robot's state and its per-frame path
+(the hot path) are :class:`server.live.pipeline.RobotPipeline`.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 import os
 import queue
 import re
 import socket
 import threading
 import time
-import zlib
-from collections import Counter
 from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
 
-from estimation.model import passive_active_split
+from estimation.model import SAMPLE_TIME_S
 from estimation.profile import Profile
-from server import wire
-from server.live.alerts import AlertChecker
-from server.live.sequence import GAP, OVERLAP, RESTART, SequenceTracker
+from server.live import wire
+from server.live._runtime import RateLimitedLog
+from server.live.membership import Membership, Sharing, describe
+from server.live.pipeline import RobotPipeline
 from server.live.store_link import LiveSession, StoreLink
 
 log = logging.getLogger("talus.worker")
@@ -62,29 +65,7 @@ STATUS_PERIOD_S = 1.0
 TICK_S = 0.02
 MAX_ROBOTS = 256
 
-_SAMPLES, _ALIVE, _SESSION, _STOP, _CALL, _LOOKED_UP = range(6)
-#: A new robot's first frames wait this long at most for its live-session lookup, so a
-#: session started before the robot is recorded (and estimated as it says) from sample 0.
-LOOKUP_HOLD_S = 1.0
-
-
-class RateLimitedLog:
-    """At most one line per key every ``period_s``, saying how many were left out."""
-
-    def __init__(self, logger: logging.Logger, period_s: float = 5.0):
-        self.logger = logger
-        self.period_s = period_s
-        self._last: dict[Any, float] = {}
-        self._suppressed: Counter = Counter()
-
-    def warning(self, key: Any, msg: str, *args: Any) -> None:
-        now = time.monotonic()
-        if now - self._last.get(key, -math.inf) < self.period_s:
-            self._suppressed[key] += 1
-            return
-        more = self._suppressed.pop(key, 0)
-        self._last[key] = now
-        self.logger.warning(msg + (f" (+{more} similar)" if more else ""), *args)
+_SAMPLES, _ALIVE, _SESSION, _STOP, _CALL, _LOOKED_UP, _MEMBERS, _RELEASED, _TAKEN = range(9)
 
 
 class ZenohTransport:
@@ -117,223 +98,6 @@ class ZenohTransport:
                                                                        history=True))
 
 
-class RobotPipeline:
-    """One robot's state in the worker: tracker, estimator, alerts, counters."""
-
-    def __init__(self, robot_id: str, worker: Worker):
-        self.robot_id = robot_id
-        self.worker = worker
-        t = worker.transport
-        self.pub_estimates = t.publisher(wire.key(wire.ESTIMATES_KEY, robot_id))
-        self.pub_alerts = t.publisher(wire.key(wire.ALERTS_KEY, robot_id), priority="high")
-        self.pub_status = t.publisher(wire.key(wire.STATUS_KEY, robot_id), priority="low")
-        self.tracker = SequenceTracker()
-        self.alerts = AlertChecker(robot_id)
-        self.session: LiveSession | None = None
-        self.record_offset_s = 0.0
-        self.estimator = None
-        self.estimator_name = ""
-        self.stiffness_nm_per_rad = 0.0
-        self._config: tuple | None = None
-        self.configure(None)
-        self.samples = 0
-        self.frames = 0
-        self.rejected: Counter = Counter()
-        self.errors = 0
-        self.alive = False
-        self.state = "waiting"       # waiting | streaming | stalled | gone
-        self.last_rx = time.monotonic()
-        self.last_t_s: float | None = None
-        self._rate_samples = 0
-        self._rate_time = time.monotonic()
-        self.samples_per_s = 0.0
-        self._held: list[tuple[bytes, float]] | None = None
-        self._hold_until = 0.0
-
-    def hold_until_looked_up(self, now: float) -> None:
-        """Buffer frames until the store has said whether this robot has a live session."""
-        self._held = []
-        self._hold_until = now + LOOKUP_HOLD_S
-
-    def release(self) -> None:
-        """Process the frames held while the session lookup was under way, in order."""
-        held, self._held = self._held, None
-        for payload, t_rx in held or ():
-            self.handle(payload, t_rx)
-
-    # -- configuration ---------------------------------------------------------------------
-    def configure(self, session: LiveSession | None) -> None:
-        """Pick the estimator and profile of ``session`` (or the worker's defaults)."""
-        w = self.worker
-        if (session.id if session else None) != (self.session.id if self.session else None):
-            self.record_offset_s = 0.0
-        self.session = session
-        name = session.estimator if session else w.estimator_name
-        params = session.params if session else w.params
-        profile = (session.profile if session and session.profile else w.profile)
-        self.alerts.session_id = session.id if session else None
-        self.alerts.set_active_limit(session.active_torque_limit_nm if session else None)
-        config = (name, tuple(sorted(params.items())), profile)
-        if config == self._config:
-            return
-        try:
-            est = w.estimator_factory(name, profile, params)
-        except Exception as exc:
-            log.error("robot %s: cannot make estimator %r (%s); keeping %r", self.robot_id,
-                      name, exc, self.estimator_name)
-            if self.estimator is not None:
-                return
-            name, profile = w.estimator_name, w.profile
-            est = w.estimator_factory(name, profile, w.params)
-        self.estimator, self.estimator_name, self._config = est, name, config
-        self.stiffness_nm_per_rad = profile.stiffness_nm_per_rad
-
-    # -- the hot path ------------------------------------------------------------------------
-    def handle(self, payload: bytes, now: float) -> None:
-        if self._held is not None:
-            if now < self._hold_until:
-                self._held.append((payload, now))
-                return
-            self.release()
-        w = self.worker
-        try:
-            frame = wire.decode_samples(payload, w.geometry)
-        except wire.FrameError as exc:
-            self.rejected[exc.reason] += 1
-            w.rejected_total += 1
-            w.rlog.warning((self.robot_id, exc.reason), "robot %s: frame rejected: %s",
-                           self.robot_id, exc)
-            return
-        self.last_rx = now
-        if self.state != "streaming" and (self.alive or self.state != "gone"):
-            self._set_state("streaming", now)
-        verdict = self.tracker.accept(frame.first_seq, frame.count)
-        if not verdict.process:
-            return
-        records = frame.records[verdict.skip:] if verdict.skip else frame.records
-        first_seq = frame.first_seq + verdict.skip
-        t_s = records["t_s"]
-        if verdict.kind == RESTART:
-            self.estimator.reset()
-            if self.last_t_s is not None and self.session is not None:
-                # Keep the session's time axis increasing across a publisher restart.
-                self.record_offset_s = self.last_t_s + self.record_offset_s \
-                    + w.dt_s - float(t_s[0])
-            self._event("restart", float(t_s[0]) + self.record_offset_s,
-                        {"seq": first_seq, "record_time_offset_s": self.record_offset_s})
-        elif verdict.kind == GAP:
-            self._event("gap", float(t_s[0]), {"first_missing_seq": verdict.first_missing,
-                                                "missing": verdict.missing})
-        elif verdict.kind == OVERLAP:
-            w.rlog.warning((self.robot_id, "overlap"), "robot %s: overlapping frame at seq %d",
-                           self.robot_id, frame.first_seq)
-        # One transposed copy gives the estimator contiguous columns.
-        cols = records.view("<f8").reshape(len(records), 6)[:, 1:4].T.copy()
-        theta = cols[0]
-        try:
-            out = self.estimator.process(theta, cols[1], cols[2])
-        except Exception as exc:
-            self.errors += 1
-            w.rlog.warning((self.robot_id, "estimator"), "robot %s: estimator failed: %r",
-                           self.robot_id, exc)
-            return
-        tau_passive, tau_active = passive_active_split(out.tau_ankle_nm, theta,
-                                                       self.stiffness_nm_per_rad)
-        payload_out = wire.encode_estimates(first_seq, t_s, out.tau_ankle_nm, tau_passive,
-                                            tau_active, out.tau_ankle_std_nm)
-        self.pub_estimates.put(payload_out)
-        for msg in self.alerts.check(first_seq, t_s, theta, cols[2], tau_active):
-            self.pub_alerts.put(msg)
-            if self.session is not None:
-                body = wire.decode_json(msg)
-                self._event("alert", body["t_s"], body)
-        n = len(records)
-        self.samples += n
-        self.frames += 1
-        self._rate_samples += n
-        self.last_t_s = float(t_s[-1])
-        if self.session is not None and w.store_link is not None:
-            estimates = np.frombuffer(payload_out, wire.ESTIMATE_DTYPE, offset=wire.HEADER_SIZE)
-            if self.record_offset_s:
-                records = records.copy()
-                records["t_s"] += self.record_offset_s
-            w.store_link.record(self.robot_id, self.session.id, records, estimates, first_seq)
-
-    # -- state, status ----------------------------------------------------------------------
-    def _event(self, kind: str, t_s: float | None, payload: dict) -> None:
-        if self.session is not None and self.worker.store_link is not None:
-            self.worker.store_link.event(self.robot_id, kind, t_s, payload)
-
-    def _set_state(self, state: str, now: float) -> None:
-        old, self.state = self.state, state
-        if old == state:
-            return
-        if state == "stalled":
-            silent = now - self.last_rx
-            log.warning("robot %s: no samples for %.0f ms: stalled", self.robot_id,
-                        silent * 1e3)
-            self.pub_alerts.put(wire.alert_message(
-                self.robot_id, "stalled", "raised", self.tracker.expected or 0,
-                self.last_t_s if self.last_t_s is not None else math.nan, silent,
-                self.worker.stall_s, "s", self.alerts.session_id,
-                f"no samples for {silent * 1e3:.0f} ms"))
-            self._event("stalled", self.last_t_s, {"silent_s": silent})
-        elif old == "stalled" and state == "streaming":
-            self.pub_alerts.put(wire.alert_message(
-                self.robot_id, "stalled", "cleared", self.tracker.expected or 0,
-                self.last_t_s if self.last_t_s is not None else math.nan, now - self.last_rx,
-                self.worker.stall_s, "s", self.alerts.session_id, "samples again"))
-            self._event("stall_ended", self.last_t_s, {})
-        self.publish_status(now)
-
-    def tick(self, now: float) -> None:
-        if self._held is not None and now >= self._hold_until:
-            self.release()   # the store is slow to answer: go on with the defaults
-        if self.state == "streaming" and now - self.last_rx > self.worker.stall_s:
-            self._set_state("stalled", now)
-
-    def set_alive(self, alive: bool, now: float) -> None:
-        if alive == self.alive:
-            return
-        self.alive = alive
-        w = self.worker
-        if not alive:
-            log.warning("robot %s: liveliness token gone", self.robot_id)
-            if w.store_link is not None:
-                w.store_link.robot_gone(self.robot_id, self.last_t_s, "robot gone")
-            self._set_state("gone", now)
-        else:
-            log.info("robot %s: alive", self.robot_id)
-            if self.state == "gone":
-                self.tracker.expect_restart()
-            if w.store_link is not None:
-                w.store_link.robot_back(self.robot_id)
-            if self.state == "gone":
-                self._set_state("waiting", now)
-            else:
-                self.publish_status(now)
-
-    def status(self, now: float) -> dict[str, Any]:
-        elapsed = now - self._rate_time
-        if elapsed >= 0.5:
-            self.samples_per_s = self._rate_samples / elapsed
-            self._rate_samples = 0
-            self._rate_time = now
-        return {"state": self.state, "alive": self.alive,
-                "samples_per_s": round(self.samples_per_s, 1), "samples": self.samples,
-                "frames": self.frames, **self.tracker.counters(),
-                "rejected": dict(self.rejected), "estimator_errors": self.errors,
-                "estimator": self.estimator_name,
-                "session_id": self.session.id if self.session else None,
-                "recording": self.session is not None and self.worker.store_link is not None,
-                "alerts_active": self.alerts.active_kinds(),
-                "queue_depth": self.worker.queue_depth(), "worker_id": self.worker.worker_id,
-                "wall_time": round(time.time(), 3)}
-
-    def publish_status(self, now: float) -> None:
-        self.pub_status.put(wire.status_message(self.robot_id, **self.status(now)))
-
-
 class Worker:
     """See the module docstring. ``run()`` is the processing loop; ``start()`` a thread for it."""
 
@@ -343,61 +107,59 @@ class Worker:
                  stall_s: float = STALL_S, status_period_s: float = STATUS_PERIOD_S,
                  estimator_factory: Callable | None = None, poll_s: float = 0.5,
                  max_robots: int = MAX_ROBOTS, worker_id: str | None = None,
-                 shard: tuple[int, int] | None = None):
+                 membership: Membership | None = None):
         self.transport = transport
         self.estimator_name = estimator
         self.profile = profile or Profile.from_dict(DEFAULT_PROFILE)
         self.params = dict(params or {})
         self.geometry = geometry
         self.stall_s = float(stall_s)
-        self.dt_s = 0.0005
+        self.dt_s = SAMPLE_TIME_S
         self.status_period_s = float(status_period_s)
         self.max_robots = int(max_robots)
-        self.worker_id = re.sub(r"[^A-Za-z0-9_-]", "-",
-                                worker_id or f"{socket.gethostname()}-{os.getpid()}")[:64]
+        self.worker_id = (re.sub(r"[^A-Za-z0-9_-]", "-", worker_id)[:64] if worker_id
+                          else _default_id())
         self.estimator_factory = estimator_factory or _make_estimator
         self.estimator_factory(self.estimator_name, self.profile, self.params)  # fail early
         self.robots: dict[str, RobotPipeline] = {}
         self._by_key: dict[str, RobotPipeline] = {}
         self.rejected_total = 0
         self.rejected_keys = 0
-        if shard is not None and not (shard[1] >= 1 and 0 <= shard[0] < shard[1]):
-            raise ValueError(f"shard must be K/N with 0 <= K < N, got {shard!r}")
-        self.shard = shard if shard is not None and shard[1] > 1 else None
-        self._owned: dict[str, bool] = {}
         self.rlog = RateLimitedLog(log)
         self._q: queue.SimpleQueue = queue.SimpleQueue()
+        # Membership (server/live/membership.py): which robots are ours, handovers.
+        self.sharing = Sharing(self, membership, members_tag=_MEMBERS,
+                               released_tag=_RELEASED) if membership is not None else None
         self._thread: threading.Thread | None = None
         self.store_link = StoreLink(store, self._on_session, poll_s=poll_s,
-                                    on_looked_up=self._on_looked_up) \
+                                    on_looked_up=self._on_looked_up,
+                                    on_taken=self._on_taken) \
             if store is not None else None
         self._pub_status = None
 
     # -- inputs (any thread) -----------------------------------------------------------------
-    def owns(self, key: str) -> bool:
-        """Whether this worker's shard holds the robot of ``key`` (``crc32(id) % N == K``)."""
-        own = self._owned.get(key)
-        if own is None:
-            parts = key.split("/")
-            rid = parts[2] if len(parts) > 2 else ""
-            own = zlib.crc32(rid.encode()) % self.shard[1] == self.shard[0]
-            if len(self._owned) < 100_000:
-                self._owned[key] = own
-        return own
-
     def on_samples(self, key: str, payload: bytes) -> None:
-        if self.shard is None or self.owns(key):
+        if self.sharing is None:
             self._q.put((_SAMPLES, key, payload, time.monotonic()))
+        else:   # ours: queued; another worker's: kept in a ring for a handover
+            self.sharing.on_samples(key, payload, time.monotonic(),
+                                    lambda t: self._q.put((_SAMPLES, key, payload, t)))
 
     def on_alive(self, key: str, alive: bool) -> None:
-        if self.shard is None or self.owns(key):
+        if self.sharing is None:
             self._q.put((_ALIVE, key, alive, time.monotonic()))
+        else:
+            self.sharing.on_alive(key, alive,
+                                  lambda: self._q.put((_ALIVE, key, alive, time.monotonic())))
 
     def _on_session(self, robot_id: str, session: LiveSession | None) -> None:
         self._q.put((_SESSION, robot_id, session, time.monotonic()))
 
     def _on_looked_up(self, robot_id: str) -> None:
         self._q.put((_LOOKED_UP, robot_id, None, time.monotonic()))
+
+    def _on_taken(self, robot_id: str, stored: tuple[int, float] | None) -> None:
+        self._q.put((_TAKEN, robot_id, stored, time.monotonic()))
 
     def call(self, fn: Callable[[], Any]) -> None:
         """Run ``fn`` on the processing thread (tests, benchmarks)."""
@@ -412,6 +174,8 @@ class Worker:
             wire.WORKER_STATUS_KEY.format(worker_id=self.worker_id), priority="low")
         self.transport.subscribe(wire.ALL_SAMPLES, self.on_samples)
         self.transport.subscribe_liveliness(wire.ALL_ALIVE, self.on_alive)
+        if self.sharing is not None:
+            self.sharing.subscribe(self.transport)
 
     def start(self) -> Worker:
         if self.store_link is not None:
@@ -460,12 +224,20 @@ class Worker:
                     robot.release()
             elif tag == _CALL:
                 value()
+            elif tag == _MEMBERS:          # membership: key = old set, value = new set
+                self.sharing.apply(key, value, now)
+            elif tag == _RELEASED:
+                self.sharing.released(key, value, now)
+            elif tag == _TAKEN:
+                self.sharing.taken(key, value, now)
             elif tag == _STOP:
                 return
             if now >= next_tick:
                 next_tick = now + TICK_S
                 for robot in self.robots.values():
                     robot.tick(now)
+                if self.sharing is not None:
+                    self.sharing.tick(now)
                 if now >= next_status:
                     next_status = now + self.status_period_s
                     for robot in self.robots.values():
@@ -480,7 +252,7 @@ class Worker:
             None, worker_id=self.worker_id, robots=sorted(self.robots),
             rejected_total=self.rejected_total, rejected_bad_key=self.rejected_keys,
             queue_depth=self.queue_depth(), recording=self.store_link is not None,
-            shard=f"{self.shard[0]}/{self.shard[1]}" if self.shard else None,
+            **describe(self.sharing),
             store_errors=self.store_link.errors if self.store_link else 0,
             store_dropped_samples=self.store_link.dropped_samples if self.store_link else 0,
             wall_time=round(time.time(), 3)))
@@ -512,9 +284,13 @@ class Worker:
         return robot
 
 
+def _default_id() -> str:
+    return re.sub(r"[^A-Za-z0-9_-]", "-", f"{socket.gethostname()}-{os.getpid()}")[:64]
+
+
 def _make_estimator(name: str, profile: Profile, params: Mapping[str, Any]):
     from estimation.estimators import make_estimator
-    return make_estimator(name, profile, dt_s=0.0005, params=dict(params or {}) or None)
+    return make_estimator(name, profile, dt_s=SAMPLE_TIME_S, params=dict(params or {}) or None)
 
 
 def warm_up(estimator: str, profile: Profile, params: Mapping[str, Any] | None = None) -> None:
@@ -528,13 +304,17 @@ def warm_up(estimator: str, profile: Profile, params: Mapping[str, Any] | None =
 def run_worker(session, *, stop: threading.Event, ready: Callable[[], None] | None = None,
                **kwargs: Any) -> Worker:
     """Run a worker on an open Zenoh session until ``stop`` is set."""
-    worker = Worker(ZenohTransport(session), **kwargs)
+    membership = Membership(kwargs.pop("worker_id", None) or _default_id())
+    worker = Worker(ZenohTransport(session), worker_id=membership.worker_id,
+                    membership=membership, **kwargs)
     warm_up(worker.estimator_name, worker.profile, worker.params)
     worker.start()
     worker.subscribe()
+    membership.attach(session)      # after subscribing: the ring already fills
     if ready is not None:
         ready()
     while not stop.wait(0.2):
         pass
-    worker.stop()
+    worker.stop()               # recordings flushed first, then the token goes
+    membership.close()
     return worker

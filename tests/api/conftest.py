@@ -11,7 +11,7 @@ from fastapi.testclient import TestClient
 from server import security
 from server.app import create_app
 from server.settings import load_settings
-from sessions.testing import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, temporary_store
+from tests.support.store import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, temporary_store
 
 PASSWORD = "correct horse battery"
 ROLES = ("admin", "therapist", "clinician")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from server import security
-from sessions.testing import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, synthetic_stream
+from tests.support.store import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, synthetic_stream
 
 # the admin has every permission; the therapist reads and writes patient data and runs
 # sessions; the clinician only reads
@@ -16,13 +16,16 @@ READ = {"admin", "therapist", "clinician"}
 WRITE = {"admin", "therapist"}
 ADMIN = {"admin"}
 ALL = {"admin", "therapist", "clinician"}
-PUBLIC = {("GET", "/api/v1/health"), ("POST", "/api/v1/auth/token")}
+PUBLIC = {("GET", "/api/v1/health"), ("POST", "/api/v1/auth/token"),
+          # revokes the caller's tokens (the shared fixtures'): tests/security/test_tokens.py
+          ("POST", "/api/v1/auth/logout")}
 
 S = "/api/v1/subjects/{subject_id}"
 X = "/api/v1/sessions/{session_id}"
 #: (method, path template) -> roles allowed. Written out here, independent of the code.
 MATRIX = {
     ("GET", "/api/v1/auth/me"): ALL,
+    ("POST", "/api/v1/auth/password"): ALL,
     ("GET", "/api/v1/robots"): ALL,
     ("GET", "/api/v1/audit"): ADMIN,
     ("GET", "/api/v1/users"): ADMIN,
@@ -86,6 +89,8 @@ def _request(world, method, path, role):
     body = None
     if (method, path) == ("POST", "/api/v1/users"):
         body = {"username": new_code("u"), "password": "password-123", "role": "clinician"}
+    elif (method, path) == ("POST", "/api/v1/auth/password"):
+        body = {"current_password": "not-it", "new_password": "a new pass phrase"}
     elif (method, path) == ("POST", "/api/v1/subjects"):
         body = {**EXAMPLE_SUBJECT, "code": new_code("NEW")}
     elif (method, path) == ("PATCH", S):
@@ -200,7 +205,12 @@ def test_disabled_account_token_stops_working(client, settings, store, auth, new
     r = client.get("/api/v1/subjects", headers=headers)
     assert r.status_code == 401 and "disabled" in r.json()["detail"]
     assert client.post(f"/api/v1/users/{u['id']}/enable", headers=auth["admin"]).status_code == 200
-    assert client.get("/api/v1/subjects", headers=headers).status_code == 200
+    # enabling again does not revive the old token (issue 15); a new login works
+    assert client.get("/api/v1/subjects", headers=headers).status_code == 401
+    fresh = security.create_token(settings, u["id"], "clinician",
+                                  version=store.token_version(u["id"]))
+    assert client.get("/api/v1/subjects",
+                      headers={"Authorization": f"Bearer {fresh}"}).status_code == 200
 
 
 def test_role_comes_from_the_store_not_the_token(client, settings, users, new_code):

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from sessions.testing import EXAMPLE_PROFILE, EXAMPLE_SUBJECT
+from tests.support.store import EXAMPLE_PROFILE, EXAMPLE_SUBJECT
 
 
 def _fields(r) -> list[str]:

@@ -9,7 +9,7 @@ import stat
 import pytest
 
 from server import security
-from server.cli import main
+from server.cli.main import main
 from server.settings import SettingsError, init_secret, load_settings
 from sessions.store import open_store
 
@@ -63,7 +63,7 @@ def test_settings_secret_rules(tmp_path, monkeypatch):
 
 
 def test_serve_binds_loopback_by_default():
-    from server.cli import build_parser
+    from server.cli.main import build_parser
     args = build_parser().parse_args(["serve", "--data-dir", "x"])
     assert args.host == "127.0.0.1" and args.simulate is False
     args = build_parser().parse_args(["serve", "--simulate", "--simulate-protocol", "p"])
@@ -72,8 +72,8 @@ def test_serve_binds_loopback_by_default():
 
 def test_simulated_demo_profile_matches_the_simulated_plant(tmp_path):
     from estimation.sim import Simulation
-    from server import stack
-    from server.cli import build_parser
+    from server.cli import stack
+    from server.cli.main import build_parser
     args = build_parser().parse_args(["serve", "--simulate"])
     assert args.simulate_friction_scale == pytest.approx(0.1)
     args = build_parser().parse_args(["robot-sim", "--robot-id", "r", "--friction-scale", "0.1"])

@@ -8,7 +8,7 @@ import io
 import numpy as np
 
 from sessions.recording_csv import parse_recording
-from sessions.testing import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, synthetic_stream
+from tests.support.store import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, synthetic_stream
 
 
 def _login(client, username, password):

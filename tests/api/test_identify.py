@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from sessions.testing import EXAMPLE_PROFILE
+from tests.support.store import EXAMPLE_PROFILE
 
 
 def test_impedance_upload_recovers_the_reference_ankle(client, auth, subject, store,

@@ -15,7 +15,7 @@ from schemathesis import GenerationMode
 
 from server import security
 from server.app import create_app
-from sessions.testing import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, synthetic_stream, temporary_store
+from tests.support.store import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, synthetic_stream, temporary_store
 
 MAX_EXAMPLES = 12
 

@@ -1,4 +1,4 @@
-"""Start the real stack (``python -m server.stack --simulate``) for browser tests and the
+"""Start the real stack (``python -m server.cli.stack --simulate``) for browser tests and the
 browser benchmark, and drive Debian's chromium with Playwright."""
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-backg
 
 
 def free_port() -> int:
-    from server.stack import free_port as fp
+    from server.cli.stack import free_port as fp
     return fp()
 
 
@@ -50,7 +50,7 @@ def running_stack(extra_args: list[str] | None = None, log_name: str = "stack.lo
         env.update(TALUS_ADMIN_PASSWORD=PASSWORD, PYTHONUNBUFFERED="1")
         log = open(ARTIFACTS / log_name, "w")
         proc = subprocess.Popen(
-            [sys.executable, "-m", "server.stack", "--simulate", "--host", "127.0.0.1",
+            [sys.executable, "-m", "server.cli.stack", "--simulate", "--host", "127.0.0.1",
              "--port", str(port), "--data-dir", data_dir, *(extra_args or [])],
             cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
         base = f"http://127.0.0.1:{port}"

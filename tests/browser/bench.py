@@ -28,7 +28,7 @@ import numpy as np
 
 
 def _publisher(endpoint: str, robot_id: str, stop: threading.Event) -> None:
-    from server import wire, zenoh_config
+    from server.live import wire, zenoh_config
 
     session = zenoh_config.open_session("client", connect=[endpoint])
     pub_s = session.declare_publisher(wire.key(wire.SAMPLES_KEY, robot_id))
@@ -66,12 +66,14 @@ def main(argv: list[str] | None = None) -> int:
     import uvicorn
     from playwright.sync_api import sync_playwright
 
-    from server import security, zenoh_config
+    from server import security
     from server.app import create_app
-    from server.live_ws import BUCKET_S, LiveHub
+    from server.cli.stack import free_port
+    from server.dashboard import include_web
+    from server.dashboard.cookie_auth import COOKIE
+    from server.dashboard.live_feed import BUCKET_S, LiveHub
+    from server.live import zenoh_config
     from server.settings import load_settings
-    from server.stack import free_port
-    from server.web import COOKIE, include_web
     from sessions.store import open_store
     from tests.browser._stack import launch
 

@@ -1,4 +1,4 @@
-"""One real stack (``python -m server.stack --simulate``) and one chromium for the module."""
+"""One real stack (``python -m server.cli.stack --simulate``) and one chromium for the module."""
 
 from __future__ import annotations
 

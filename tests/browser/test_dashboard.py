@@ -41,7 +41,7 @@ def _check_metrics_header_and_sign_convention(page) -> None:
     names = [h[0] for h in heads]
     e_col = names.index("e (eq. 5.1, RMS vs robot torque) (%)")
     assert names.index("RMSE (N·m)") < e_col and "not an accuracy measure" in heads[e_col][1]
-    # DESIGN.md's sign convention right under the angle plot
+    # the sign convention of docs/design.md right under the angle plot
     assert page.evaluate(
         "document.querySelector('#plots > .plot:first-child + .sign-convention').textContent") == (
         "θ > 0: dorsiflexion; torques positive in the same sense")
@@ -164,7 +164,7 @@ def _zenoh_endpoint() -> str:
 def test_safety_alert_banner(browser_ctx):
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
-    from server import wire, zenoh_config
+    from server.live import wire, zenoh_config
 
     page = STATE["page"]
     # (a loaded machine may already have raised a "stalled" alert: acknowledge it first)

@@ -9,7 +9,7 @@ import pytest
 from est_plant import simulate
 
 from estimation.profile import FrictionParams, GravityParams, Profile
-from server.cli import main
+from server.cli.main import main
 from sessions.recording_csv import format_columns
 
 PROFILE = Profile(inertia_kg_m2=0.0281, damping_nm_s_per_rad=0.761, stiffness_nm_per_rad=1.2,
@@ -60,7 +60,7 @@ def test_estimate_writes_columns_and_json(files, columns, capsys, name, std):
     assert header == expected + (["tau_ankle_std_nm"] if std else [])
     assert data.shape[0] == N
     np.testing.assert_allclose(data[:, 0], columns["t_s"], atol=1e-9)
-    # passive = -K_ankle * theta, active = the rest (DESIGN.md)
+    # passive = -K_ankle * theta, active = the rest (docs/design.md)
     np.testing.assert_allclose(data[:, 2], -1.2 * columns["theta_rad"], rtol=1e-8, atol=1e-9)
     np.testing.assert_allclose(data[:, 1], data[:, 2] + data[:, 3], rtol=1e-8, atol=1e-8)
     captured = capsys.readouterr()

@@ -1,4 +1,4 @@
-"""On the independent reference recording of mock-up Test 2 (shared/reference/recordings)."""
+"""On the independent reference recording of mock-up Test 2 (the reference_recordings fixture of tests/conftest.py)."""
 
 from __future__ import annotations
 

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from estimation.profile import Profile
-from server.cli import main
+from server.cli.main import main
 
 
 def _json(capsys) -> dict:

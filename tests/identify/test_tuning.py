@@ -11,7 +11,7 @@ from estimation.errors import IdentificationError, ParameterError
 from estimation.estimators import default_params, estimate_batch
 from estimation.metrics import rmse
 from estimation.tuning import tune
-from server.cli import main
+from server.cli.main import main
 from sessions.recording_csv import write_csv_atomic
 
 sim = pytest.importorskip("estimation.sim")

@@ -88,7 +88,7 @@ class Probe:
     """A Zenoh session in the test process collecting messages per key, with waits."""
 
     def __init__(self, mode: str, connect=(), listen=()):
-        from server.zenoh_config import open_session
+        from server.live.zenoh_config import open_session
         self.session = open_session(mode, list(connect), list(listen))
         self.messages: dict[str, list[tuple[float, bytes]]] = defaultdict(list)
         self._cond = threading.Condition()
@@ -119,12 +119,12 @@ class Probe:
 
 
 def statuses(messages, robot_id: str) -> list[dict]:
-    from server.wire import decode_json
+    from server.live.wire import decode_json
     return [decode_json(p) for _, p in messages.get(f"talus/robots/{robot_id}/status", [])]
 
 
 def estimates(messages, robot_id: str):
-    from server.wire import decode_estimates
+    from server.live.wire import decode_estimates
     return [decode_estimates(p) for _, p in messages.get(f"talus/robots/{robot_id}/estimates",
                                                          [])]
 

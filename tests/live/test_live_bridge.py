@@ -13,7 +13,7 @@ import numpy as np
 from conftest import estimates, free_port, statuses
 
 from estimation.estimators import estimate_batch
-from server import wire
+from server.live import wire
 from server.live.bridge import Bridge, parse_host_port, stream_frames
 from server.live.worker import DEFAULT_PROFILE
 

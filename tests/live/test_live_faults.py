@@ -113,7 +113,7 @@ def test_frozen_robot_is_noticed_well_before_the_lease(components, probes):
     print(f"SIGSTOP: stall noticed after {noticed_s * 1e3:.0f} ms")
     assert st["alive"] is True        # Zenoh's 10 s lease has not run out
     assert noticed_s < 2.0, f"noticed after {noticed_s:.2f} s"
-    from server.wire import decode_json
+    from server.live.wire import decode_json
     alerts = [decode_json(p) for _, p in probe.messages["talus/robots/frozen/alerts"]]
     assert alerts[-1]["kind"] == "stalled" and alerts[-1]["state"] == "raised"
     assert 0.15 <= alerts[-1]["value"] < 1.0

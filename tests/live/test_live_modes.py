@@ -3,7 +3,7 @@ connecting straight to another peer's listener.
 
 A Zenoh 1.9+ router does not forward data between two peers attached to it: it introduces
 them to each other by gossip, and they connect directly to the locators they listen on
-(``server.zenoh_config.peer_listeners``). On loopback every locator is reachable, so
+(``server.live.zenoh_config.peer_listeners``). On loopback every locator is reachable, so
 ``test_peers_across_network_namespaces`` (root only, opt-in) checks the case that failed:
 peers on different hosts, whose loopback-only listeners the others could not reach.
 """
@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from conftest import Component, estimates, free_port, received_samples, statuses
 
-from server import zenoh_config
+from server.live import zenoh_config
 
 
 def _in_order(messages, robot_id: str) -> np.ndarray:

@@ -16,7 +16,7 @@ from conftest import estimates, free_port, statuses
 
 from estimation.estimators import estimate_batch
 from estimation.sim import Simulation
-from server import wire
+from server.live import wire
 
 N_SAMPLES = 3000
 

@@ -56,7 +56,7 @@ def _configs(tmp_path, port: int) -> dict[str, str]:
 def test_tls_router_with_access_control(tmp_path):
     import zenoh
 
-    from server.zenoh_config import build_config
+    from server.live.zenoh_config import build_config
     port = free_port()
     paths = _configs(tmp_path, port)
     router = zenoh.open(build_config("router", config_file=paths["router.json5"]))

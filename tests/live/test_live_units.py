@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from estimation.estimators import estimate_batch
 from estimation.profile import Profile
-from server import wire
+from server.live import wire
 from server.live.alerts import AlertChecker
 from server.live.sequence import (
     DUPLICATE,

@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from server import wire
-from server.wire import FrameError
+from server.live import wire
+from server.live.wire import FrameError
 
 
 def _samples(n: int, first_seq: int = 7, seed: int = 0) -> tuple[bytes, np.ndarray]:

@@ -1,4 +1,4 @@
-"""server.zenoh_config: what every component's Zenoh session is built with."""
+"""server.live.zenoh_config: what every component's Zenoh session is built with."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import json
 
 import pytest
 
-from server import zenoh_config
-from server.commands import _common
+from server.cli.commands import _common
+from server.live import zenoh_config
 
 
 def _get(config, key):

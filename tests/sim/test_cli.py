@@ -9,7 +9,7 @@ import sys
 import numpy as np
 
 from estimation.profile import Profile
-from server.cli import main
+from server.cli.main import main
 from sessions.recording_csv import read_recording
 
 

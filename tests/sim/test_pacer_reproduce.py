@@ -38,7 +38,7 @@ def test_pacer_stops_at_the_end_of_a_non_looping_protocol():
 
 
 def test_peak_lags_of_a_shifted_sine():
-    from server.reproduce import peak_lags
+    from estimation.reproduce.experiments import peak_lags
     t = np.arange(0, 12, 0.0005)
     ref = np.sin(2 * np.pi * 0.25 * t)
     est = 0.5 * np.sin(2 * np.pi * 0.25 * (t - 0.3))
@@ -49,7 +49,7 @@ def test_peak_lags_of_a_shifted_sine():
 
 @pytest.mark.slow
 def test_reproduce_writes_the_report(tmp_path):
-    from server.cli import main
+    from server.cli.main import main
     assert main(["reproduce", "-o", str(tmp_path), "--seeds", "0"]) == 0
     text = (tmp_path / "README.md").read_text()
     for needle in ("Table 3", "0.6353", "43.23", "Friction bias", "What limits the accuracy"):

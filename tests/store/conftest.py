@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from sessions.testing import temporary_database_url, temporary_store
+from tests.support.store import temporary_database_url, temporary_store
 
 
 @pytest.fixture

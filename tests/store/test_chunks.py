@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from sessions import chunks
 from sessions.errors import StoreInputError
-from sessions.testing import synthetic_stream
+from tests.support.store import synthetic_stream
 
 
 def _cols(n, seed=0):

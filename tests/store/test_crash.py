@@ -12,14 +12,14 @@ from pathlib import Path
 import numpy as np
 
 from sessions.store import open_store
-from sessions.testing import EXAMPLE_SUBJECT
+from tests.support.store import EXAMPLE_SUBJECT
 
 ROOT = Path(__file__).resolve().parents[2]
 
 CHILD = textwrap.dedent("""
     import sys, time
     from sessions.store import open_store
-    from sessions.testing import synthetic_stream
+    from tests.support.store import synthetic_stream
     store = open_store(database_url=sys.argv[1])
     rec = store.recorder(int(sys.argv[2]))
     block, i = 100, 0

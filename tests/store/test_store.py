@@ -11,9 +11,9 @@ from estimation.metrics import summarize
 from sessions import exports, samples
 from sessions.errors import Conflict, NotFound, StoreInputError
 from sessions.recording_csv import parse_recording
-from sessions.testing import EXAMPLE_PROFILE as PROFILE
-from sessions.testing import EXAMPLE_SUBJECT as SUBJECT
-from sessions.testing import synthetic_stream
+from tests.support.store import EXAMPLE_PROFILE as PROFILE
+from tests.support.store import EXAMPLE_SUBJECT as SUBJECT
+from tests.support.store import synthetic_stream
 
 
 def _record(store, session_id, n, seed=0, t0=0.0, seq0=0, block=100):

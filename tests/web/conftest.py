@@ -8,14 +8,14 @@ import pytest
 from fastapi.testclient import TestClient
 
 from server import security
-from server.live_ws import LiveHub
+from server.dashboard.live_feed import LiveHub
 
 
 @pytest.fixture()
 def web(tmp_path):
     from server.app import create_app
+    from server.dashboard import include_web
     from server.settings import load_settings
-    from server.web import include_web
     from sessions.store import open_store
 
     settings = load_settings(secret_key=secrets.token_urlsafe(48), data_dir=tmp_path)

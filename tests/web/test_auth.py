@@ -10,7 +10,7 @@ import pytest
 from starlette.websockets import WebSocketDisconnect
 
 from server import security
-from server.web import COOKIE
+from server.dashboard.cookie_auth import COOKIE
 
 PAGES = ["/live", "/live/sim-1", "/sessions", "/sessions/1", "/subjects", "/subjects/1"]
 

@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from server import wire
-from server.live_ws import BUCKET_S, Ring, decimate
-from server.web import COOKIE
+from server.dashboard.cookie_auth import COOKIE
+from server.dashboard.live_feed import BUCKET_S, Ring, decimate
+from server.live import wire
 
 FS = 2000.0
 
@@ -86,7 +86,10 @@ def test_stream_sends_decimated_frames_with_the_spike(web):
         assert len(s["t"]) == 199                           # 2 s, the last bucket still open
         assert max(s["theta"]) == pytest.approx(0.9)
         assert e["tau"][:2] == [1.5, 1.5]
-        assert e["lo"][0] == pytest.approx(1.3) and e["hi"][0] == pytest.approx(1.7)
+        # a kind-2 frame's band is the 95 % interval tau -+ 1.96 std, no held flag
+        assert e["lo"][0] == pytest.approx(1.5 - 1.96 * 0.1, abs=1e-3)
+        assert e["hi"][0] == pytest.approx(1.5 + 1.96 * 0.1, abs=1e-3)
+        assert e["held"][0] is None
         assert first["st"]["rejected"] == 1 and first["st"]["gaps"] == 0
         # the therapist marks a phase: metrics follow from there on
         ws.send_text(json.dumps({"type": "phase", "name": "active-1"}))
@@ -148,7 +151,7 @@ def test_review_pose_moves_the_scene(web):
 def test_idle_views_are_stopped(web, monkeypatch):
     import time
 
-    from server import viewer
+    from server.dashboard import viewer
 
     c = web["client"]
     c.cookies.set(COOKIE, web["token"])

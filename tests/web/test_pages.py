@@ -7,7 +7,7 @@ import re
 
 import pytest
 
-from server.web import LOGIN, PAGES, WEB_DIR, render_page
+from server.dashboard.pages import LOGIN, PAGES, WEB_DIR, render_page
 
 PAGE_NAMES = [*PAGES, "login"]
 

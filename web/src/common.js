@@ -167,7 +167,7 @@ export const E_TITLE = "e (thesis eq. 5.1) compares the RMS of the estimated ank
   + "with the RMS of the robot's torque. It is not an accuracy measure when the robot does "
   + "not carry the ankle torque; where a load cell exists, RMSE against it is.";
 
-/** DESIGN.md's sign convention, as the caption under an angle plot. */
+/** The sign convention of docs/design.md, as the caption under an angle plot. */
 export function signCaption() {
   return el("p", { class: "muted sign-convention", style: "font-size:.85rem;margin:.2rem 0 .6rem" },
     "θ > 0: dorsiflexion; torques positive in the same sense");

@@ -1,0 +1,318 @@
+"""What the three estimators share: parameters, frames, outputs and the estimator class.
+
+- :class:`ParamSpec`: one parameter (default, unit, range, named choices) and its check;
+  :func:`resolve` overlays a parameter table's defaults with checked overrides.
+- :class:`ModelConstants`: the profile's model and ``friction_load``, the fields every
+  estimator's constants start with (the ``C_*`` layout of :mod:`estimation._kernels`);
+  each estimator adds its own in a :func:`constants_type` NamedTuple, read by name in the
+  readable reference steps and passed to the compiled kernels as one float64 array.
+- :func:`as_frame`: three equal-length finite float64 arrays, or a named error.
+- :class:`Estimator`: ``process`` a frame (the numba kernel, or with ``compiled=False``
+  the readable reference step sample after sample: same numbers), ``reset``, and the
+  batch entry point :meth:`Estimator.estimate`. Subclasses give the parameter table, the
+  kernel's name, the reference step and how their state and outputs are laid out.
+
+The registry (names, ``make_estimator``, ``estimate_batch``) is :mod:`estimation.estimators`,
+which imports the estimator modules; they import this module, never the registry.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from estimation.errors import ParameterError
+from estimation.model import SAMPLE_TIME_S
+from estimation.profile import Profile
+
+#: Samples per chunk when a batch run reports progress.
+BATCH_CHUNK_SAMPLES = 1 << 18
+
+
+@dataclass
+class EstimateOutput:
+    """Estimates for one frame: arrays as long as the frame's inputs."""
+
+    tau_ankle_nm: np.ndarray
+    tau_ankle_std_nm: np.ndarray
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One estimator parameter: default, unit, meaning and accepted range."""
+
+    default: float
+    unit: str
+    doc: str
+    minimum: float = -math.inf
+    maximum: float = math.inf
+    strictly_positive: bool = False
+    choices: Mapping[str, float] | None = None
+
+    def check(self, name: str, value: Any) -> float:
+        if isinstance(value, str) and self.choices is not None:
+            key = value.strip().lower()
+            if key in self.choices:
+                return float(self.choices[key])
+            try:
+                value = float(key)
+            except ValueError:
+                raise ParameterError(
+                    f"parameter {name!r} must be one of {sorted(self.choices)} or "
+                    f"{sorted(set(self.choices.values()))}, got {value!r}") from None
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating,
+                                                             np.integer)):
+            raise ParameterError(f"parameter {name!r} must be a number, got {value!r}")
+        v = float(value)
+        if not math.isfinite(v):
+            raise ParameterError(f"parameter {name!r} must be finite, got {value!r}")
+        if self.choices is not None and v not in set(self.choices.values()):
+            raise ParameterError(f"parameter {name!r} must be one of "
+                                 f"{sorted(set(self.choices.values()))} "
+                                 f"({', '.join(sorted(self.choices))}), got {value!r}")
+        if self.strictly_positive and not v > 0.0:
+            raise ParameterError(f"parameter {name!r} must be > 0, got {value!r}")
+        if v < self.minimum:
+            raise ParameterError(f"parameter {name!r} must be >= {self.minimum:g}, "
+                                 f"got {value!r}")
+        if v > self.maximum:
+            raise ParameterError(f"parameter {name!r} must be <= {self.maximum:g}, "
+                                 f"got {value!r}")
+        return v
+
+
+#: The torque the friction model resists (eq. 3.7's ``tau_app``), shared by all estimators.
+FRICTION_LOAD = ParamSpec(
+    1.0, "", "torque eq. 3.7's stick/breakaway test uses: 0 = robot torque (thesis), "
+    "1 = net torque (robot + estimated ankle - gravity - damping)",
+    choices={"robot": 0.0, "thesis": 0.0, "net": 1.0})
+
+
+def resolve(specs: Mapping[str, ParamSpec], params: Mapping[str, Any] | None,
+            estimator: str) -> dict[str, float]:
+    """The defaults of ``specs`` overlaid with ``params``, each checked; unknown names refused."""
+    out = {k: spec.default for k, spec in specs.items()}
+    for key, value in (params or {}).items():
+        if key not in specs:
+            raise ParameterError(f"unknown parameter {key!r} for estimator {estimator!r}; "
+                                 f"known: {', '.join(specs)}")
+        out[key] = specs[key].check(key, value)
+    return out
+
+
+def check_dt(dt_s: float) -> float:
+    if isinstance(dt_s, bool) or not isinstance(dt_s, (int, float, np.floating)):
+        raise ParameterError(f"dt_s must be a number, got {dt_s!r}")
+    dt = float(dt_s)
+    if not (math.isfinite(dt) and 0.0 < dt <= 1.0):
+        raise ParameterError(f"dt_s must be in (0, 1] s, got {dt_s!r}")
+    return dt
+
+
+def profile_constants(profile: Profile) -> tuple[float, ...]:
+    """``(I, B, M, l, tau_s, tau_c, tau_v, delta)`` of a profile, the kernels' model."""
+    if not isinstance(profile, Profile):
+        raise ParameterError(f"profile must be an estimation.profile.Profile, "
+                             f"got {type(profile).__name__}")
+    g, f = profile.gravity, profile.friction
+    return (profile.inertia_kg_m2, profile.damping_nm_s_per_rad, g.mass_kg, g.com_distance_m,
+            f.static_nm, f.coulomb_nm, f.viscous_nm_s_per_rad, f.stick_velocity_rad_s)
+
+
+#: The fields every estimator's constants start with, in the order of the kernels'
+#: ``C_*`` indices (:mod:`estimation._kernels`): the sample time, the profile's model,
+#: and ``friction_load`` (0 robot torque, 1 net torque; :data:`FRICTION_LOAD`).
+MODEL_FIELDS = ("dt_s", "inertia_kg_m2", "damping_nm_s_per_rad", "mass_kg", "com_distance_m",
+                "static_nm", "coulomb_nm", "viscous_nm_s_per_rad", "stick_velocity_rad_s",
+                "friction_load")
+
+
+def constants_type(name: str, own_fields: Iterable[str]) -> type:
+    """A NamedTuple of floats: :data:`MODEL_FIELDS` then an estimator's ``own_fields``.
+
+    The readable reference steps read it by field name (``c.inertia_kg_m2``); as a tuple
+    it is also the flat array the compiled kernels index (``np.array(c)``, the ``C_*``
+    then the estimator's own indices of :mod:`estimation._kernels`).
+    """
+    return NamedTuple(name, [(f, float) for f in (*MODEL_FIELDS, *own_fields)])
+
+
+def model_constants(profile: Profile, dt_s: float, params: Mapping[str, float]
+                    ) -> tuple[float, ...]:
+    """The :data:`MODEL_FIELDS` values: ``(Ts, *profile_constants, friction_load)``."""
+    return (check_dt(dt_s), *profile_constants(profile), params["friction_load"])
+
+
+_INPUT_LABELS = ("theta_rad", "theta_dot_rad_s", "tau_robot_nm")
+
+
+def refuse_non_finite(arrays, index: int | None = None) -> None:
+    """Raise the error for a frame holding a non-finite value (at ``index`` if known)."""
+    bad = [label for label, a in zip(_INPUT_LABELS, arrays, strict=True)
+           if not np.isfinite(a if index is None else a[index:index + 1]).all()]
+    where = "" if index is None else f" at sample {index} of the frame"
+    raise ParameterError(f"non-finite input in {', '.join(bad) or 'the frame'}{where}; "
+                         f"frame refused, filter state unchanged")
+
+
+def as_frame(theta_rad, theta_dot_rad_s, tau_robot_nm, *, check_finite: bool = True
+             ) -> tuple[np.ndarray, ...]:
+    """Three equal-length 1-D contiguous float64 arrays (length >= 1), all finite.
+
+    A NaN would stay in a filter's state for good, so a frame holding one is refused
+    (the compiled kernels check it themselves, before touching the state, so
+    ``Estimator.process`` passes ``check_finite=False`` for them).
+    """
+    a = np.ascontiguousarray(theta_rad, dtype=np.float64)
+    b = np.ascontiguousarray(theta_dot_rad_s, dtype=np.float64)
+    c = np.ascontiguousarray(tau_robot_nm, dtype=np.float64)
+    shape = a.shape
+    if not (len(shape) == 1 and shape[0] >= 1 and b.shape == shape and c.shape == shape):
+        a, b, c = (x.reshape(1) if x.ndim == 0 else x for x in (a, b, c))
+        for label, x in zip(_INPUT_LABELS, (a, b, c), strict=True):
+            if x.ndim != 1:
+                raise ParameterError(f"{label} must be 1-D, got shape {x.shape}")
+        if a.size < 1 or b.size != a.size or c.size != a.size:
+            raise ParameterError(f"inputs must have one equal length >= 1, got "
+                                 f"{[a.size, b.size, c.size]}")
+    arrays = (a, b, c)
+    if check_finite and not math.isfinite(float(arrays[0].sum() + arrays[1].sum()
+                                                + arrays[2].sum())):
+        refuse_non_finite(arrays)
+    return arrays
+
+
+class Estimator:
+    """Common shape of the estimators: ``process`` frames, ``reset``, inspect the state.
+
+    A subclass gives:
+
+    - ``name``, ``has_std`` and ``PARAMS`` (its parameter table);
+    - ``make_constants(profile, dt_s, params)``: its :func:`constants_type` tuple;
+    - ``kernel_name``: its loop in :mod:`estimation._kernels`, called as
+      ``kernel(theta, theta_dot, tau_robot, c, *kernel_state, *outputs)`` and returning -1
+      or the index of a non-finite sample (then nothing is changed);
+    - ``n_outputs`` (2 or 3) arrays per frame, and ``_output(*outputs) -> EstimateOutput``;
+    - ``_reset_state`` (sets the state arrays and ``kernel_state``, the tuple of them the
+      kernel updates in place), and for the reference path ``_load_state``,
+      ``_reference_sample(state, theta, theta_dot, tau_robot) -> (state, outputs)`` and
+      ``_store_state``.
+
+    ``compiled=False`` runs the readable reference step sample after sample instead of
+    the numba kernel (same numbers, tests compare them to 1e-12).
+    """
+
+    name = ""
+    has_std = True
+    PARAMS: Mapping[str, ParamSpec] = {}
+    kernel_name = ""
+    n_outputs = 2
+    kernel_state: tuple[np.ndarray, ...] = ()
+
+    def __init__(self, profile: Profile, dt_s: float = SAMPLE_TIME_S,
+                 params: Mapping[str, Any] | None = None, *, compiled: bool = True):
+        self.profile = profile
+        self.dt_s = check_dt(dt_s)
+        self.params = resolve(self.PARAMS, params, self.name)
+        self.model = profile_constants(profile)
+        self.compiled = bool(compiled)
+        if self.compiled:
+            from estimation import _kernels  # numba loads with the first compiled estimator
+            self._kernel = getattr(_kernels, self.kernel_name)
+        self.reset()
+
+    @classmethod
+    def make_constants(cls, profile: Profile, dt_s: float, params: Mapping[str, float]
+                       ) -> tuple[float, ...]:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        """Forget the filter state; the next sample starts a new run."""
+        self.samples_seen = 0
+        self.constants = self.make_constants(self.profile, self.dt_s, self.params)
+        self.c = np.array(self.constants, dtype=np.float64)   # the kernels' flat layout
+        self._reset_state()
+
+    def process(self, theta_rad, theta_dot_rad_s, tau_robot_nm) -> EstimateOutput:
+        """Estimate one frame of samples, carrying the filter state from the last call."""
+        theta, theta_dot, tau_robot = as_frame(theta_rad, theta_dot_rad_s, tau_robot_nm,
+                                               check_finite=not self.compiled)
+        out = self._run(theta, theta_dot, tau_robot)
+        self.samples_seen += theta.size
+        return out
+
+    def _run(self, theta, theta_dot, tau_robot) -> EstimateOutput:
+        n = theta.size
+        empty = np.empty   # unrolled: a comprehension costs 0.3 us a frame, 15 % of a 1-sample one
+        outputs = ((empty(n), empty(n)) if self.n_outputs == 2 else
+                   (empty(n), empty(n), empty(n)))
+        if self.compiled:
+            bad = self._kernel(theta, theta_dot, tau_robot, self.c, *self.kernel_state,
+                               *outputs)
+            if bad >= 0:
+                refuse_non_finite((theta, theta_dot, tau_robot), bad)
+        else:
+            state = self._load_state()
+            for k in range(n):
+                state, values = self._reference_sample(state, theta[k], theta_dot[k],
+                                                       tau_robot[k])
+                for out, value in zip(outputs, values, strict=True):
+                    out[k] = value
+            self._store_state(state)
+        return self._output(*outputs)
+
+    @classmethod
+    def estimate(cls, profile: Profile, theta_rad, theta_dot_rad_s, tau_robot_nm,
+                 dt_s: float = SAMPLE_TIME_S, params: Mapping[str, Any] | None = None,
+                 progress: Callable[[int, int], Any] | None = None, *,
+                 compiled: bool = True) -> EstimateOutput:
+        """Batch entry point: a new estimator over whole arrays (see :func:`run_chunked`)."""
+        return run_chunked(cls(profile, dt_s, params, compiled=compiled), theta_rad,
+                           theta_dot_rad_s, tau_robot_nm, progress)
+
+    # -- what a subclass implements ---------------------------------------------------------
+
+    def _reset_state(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _load_state(self):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _store_state(self, state) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _reference_sample(self, state, theta_rad: float, theta_dot_rad_s: float,
+                          tau_robot_nm: float):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _output(self, *outputs: np.ndarray) -> EstimateOutput:  # pragma: no cover
+        raise NotImplementedError
+
+
+def run_chunked(est: Estimator, theta_rad, theta_dot_rad_s, tau_robot_nm,
+                progress: Callable[[int, int], Any] | None = None,
+                chunk: int = BATCH_CHUNK_SAMPLES) -> EstimateOutput:
+    """Feed ``est`` whole arrays in chunks and concatenate the outputs."""
+    theta, theta_dot, tau_robot = as_frame(theta_rad, theta_dot_rad_s, tau_robot_nm)
+    n = theta.size
+    if progress is None or n <= chunk:
+        out = est.process(theta, theta_dot, tau_robot)
+        if progress is not None:
+            progress(n, n)
+        return out
+    parts: list[EstimateOutput] = []
+    for start in range(0, n, chunk):
+        stop = min(n, start + chunk)
+        parts.append(est.process(theta[start:stop], theta_dot[start:stop],
+                                 tau_robot[start:stop]))
+        progress(stop, n)
+    return EstimateOutput(
+        tau_ankle_nm=np.concatenate([p.tau_ankle_nm for p in parts]),
+        tau_ankle_std_nm=np.concatenate([p.tau_ankle_std_nm for p in parts]),
+        extra={k: np.concatenate([p.extra[k] for p in parts]) for k in parts[0].extra},
+    )

@@ -1,0 +1,106 @@
+"""``talus estimate``: run an estimator over a recording CSV and write the ankle torque."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+
+from server.cli.commands import _common
+
+EXAMPLE = ("talus estimate rec.csv --profile p.json --estimator kalman -o out.csv "
+           "--param q_tau=0.002 --json")
+#: Recordings longer than this get a progress bar on stderr.
+PROGRESS_MIN_S = 5.0
+
+
+def register(sub) -> None:
+    p = _common.add_parser(sub, "estimate", "estimate the ankle torque over a recording CSV",
+                           EXAMPLE)
+    p.add_argument("recording", metavar="REC.csv", help="recording CSV (.csv or .csv.gz)")
+    p.add_argument("--profile", required=True, metavar="P.json", help="profile JSON")
+    p.add_argument("--estimator", default="kalman",
+                   help="momentum, kalman (default) or kalman-momentum")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.csv",
+                   help="where to write t_s, tau_ankle_nm, tau_passive_nm, tau_active_nm "
+                        "(+ tau_ankle_std_nm)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="override an estimator parameter (repeatable), e.g. k_i=0.85")
+    p.add_argument("--sample-rate-hz", type=float, default=2000.0,
+                   help="the rate the recording must have (default 2000; 0 accepts any "
+                        "uniform rate)")
+    p.add_argument("--json", action="store_true",
+                   help="print a summary with per-phase metrics as JSON on stdout")
+    p.set_defaults(func=run)
+
+
+def _clean(obj):
+    """Replace non-finite floats with None so the JSON is strict."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    return obj
+
+
+def run(args: argparse.Namespace) -> int:
+    from estimation.errors import ParameterError
+    from estimation.estimators import estimate_batch, make_estimator, run_chunked
+    from estimation.metrics import summarize
+    from estimation.model import passive_active_split
+    from sessions.recording_csv import read_recording, write_csv_atomic
+
+    rate = args.sample_rate_hz
+    if not (math.isfinite(rate) and rate >= 0.0):
+        raise ParameterError(f"--sample-rate-hz must be >= 0, got {rate!r}")
+    params = _common_params(args)
+    profile = _common.read_profile(args.profile)
+    rec = read_recording(args.recording, sample_rate_hz=rate or None)
+    dt_s = 1.0 / rate if rate else rec.dt_s
+    est = make_estimator(args.estimator, profile, dt_s, params)
+    n = len(rec)
+    if n * dt_s > PROGRESS_MIN_S:
+        from tqdm import tqdm
+        with tqdm(total=n, file=sys.stderr, unit="sample", unit_scale=True,
+                  desc=f"{args.estimator}", leave=False) as bar:
+            def progress(done: int, total: int) -> None:
+                bar.update(done - bar.n)
+            out = run_chunked(est, rec.theta_rad, rec.theta_dot_rad_s, rec.tau_robot_nm,
+                              progress, chunk=1 << 16)
+    else:
+        out = estimate_batch(args.estimator, profile, rec.theta_rad, rec.theta_dot_rad_s,
+                             rec.tau_robot_nm, dt_s, params)
+    tau_ankle = out.tau_ankle_nm + 0.0   # no "-0" in the CSV
+    passive, active = passive_active_split(tau_ankle, rec.theta_rad,
+                                           profile.stiffness_nm_per_rad)
+    passive += 0.0
+    columns = {"t_s": rec.t_s, "tau_ankle_nm": tau_ankle,
+               "tau_passive_nm": passive, "tau_active_nm": active}
+    if est.has_std:
+        columns["tau_ankle_std_nm"] = out.tau_ankle_std_nm
+    try:
+        write_csv_atomic(args.output, columns)
+    except OSError as exc:
+        print(f"talus estimate: error: cannot write {os.fspath(args.output)!r}: "
+              f"{exc.strerror}", file=sys.stderr)
+        return 1
+    print(f"talus estimate: wrote {os.fspath(args.output)} ({n} samples, {args.estimator})",
+          file=sys.stderr)
+    if args.json:
+        summary = summarize(rec.t_s, rec.theta_rad, rec.tau_robot_nm, tau_ankle,
+                            passive, active, rec.tau_ext_nm, rec.phase)
+        report = {"estimator": args.estimator, "params": est.params,
+                  "recording": os.fspath(args.recording), "profile": os.fspath(args.profile),
+                  "output": os.fspath(args.output), "columns": list(columns),
+                  "sample_rate_hz": 1.0 / dt_s, **summary}
+        print(json.dumps(_clean(report), indent=1, allow_nan=False))
+    return 0
+
+
+def _common_params(args: argparse.Namespace) -> dict:
+    from estimation.estimators import parse_param_overrides
+    return parse_param_overrides(args.param, args.estimator)

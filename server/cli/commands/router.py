@@ -1,0 +1,43 @@
+"""``talus router``: a Zenoh router in this process, for components on other machines."""
+
+from __future__ import annotations
+
+import argparse
+
+from server.cli.commands import _common
+
+
+def register(sub) -> None:
+    p = _common.add_parser(
+        sub, "router", "run a Zenoh router that robots, workers and servers join",
+        "talus router --listen tcp/127.0.0.1:7447")
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help="endpoint to listen on, repeatable (default tcp/127.0.0.1:7447); "
+                        "same as --zenoh-listen")
+    _common.add_live_options(p, realtime=False)
+    p.set_defaults(func=run, zenoh_mode="router")
+
+
+def run(args: argparse.Namespace) -> int:
+    import logging
+    import time
+
+    from server.live import _runtime, zenoh_config
+
+    _runtime.setup_logging()
+    log = logging.getLogger("talus.router")
+    _, connect, listen = zenoh_config.endpoints_from_args(args)
+    listen = (args.listen or []) + (args.zenoh_listen or []) or listen
+    stop = _runtime.stop_event()
+    session = zenoh_config.open_session("router", connect, listen,
+                                        config_file=args.zenoh_config)
+    try:
+        where = ",".join(listen) or zenoh_config.DEFAULT_ENDPOINT
+        _runtime.ready(f"talus router: listening on {where} (zid {session.zid()}; "
+                       f"monotonic {time.monotonic():.6f})")
+        while not stop.wait(1.0):
+            pass
+        log.info("router stopping")
+    finally:
+        session.close()
+    return 0

@@ -1,0 +1,108 @@
+"""``talus serve``: the REST API (and dashboard) with uvicorn, on 127.0.0.1 unless told.
+
+::
+
+    TALUS_SECRET_KEY=... talus serve --data-dir data --port 8000
+    talus serve --data-dir data --init-secret        # make DATA/secret.key (0600) once
+    talus serve --simulate --data-dir data           # the whole stack with a simulated robot
+
+No secret, no start: ``TALUS_SECRET_KEY`` or a ``secret.key`` made on purpose with
+``--init-secret``. No users, no default account: on a store without users ``serve``
+asks for a first admin password on a terminal (or takes ``TALUS_ADMIN_PASSWORD``), or
+tells you to run ``talus user add``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+from server.cli.commands import _common
+
+EXAMPLE = "TALUS_SECRET_KEY=$(cat key) talus serve --data-dir data --host 127.0.0.1 --port 8000"
+
+
+def register(sub) -> None:
+    p = _common.add_parser(sub, "serve", "serve the REST API and dashboard (uvicorn)", EXAMPLE)
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    _common.add_data_dir(p)
+    p.add_argument("--database-url", default=os.environ.get("TALUS_DATABASE_URL"),
+                   help="PostgreSQL URL instead of the data folder (env TALUS_DATABASE_URL)")
+    p.add_argument("--init-secret", action="store_true",
+                   help="create DATA_DIR/secret.key (mode 0600) if missing and use it")
+    p.add_argument("--simulate", action="store_true",
+                   help="the whole stack on this machine with a simulated robot")
+    p.add_argument("--simulate-protocol", default=None, metavar="NAME",
+                   help="protocol the simulated robot runs (see talus simulate --list)")
+    p.add_argument("--simulate-friction-scale", type=float, default=0.1, metavar="X",
+                   help="the simulated robot's friction as a fraction of the thesis's "
+                        "(default 0.1; 1 is the thesis's static 3.88 N m)")
+    _common.add_zenoh_options(p)
+    p.set_defaults(func=run)
+
+
+def _first_admin(store) -> None:
+    if store.user_count():
+        return
+    from server.cli.commands.user import read_password
+    from server.security import MIN_PASSWORD_CHARS, hash_password
+    password = os.environ.get("TALUS_ADMIN_PASSWORD")
+    if password is None and sys.stdin.isatty():
+        print("talus serve: the store has no users; choose a password for the first "
+              "account, 'admin'", file=sys.stderr)
+        password = read_password("admin password: ")
+    if password is None:
+        print("talus serve: the store has no users yet: add one with\n"
+              "  talus user add --username NAME --role admin --data-dir DIR", file=sys.stderr)
+        return
+    if len(password) < MIN_PASSWORD_CHARS:
+        raise SystemExit(f"talus serve: the admin password needs at least "
+                         f"{MIN_PASSWORD_CHARS} characters")
+    store.create_user("admin", hash_password(password), "admin")
+    print("talus serve: created the admin account 'admin'", file=sys.stderr)
+
+
+def run(args) -> int:
+    from server.settings import SettingsError, init_secret, load_settings
+
+    if args.simulate:
+        try:
+            from server.cli import stack
+        except ModuleNotFoundError as exc:
+            if exc.name != "server.cli.stack":
+                raise
+            print("talus serve: --simulate needs server/cli/stack.py (the full stack), which "
+                  "is not in this install; run talus serve without --simulate",
+                  file=sys.stderr)
+            return 2
+        return int(stack.run(args) or 0)
+
+    if args.init_secret:
+        if not args.data_dir:
+            print("talus serve: --init-secret needs --data-dir", file=sys.stderr)
+            return 2
+        path = init_secret(args.data_dir)
+        print(f"talus serve: using the secret in {path}", file=sys.stderr)
+    try:
+        settings = load_settings(data_dir=args.data_dir, database_url=args.database_url)
+    except SettingsError as exc:
+        print(f"talus serve: {exc}", file=sys.stderr)
+        return 2
+
+    import uvicorn
+
+    from server.app import create_app
+    from sessions.errors import StoreError
+    from sessions.store import open_store
+    try:
+        store = open_store(data_dir=settings.data_dir, database_url=settings.database_url)
+    except StoreError as exc:
+        print(f"talus serve: {exc}", file=sys.stderr)
+        return 2
+    _first_admin(store)
+    app = create_app(settings, store=store)
+    print(f"talus serve: http://{args.host}:{args.port}/ (API docs at /docs)", file=sys.stderr)
+    uvicorn.run(app, host=args.host, port=args.port, log_level="info")
+    store.close()
+    return 0

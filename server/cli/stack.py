@@ -1,0 +1,309 @@
+"""``talus serve --simulate``: the whole stack on one machine.
+
+One process holds the store (SQLite in the data folder), the API and the dashboard
+(FastAPI + uvicorn), the live hub and the 3D view, and a Zenoh router on a private
+loopback port; the simulated robot (``talus robot-sim``, a protocol in a loop) and the
+estimation worker (``talus worker``, which also records live sessions to the store) run
+as child processes that connect to that router. Everything listens on 127.0.0.1 unless
+``--host`` says otherwise; the viser servers always stay on 127.0.0.1 behind the login.
+
+First start: the admin password comes from ``TALUS_ADMIN_PASSWORD`` or is asked for
+(getpass, twice); the user is ``admin``, who has every permission (users, audit, patient
+data, sessions). With ``--simulate`` a demo subject and its profile on the simulated
+robot are made too, so the admin can record from the live monitor at once.
+Secrets follow :mod:`server.settings`: without ``TALUS_SECRET_KEY``, ``--simulate``
+writes a random ``secret.key`` (mode 0600) into the data folder and says so.
+"""
+
+from __future__ import annotations
+
+import getpass
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+SIM_ROBOT = "sim-1"
+SIM_SUBJECT = "SIM-01"
+#: passive then active-2 (Table 4, K_v 30, B_v 5): shows both parts of the ankle torque
+SIM_PROTOCOL = "ankle-test3"
+#: the thesis's choice (and the registry's best on its protocols)
+ESTIMATOR = "kalman"
+#: the simulated robot's friction, as a fraction of the thesis's (static 3.88 N m): a
+#: tenth, like the independent reference simulator's mock-up recordings. With the full
+#: friction the joint sticks in the active phases and the ankle torque inside +/-3.88 N m
+#: is unobservable from the robot's own sensors.
+FRICTION_SCALE = 0.1
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def _say(msg: str) -> None:
+    print(f"talus serve: {msg}", flush=True)
+
+
+def _admin_password() -> str:
+    from server.security import MIN_PASSWORD_CHARS
+    pw = os.environ.get("TALUS_ADMIN_PASSWORD")
+    if pw:
+        return pw
+    if not sys.stdin.isatty():
+        raise SystemExit("talus serve: first start: set TALUS_ADMIN_PASSWORD (no terminal to "
+                         "ask for the admin password)")
+    while True:
+        pw = getpass.getpass(f"New password for user 'admin' (at least {MIN_PASSWORD_CHARS} "
+                             "characters): ")
+        if len(pw) < MIN_PASSWORD_CHARS:
+            print("too short")
+            continue
+        if getpass.getpass("Again: ") == pw:
+            return pw
+        print("the two passwords differ")
+
+
+def _friction_scale(args) -> float:
+    scale = getattr(args, "simulate_friction_scale", None)
+    scale = FRICTION_SCALE if scale is None else float(scale)
+    if not scale >= 0.0:
+        raise SystemExit(f"talus serve: --simulate-friction-scale must be >= 0, got {scale}")
+    return scale
+
+
+def sim_profile(protocol: str = SIM_PROTOCOL, friction_scale: float = FRICTION_SCALE):
+    """The nominal profile of the plant the simulated robot runs (same friction)."""
+    from estimation.sim import Simulation
+    return Simulation(protocol=protocol, friction_scale=friction_scale).profile
+
+
+def ensure_accounts(store, simulate: bool, protocol: str = SIM_PROTOCOL,
+                    friction_scale: float = FRICTION_SCALE) -> None:
+    """The first start's admin (and, simulating, a demo subject and its profiles)."""
+    from server.security import hash_password
+    if store.user_count() == 0:
+        pw = _admin_password()
+        store.create_user("admin", hash_password(pw), "admin")
+        _say("created user 'admin'")
+    if simulate:
+        store.ensure_robot(SIM_ROBOT, "simulated Anklebot")
+        if not any(s["code"] == SIM_SUBJECT for s in store.list_subjects()):
+            subj = store.create_subject({"code": SIM_SUBJECT, "body_mass_kg": 72.0,
+                                         "foot_length_m": 0.26, "affected_side": "left",
+                                         "notes": "simulated subject"})
+            nominal = sim_profile(protocol, friction_scale)
+            store.add_profile(subj["id"], SIM_ROBOT, nominal.to_dict(), source="simulator",
+                              recording={"name": f"simulator protocol {protocol}, friction "
+                                                 f"x{friction_scale:g}"})
+            _say(f"created subject {SIM_SUBJECT} with its nominal profile on {SIM_ROBOT}")
+            _identify_demo(store, subj["id"], nominal)
+
+
+def _identify_demo(store, subject_id: int, nominal) -> None:
+    """Version 2 of the demo subject's profile: its impedance identified (eq. 3.12-3.14)
+    from a simulated perturbation run, with the Bode data kept in ``fit_quality``."""
+    from estimation.errors import TalusInputError
+    from estimation.identify import identify_impedance, subject_profile
+    from estimation.sim import Simulation
+
+    sim = Simulation(protocol="identification", friction=False, seed=4)
+    b = sim.step(int(round(sim.protocol.duration_s / sim.dt_s)))
+    try:
+        fit = identify_impedance(b["t_s"], b["theta_rad"], b["theta_dot_rad_s"],
+                                 b["tau_robot_nm"], kv_nm_per_rad=float(b["kv_nm_per_rad"][0]),
+                                 bv_nm_s_per_rad=float(b["bv_nm_s_per_rad"][0]),
+                                 theta_ref_rad=b["theta_ref_rad"],
+                                 tau_perturbation_nm=b["tau_perturbation_nm"])
+    except TalusInputError as exc:
+        _say(f"demo identification failed ({exc}); keeping the nominal profile")
+        return
+    source = {"recording": "simulator protocol identification (60 s, seed 4)"}
+    profile = subject_profile(fit, base=nominal, source=source)
+    store.add_profile(subject_id, SIM_ROBOT, profile.to_dict(), source="identification",
+                      recording={"name": source["recording"]},
+                      fit_quality={**fit.summary(), "bode": fit.bode_data()})
+    _say(f"identified {SIM_SUBJECT}'s impedance from a simulated run (profile version 2)")
+
+
+def _secret(data_dir: Path, simulate: bool) -> None:
+    from server.settings import init_secret, secret_path
+    if os.environ.get("TALUS_SECRET_KEY") or secret_path(data_dir).exists():
+        return
+    if not simulate:
+        return  # load_settings explains what to do
+    path = init_secret(data_dir)
+    _say(f"no TALUS_SECRET_KEY: wrote a random secret to {path} (mode 0600); keep it "
+         "private, tokens are signed with it")
+
+
+def _has_command(name: str) -> bool:
+    import importlib.util
+    return importlib.util.find_spec(f"server.cli.commands.{name}") is not None
+
+
+class SimRobot(threading.Thread):
+    """In-process simulated robot (used when ``talus robot-sim`` is not installed): the
+    protocol in a loop, paced at 2 kHz, 20 samples a frame, with its liveliness token."""
+
+    def __init__(self, session, robot_id: str = SIM_ROBOT, protocol: str = SIM_PROTOCOL,
+                 friction_scale: float = FRICTION_SCALE):
+        super().__init__(daemon=True, name="talus-sim-robot")
+        from estimation.sim import Simulation
+        self.session = session
+        self.robot_id = robot_id
+        self.sim = Simulation(protocol=protocol, loop=True, friction_scale=friction_scale)
+        self.stop_event = threading.Event()
+
+    def run(self) -> None:
+        from server.live import wire
+        pub = self.session.declare_publisher(wire.key(wire.SAMPLES_KEY, self.robot_id))
+        token = self.session.liveliness().declare_token(wire.key(wire.ALIVE_KEY, self.robot_id))
+        n, seq = 20, 0
+        t0 = time.monotonic()
+        try:
+            while not self.stop_event.is_set():
+                b = self.sim.step(n)
+                pub.put(wire.encode_samples(seq, b["t_s"], b["theta_rad"], b["theta_dot_rad_s"],
+                                            b["tau_robot_nm"], b["theta_ref_rad"],
+                                            b["tau_ext_nm"]))
+                seq += n
+                delay = t0 + seq * self.sim.dt_s - time.monotonic()
+                if delay > 0:
+                    self.stop_event.wait(delay)
+        finally:
+            token.undeclare()
+            pub.undeclare()
+
+
+def _children(args, zenoh_endpoint: str, data_dir: Path, protocol: str,
+              friction_scale: float = FRICTION_SCALE) -> list[subprocess.Popen]:
+    """``talus worker`` and ``talus robot-sim`` connected to our router."""
+    import json
+
+    zen = ["--zenoh-mode", "client", "--zenoh-connect", zenoh_endpoint]
+    exe = [sys.executable, "-m", "server.cli"]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("TALUS_ZENOH_")}
+    store_opts = (["--database-url", args.database_url] if getattr(args, "database_url", None)
+                  else ["--data-dir", str(data_dir)])
+    procs = []
+    if _has_command("worker"):
+        extra = []
+        if getattr(args, "simulate", False):
+            # robots without a live session are estimated with the simulated plant's profile
+            path = data_dir / "sim-profile.json"
+            path.write_text(json.dumps(sim_profile(protocol, friction_scale).to_dict()))
+            extra = ["--profile", str(path), "--estimator", ESTIMATOR]
+        procs.append(subprocess.Popen([*exe, "worker", *store_opts, *extra, *zen], env=env))
+    else:
+        _say("talus worker is not installed: no live estimates")
+    if getattr(args, "simulate", False) and _has_command("robot_sim"):
+        procs.append(subprocess.Popen([*exe, "robot-sim", "--robot-id", SIM_ROBOT,
+                                       "--protocol", protocol, "--loop",
+                                       "--friction-scale", repr(friction_scale), *zen],
+                                      env=env))
+    return procs
+
+
+def run(args) -> int:
+    """Start the stack; block until Ctrl-C or SIGTERM."""
+    import uvicorn
+
+    from server.app import create_app
+    from server.dashboard import include_web
+    from server.dashboard.live_feed import LiveHub
+    from server.live import zenoh_config
+    from server.settings import SettingsError, load_settings
+    from sessions.store import open_store
+
+    simulate = bool(getattr(args, "simulate", False))
+    host = getattr(args, "host", None) or "127.0.0.1"
+    port = int(getattr(args, "port", None) or 8000)
+    data_dir = Path(getattr(args, "data_dir", None) or os.environ.get("TALUS_DATA_DIR")
+                    or "data").expanduser().resolve()
+    data_dir.mkdir(parents=True, exist_ok=True)
+    _secret(data_dir, simulate)
+    try:
+        settings = load_settings(data_dir=data_dir,
+                                 database_url=getattr(args, "database_url", None))
+    except SettingsError as exc:
+        print(f"talus serve: error: {exc}", file=sys.stderr)
+        return 2
+    import logging
+    logging.getLogger("alembic").setLevel(logging.WARNING)   # no migration chatter on start
+    store = open_store(data_dir=settings.data_dir, database_url=settings.database_url)
+    protocol = getattr(args, "simulate_protocol", None) or SIM_PROTOCOL
+    friction_scale = _friction_scale(args)
+    ensure_accounts(store, simulate, protocol, friction_scale)
+
+    zport = free_port()
+    endpoint = f"tcp/127.0.0.1:{zport}"
+    session = zenoh_config.open_session("router", listen=[endpoint])
+    hub = LiveHub(session).start()
+    app = create_app(settings, store=store)
+    if not hasattr(app.state, "talus_web_settings"):
+        include_web(app, settings)
+    app.state.talus_live_hub = hub
+
+    procs = _children(args, endpoint, data_dir, protocol, friction_scale)
+    sim = None
+    if simulate and not _has_command("robot_sim"):
+        sim = SimRobot(session, protocol=protocol, friction_scale=friction_scale)
+        sim.start()
+
+    from uvicorn.config import WS_PROTOCOLS
+    ws = "websockets-sansio" if "websockets-sansio" in WS_PROTOCOLS else "websockets"
+    server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning",
+                                           ws=ws, lifespan="on"))
+    shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
+    robot = f"live/{SIM_ROBOT}" if simulate else "live"
+    _say(f"data in {data_dir}; Zenoh router on {endpoint}")
+    _say(f"open http://{shown}:{port}/{robot}  (Ctrl-C stops)")
+
+    def _term(*_):
+        server.should_exit = True
+    signal.signal(signal.SIGTERM, _term)
+    try:
+        server.run()
+    finally:
+        if sim is not None:
+            sim.stop_event.set()
+            sim.join(timeout=2)
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        viewers = getattr(app.state, "talus_viewer_hub", None)
+        if viewers is not None:
+            viewers.stop()
+        hub.stop()
+        session.close()
+        store.close()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m server.cli.stack [--simulate] [--host H] [--port P] [--data-dir D]``."""
+    import argparse
+    p = argparse.ArgumentParser(prog="python -m server.cli.stack",
+                                description=__doc__.split("\n")[0])
+    p.add_argument("--simulate", action="store_true")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--data-dir", default=os.environ.get("TALUS_DATA_DIR"))
+    p.add_argument("--simulate-protocol", default=None)
+    p.add_argument("--simulate-friction-scale", type=float, default=FRICTION_SCALE)
+    p.add_argument("--database-url", default=os.environ.get("TALUS_DATABASE_URL"))
+    return run(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

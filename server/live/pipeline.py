@@ -1,0 +1,277 @@
+"""One robot's state in the worker, and the per-frame hot path (:meth:`RobotPipeline.handle`).
+
+Per sample frame: decode it as a numpy structured view (:func:`server.live.wire.decode_samples`),
+track its sequence (:mod:`server.live.sequence`), run the estimator once over the frame's
+columns, publish the estimate frames (kind 2 on ``estimates``, kind 5 with the 95 %
+intervals and the held flag on ``estimates2``, from
+:func:`server.live.intervals_adapter.interval_fields`), check the alert limits, hand both
+to the store thread. The owning :class:`server.live.worker.Worker` gives the transport,
+the estimator factory, the defaults and the rate-limited log; this module does not import it.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import Counter
+from typing import Any
+
+import numpy as np
+
+from server.live import wire
+from server.live.alerts import AlertChecker
+from server.live.intervals_adapter import interval_fields, stiffness_se_nm_per_rad
+from server.live.sequence import GAP, OVERLAP, RESTART, SequenceTracker
+from server.live.store_link import LiveSession
+
+log = logging.getLogger("talus.worker")
+
+#: A new robot's first frames wait this long at most for its live-session lookup, so a
+#: session started before the robot is recorded (and estimated as it says) from sample 0.
+LOOKUP_HOLD_S = 1.0
+
+
+class _Muted:
+    """A publisher that drops what it is given (frames replayed by a handover)."""
+
+    @staticmethod
+    def put(_payload) -> None:
+        pass
+
+
+_MUTED = _Muted()
+
+
+class RobotPipeline:
+    """One robot's state in the worker: tracker, estimator, alerts, counters."""
+
+    def __init__(self, robot_id: str, worker):
+        self.robot_id = robot_id
+        self.worker = worker
+        t = worker.transport
+        self.pub_estimates = t.publisher(wire.key(wire.ESTIMATES_KEY, robot_id))
+        self.pub_estimates2 = t.publisher(wire.key(wire.ESTIMATES2_KEY, robot_id))
+        self.pub_alerts = t.publisher(wire.key(wire.ALERTS_KEY, robot_id), priority="high")
+        self.pub_status = t.publisher(wire.key(wire.STATUS_KEY, robot_id), priority="low")
+        self.tracker = SequenceTracker()
+        self.alerts = AlertChecker(robot_id)
+        self.session: LiveSession | None = None
+        self.record_offset_s = 0.0
+        self.estimator = None
+        self.estimator_name = ""
+        self.stiffness_nm_per_rad = 0.0
+        self.stiffness_se_nm_per_rad = 0.0
+        self._config: tuple | None = None
+        self.configure(None)
+        self.samples = 0
+        self.frames = 0
+        self.rejected: Counter = Counter()
+        self.errors = 0
+        self.alive = False
+        self.state = "waiting"       # waiting | streaming | stalled | gone
+        self.last_rx = time.monotonic()
+        self.last_t_s: float | None = None
+        self._rate_samples = 0
+        self._rate_time = time.monotonic()
+        self.samples_per_s = 0.0
+        self._held: list[tuple[bytes, float]] | None = None
+        self._hold_until = 0.0
+        self.handover = None         # server.live.membership.Handover while taking over
+
+    def hold_until_looked_up(self, now: float) -> None:
+        """Buffer frames until the store has said whether this robot has a live session."""
+        self._held = []
+        self._hold_until = now + LOOKUP_HOLD_S
+
+    def release(self) -> None:
+        """Process the frames held while the session lookup was under way, in order."""
+        held, self._held = self._held, None
+        for payload, t_rx in held or ():
+            self.handle(payload, t_rx)
+
+    # -- configuration ---------------------------------------------------------------------
+    def configure(self, session: LiveSession | None) -> None:
+        """Pick the estimator and profile of ``session`` (or the worker's defaults)."""
+        w = self.worker
+        if (session.id if session else None) != (self.session.id if self.session else None):
+            self.record_offset_s = 0.0
+        self.session = session
+        name = session.estimator if session else w.estimator_name
+        params = session.params if session else w.params
+        profile = (session.profile if session and session.profile else w.profile)
+        self.alerts.session_id = session.id if session else None
+        self.alerts.set_active_limit(session.active_torque_limit_nm if session else None)
+        config = (name, tuple(sorted(params.items())), profile)
+        if config == self._config:
+            return
+        try:
+            est = w.estimator_factory(name, profile, params)
+        except Exception as exc:
+            log.error("robot %s: cannot make estimator %r (%s); keeping %r", self.robot_id,
+                      name, exc, self.estimator_name)
+            if self.estimator is not None:
+                return
+            name, profile = w.estimator_name, w.profile
+            est = w.estimator_factory(name, profile, w.params)
+        self.estimator, self.estimator_name, self._config = est, name, config
+        self.stiffness_nm_per_rad = profile.stiffness_nm_per_rad
+        self.stiffness_se_nm_per_rad = stiffness_se_nm_per_rad(profile)
+
+    # -- the hot path ------------------------------------------------------------------------
+    def handle(self, payload: bytes, now: float, publish: bool = True,
+               record: bool = True) -> None:
+        """One sample frame. A handover (server/live/membership.py) replays frames with
+        ``publish=False`` (another worker may have published them) and warms the
+        estimator with ``record=False`` too."""
+        if self._held is not None:
+            if now < self._hold_until:
+                self._held.append((payload, now))
+                return
+            self.release()
+        w = self.worker
+        try:
+            frame = wire.decode_samples(payload, w.geometry)
+        except wire.FrameError as exc:
+            self.rejected[exc.reason] += 1
+            w.rejected_total += 1
+            w.rlog.warning((self.robot_id, exc.reason), "robot %s: frame rejected: %s",
+                           self.robot_id, exc)
+            return
+        self.last_rx = now
+        if self.state != "streaming" and (self.alive or self.state != "gone"):
+            self._set_state("streaming", now)
+        verdict = self.tracker.accept(frame.first_seq, frame.count)
+        if not verdict.process:
+            return
+        records = frame.records[verdict.skip:] if verdict.skip else frame.records
+        first_seq = frame.first_seq + verdict.skip
+        t_s = records["t_s"]
+        if verdict.kind == RESTART:
+            self.estimator.reset()
+            if self.last_t_s is not None and self.session is not None:
+                # Keep the session's time axis increasing across a publisher restart.
+                self.record_offset_s = self.last_t_s + self.record_offset_s \
+                    + w.dt_s - float(t_s[0])
+            self._event("restart", float(t_s[0]) + self.record_offset_s,
+                        {"seq": first_seq, "record_time_offset_s": self.record_offset_s})
+        elif verdict.kind == GAP:
+            self._event("gap", float(t_s[0]), {"first_missing_seq": verdict.first_missing,
+                                                "missing": verdict.missing})
+        elif verdict.kind == OVERLAP:
+            w.rlog.warning((self.robot_id, "overlap"), "robot %s: overlapping frame at seq %d",
+                           self.robot_id, frame.first_seq)
+        # Contiguous copies of the estimator's inputs, by name from the structured view.
+        theta = records["theta_rad"].copy()
+        tau_robot = records["tau_robot_nm"].copy()
+        try:
+            out = self.estimator.process(theta, records["theta_dot_rad_s"].copy(), tau_robot)
+        except Exception as exc:
+            self.errors += 1
+            w.rlog.warning((self.robot_id, "estimator"), "robot %s: estimator failed: %r",
+                           self.robot_id, exc)
+            return
+        iv = interval_fields(out, theta, self.stiffness_nm_per_rad,
+                             self.stiffness_se_nm_per_rad)
+        (self.pub_estimates if publish else _MUTED).put(wire.encode_estimates(
+            first_seq, t_s, iv.tau_ankle_nm, iv.tau_passive_nm, iv.tau_active_nm,
+            iv.tau_ankle_std_nm))
+        payload_out = wire.encode_estimates_v2(
+            first_seq, t_s, iv.tau_ankle_nm, iv.tau_passive_nm, iv.tau_active_nm,
+            iv.tau_ankle_std_nm, iv.tau_ankle_lo_nm, iv.tau_ankle_hi_nm, iv.tau_passive_lo_nm,
+            iv.tau_passive_hi_nm, iv.tau_active_lo_nm, iv.tau_active_hi_nm, iv.held)
+        (self.pub_estimates2 if publish else _MUTED).put(payload_out)
+        alerts = () if not publish else self.alerts.check(
+            first_seq, t_s, theta, tau_robot, iv.tau_active_nm, iv.tau_active_lo_nm,
+            iv.tau_active_hi_nm)
+        for msg in alerts:
+            self.pub_alerts.put(msg)
+            if self.session is not None:
+                body = wire.decode_json(msg)
+                self._event("alert", body["t_s"], body)
+        n = len(records)
+        self.samples += n
+        self.frames += 1
+        self._rate_samples += n
+        self.last_t_s = float(t_s[-1])
+        if record and self.session is not None and w.store_link is not None:
+            estimates = np.frombuffer(payload_out, wire.ESTIMATE_V2_DTYPE,
+                                      offset=wire.HEADER_SIZE)
+            if self.record_offset_s:
+                records = records.copy()
+                records["t_s"] += self.record_offset_s
+            w.store_link.record(self.robot_id, self.session.id, records, estimates, first_seq)
+
+    # -- state, status ----------------------------------------------------------------------
+    def _event(self, kind: str, t_s: float | None, payload: dict) -> None:
+        if self.session is not None and self.worker.store_link is not None:
+            self.worker.store_link.event(self.robot_id, kind, t_s, payload)
+
+    def _set_state(self, state: str, now: float) -> None:
+        old, self.state = self.state, state
+        if old == state:
+            return
+        if state == "stalled":
+            silent = now - self.last_rx
+            log.warning("robot %s: no samples for %.0f ms: stalled", self.robot_id,
+                        silent * 1e3)
+            self.pub_alerts.put(wire.alert_message(
+                self.robot_id, "stalled", "raised", self.tracker.expected or 0,
+                self.last_t_s if self.last_t_s is not None else math.nan, silent,
+                self.worker.stall_s, "s", self.alerts.session_id,
+                f"no samples for {silent * 1e3:.0f} ms"))
+            self._event("stalled", self.last_t_s, {"silent_s": silent})
+        elif old == "stalled" and state == "streaming":
+            self.pub_alerts.put(wire.alert_message(
+                self.robot_id, "stalled", "cleared", self.tracker.expected or 0,
+                self.last_t_s if self.last_t_s is not None else math.nan, now - self.last_rx,
+                self.worker.stall_s, "s", self.alerts.session_id, "samples again"))
+            self._event("stall_ended", self.last_t_s, {})
+        self.publish_status(now)
+
+    def tick(self, now: float) -> None:
+        if self._held is not None and now >= self._hold_until:
+            self.release()   # the store is slow to answer: go on with the defaults
+        if self.state == "streaming" and now - self.last_rx > self.worker.stall_s:
+            self._set_state("stalled", now)
+
+    def set_alive(self, alive: bool, now: float) -> None:
+        if alive == self.alive:
+            return
+        self.alive = alive
+        w = self.worker
+        if not alive:
+            log.warning("robot %s: liveliness token gone", self.robot_id)
+            if w.store_link is not None:
+                w.store_link.robot_gone(self.robot_id, self.last_t_s, "robot gone")
+            self._set_state("gone", now)
+        else:
+            log.info("robot %s: alive", self.robot_id)
+            if self.state == "gone":
+                self.tracker.expect_restart()
+            if w.store_link is not None:
+                w.store_link.robot_back(self.robot_id)
+            if self.state == "gone":
+                self._set_state("waiting", now)
+            else:
+                self.publish_status(now)
+
+    def status(self, now: float) -> dict[str, Any]:
+        elapsed = now - self._rate_time
+        if elapsed >= 0.5:
+            self.samples_per_s = self._rate_samples / elapsed
+            self._rate_samples = 0
+            self._rate_time = now
+        return {"state": self.state, "alive": self.alive,
+                "samples_per_s": round(self.samples_per_s, 1), "samples": self.samples,
+                "frames": self.frames, **self.tracker.counters(),
+                "rejected": dict(self.rejected), "estimator_errors": self.errors,
+                "estimator": self.estimator_name,
+                "session_id": self.session.id if self.session else None,
+                "recording": self.session is not None and self.worker.store_link is not None,
+                "alerts_active": self.alerts.active_kinds(),
+                "queue_depth": self.worker.queue_depth(), "worker_id": self.worker.worker_id,
+                "wall_time": round(time.time(), 3)}
+
+    def publish_status(self, now: float) -> None:
+        self.pub_status.put(wire.status_message(self.robot_id, **self.status(now)))

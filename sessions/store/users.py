@@ -1,0 +1,97 @@
+"""Users, the login backoff and the audit log (the accounts side of :class:`Store`).
+
+Passwords arrive hashed (server.security hashes them); the backoff and the audit
+entries themselves live in :mod:`sessions.audit`, these methods give them a transaction.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import sqlalchemy as sa
+
+from sessions import audit
+from sessions.errors import Conflict, StoreInputError
+from sessions.models import ROLES, User
+from sessions.store.base import NAME, StoreBase, check_match, row
+
+
+def _user(u: User) -> dict[str, Any]:
+    return {"id": u.id, "username": u.username, "role": u.role, "disabled": u.disabled,
+            "created_at": u.created_at, "token_version": u.token_version or 0}
+
+
+class UsersMixin(StoreBase):
+    """Accounts, login backoff and the audit log."""
+
+    # -- audit ----------------------------------------------------------------------------
+
+    def audit(self, user: Any | None, action: str, target: str,
+              detail: dict[str, Any] | None = None) -> None:
+        with self.write() as s:
+            audit.record(s, user, action, target, detail)
+
+    def audit_entries(self, limit: int = 100, offset: int = 0) -> list[dict[str, Any]]:
+        with self.read() as s:
+            return audit.entries(s, limit, offset)
+
+    # -- users ----------------------------------------------------------------------------
+
+    def create_user(self, username: str, password_hash: str, role: str) -> dict[str, Any]:
+        check_match(NAME, username, "username")
+        if role not in ROLES:
+            raise StoreInputError(f"role must be one of {ROLES}, got {role!r}", field="role")
+        with self.write() as s:
+            if s.scalar(sa.select(User.id).where(User.username == username)) is not None:
+                raise Conflict(f"user {username!r} already exists")
+            u = User(username=username, password_hash=password_hash, role=role, disabled=False)
+            s.add(u)
+            s.flush()
+            return _user(u)
+
+    def user_count(self) -> int:
+        with self.read() as s:
+            return int(s.scalar(sa.select(sa.func.count(User.id))))
+
+    def get_user(self, user_id: int) -> dict[str, Any]:
+        with self.read() as s:
+            u = row(s, User, user_id, "user")
+            return _user(u)
+
+    def user_credentials(self, username: str) -> tuple[dict[str, Any], str] | None:
+        """The user and its password hash, or None (for the login route only)."""
+        with self.read() as s:
+            u = s.scalar(sa.select(User).where(User.username == username))
+            return None if u is None else (_user(u), u.password_hash)
+
+    def set_password_hash(self, user_id: int, password_hash: str) -> None:
+        with self.write() as s:
+            u = row(s, User, user_id, "user")
+            u.password_hash = password_hash
+
+    def list_users(self) -> list[dict[str, Any]]:
+        with self.read() as s:
+            return [_user(u) for u in s.scalars(sa.select(User).order_by(User.id))]
+
+    def set_user_disabled(self, user_id: int, disabled: bool, by: Any = None) -> dict[str, Any]:
+        with self.write() as s:
+            u = row(s, User, user_id, "user")
+            u.disabled = disabled
+            if disabled:  # its tokens stay dead when it is enabled again
+                u.token_version = (u.token_version or 0) + 1
+            audit.record(s, by, "disable" if disabled else "enable", f"user:{user_id}")
+            return _user(u)
+
+    # -- login backoff --------------------------------------------------------------------
+
+    def login_locked_for_s(self, keys: list[str]) -> float:
+        with self.read() as s:
+            return audit.locked_for_s(s, keys)
+
+    def login_failed(self, keys: list[tuple[str, audit.BackoffPolicy]]) -> None:
+        with self.write() as s:
+            audit.failed(s, keys)
+
+    def login_succeeded(self, keys: list[str]) -> None:
+        with self.write() as s:
+            audit.succeeded(s, keys)
