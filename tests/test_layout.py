@@ -50,7 +50,7 @@ MAX_LINES = 500
 #: A docstring line starting with this says why a module is longer (check (b)).
 LONG_MARKER = "Long because"
 #: Test folders that mirror no package (check (d)).
-SPECIAL_TEST_DIRS = {"browser"}
+SPECIAL_TEST_DIRS = {"browser", "security"}
 
 
 # --- files and module names ----------------------------------------------------------------

@@ -27,8 +27,10 @@ def browser_ctx(stack):
     ARTIFACTS.mkdir(exist_ok=True)
     with sync_playwright() as p:
         browser = launch(p)
+        # bypass_csp: the tests' probes evaluate strings, which the pages' CSP forbids; the
+        # CSP itself is checked without it (tests/security/test_csp_browser.py)
         ctx = browser.new_context(viewport={"width": 1500, "height": 1100},
-                                  accept_downloads=True)
+                                  accept_downloads=True, bypass_csp=True)
         # a slow shared machine: every wait, click and navigation may take a while
         ctx.set_default_timeout(60_000)
         ctx.set_default_navigation_timeout(60_000)
