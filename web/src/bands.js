@@ -1,0 +1,71 @@
+// How sure the estimate is, drawn the same way on the live and review plots: the 95 %
+// interval as a band around the estimate, and grey spans where the joint is held by
+// friction (there the ankle torque is only known within the band). No inline styles: the
+// legend's look is in talus.css (classes band-legend, swatch, band, held).
+import { el } from "./common.js";
+
+export const BAND_FILL = "rgba(192,57,43,0.18)";
+export const PASSIVE_FILL = "rgba(40,116,216,0.14)";
+export const ACTIVE_FILL = "rgba(230,126,34,0.16)";
+export const HELD_FILL = "rgba(90,100,120,0.16)";
+export const BAND_TEXT = "95 % interval: the ankle torque lies in the band with 95 % confidence";
+export const HELD_TEXT = "held by friction: the ankle torque is only known within the band";
+/** A point counts as held when at least this share of its samples is (decimated data). */
+export const HELD_SHARE = 0.5;
+
+/** ``[t0, t1]`` spans where ``held[i] >= HELD_SHARE`` (``t`` increasing; null: unknown). */
+export function heldSpans(t, held) {
+  const spans = [];
+  let start = null;
+  for (let i = 0; i < t.length; i++) {
+    const on = held[i] != null && held[i] >= HELD_SHARE;
+    if (on && start === null) start = t[i];
+    if (!on && start !== null) {
+      spans.push([start, t[i]]);
+      start = null;
+    }
+  }
+  if (start !== null && t.length) spans.push([start, t[t.length - 1]]);
+  return spans;
+}
+
+/** A uPlot plugin that shades ``getSpans()`` under the series; ``onDraw(n)`` gets the
+ *  number of spans drawn (for tests and the benchmark). */
+export function heldShade(getSpans, onDraw = () => {}) {
+  return {
+    hooks: {
+      drawClear: [(u) => {
+        const spans = getSpans();
+        const { ctx, bbox } = u;
+        const xmin = u.scales.x.min;
+        const xmax = u.scales.x.max;
+        let drawn = 0;
+        ctx.save();
+        ctx.fillStyle = HELD_FILL;
+        for (const [a, b] of spans) {
+          if (b < xmin || a > xmax) continue;
+          const x0 = u.valToPos(Math.max(a, xmin), "x", true);
+          const x1 = u.valToPos(Math.min(b, xmax), "x", true);
+          ctx.fillRect(x0, bbox.top, Math.max(1, x1 - x0), bbox.height);
+          drawn++;
+        }
+        ctx.restore();
+        onDraw(drawn);
+      }],
+    },
+  };
+}
+
+/** The legend under a plot with bands: what the band and the grey spans mean. */
+export function bandLegend(id) {
+  return el("div", { class: "band-legend", id },
+    el("span", { class: "item" }, el("span", { class: "swatch band" }), BAND_TEXT),
+    el("span", { class: "item" }, el("span", { class: "swatch held" }), HELD_TEXT));
+}
+
+/** The lower and upper series of a band (uPlot draws the fill between them, no line). */
+export const edge = (label) => ({ label, stroke: "rgba(0,0,0,0)", width: 0,
+  points: { show: false } });
+
+/** Observable share and coverage as percentages for the tables (null: "—"). */
+export const pct = (v) => (v == null ? null : 100 * v);
