@@ -1,0 +1,56 @@
+"""The worker's receive path (server/live/intake.py): joining a robot's consecutive frames
+gives the estimator the same samples, in order, as the frames one by one."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from server.live import wire
+from server.live.intake import coalesce
+
+
+def _frame(first_seq: int, n: int) -> bytes:
+    t = (first_seq + np.arange(n)) * 0.0005
+    return wire.encode_samples(first_seq, t, np.sin(t), np.cos(t), 0.1 * t)
+
+
+def _seqs_and_values(payloads):
+    seqs, theta = [], []
+    for p in payloads:
+        p = p[0] if isinstance(p, tuple) else p
+        f = wire.decode_samples(p)
+        seqs.append(np.arange(f.first_seq, f.end_seq))
+        theta.append(f.records["theta_rad"])
+    return np.concatenate(seqs), np.concatenate(theta)
+
+
+def test_consecutive_frames_join_into_one_with_the_same_samples():
+    frames = [_frame(20 * k, 20) for k in range(5)]
+    joined = coalesce(frames)
+    assert len(joined) == 1 and joined[0][1] == [joined[0][0]]      # checked: one frame
+    head = wire.decode_header(joined[0][0])
+    assert (head.first_seq, head.count) == (0, 100)
+    for a, b in zip(_seqs_and_values(joined), _seqs_and_values(frames), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_gaps_other_kinds_bad_frames_and_the_size_limit_break_runs_in_order():
+    bad = b"\x01\x01\x05\x00" + bytes(12)                 # a header with no records
+    est = wire.encode_estimates(40, [0.0], [1.0], [0.0], [1.0])
+    frames = [_frame(0, 20), _frame(20, 20), _frame(60, 20), est, _frame(80, 20), bad,
+              _frame(100, 600), _frame(700, 600)]        # 1200 > MAX_COUNT: not joined
+    out = [payload for payload, _ in coalesce(frames)]
+    assert [wire.decode_header(p).first_seq for p in out[:2]] == [0, 60]
+    assert wire.decode_header(out[0]).count == 40
+    assert out[2] == est and wire.decode_header(out[3]).first_seq == 80
+    assert out[4] == bad
+    assert [wire.decode_header(p).count for p in out[5:]] == [600, 600]
+    assert len(coalesce([frames[0]])) == 1 and coalesce([]) == []
+
+
+def test_a_join_with_a_bad_part_hands_back_its_parts():
+    good = _frame(20, 20)
+    nan = bytearray(_frame(0, 20))
+    nan[16 + 8:16 + 16] = np.array([np.nan]).tobytes()   # theta of the first record
+    (payload, parts), = coalesce([bytes(nan), good])
+    assert parts == [bytes(nan), good] and parts[0] is not payload
