@@ -1,0 +1,85 @@
+"""Finding 10 (CSP): every page of the real stack in chromium, with the security headers'
+Content-Security-Policy in force, raises no CSP violation (the 3D view's frame included),
+and the login follows only a safe ``next``."""
+
+from __future__ import annotations
+
+import shutil
+import time
+
+import pytest
+
+from tests.browser._stack import CHROMIUM, ROOT, api_get, api_token, launch, login, running_stack
+
+LISTEN = """
+window.__csp = [];
+document.addEventListener("securitypolicyviolation", (e) => {
+  window.__csp.push(`${e.violatedDirective} ${e.blockedURI} ${e.sourceFile}:${e.lineNumber}`);
+});
+"""
+
+
+@pytest.fixture(scope="module")
+def stack():
+    if not shutil.which(CHROMIUM):
+        pytest.skip(f"{CHROMIUM} is not installed (scripts/setup installs it)")
+    if not (ROOT / "web" / "static" / "vendor" / "live.js").exists():
+        pytest.skip("the dashboard bundle is not built: cd web && npm ci && npm run build")
+    with running_stack(log_name="security-stack.log") as (base, _):
+        yield base
+
+
+def _violations(page) -> list[str]:
+    out = []
+    for frame in page.frames:
+        try:
+            out += frame.evaluate("window.__csp || []")
+        except Exception:  # noqa: BLE001 - a frame navigating away
+            pass
+    return out
+
+
+@pytest.mark.timeout(600)
+def test_no_page_raises_a_csp_violation(stack):
+    from playwright.sync_api import sync_playwright
+
+    token = api_token(stack)
+    deadline = time.monotonic() + 120
+    while not (sessions := api_get(stack, "/sessions", token)) and time.monotonic() < deadline:
+        time.sleep(1)
+    subjects = api_get(stack, "/subjects", token)
+    pages = ["/live/sim-1", "/sessions", "/subjects", "/account", "/docs"]
+    pages += [f"/sessions/{sessions[0]['id']}"] if sessions else []
+    pages += [f"/subjects/{subjects[0]['id']}"] if subjects else []
+    with sync_playwright() as p:
+        browser = launch(p)
+        ctx = browser.new_context(viewport={"width": 1400, "height": 1000})
+        ctx.set_default_timeout(60_000)
+        ctx.add_init_script(LISTEN)
+        console: list[str] = []
+        page = ctx.new_page()
+        page.on("console", lambda m: console.append(m.text)
+                if "Content Security Policy" in m.text else None)
+        page.goto(f"{stack}/login")
+        csp = page.evaluate("fetch('/login').then(r => r.headers.get("
+                            "'content-security-policy'))")
+        assert "script-src 'self';" in csp and "unsafe-inline" not in csp
+        login(page, stack, next_path="/live/sim-1")
+        seen = {}
+        for path in pages:
+            page.goto(stack + path)
+            page.wait_for_load_state("networkidle")
+            page.wait_for_timeout(1500)           # the live plots and the 3D frame start
+            seen[path] = _violations(page)
+        assert all(not v for v in seen.values()), seen
+        assert not console, console
+        # a hostile next is not followed (finding 4, in the real page)
+        page.goto(f"{stack}/login?next=%2F%5Cevil.example%2Fx")
+        page.fill("#username", "admin")
+        from tests.browser._stack import PASSWORD
+        page.fill("#password", PASSWORD)
+        page.click("#login-button")
+        page.wait_for_url(lambda url: "/login" not in url)
+        assert page.url.startswith(stack + "/") and "evil" not in page.url
+        ctx.close()
+        browser.close()
