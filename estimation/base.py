@@ -35,11 +35,22 @@ BATCH_CHUNK_SAMPLES = 1 << 18
 
 @dataclass
 class EstimateOutput:
-    """Estimates for one frame: arrays as long as the frame's inputs."""
+    """Estimates for one frame: arrays as long as the frame's inputs.
+
+    With intervals (the default, :mod:`estimation.intervals`): ``tau_ankle_nm`` is the
+    point, projected into what physics allows while the joint is held, inside its 95 %
+    interval ``[tau_ankle_lo_nm, tau_ankle_hi_nm]``; ``held`` is True where the joint is
+    held by friction (the torque is then known only to the band static friction allows);
+    ``extra["tau_ankle_raw_nm"]`` is the estimator's own value. Without intervals the three
+    are None and ``tau_ankle_nm`` is the estimator's own value.
+    """
 
     tau_ankle_nm: np.ndarray
     tau_ankle_std_nm: np.ndarray
     extra: dict[str, np.ndarray] = field(default_factory=dict)
+    tau_ankle_lo_nm: np.ndarray | None = None
+    tau_ankle_hi_nm: np.ndarray | None = None
+    held: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -204,7 +215,11 @@ class Estimator:
       ``_store_state``.
 
     ``compiled=False`` runs the readable reference step sample after sample instead of
-    the numba kernel (same numbers, tests compare them to 1e-12).
+    the numba kernel (same numbers, tests compare them to 1e-12). ``intervals=True`` (the
+    default) runs an :class:`estimation.intervals.IntervalTracker` on the estimator's own
+    output in the same frames (``interval_params`` overrides its constants), so that
+    every output carries its 95 % interval and the held flag (see :class:`EstimateOutput`);
+    ``intervals=False`` gives the estimator alone.
     """
 
     name = ""
@@ -215,7 +230,8 @@ class Estimator:
     kernel_state: tuple[np.ndarray, ...] = ()
 
     def __init__(self, profile: Profile, dt_s: float = SAMPLE_TIME_S,
-                 params: Mapping[str, Any] | None = None, *, compiled: bool = True):
+                 params: Mapping[str, Any] | None = None, *, compiled: bool = True,
+                 intervals: bool = True, interval_params: Mapping[str, Any] | None = None):
         self.profile = profile
         self.dt_s = check_dt(dt_s)
         self.params = resolve(self.PARAMS, params, self.name)
@@ -224,6 +240,11 @@ class Estimator:
         if self.compiled:
             from estimation import _kernels  # numba loads with the first compiled estimator
             self._kernel = getattr(_kernels, self.kernel_name)
+        self.intervals = None
+        if intervals:
+            from estimation.intervals import IntervalTracker
+            self.intervals = IntervalTracker(profile, self.dt_s, interval_params,
+                                             compiled=self.compiled)
         self.reset()
 
     @classmethod
@@ -237,12 +258,22 @@ class Estimator:
         self.constants = self.make_constants(self.profile, self.dt_s, self.params)
         self.c = np.array(self.constants, dtype=np.float64)   # the kernels' flat layout
         self._reset_state()
+        if getattr(self, "intervals", None) is not None:
+            self.intervals.reset()
 
     def process(self, theta_rad, theta_dot_rad_s, tau_robot_nm) -> EstimateOutput:
         """Estimate one frame of samples, carrying the filter state from the last call."""
         theta, theta_dot, tau_robot = as_frame(theta_rad, theta_dot_rad_s, tau_robot_nm,
                                                check_finite=not self.compiled)
         out = self._run(theta, theta_dot, tau_robot)
+        if self.intervals is not None:
+            raw = out.tau_ankle_nm
+            iv = self.intervals.process_checked(theta, theta_dot, tau_robot, raw)
+            out.extra["tau_ankle_raw_nm"] = raw
+            out.tau_ankle_nm = iv.tau_ankle_nm
+            out.tau_ankle_lo_nm = iv.tau_ankle_lo_nm
+            out.tau_ankle_hi_nm = iv.tau_ankle_hi_nm
+            out.held = iv.held
         self.samples_seen += theta.size
         return out
 
@@ -270,9 +301,11 @@ class Estimator:
     def estimate(cls, profile: Profile, theta_rad, theta_dot_rad_s, tau_robot_nm,
                  dt_s: float = SAMPLE_TIME_S, params: Mapping[str, Any] | None = None,
                  progress: Callable[[int, int], Any] | None = None, *,
-                 compiled: bool = True) -> EstimateOutput:
+                 compiled: bool = True, intervals: bool = True,
+                 interval_params: Mapping[str, Any] | None = None) -> EstimateOutput:
         """Batch entry point: a new estimator over whole arrays (see :func:`run_chunked`)."""
-        return run_chunked(cls(profile, dt_s, params, compiled=compiled), theta_rad,
+        return run_chunked(cls(profile, dt_s, params, compiled=compiled, intervals=intervals,
+                               interval_params=interval_params), theta_rad,
                            theta_dot_rad_s, tau_robot_nm, progress)
 
     # -- what a subclass implements ---------------------------------------------------------
@@ -311,8 +344,14 @@ def run_chunked(est: Estimator, theta_rad, theta_dot_rad_s, tau_robot_nm,
         parts.append(est.process(theta[start:stop], theta_dot[start:stop],
                                  tau_robot[start:stop]))
         progress(stop, n)
+    def joined(name: str) -> np.ndarray | None:
+        first = getattr(parts[0], name)
+        return None if first is None else np.concatenate([getattr(p, name) for p in parts])
+
     return EstimateOutput(
         tau_ankle_nm=np.concatenate([p.tau_ankle_nm for p in parts]),
         tau_ankle_std_nm=np.concatenate([p.tau_ankle_std_nm for p in parts]),
         extra={k: np.concatenate([p.extra[k] for p in parts]) for k in parts[0].extra},
+        tau_ankle_lo_nm=joined("tau_ankle_lo_nm"), tau_ankle_hi_nm=joined("tau_ankle_hi_nm"),
+        held=joined("held"),
     )

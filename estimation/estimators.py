@@ -129,20 +129,29 @@ def parse_param_overrides(items: Iterable[str] | None, estimator: str | None = N
 
 
 def make_estimator(name: str, profile: Profile, dt_s: float = SAMPLE_TIME_S,
-                   params: Mapping[str, Any] | None = None, *, compiled: bool = True
+                   params: Mapping[str, Any] | None = None, *, compiled: bool = True,
+                   intervals: bool = True, interval_params: Mapping[str, Any] | None = None
                    ) -> Estimator:
-    """A new stateful estimator ``name`` for ``profile`` at sample time ``dt_s``."""
-    return _class(name)(profile, dt_s, params, compiled=compiled)
+    """A new stateful estimator ``name`` for ``profile`` at sample time ``dt_s``.
+
+    With ``intervals`` (the default) every output carries its 95 % interval and the held
+    flag (:class:`~estimation.base.EstimateOutput`, :mod:`estimation.intervals`).
+    """
+    return _class(name)(profile, dt_s, params, compiled=compiled, intervals=intervals,
+                        interval_params=interval_params)
 
 
 def estimate_batch(name: str, profile: Profile, theta_rad, theta_dot_rad_s, tau_robot_nm,
                    dt_s: float = SAMPLE_TIME_S, params: Mapping[str, Any] | None = None,
                    progress: Callable[[int, int], Any] | None = None, *,
-                   compiled: bool = True) -> EstimateOutput:
+                   compiled: bool = True, intervals: bool = True,
+                   interval_params: Mapping[str, Any] | None = None) -> EstimateOutput:
     """Run estimator ``name`` over whole arrays (a stored recording).
 
     Runs in chunks of :data:`BATCH_CHUNK_SAMPLES`, calling ``progress(done, total)``
-    after each; the numbers equal those of one streaming run.
+    after each; the numbers equal those of one streaming run. ``intervals`` as
+    :func:`make_estimator`.
     """
     return _class(name).estimate(profile, theta_rad, theta_dot_rad_s, tau_robot_nm, dt_s,
-                                 params, progress, compiled=compiled)
+                                 params, progress, compiled=compiled, intervals=intervals,
+                                 interval_params=interval_params)

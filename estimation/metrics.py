@@ -24,6 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
+# the dynamometry metrics (issue 16) live in their own module; re-exported here
+from estimation.dynamometry import Dynamometry, dynamometry, session_dynamometry  # noqa: F401
+
 
 def rmse(estimate: np.ndarray, reference: np.ndarray) -> float:
     """Eq. 4.13, ignoring samples where either signal is NaN."""

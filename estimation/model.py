@@ -150,3 +150,29 @@ def passive_active_split(tau_ankle_nm: np.ndarray, theta_rad: np.ndarray,
     """docs/design.md: passive = ``-K_ankle * theta`` (damping sits inside B), active = the rest."""
     tau_passive = -stiffness_nm_per_rad * np.asarray(theta_rad, dtype=float)
     return tau_passive, np.asarray(tau_ankle_nm, dtype=float) - tau_passive
+
+
+def passive_active_bands(tau_ankle_nm, tau_ankle_lo_nm, tau_ankle_hi_nm, theta_rad,
+                         stiffness_nm_per_rad: float, stiffness_se_nm_per_rad: float,
+                         z: float = 1.959963984540054) -> dict[str, np.ndarray]:
+    """The split of :func:`passive_active_split` with 95 % bands::
+
+        passive = -K theta,             half_p = z se_K |theta|
+        active  = tau - passive
+        active_lo = active - hypot(tau - lo, half_p),  active_hi = active + hypot(hi - tau, half_p)
+
+    The passive part carries the stiffness's standard error ``se_K``; the active part
+    carries both that and the ankle torque's interval ``[lo, hi]`` (taken as independent,
+    so the half-widths add in quadrature). Keys: ``tau_passive_nm``, ``tau_passive_lo_nm``,
+    ``tau_passive_hi_nm``, ``tau_active_nm``, ``tau_active_lo_nm``, ``tau_active_hi_nm``.
+    """
+    tau = np.asarray(tau_ankle_nm, dtype=float)
+    theta = np.asarray(theta_rad, dtype=float)
+    passive, active = passive_active_split(tau, theta, stiffness_nm_per_rad)
+    half_p = z * abs(float(stiffness_se_nm_per_rad)) * np.abs(theta)
+    lo = np.asarray(tau_ankle_lo_nm, dtype=float)
+    hi = np.asarray(tau_ankle_hi_nm, dtype=float)
+    return {"tau_passive_nm": passive, "tau_passive_lo_nm": passive - half_p,
+            "tau_passive_hi_nm": passive + half_p, "tau_active_nm": active,
+            "tau_active_lo_nm": active - np.hypot(tau - lo, half_p),
+            "tau_active_hi_nm": active + np.hypot(hi - tau, half_p)}

@@ -12,7 +12,8 @@ The search runs in log space over a few meaningful directions per estimator
 (:data:`SEARCH_SPACES`): multipliers of groups of parameters (a decade is one unit) or
 a parameter's own logarithm. A coarse grid (-1, 0, +1 decades around the start) picks
 the basin, then Nelder-Mead refines it within bounds; every evaluation is one batch run
-of the estimator over the training part (:func:`estimation.estimators.estimate_batch`).
+of the estimator over the training part (:func:`estimation.estimators.estimate_batch`,
+the estimator alone: ``intervals=False``).
 The held-out RMSE is then read on one run over the whole recording, so the filter
 enters the held-out part with the state it has at the end of the training part.
 
@@ -172,8 +173,10 @@ def tune(name: str, profile: Profile, theta_rad, theta_dot_rad_s, tau_robot_nm, 
     train = slice(warm, n_train)
 
     def run(p: Mapping[str, float], stop: int) -> np.ndarray:
+        # the estimator's own parameters, on the estimator alone (estimation.intervals, on
+        # top of it, has its own constants)
         out = estimate_batch(name, profile, theta[:stop], theta_dot[:stop], tau_robot[:stop],
-                             dt_s=dt_s, params=dict(p))
+                             dt_s=dt_s, params=dict(p), intervals=False)
         return out.tau_ankle_nm
 
     history: list[dict[str, float]] = []

@@ -23,6 +23,7 @@ from server.settings import Settings
 from sessions.errors import Conflict, NotFound, StoreError, StoreInputError
 from sessions.store import Store, open_store
 
+
 def _validation_error(_request: Request, exc: RequestValidationError) -> JSONResponse:
     errors = []
     for e in exc.errors():

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from datetime import timedelta
+from datetime import datetime, timedelta
 from typing import Any
 
 import sqlalchemy as sa
@@ -31,9 +31,28 @@ def record(s: Session, user: Any | None, action: str, target: str,
                      action=action, target=target[:128], detail=detail or {}))
 
 
-def entries(s: Session, limit: int = 100, offset: int = 0) -> list[dict[str, Any]]:
-    rows = s.scalars(sa.select(AuditEntry).order_by(AuditEntry.id.desc())
-                     .limit(limit).offset(offset)).all()
+def entries(s: Session, limit: int = 100, offset: int = 0, *, username: str | None = None,
+            action: str | None = None, subject_id: int | None = None,
+            since: datetime | None = None, until: datetime | None = None
+            ) -> list[dict[str, Any]]:
+    """Audit rows, newest first, optionally of one user (name), one action, one subject
+    (its ``subject:ID`` row and those of its sessions, ``session:ID``) and a time range
+    (``since <= at <= until``)."""
+    q = sa.select(AuditEntry)
+    if username:
+        q = q.where(AuditEntry.username == username)
+    if action:
+        q = q.where(AuditEntry.action == action)
+    if since is not None:
+        q = q.where(AuditEntry.at >= since)
+    if until is not None:
+        q = q.where(AuditEntry.at <= until)
+    if subject_id is not None:
+        from sessions.models import Session as SessionRow
+        ids = s.scalars(sa.select(SessionRow.id).where(SessionRow.subject_id == subject_id))
+        q = q.where(AuditEntry.target.in_([f"subject:{subject_id}"]
+                                          + [f"session:{i}" for i in ids]))
+    rows = s.scalars(q.order_by(AuditEntry.id.desc()).limit(limit).offset(offset)).all()
     return [{"id": r.id, "at": r.at, "user_id": r.user_id, "username": r.username,
              "action": r.action, "target": r.target, "detail": r.detail} for r in rows]
 

@@ -80,6 +80,13 @@ def alembic_config() -> Config:
     return cfg
 
 
+def include_name(name: str | None, type_: str, parent_names) -> bool:
+    """Alembic's ``include_name``: everything but the chunk partitions, which the models do
+    not list (sessions.partitions makes them)."""
+    from sessions import partitions
+    return not (type_ == "table" and partitions.is_partition(name))
+
+
 def head_revision() -> str:
     return ScriptDirectory.from_config(alembic_config()).get_current_head()
 
@@ -97,3 +104,5 @@ def migrate(engine: sa.Engine, revision: str = "head") -> None:
             conn.execute(sa.text("SELECT pg_advisory_xact_lock(:k)"), {"k": _MIGRATION_LOCK})
         cfg.attributes["connection"] = conn
         command.upgrade(cfg, revision)
+        from sessions import partitions
+        partitions.ensure_months(conn)     # this month's and the next chunk partitions

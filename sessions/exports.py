@@ -25,7 +25,9 @@ from typing import Any
 import numba
 import numpy as np
 
+from estimation.dynamometry import EXPORT_FIELDS
 from sessions import chunks
+from sessions.csv_safe import neutralise
 
 CSV_COLUMNS = ("t_s", "theta_rad", "theta_dot_rad_s", "tau_robot_nm", "theta_ref_rad",
                "tau_ext_nm", "phase") + chunks.ESTIMATE_CHANNELS + ("seq",)
@@ -202,10 +204,11 @@ def format_rows(data: Mapping[str, np.ndarray], names: Iterable[str] = CSV_COLUM
     for c in names:
         if c == "phase":
             if "phase_code" in data:   # fast path: codes into phase_names, -1 for none
-                uniq = list(data["phase_names"]) + [""]
+                uniq = [neutralise(str(u)) for u in data["phase_names"]] + [""]
                 code = np.where(data["phase_code"] < 0, len(uniq) - 1, data["phase_code"])
             else:
                 uniq, code = factorize(data.get("phase", np.full(n, "", dtype=object)))
+                uniq = [neutralise(str(u)) for u in uniq]
             cols.append(("l", (uniq, code)))
         elif c == "seq":
             cols.append(("i", data["seq"]))
@@ -253,7 +256,7 @@ PROGRESS_COLUMNS = ("session_id", "date", "started_at", "robot_id", "estimator",
                     "t_end_s", "n_samples", "rmse_nm", "e_percent", "lag_s", "peak_active_nm",
                     "mean_active_nm", "peak_passive_nm", "mean_passive_nm", "rom_rad",
                     "observable_share", "coverage_95", "profile_version",
-                    "stiffness_nm_per_rad")
+                    "stiffness_nm_per_rad", *EXPORT_FIELDS)
 
 
 def progress_rows(sessions: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
@@ -282,6 +285,8 @@ def _metric_cells(m: Mapping[str, Any], phase: Mapping[str, Any] | None) -> dict
     keys = ("n_samples", "rmse_nm", "e_percent", "lag_s", "peak_active_nm", "mean_active_nm",
             "peak_passive_nm", "mean_passive_nm", "rom_rad", "observable_share", "coverage_95")
     out = {k: m.get(k) for k in keys}
+    dyn = m.get("dynamometry") or {}       # estimation.dynamometry, stored per phase
+    out.update({k: dyn.get(k) for k in EXPORT_FIELDS})
     out["t_start_s"] = m.get("t_start_s", phase["t_start_s"] if phase else None)
     out["t_end_s"] = m.get("t_end_s", phase["t_end_s"] if phase else None)
     return out
@@ -292,5 +297,22 @@ def progress_csv(rows: list[dict[str, Any]]) -> str:
     w = csv.DictWriter(buf, fieldnames=PROGRESS_COLUMNS, lineterminator="\n")
     w.writeheader()
     for r in rows:
-        w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in PROGRESS_COLUMNS})
+        w.writerow({k: ("" if r.get(k) is None else neutralise(r.get(k)))
+                    for k in PROGRESS_COLUMNS})
+    return buf.getvalue()
+
+
+AUDIT_COLUMNS = ("id", "at", "user_id", "username", "action", "target", "detail")
+
+
+def audit_csv(rows: Iterable[Mapping[str, Any]]) -> str:
+    """Audit entries as CSV: ``at`` in ISO 8601 (UTC), ``detail`` as compact JSON."""
+    import json
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(AUDIT_COLUMNS)
+    for r in rows:
+        w.writerow([r["id"], r["at"].isoformat(), "" if r["user_id"] is None else r["user_id"],
+                    r["username"], r["action"], r["target"],
+                    json.dumps(r["detail"], separators=(",", ":"), sort_keys=True)])
     return buf.getvalue()

@@ -57,6 +57,9 @@ class User(Base):
     role: Mapped[str] = mapped_column(sa.String(16))
     disabled: Mapped[bool] = mapped_column(sa.Boolean, default=False)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    #: Tokens carry the version they were issued under; logout, disabling the account and
+    #: a password change increase it, so every older token stops working (migration 0003).
+    token_version: Mapped[int] = mapped_column(sa.Integer, default=0, server_default="0")
 
 
 class Subject(Base):
@@ -168,6 +171,8 @@ class Chunk(Base):
     t1_s: Mapped[float] = mapped_column(sa.Float)
     codec: Mapped[str] = mapped_column(sa.String(16))
     data: Mapped[bytes] = mapped_column(sa.LargeBinary)
+    #: When the chunk was written: PostgreSQL's monthly partition key (sessions.partitions).
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
 
 class Metric(Base):

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 import sqlalchemy as sa
 
-from sessions import chunks
+from sessions import chunks, partitions
 from sessions.errors import Conflict, StoreError
 from sessions.models import Chunk, Session, utcnow
 
@@ -68,6 +68,7 @@ class Recorder:
         self._last_flush = time.monotonic()
         self._open = True
         self._live = True
+        partitions.ensure_current(store.engine)   # a long-running worker crosses months
         with store.write() as s:
             sess = s.get(Session, self.session_id, with_for_update=True)
             if sess is None:

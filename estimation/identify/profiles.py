@@ -138,3 +138,22 @@ def combine_profiles(robot: Profile, subject: Profile) -> Profile:
                                             "subject": s_prov.get("kind")},
                           "date": _now()}
     return Profile.from_dict(body)
+
+
+def online_profile(tracked: Any, *, base: Profile, session: int | str,
+                   phases: list[str] | tuple[str, ...], date: str | None = None) -> Profile:
+    """A profile version from an accepted online fit (issue 12): ``base`` with the tracked
+    ``I, B, K``; provenance ``"online, session N, phases ..."``.
+
+    ``tracked`` is a :class:`~estimation.identify.online.TrackedImpedance` (anything with
+    ``values()``, ``uncertainties()`` and ``to_dict()``).
+    """
+    body, prov = _start(base, "subject")
+    body.update(tracked.values())
+    label = f"online, session {session}, phases {', '.join(str(p) for p in phases)}"
+    prov["identified"]["impedance"] = _record(
+        label, tracked.to_dict(), tracked.uncertainties(),
+        {"session": session, "phases": [str(p) for p in phases]}, date)
+    prov["uncertainties"].update(tracked.uncertainties())
+    prov["online"] = {"session": session, "phases": [str(p) for p in phases]}
+    return _finish(body, prov)

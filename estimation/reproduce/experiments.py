@@ -9,7 +9,9 @@ draws, :mod:`~estimation.reproduce.report` writes.
 Estimator settings. "thesis": momentum ``k_i`` 4 / 0.85, Kalman with the linear
 propagation ``x = A x + B u`` (eq. 2.25), all with eq. 3.7's stick test on the robot's
 torque (``friction_load = robot``), Q and R of eq. 4.8-4.9 and 4.11-4.12. "talus":
-the registry's defaults (extended Kalman propagation, stick test on the net torque).
+the registry's defaults (extended Kalman propagation, stick test on the net torque) with
+:mod:`estimation.intervals` (the point at rest inside what static friction allows); the
+"thesis" settings run the estimators alone.
 """
 
 from __future__ import annotations
@@ -41,10 +43,15 @@ SETTINGS = {"thesis": THESIS_SETTINGS, "talus": TALUS_SETTINGS}
 
 # --- helpers --------------------------------------------------------------------------------
 
-def estimate(name: str, res_or_cols, profile, params: dict | None = None) -> np.ndarray:
+def estimate(name: str, res_or_cols, profile, params: dict | None = None, *,
+             intervals: bool = False) -> np.ndarray:
+    """The estimate over a run; ``intervals``: with Talus's intervals and point at rest
+    (:mod:`estimation.intervals`, the "talus" settings), else the estimator alone (the
+    thesis's)."""
     cols = res_or_cols
     return estimate_batch(name, profile, cols["theta_rad"], cols["theta_dot_rad_s"],
-                          cols["tau_robot_nm"], dt_s=DT, params=params).tau_ankle_nm
+                          cols["tau_robot_nm"], dt_s=DT, params=params,
+                          intervals=intervals).tau_ankle_nm
 
 
 def peak_lags(est: np.ndarray, ref: np.ndarray, t: np.ndarray, period_s: float = 4.0,
@@ -140,7 +147,8 @@ def table3(seeds: list[int], *, friction: bool = True, friction_scale: float = 1
         c = sim.run_all()
         prof = sim.profile if profile_change is None else profile_change(sim.profile)
         for name in ESTIMATORS:
-            est = estimate(name, c, prof, SETTINGS[settings][name])
+            est = estimate(name, c, prof, SETTINGS[settings][name],
+                           intervals=settings == "talus")
             for i, label in enumerate("123"):
                 m = c["phase"] == label
                 acc[name][i].append(metrics.rmse(est[m], c["tau_ext_nm"][m]))
@@ -167,8 +175,14 @@ def kalman_variants(seeds: list[int]) -> dict[str, list[tuple[float, float]]]:
 
 def chapter5(seeds: list[int], settings: str = "thesis", subject=None,
              stiffness_rise: float | None = None, friction_scale: float = 1.0,
-             tests: tuple[int, ...] = (1, 2, 3, 4)) -> dict[str, Any]:
-    """Sec. 5.2-5.5 with the Kalman filter: e of eq. 5.1 per phase, and what it hides."""
+             tests: tuple[int, ...] = (1, 2, 3, 4), intervals: bool | None = None
+             ) -> dict[str, Any]:
+    """Sec. 5.2-5.5 with the Kalman filter: e of eq. 5.1 per phase, and what it hides.
+
+    ``intervals``: with :mod:`estimation.intervals` (default: with the "talus" settings).
+    """
+    if intervals is None:
+        intervals = settings == "talus"
     out: dict[str, Any] = {}
     subj = load_subject(subject)
     if stiffness_rise is not None:
@@ -179,7 +193,8 @@ def chapter5(seeds: list[int], settings: str = "thesis", subject=None,
         for seed in seeds:
             res = run_protocol(name, subject=subj, seed=seed, friction_scale=friction_scale)
             c = res.columns
-            est = estimate("kalman", c, res.profile, SETTINGS[settings]["kalman"])
+            est = estimate("kalman", c, res.profile, SETTINGS[settings]["kalman"],
+                           intervals=intervals)
             k = res.profile.stiffness_nm_per_rad
             for label in dict.fromkeys(c["phase"]):
                 m = c["phase"] == label

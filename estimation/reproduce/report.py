@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from estimation.reproduce.calibration import calibration
+from estimation.reproduce.calibration import section as calibration_section
 from estimation.reproduce.experiments import (
     ESTIMATORS,
     chapter4_test1,
@@ -29,6 +31,8 @@ from estimation.reproduce.experiments import (
     table3,
 )
 from estimation.reproduce.figures import plot_ankle, plot_fig18, plot_fig24, plot_friction_bias
+from estimation.reproduce.identification import friction_aware_identification
+from estimation.reproduce.identification import section as friction_aware_section
 from estimation.reproduce.thesis import THESIS_E, THESIS_TABLE3, THESIS_TEST1
 
 # --- formatting ------------------------------------------------------------------------------
@@ -224,14 +228,23 @@ def _chapter5(r: dict[str, Any]) -> list[str]:
     for name in ("ankle-test1", "ankle-test2", "ankle-test3", "ankle-test4"):
         for lab, m in r["ch5"]["thesis"][name].items():
             mt = r["ch5"]["talus"][name][lab]
+            raw = r.get("ch5_talus_without_intervals", {}).get(name, {}).get(lab)
             thesis_e = f"{THESIS_E[name]:.2f}" if name in THESIS_E and lab != "passive" else "-"
             body.append([name, lab, thesis_e, _fmt(m["e_estimate_pct"], 1),
                          _fmt(mt["e_estimate_pct"], 1), _fmt(m["e_truth_pct"], 1),
-                         _fmt(m["rmse_nm"], 2), _fmt(mt["rmse_nm"], 2),
-                         _fmt(m["stuck_fraction"], 2)])
+                         _fmt(m["rmse_nm"], 2),
+                         _fmt(raw["rmse_nm"], 2) if raw is not None else "-",
+                         _fmt(mt["rmse_nm"], 2), _fmt(m["stuck_fraction"], 2)])
     add(_table(["test", "phase", "thesis e (%)", "ours e (%), thesis settings",
                 "ours e (%), talus", "e of the truth (%)", "RMSE vs truth (N m), thesis",
-                "RMSE, talus", "fraction of time stuck"], body))
+                "RMSE, talus estimator alone", "RMSE, talus (with intervals)",
+                "fraction of time stuck"], body))
+    add("\nThe talus defaults include `estimation.intervals`: while the joint is held by "
+        "friction the estimate is the point inside the band static friction allows that "
+        "the joint's last transitions (break-away, creep, slow slip) and the hypotheses of "
+        "a passive ankle, of one pushing back against the robot and of the estimator's own "
+        "course point to; \"estimator alone\" is the registry's defaults without it (as "
+        "Talus was before issue 11).\n")
     pk = r["ch5"]["thesis"]
     add("\nPassive phase, peak of the estimated ankle torque: thesis 1.2 N m (test 1) and "
         f"1.49 N m (test 2); ours {pk['ankle-test1']['passive']['peak_estimate_nm'][0]:.2f} "
@@ -397,8 +410,13 @@ def _left_out(r: dict[str, Any]) -> list[str]:
     return L
 
 
+def _calibration(r: dict[str, Any]) -> list[str]:
+    """The 95 % intervals' calibration (:mod:`~estimation.reproduce.calibration`)."""
+    return calibration_section(r.get("calibration", []), r.get("seeds", [0])[0])
+
+
 SECTIONS = (_setup, _friction_ramp, _chapter4_test1, _table3, _chapter5, _limits,
-            _friction_bias, _left_out)
+            _calibration, _friction_bias, friction_aware_section, _left_out)
 
 
 def render(r: dict[str, Any]) -> str:
@@ -447,6 +465,8 @@ def reproduce(out_dir: str | Path, seeds: list[int] | None = None,
         plot_ankle(name, d["trace"], out / f"fig{26 + i}-{name}.png", 26 + i)
     r["ch5"] = {"thesis": {k: v["phases"] for k, v in ch5.items()},
                 "talus": {k: v["phases"] for k, v in ch5_talus.items()}}
+    r["ch5_talus_without_intervals"] = {
+        k: v["phases"] for k, v in chapter5(seeds, settings="talus", intervals=False).items()}
     r["ch5_light_friction"] = {k: v["phases"] for k, v in
                                chapter5(seeds, settings="talus", friction_scale=0.1).items()}
     r["ch5_no_rise"] = {k: v["phases"] for k, v in
@@ -456,6 +476,10 @@ def reproduce(out_dir: str | Path, seeds: list[int] | None = None,
     bias = friction_bias(seeds[0])
     plot_friction_bias(bias, out / "fig10-identification-friction-bias.png")
     r["friction_bias"] = bias
+    log("friction-aware identification beside the plain one (friction off / x0.1 / x0.25 / x1)")
+    r["friction_aware"] = friction_aware_identification(seeds[0])
+    log("calibration of the 95 % intervals (every protocol, friction x0.1 / x0.5 / x1)")
+    r["calibration"] = calibration(seeds[0])
     (out / "results.json").write_text(json.dumps(_clean(r), indent=1) + "\n", encoding="utf-8")
     (out / "README.md").write_text(render(r), encoding="utf-8")
     log(f"wrote {out / 'README.md'}")

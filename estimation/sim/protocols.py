@@ -15,6 +15,8 @@ friction-check             mockup*    10 deg 0.25 Hz sine, K_v 90, B_v 5, 12 s  
 identification             ankle      hold 0 rad, K_v 5, B_v 0, +/-7.7 N m random    sec. 3.4.1
                                       torque (4th-order 100 Hz band), 60 s
 mockup-identification      mockup     the same on the mock-up                        sec. 4.1
+identification-friction    ankle      the same with a +/-22.5 N m peak, enough to    issue 12
+                                      move the joint half the time against friction
 mockup-test1               mockup     sine, K_v 90, B_v 5, 12 s                      sec. 4.2
 mockup-test2               mockup     sine, B_v 5, K_v 30 / 60 / 90, 12 s each        Table 2
 ankle-test1 .. ankle-test4 ankle      Table 4                                        Table 4
@@ -52,6 +54,10 @@ SETUPS = ("mockup", "ankle", "actuator")
 #: The thesis's reference trajectory (sec. 4.2, 5.1): 0.174 rad at 0.25 Hz.
 REF_AMPLITUDE_RAD = 0.174
 REF_FREQUENCY_HZ = 0.25
+#: Peak of ``identification-friction``: :func:`estimation.identify.excitation.
+#: sufficient_perturbation` gives 20.5 N m for the case-study ankle behind the thesis's
+#: friction (K_v 5); 10 % more, still inside the robot's 23 N m.
+IDENTIFICATION_FRICTION_PEAK_NM = 22.5
 
 
 class ProtocolError(TalusInputError):
@@ -140,6 +146,15 @@ def _builtin() -> dict[str, Protocol]:
         spring_stiffness_nm_per_rad=0.0)
     p["identification"] = _identification("ankle")
     p["mockup-identification"] = _identification("mockup")
+    p["identification-friction"] = Protocol(
+        "identification-friction", "ankle",
+        (Phase("identification", 60.0, 5.0, 0.0, _HOLD, "passive",
+               Perturbation("random", amplitude_nm=IDENTIFICATION_FRICTION_PEAK_NM,
+                            bandwidth_hz=100.0, order=4)),),
+        f"impedance identification behind the thesis's friction (issue 12): K_v 5, B_v 0 "
+        f"holding 0 rad, +/-{IDENTIFICATION_FRICTION_PEAK_NM:g} N m random torque of 100 Hz "
+        f"band, 60 s: moves the joint over half the time against 3.88 N m of static "
+        f"friction (estimation.identify.excitation)")
     p["mockup-test1"] = Protocol(
         "mockup-test1", "mockup", _sine_phases([("1", 12.0, 90.0, 5.0, "passive")]),
         "mock-up test 1 (sec. 4.2): sine 0.174 rad 0.25 Hz, K_v 90, B_v 5, 12 s")

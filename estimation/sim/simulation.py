@@ -40,7 +40,6 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
-from scipy import signal
 
 from estimation.model import SAMPLE_TIME_S
 from estimation.profile import Profile
@@ -56,12 +55,17 @@ from estimation.sim.plant import (
 from estimation.sim.protocols import (
     REF_AMPLITUDE_RAD,
     REF_FREQUENCY_HZ,
-    Phase,
     Protocol,
     ProtocolError,
     load_protocol,
 )
-from estimation.sim.sensors import lowpass_noise, velocity_filter
+from estimation.sim.schedule import (
+    kernel_params,
+    manual_schedule,
+    phase_mode,
+    protocol_schedule,
+    state_of,
+)
 from estimation.sim.subject import SubjectParams, load_subject
 
 CONTRACT_COLUMNS = ("t_s", "theta_rad", "theta_dot_rad_s", "tau_robot_nm", "theta_ref_rad",
@@ -71,7 +75,6 @@ TRUTH_COLUMNS = ("theta_true_rad", "theta_dot_true_rad_s", "tau_robot_true_nm",
                  "tau_friction_true_nm", "tau_gravity_true_nm", "tau_stop_true_nm",
                  "stiffness_true_nm_per_rad", "tau_perturbation_nm", "kv_nm_per_rad",
                  "bv_nm_s_per_rad")
-_G = 9.81
 #: Length of one schedule segment under manual (commanded) control, s.
 MANUAL_SEGMENT_S = 20.0
 
@@ -228,7 +231,7 @@ class Simulation:
         if n < 1:
             raise ControllerError(C.FIELD_PROTOCOL, "the protocol is shorter than one sample")
         ph = proto.phases[0]
-        mode = _phase_mode(ph)
+        mode = phase_mode(ph)
         kv, bv = (ph.kv_nm_per_rad, ph.bv_nm_s_per_rad) if ph.controller else (0.0, 0.0)
         C.check_torque_limit(mode, kv, bv, ph.reference.offset_rad, *self._present_motion(),
                              limit_nm=self.plant.max_torque_nm)
@@ -297,7 +300,7 @@ class Simulation:
         i = int(s["phase_idx"][pos])
         start = int(np.searchsorted(s["phase_idx"], i))
         k = self._k - self._pos + start
-        return _state_of(s["states"][i], k, k * self.dt_s)
+        return state_of(s["states"][i], k, k * self.dt_s)
 
     def _begin_pass(self) -> None:
         self._pos = 0
@@ -314,45 +317,9 @@ class Simulation:
 
     def _manual_schedule(self, state: ControllerState, n: int) -> dict[str, np.ndarray]:
         """Inputs of ``n`` samples under ``state`` from the next sample on."""
-        dt, rng, sj = self.dt_s, self._manual_rng, self.subject
-        t = (self._k - self._ref_origin + np.arange(n)) * dt
-        s = {name: np.zeros(n) for name in
-             ("kv", "bv", "ref", "ref_d", "ref_dd", "pert", "active", "tgt", "tgt_d",
-              "tgt_dd", "ff", "mnoise")}
-        mode = state.mode
-        if mode != "idle":
-            s["kv"][:] = state.kv_nm_per_rad
-            s["bv"][:] = state.bv_nm_s_per_rad
-        if mode == "identification":
-            x = rng.standard_normal(n)
-            b, a = signal.butter(4, C.IDENTIFICATION_BANDWIDTH_HZ * 2.0 * dt)
-            y = signal.lfilter(b, a, x)
-            peak = float(np.max(np.abs(y)))
-            s["pert"] = y * (C.IDENTIFICATION_TORQUE_NM / peak) if peak > 0 else s["pert"]
-        elif mode != "idle":
-            wr = 2.0 * math.pi * REF_FREQUENCY_HZ
-            s["ref"] = REF_AMPLITUDE_RAD * np.sin(wr * t)
-            s["ref_d"] = REF_AMPLITUDE_RAD * wr * np.cos(wr * t)
-            s["ref_dd"] = -REF_AMPLITUDE_RAD * wr * wr * np.sin(wr * t)
-        if sj is not None:
-            if mode in C.SUBJECT_MODES:
-                s["active"][:] = 1.0
-                sign = {"active-1": 0.0, "active-2": -sj.opposite_amplitude,
-                        "active-3": 1.0}[mode]
-                for a_, b_ in (("tgt", "ref"), ("tgt_d", "ref_d"), ("tgt_dd", "ref_dd")):
-                    s[a_] = sign * s[b_]
-            if self._ff_gain0 is None:
-                self._ff_gain0 = sj.feedforward_gain + sj.feedforward_gain_sd * \
-                    rng.standard_normal()
-            gain = self._ff_gain0 * (1.0 + lowpass_noise(rng, n, 0.3, dt,
-                                                         sj.feedforward_variation))
-            s["ff"] = s["active"] * gain * _inverse_model(sj, s)
-            s["mnoise"] = lowpass_noise(rng, n, 5.0, dt, sj.motor_noise)
-        s["torque_noise"] = self.plant.torque_noise_nm * rng.standard_normal(n)
-        s["load_cell_noise"] = self.plant.load_cell_noise_v * rng.standard_normal(n)
-        s["phase_idx"] = np.zeros(n, dtype=np.int64)
-        s["labels"] = np.array([state.phase], dtype=object)
-        s["states"] = [_control_of(state)]
+        s, self._ff_gain0 = manual_schedule(state, n, self._k - self._ref_origin, self.dt_s,
+                                            self._manual_rng, self.subject, self.plant,
+                                            self._ff_gain0)
         return s
 
     def _record_changes(self, idx: np.ndarray) -> None:
@@ -363,105 +330,18 @@ class Simulation:
         cuts = np.concatenate([[0], np.flatnonzero(np.diff(idx)) + 1])
         for j in cuts:
             k = self._k + int(j)
-            st = _state_of(states[int(idx[j])], k, k * self.dt_s)
+            st = state_of(states[int(idx[j])], k, k * self.dt_s)
             if not st.same_control(self._current):
                 self._set_current(st)
 
     # --- internals: plant and schedule -------------------------------------------------
     def _params(self) -> np.ndarray:
-        pl, sj = self.plant, self.subject
-        p = np.zeros(K.N_PARAMS)
-        p[K.P_I] = pl.inertia_kg_m2
-        p[K.P_B] = pl.damping_nm_s_per_rad
-        p[K.P_MGL] = pl.gravity_mass_kg * pl.gravity_com_m * _G
-        f = pl.friction
-        p[K.P_FRIC] = 1.0 if pl.has_friction else 0.0
-        p[K.P_TS], p[K.P_TC], p[K.P_TV] = f.static_nm, f.coulomb_nm, f.viscous_nm_s_per_rad
-        p[K.P_VS] = pl.stribeck_velocity_rad_s
-        p[K.P_K] = sj.stiffness_nm_per_rad if sj else pl.spring_stiffness_nm_per_rad
-        p[K.P_TMAX] = pl.max_torque_nm
-        p[K.P_STOPS] = 1.0 if pl.hard_stops else 0.0
-        p[K.P_THMAX] = pl.dorsiflexion_limit_rad
-        p[K.P_THMIN] = -pl.plantarflexion_limit_rad
-        p[K.P_KSTOP] = pl.stop_stiffness_nm_per_rad
-        p[K.P_BSTOP] = pl.stop_damping_nm_s_per_rad
-        p[K.P_Q] = pl.encoder_resolution_rad
-        p[K.P_DT] = self.dt_s
-        p[K.P_NSUB] = max(int(pl.substeps), 1)
-        (p[K.P_F_B0], p[K.P_F_B1], p[K.P_F_B2], p[K.P_F_A1],
-         p[K.P_F_A2]) = velocity_filter(pl.velocity_cutoff_hz, self.dt_s)
-        if sj is not None:
-            p[K.P_SUBJECT] = 1.0
-            p[K.P_KH] = sj.feedback_stiffness_nm_per_rad
-            p[K.P_BH] = sj.feedback_damping_nm_s_per_rad
-            p[K.P_ALPHA] = 1.0 - math.exp(-self.dt_s / sj.activation_tau_s)
-            p[K.P_SD] = sj.max_dorsiflexion_nm
-            p[K.P_SP] = sj.max_plantarflexion_nm
-            p[K.P_RK] = sj.stiffness_rise
-            p[K.P_RB] = sj.damping_rise
-            p[K.P_BANK] = sj.damping_nm_s_per_rad
-        return p
+        return kernel_params(self.plant, self.subject, self.dt_s)
 
     def _schedule(self) -> dict[str, np.ndarray]:
         """Inputs of one pass, drawn from the run's generator in a fixed order."""
-        n, dt, rng = self._n_protocol, self.dt_s, self._rng
-        t = np.arange(n) * dt
-        s = {name: np.zeros(n) for name in
-             ("kv", "bv", "ref", "ref_d", "ref_dd", "pert", "active", "tgt", "tgt_d",
-              "tgt_dd", "ff", "mnoise")}
-        phase_idx = np.zeros(n, dtype=np.int64)
-        s_states = [(_phase_mode(ph), ph.kv_nm_per_rad if ph.controller else 0.0,
-                     ph.bv_nm_s_per_rad if ph.controller else 0.0, self.protocol.name,
-                     ph.label) for ph in self.protocol.phases]
-        start = 0
-        t_start = 0.0
-        for i, ph in enumerate(self.protocol.phases):
-            t_end = t_start + ph.duration_s
-            stop = n if i == len(self.protocol.phases) - 1 else int(round(t_end / dt))
-            sl = slice(start, stop)
-            tt = t[sl]
-            phase_idx[sl] = i
-            s["kv"][sl] = ph.kv_nm_per_rad if ph.controller else 0.0
-            s["bv"][sl] = ph.bv_nm_s_per_rad if ph.controller else 0.0
-            r = ph.reference
-            if r.kind == "sine":
-                wr = 2.0 * math.pi * r.frequency_hz
-                s["ref"][sl] = r.offset_rad + r.amplitude_rad * np.sin(wr * tt)
-                s["ref_d"][sl] = r.amplitude_rad * wr * np.cos(wr * tt)
-                s["ref_dd"][sl] = -r.amplitude_rad * wr * wr * np.sin(wr * tt)
-            else:
-                s["ref"][sl] = r.offset_rad
-            pt = ph.perturbation
-            m = stop - start
-            if pt.kind == "ramp":
-                s["pert"][sl] = pt.slope_nm_per_s * (tt - t_start)
-            elif pt.kind == "constant":
-                s["pert"][sl] = pt.amplitude_nm
-            elif pt.kind == "random" and m > 0:
-                x = rng.standard_normal(m)
-                b, a = signal.butter(pt.order, pt.bandwidth_hz * 2.0 * dt)
-                y = signal.lfilter(b, a, x)
-                peak = float(np.max(np.abs(y)))
-                s["pert"][sl] = y * (pt.amplitude_nm / peak) if peak > 0 else 0.0
-            if self.subject is not None and ph.mode != "passive":
-                s["active"][sl] = 1.0
-                sign = {"active-1": 0.0, "active-2": -self.subject.opposite_amplitude,
-                        "active-3": 1.0}[ph.mode]
-                for a_, b_ in (("tgt", "ref"), ("tgt_d", "ref_d"), ("tgt_dd", "ref_dd")):
-                    s[a_][sl] = sign * s[b_][sl]
-            start, t_start = stop, t_end
-        sj = self.subject
-        if sj is not None:
-            gain0 = sj.feedforward_gain + sj.feedforward_gain_sd * rng.standard_normal()
-            gain = gain0 * (1.0 + lowpass_noise(rng, n, 0.3, dt, sj.feedforward_variation))
-            s["ff"] = s["active"] * gain * _inverse_model(sj, s)
-            s["mnoise"] = lowpass_noise(rng, n, 5.0, dt, sj.motor_noise)
-        s["torque_noise"] = self.plant.torque_noise_nm * rng.standard_normal(n)
-        s["load_cell_noise"] = self.plant.load_cell_noise_v * rng.standard_normal(n)
-        s["phase_idx"] = phase_idx
-        s["labels"] = np.array([ph.label for ph in self.protocol.phases], dtype=object)
-        s["states"] = s_states
-        return s
+        return protocol_schedule(self.protocol, self.subject, self.plant, self._n_protocol,
+                                 self.dt_s, self._rng)
 
     def _run(self, m: int) -> dict[str, np.ndarray]:
         a, b = self._pos, self._pos + m
@@ -499,38 +379,6 @@ class Simulation:
         self._pos = b
         self._k += m
         return cols
-
-
-def _inverse_model(sj: SubjectParams, s: dict[str, np.ndarray]) -> np.ndarray:
-    """The subject's internal model of the limb and the robot's law (subject.py's u_ff
-    without the gain): ``I th_T'' + B th_T' + K th_T + tau_G(th_T) - (K_v (theta_ref - th_T)
-    - B_v th_T')``."""
-    mass, com = sj.gravity
-    tgt = s["tgt"]
-    return (sj.inertia_kg_m2 * s["tgt_dd"] + sj.damping_nm_s_per_rad * s["tgt_d"]
-            + sj.stiffness_nm_per_rad * tgt + mass * com * _G * np.cos(tgt)
-            - (s["kv"] * (s["ref"] - tgt) - s["bv"] * s["tgt_d"]))
-
-
-def _phase_mode(ph: Phase) -> str:
-    """The controller mode a protocol phase runs in (open loop: idle; random torque:
-    identification; else the phase's mode)."""
-    if not ph.controller:
-        return "idle"
-    if ph.perturbation.kind == "random":
-        return "identification"
-    return ph.mode
-
-
-def _control_of(state: ControllerState) -> tuple:
-    return (state.mode, state.kv_nm_per_rad, state.bv_nm_s_per_rad, state.protocol,
-            state.phase)
-
-
-def _state_of(control: tuple, seq: int, t_s: float) -> ControllerState:
-    mode, kv, bv, protocol, phase = control
-    return ControllerState(int(seq), float(t_s), mode, float(kv), float(bv), protocol,
-                           str(phase))
 
 
 @dataclass

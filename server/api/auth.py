@@ -2,24 +2,28 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from datetime import datetime
+from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
 from fastapi.security import OAuth2PasswordRequestForm
+from pydantic import BeforeValidator
 
 from server import deps, security, throttle
 from server.api.schemas import (
     AuditPublic,
     Health,
+    Logout,
     Message,
     PasswordChange,
     RobotPublic,
     Token,
     UserPublic,
 )
+from server.contract import rfc3339
 from server.deps import AnyUser, AuditReader, RobotReader, SettingsDep, StoreDep
 from server.passwords import PasswordPolicyError, check_password
-from sessions.errors import StoreInputError
+from sessions.errors import NotFound, StoreInputError
 
 router = APIRouter()
 AUTH_ERRORS = {401: {"model": Message}, 403: {"model": Message}}
@@ -75,9 +79,19 @@ def login(request: Request, form: Annotated[OAuth2PasswordRequestForm, Depends()
 
 @router.post("/auth/logout", status_code=status.HTTP_204_NO_CONTENT, tags=["auth"],
              responses=AUTH_ERRORS)
-def logout(user: AnyUser, store: StoreDep) -> Response:
-    """Revoke every token of this account issued so far (this one included)."""
-    store.revoke_tokens(user.id, by=user, reason="logout")
+def logout(body: Logout, user: AnyUser, store: StoreDep, settings: SettingsDep) -> Response:
+    """Log out: revoke ``body.token`` (as RFC 7009: the token to end, which may be the
+    one of this request) and with it every token of its account issued so far. Only your
+    own tokens (an admin: anyone's); a token that is not valid, or not yours, changes
+    nothing (204 all the same, so nothing is learnt about it)."""
+    try:
+        claims = security.decode_token(settings, body.token)
+        owner = store.get_user(int(claims["sub"]))
+    except (security.TokenError, NotFound):
+        return Response(status_code=status.HTTP_204_NO_CONTENT)
+    if (owner["id"] == user.id or user.role == "admin") and security.token_current(claims,
+                                                                                   owner):
+        store.revoke_tokens(owner["id"], by=user, reason="logout")
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
@@ -89,7 +103,9 @@ def change_password(body: PasswordChange, user: AnyUser, store: StoreDep,
     new token."""
     found = store.user_credentials(user.username)
     if found is None or not security.verify_password(found[1], body.current_password):
-        raise StoreInputError("the current password is wrong", field="current_password")
+        store.audit(user, "password-refused", f"user:{user.id}")
+        raise HTTPException(status.HTTP_403_FORBIDDEN,
+                            detail="the current password is wrong: nothing was changed")
     try:
         check_password(body.new_password, user.username)
     except PasswordPolicyError as exc:
@@ -115,11 +131,31 @@ def robots(user: RobotReader, store: StoreDep) -> list[dict]:
     return store.list_robots()
 
 
-@router.get("/audit", response_model=list[AuditPublic], tags=["users"], responses=AUTH_ERRORS)
+@router.get("/audit", response_model=list[AuditPublic], tags=["users"],
+            responses={**AUTH_ERRORS, 200: {"content": {"application/json": {},
+                                                        "text/csv": {}}}})
 def audit_log(user: AuditReader, store: StoreDep,
-              limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-              offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0) -> list[dict]:
-    """Who read, exported or changed what, newest first (admin)."""
-    out = store.audit_entries(limit, offset)
-    store.audit(user, "read", "audit", {"count": len(out), "offset": offset})
-    return out
+              limit: Annotated[int, Query(ge=1, le=100_000)] = 100,
+              offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
+              username: Annotated[str | None, Query(max_length=64)] = None,
+              action: Annotated[str | None, Query(max_length=32)] = None,
+              subject_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
+              since: Annotated[datetime, BeforeValidator(rfc3339)] | None = None,
+              until: Annotated[datetime, BeforeValidator(rfc3339)] | None = None,
+              format: Literal["json", "csv"] = "json"):
+    """Who read, exported or changed what, newest first (admin): filter by user name,
+    action, subject (its own rows and its sessions') and time (``since <= at <= until``);
+    ``format=csv`` downloads the rows. At most 1000 rows as JSON, 100 000 as CSV."""
+    if format == "json":
+        limit = min(limit, 1000)
+    filters = {"username": username, "action": action, "subject_id": subject_id,
+               "since": since, "until": until}
+    out = store.audit_entries(limit, offset, **filters)
+    store.audit(user, "read" if format == "json" else "export", "audit",
+                {"count": len(out), "offset": offset,
+                 **{k: str(v) for k, v in filters.items() if v is not None}})
+    if format == "json":
+        return out
+    from sessions import exports
+    return Response(exports.audit_csv(out), media_type="text/csv", headers={
+        "Content-Disposition": 'attachment; filename="talus-audit.csv"'})

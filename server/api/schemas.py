@@ -10,7 +10,14 @@ from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from fastapi import Path
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints, create_model
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    StringConstraints,
+    create_model,
+)
 
 from sessions.ids import MODE_PATTERN, ROBOT_ID_PATTERN, anchored
 from sessions.store import BODY_MASS_KG, FOOT_LENGTH_M
@@ -30,6 +37,18 @@ SampleTime = Annotated[float, Field(ge=-1e9, le=1e9, description="sample time, s
 Impedance = Annotated[float, Field(ge=0, le=10000)]
 #: A stored row's id in a path (``/subjects/{subject_id}``): the store's key range.
 RowId = Annotated[int, Path(ge=1, le=2**31 - 1)]
+
+
+def _json_integer(value: Any) -> Any:
+    """JSON Schema's ``integer`` is a number with no fraction: ``3.0`` is one, ``"3"`` not."""
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+def body_int(**constraints: Any) -> Any:
+    """An integer field of a request body (strict, but ``3.0`` counts, as in JSON Schema)."""
+    return Annotated[int, Field(**constraints), BeforeValidator(_json_integer)]
 
 
 class In(BaseModel):
@@ -91,9 +110,22 @@ class UserCreate(In):
     role: Role
 
 
+class Logout(In):
+    token: Annotated[str, Field(min_length=1, max_length=4096,
+                                description="the access token to revoke")]
+
+
 class PasswordChange(In):
     current_password: Annotated[str, Field(min_length=1, max_length=256)]
     new_password: Password
+
+
+class UserRoleUpdate(In):
+    role: Role
+
+
+class PasswordReset(In):
+    password: Password
 
 
 class UserPublic(Out):
@@ -217,10 +249,10 @@ def _session_start(estimator: str) -> type[In]:
     return create_model(
         f"SessionStart{title}", __base__=In,
         robot_id=(RobotId, ...),
-        subject_id=(Annotated[int, Field(ge=1, le=2**31 - 1)], ...),
+        subject_id=(body_int(ge=1, le=2**31 - 1), ...),
         estimator=(Literal[estimator], ...),
         params=(params, Field(default_factory=params)),
-        profile_version=(Annotated[int, Field(ge=1, le=2**31 - 1)], optional(
+        profile_version=(body_int(ge=1, le=2**31 - 1), optional(
             description="the subject's profile version on this robot (default: latest)")))
 
 

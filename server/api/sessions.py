@@ -12,8 +12,8 @@ from typing import Annotated, Literal
 
 import numpy as np
 from fastapi import APIRouter, Query, status
-from pydantic import BeforeValidator
 from fastapi.responses import JSONResponse, Response, StreamingResponse
+from pydantic import BeforeValidator
 
 from server.api.schemas import (
     LOGIN_RESPONSES,
@@ -22,6 +22,7 @@ from server.api.schemas import (
     Message,
     PhaseMark,
     PhasePublic,
+    ProfilePublic,
     RobotId,
     RowId,
     SessionDetail,
@@ -29,7 +30,7 @@ from server.api.schemas import (
     SessionStart,
 )
 from server.contract import rfc3339
-from server.deps import PatientReader, SessionRunner, StoreDep
+from server.deps import PatientReader, PatientWriter, SessionRunner, StoreDep
 from sessions import exports
 from sessions.errors import StoreInputError
 
@@ -84,7 +85,9 @@ def stop_session(session_id: SessionId, user: SessionRunner, store: StoreDep) ->
              responses={**NOT_FOUND, **CONFLICT})
 def resume_session(session_id: SessionId, user: SessionRunner, store: StoreDep) -> dict:
     """An interrupted session goes live again (409 if its robot has another live one)."""
-    return store.mark_resumed(session_id, by=user)
+    out = store.mark_resumed(session_id, by=user)
+    store.audit(user, "resume", f"session:{session_id}")
+    return out
 
 
 @router.post("/{session_id}/phases", response_model=PhasePublic,
@@ -104,6 +107,17 @@ def add_mark(session_id: SessionId, body: MarkCreate, user: SessionRunner,
     store.audit(user, "create", f"session:{session_id}",
                 {"event": e["id"], "kind": body.kind, "t_s": e["t_s"]})
     return {**e, "created_at": e["created_at"].isoformat()}
+
+
+@router.post("/{session_id}/identification/accept", response_model=ProfilePublic,
+             status_code=status.HTTP_201_CREATED, responses=NOT_FOUND)
+def accept_online_fit(session_id: SessionId, user: PatientWriter, store: StoreDep) -> dict:
+    """The session's accepted online fit (the worker's tracked K and B, issue 12) as a new
+    profile version of the subject on the session's robot: provenance "online, session N,
+    phases ...", source ``identification:online``; audited. 422 on ``session_id`` when the
+    session has no accepted fit (docs/identification.md)."""
+    from sessions.identification import accept_online_fit as accept
+    return accept(store, session_id, by=user)
 
 
 def _jsonable(a: np.ndarray) -> list:

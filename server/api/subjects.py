@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, File, Form, Query, UploadFile, status
@@ -19,7 +20,7 @@ from server.api.schemas import (
     SubjectPublic,
     SubjectUpdate,
 )
-from server.deps import PatientReader, PatientWriter, StoreDep
+from server.deps import PatientReader, PatientWriter, SettingsDep, StoreDep
 from sessions import exports
 from sessions.errors import NotFound
 
@@ -53,11 +54,7 @@ def get_subject(subject_id: SubjectId, user: PatientReader, store: StoreDep) -> 
               responses={**NOT_FOUND, 409: {"model": Message}})
 def update_subject(subject_id: SubjectId, body: SubjectUpdate, user: PatientWriter,
                    store: StoreDep) -> dict:
-    changes = body.model_dump(exclude_unset=True)
-    nulls = [k for k, v in changes.items() if v is None]
-    if nulls:
-        from sessions.errors import StoreInputError
-        raise StoreInputError(f"{nulls[0]} cannot be null", field=nulls[0])
+    changes = body.model_dump(exclude_unset=True)  # null is refused by the schema
     return store.update_subject(subject_id, changes, by=user)
 
 
@@ -104,20 +101,32 @@ def profile_version(subject_id: SubjectId, robot_id: RobotId,
 def create_profile(subject_id: SubjectId, body: ProfileCreate, user: PatientWriter,
                    store: StoreDep) -> dict:
     """A new profile version from a JSON body (validated like ``--profile`` files)."""
-    return store.add_profile(subject_id, body.robot_id, body.profile, source="manual",
+    return store.add_profile(subject_id, body.robot_id,
+                             body.profile.model_dump(exclude_unset=True), source="manual",
                              recording=body.recording, fit_quality=body.fit_quality, by=user)
 
 
 @router.post("/{subject_id}/profiles/identify", response_model=ProfilePublic,
              status_code=status.HTTP_201_CREATED, responses=NOT_FOUND)
 def identify_profile(subject_id: SubjectId, user: PatientWriter, store: StoreDep,
+                     settings: SettingsDep,
                      file: Annotated[UploadFile, File(description="recording CSV (.csv or "
                                                                   ".csv.gz)")],
                      robot_id: Annotated[RobotId, Form()],
                      kind: Annotated[Literal["impedance", "friction"], Form()] = "impedance",
                      kv_nm_per_rad: Annotated[float, Form(ge=0, le=10000)] = 0.0,
-                     bv_nm_s_per_rad: Annotated[float, Form(ge=0, le=10000)] = 0.0) -> dict:
+                     bv_nm_s_per_rad: Annotated[float, Form(ge=0, le=10000)] = 0.0,
+                     method: Annotated[Literal["auto", "time-domain", "joint", "frequency",
+                                               "plain"], Form()] = "auto") -> dict:
     """A new profile version identified from an uploaded recording (thesis chapter 3).
+
+    ``method`` (impedance): ``auto`` takes the base profile's friction out (the
+    friction-aware fit of issue 12, its Coulomb level checked against the recording)
+    whenever that profile holds friction, else the plain fit; ``plain`` is eq. 3.14 as if
+    the robot had no friction (the old fit, for comparison); ``time-domain``/``joint``/
+    ``frequency`` pick the friction-aware fit's method and need a base profile with
+    friction. ``fit_quality.warnings`` says when the recording disagrees with the base
+    profile's friction.
 
     ``impedance``: inertia, damping, stiffness from a perturbation run under impedance
     control ``K_v``/``B_v`` (eq. 3.12-3.14); ``friction``: friction from a torque ramp
@@ -132,17 +141,32 @@ def identify_profile(subject_id: SubjectId, user: PatientWriter, store: StoreDep
     except NotFound:
         pass
     profile, recording, fit_quality = identification.identify_upload(
-        raw, file.filename or "upload.csv", kind, kv_nm_per_rad, bv_nm_s_per_rad, base)
+        raw, file.filename or "upload.csv", kind, kv_nm_per_rad, bv_nm_s_per_rad, base,
+        method=method, max_inflated_bytes=settings.max_inflated_bytes,
+        max_inflate_ratio=settings.max_inflate_ratio)
     return store.add_profile(subject_id, robot_id, profile, source=f"identification:{kind}",
                              recording=recording, fit_quality=fit_quality, by=user)
 
 
 @router.get("/{subject_id}/progress", responses={
-    **NOT_FOUND, 200: {"content": {"application/json": {}, "text/csv": {}},
-                       "description": "one row per session and phase"}})
+    **NOT_FOUND, 200: {"content": {"application/json": {}, "text/csv": {},
+                                   "application/fhir+json": {}},
+                       "description": "one row per session and phase, or a FHIR R4 Bundle"}})
 def progress(subject_id: SubjectId, user: PatientReader, store: StoreDep,
-             format: Literal["json", "csv"] = "json") -> Response:
-    """One row per session and phase: date, mode, K_v, metrics, identified stiffness."""
+             format: Literal["json", "csv", "fhir"] = "json") -> Response:
+    """One row per session and phase: date, mode, K_v, metrics, identified stiffness.
+
+    ``format=fhir``: an HL7 FHIR R4 ``Bundle`` (``collection``) of the subject's
+    Observations, one per session and metric, of a Patient that carries only the
+    subject's code (docs/reports.md)."""
+    if format == "fhir":
+        from sessions.reports import build, fhir
+        data = build.progress_data(store, subject_id)
+        store.audit(user, "export", f"subject:{subject_id}", {"progress": format})
+        return Response(json.dumps(fhir.progress_bundle(data["subject"], data["sessions"])),
+                        media_type="application/fhir+json", headers={
+                            "Content-Disposition":
+                            f'attachment; filename="subject-{subject_id}-progress.fhir.json"'})
     rows = exports.progress_rows(store.progress(subject_id))
     store.audit(user, "export", f"subject:{subject_id}", {"progress": format})
     if format == "csv":

@@ -1,11 +1,21 @@
-"""User accounts (admin only): list, create, disable, enable."""
+"""User accounts (admin only): list, create, disable, enable, change the role, reset the
+password. Nobody changes their own role or disables themselves here, and the last enabled
+admin keeps the role (409), so an admin cannot lock the clinic out."""
 
 from __future__ import annotations
 
 from fastapi import APIRouter, status
 
 from server import security
-from server.api.schemas import LOGIN_RESPONSES, Message, RowId, UserCreate, UserPublic
+from server.api.schemas import (
+    LOGIN_RESPONSES,
+    Message,
+    PasswordReset,
+    RowId,
+    UserCreate,
+    UserPublic,
+    UserRoleUpdate,
+)
 from server.deps import StoreDep, UserAdmin
 from server.passwords import PasswordPolicyError, check_password
 from sessions.errors import StoreInputError
@@ -47,3 +57,33 @@ def disable_user(user_id: UserId, user: UserAdmin, store: StoreDep) -> dict:
 @router.post("/{user_id}/enable", response_model=UserPublic, responses={404: {"model": Message}})
 def enable_user(user_id: UserId, user: UserAdmin, store: StoreDep) -> dict:
     return store.set_user_disabled(user_id, False, by=user)
+
+
+@router.patch("/{user_id}", response_model=UserPublic,
+              responses={404: {"model": Message}, 409: {"model": Message}})
+def change_role(user_id: UserId, body: UserRoleUpdate, user: UserAdmin, store: StoreDep) -> dict:
+    """Change an account's role; it applies to the account's next request."""
+    if user_id == user.id:
+        from sessions.errors import Conflict
+        raise Conflict("you cannot change your own role")
+    return store.set_user_role(user_id, body.role, by=user)
+
+
+@router.post("/{user_id}/password", response_model=UserPublic,
+             responses={404: {"model": Message}, 409: {"model": Message}})
+def reset_password(user_id: UserId, body: PasswordReset, user: UserAdmin,
+                   store: StoreDep) -> dict:
+    """Set a new password (tell it to the user by another channel); it must pass the
+    policy of :mod:`server.passwords`, and the user's older tokens stop working. Not your
+    own (409): that is ``POST /auth/password``, which asks for the current one (issue 15:
+    a stolen admin token cannot set a new admin password)."""
+    if user_id == user.id:
+        from sessions.errors import Conflict
+        raise Conflict("change your own password with POST /api/v1/auth/password")
+    target = store.get_user(user_id)
+    try:
+        check_password(body.password, target["username"])
+    except PasswordPolicyError as exc:
+        raise StoreInputError(str(exc), field="password") from None
+    store.change_password(user_id, security.hash_password(body.password), by=user)
+    return store.get_user(user_id)

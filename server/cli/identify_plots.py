@@ -64,15 +64,33 @@ def friction_figure(t_s, theta_dot_rad_s, tau_robot_nm, fit: FrictionFit,
     _save(fig, path)
 
 
-def bode_figure(fit: ImpedanceFit, path: str | os.PathLike, title: str | None = None) -> None:
-    """Fig. 10 / 15: |Z_CL| in dB, phase, coherence, with the fitted second-order model."""
+def bode_figure(fit: ImpedanceFit, path: str | os.PathLike, title: str | None = None,
+                aware=None) -> None:
+    """Fig. 10 / 15: |Z_CL| in dB, phase, coherence, with the fitted second-order model.
+
+    ``aware`` (a :class:`~estimation.identify.friction_aware.FrictionAwareFit`) adds its
+    model and says in the title how much friction biased the plain fit.
+    """
     r = fit.response
     f = r.frequency_hz
     model = fit.model(f)
     fig = Figure(figsize=(9, 8), layout="constrained")
     ax_m, ax_p, ax_c = fig.subplots(3, 1, sharex=True)
     ax_m.semilogx(f, r.magnitude_db, lw=1, label="estimate (Welch H1)")
-    ax_m.semilogx(f, 20 * np.log10(np.abs(model)), "r--", lw=1.2, label="fitted model")
+    ax_m.semilogx(f, 20 * np.log10(np.abs(model)), "r--", lw=1.2,
+                  label="fitted model" if aware is None else "plain fit (no friction)")
+    if aware is not None:
+        am = aware.model(f)
+        ax_m.semilogx(f, 20 * np.log10(np.abs(am)), "k-", lw=1.2,
+                      label="friction-aware fit")
+        ax_p.semilogx(f, np.degrees(np.angle(am)), "k-", lw=1.2)
+        bias = aware.friction_bias() or {}
+        title = title or (
+            f"friction-aware: I = {aware.inertia_kg_m2:.4g}, B = "
+            f"{aware.damping_nm_s_per_rad:.4g}, K = {aware.stiffness_nm_per_rad:.4g} "
+            f"(moving {100 * aware.moving_share:.0f} %)\nfriction biased the plain fit "
+            f"(measured Z_CL, friction included) by "
+            + ", ".join(f"{k.split('_')[0]} {100 * v:+.0f} %" for k, v in bias.items()))
     ax_m.set_ylabel("|Z_CL| (dB N m/rad)")
     ax_m.legend(fontsize=8)
     ax_p.semilogx(f, r.phase_deg, lw=1)

@@ -2,10 +2,15 @@
 
 One process holds the store (SQLite in the data folder), the API and the dashboard
 (FastAPI + uvicorn), the live hub and the 3D view, and a Zenoh router on a private
-loopback port; the simulated robot (``talus robot-sim``, a protocol in a loop) and the
+loopback port; the simulated robot (``talus robot-sim``, a protocol in a loop; with
+``--robots N`` N of them, ``sim-1`` .. ``sim-N``, each with its own subject) and the
 estimation worker (``talus worker``, which also records live sessions to the store) run
-as child processes that connect to that router. Everything listens on 127.0.0.1 unless
-``--host`` says otherwise; the viser servers always stay on 127.0.0.1 behind the login.
+as child processes that connect to that router. The children are supervised
+(:mod:`server.cli.supervisor`): one that exits is restarted with backoff, and the live
+page of the simulated robot says so; an :class:`~server.live.watch.EstimationWatch` marks
+a live session ``interrupted`` when no worker estimates its robot for 2 s. Everything
+listens on 127.0.0.1 unless ``--host`` says otherwise; the viser servers always stay on
+127.0.0.1 behind the login.
 
 First start: the admin password comes from ``TALUS_ADMIN_PASSWORD`` or is asked for
 (getpass, twice); the user is ``admin``, who has every permission (users, audit, patient
@@ -21,7 +26,6 @@ import getpass
 import os
 import signal
 import socket
-import subprocess
 import sys
 import threading
 import time
@@ -29,6 +33,9 @@ from pathlib import Path
 
 SIM_ROBOT = "sim-1"
 SIM_SUBJECT = "SIM-01"
+#: ``--robots N``: robot i (1-based) is ``sim-i`` with subject ``SIM-0i``, simulated from
+#: the subject presets in turn (estimation.sim.subject), seed i - 1.
+SIM_PRESETS = ("healthy-adult", "stroke-weak-plantarflexors", "elderly")
 #: passive then active-2 (Table 4, K_v 30, B_v 5): shows both parts of the ankle torque
 SIM_PROTOCOL = "ankle-test3"
 #: the thesis's choice (and the registry's best on its protocols)
@@ -77,14 +84,28 @@ def _friction_scale(args) -> float:
     return scale
 
 
-def sim_profile(protocol: str = SIM_PROTOCOL, friction_scale: float = FRICTION_SCALE):
+def sim_profile(protocol: str = SIM_PROTOCOL, friction_scale: float = FRICTION_SCALE,
+                subject: str | None = None):
     """The nominal profile of the plant the simulated robot runs (same friction)."""
     from estimation.sim import Simulation
-    return Simulation(protocol=protocol, friction_scale=friction_scale).profile
+    return Simulation(protocol=protocol, subject=subject, friction_scale=friction_scale).profile
+
+
+def sim_robots(n: int) -> list[tuple[str, str, str]]:
+    """``(robot_id, subject_code, subject_preset)`` of ``--robots n``."""
+    return [(SIM_ROBOT if i == 0 else f"sim-{i + 1}", SIM_SUBJECT if i == 0 else
+             f"SIM-{i + 1:02d}", SIM_PRESETS[i % len(SIM_PRESETS)]) for i in range(n)]
+
+
+def _robot_count(args) -> int:
+    n = int(getattr(args, "robots", None) or 1)
+    if not 1 <= n <= 64:
+        raise SystemExit(f"talus serve: --robots must be in 1..64, got {n}")
+    return n
 
 
 def ensure_accounts(store, simulate: bool, protocol: str = SIM_PROTOCOL,
-                    friction_scale: float = FRICTION_SCALE) -> None:
+                    friction_scale: float = FRICTION_SCALE, robots: int = 1) -> None:
     """The first start's admin (and, simulating, a demo subject and its profiles)."""
     from server.security import hash_password
     if store.user_count() == 0:
@@ -103,6 +124,27 @@ def ensure_accounts(store, simulate: bool, protocol: str = SIM_PROTOCOL,
                                                  f"x{friction_scale:g}"})
             _say(f"created subject {SIM_SUBJECT} with its nominal profile on {SIM_ROBOT}")
             _identify_demo(store, subj["id"], nominal)
+        for robot_id, code, preset in sim_robots(robots)[1:]:
+            _more_robot(store, robot_id, code, preset, protocol, friction_scale)
+
+
+def _more_robot(store, robot_id: str, code: str, preset: str, protocol: str,
+                friction_scale: float) -> None:
+    """Another simulated robot of ``--robots N`` and its subject (a preset's anthropometrics)
+    with the nominal profile of the plant it runs."""
+    from estimation.sim import load_subject
+    store.ensure_robot(robot_id, f"simulated Anklebot ({preset})")
+    if any(s["code"] == code for s in store.list_subjects()):
+        return
+    sj = load_subject(preset)
+    subj = store.create_subject({"code": code, "body_mass_kg": sj.body_mass_kg,
+                                 "foot_length_m": sj.foot_length_m, "affected_side": "left",
+                                 "notes": f"simulated subject ({preset})"})
+    nominal = sim_profile(protocol, friction_scale, preset)
+    store.add_profile(subj["id"], robot_id, nominal.to_dict(), source="simulator",
+                      recording={"name": f"simulator protocol {protocol}, subject {preset}, "
+                                         f"friction x{friction_scale:g}"})
+    _say(f"created subject {code} ({preset}) with its nominal profile on {robot_id}")
 
 
 def _identify_demo(store, subject_id: int, nominal) -> None:
@@ -182,9 +224,11 @@ class SimRobot(threading.Thread):
 
 
 def _children(args, zenoh_endpoint: str, data_dir: Path, protocol: str,
-              friction_scale: float = FRICTION_SCALE) -> list[subprocess.Popen]:
-    """``talus worker`` and ``talus robot-sim`` connected to our router."""
+              friction_scale: float = FRICTION_SCALE) -> list:
+    """``talus worker`` and ``talus robot-sim`` connected to our router (to supervise)."""
     import json
+
+    from server.cli.supervisor import Child
 
     zen = ["--zenoh-mode", "client", "--zenoh-connect", zenoh_endpoint]
     exe = [sys.executable, "-m", "server.cli"]
@@ -199,14 +243,16 @@ def _children(args, zenoh_endpoint: str, data_dir: Path, protocol: str,
             path = data_dir / "sim-profile.json"
             path.write_text(json.dumps(sim_profile(protocol, friction_scale).to_dict()))
             extra = ["--profile", str(path), "--estimator", ESTIMATOR]
-        procs.append(subprocess.Popen([*exe, "worker", *store_opts, *extra, *zen], env=env))
+        procs.append(Child("worker", [*exe, "worker", *store_opts, *extra, *zen], env))
     else:
         _say("talus worker is not installed: no live estimates")
     if getattr(args, "simulate", False) and _has_command("robot_sim"):
-        procs.append(subprocess.Popen([*exe, "robot-sim", "--robot-id", SIM_ROBOT,
-                                       "--protocol", protocol, "--loop",
-                                       "--friction-scale", repr(friction_scale), *zen],
-                                      env=env))
+        for i, (robot_id, _, preset) in enumerate(sim_robots(_robot_count(args))):
+            subject = [] if i == 0 else ["--subject", preset, "--seed", str(i)]
+            procs.append(Child("robot-sim" if i == 0 else f"robot-sim {robot_id}",
+                               [*exe, "robot-sim", "--robot-id", robot_id, "--protocol",
+                                protocol, "--loop", "--friction-scale", repr(friction_scale),
+                                *subject, *zen], env))
     return procs
 
 
@@ -230,7 +276,8 @@ def run(args) -> int:
     _secret(data_dir, simulate)
     try:
         settings = load_settings(data_dir=data_dir,
-                                 database_url=getattr(args, "database_url", None))
+                                 database_url=getattr(args, "database_url", None),
+                                 forwarded_allow_ips=getattr(args, "forwarded_allow_ips", None))
     except SettingsError as exc:
         print(f"talus serve: error: {exc}", file=sys.stderr)
         return 2
@@ -239,7 +286,8 @@ def run(args) -> int:
     store = open_store(data_dir=settings.data_dir, database_url=settings.database_url)
     protocol = getattr(args, "simulate_protocol", None) or SIM_PROTOCOL
     friction_scale = _friction_scale(args)
-    ensure_accounts(store, simulate, protocol, friction_scale)
+    ensure_accounts(store, simulate, protocol, friction_scale,
+                    _robot_count(args) if simulate else 1)
 
     zport = free_port()
     endpoint = f"tcp/127.0.0.1:{zport}"
@@ -250,7 +298,20 @@ def run(args) -> int:
         include_web(app, settings)
     app.state.talus_live_hub = hub
 
-    procs = _children(args, endpoint, data_dir, protocol, friction_scale)
+    from server.cli.supervisor import Supervisor
+    from server.live.membership import Membership
+    from server.live.watch import EstimationWatch
+
+    def notice(robot_id: str, text: str) -> None:
+        hub.notify(robot_id, text)
+
+    def child_event(name: str, text: str) -> None:
+        if simulate:
+            hub.notify(SIM_ROBOT, f"{name} {text}")
+    supervisor = Supervisor(_children(args, endpoint, data_dir, protocol, friction_scale),
+                            on_event=child_event, say=_say).start()
+    membership = Membership().attach(session)
+    watch = EstimationWatch(store, membership, on_notice=notice).attach(session).start()
     sim = None
     if simulate and not _has_command("robot_sim"):
         sim = SimRobot(session, protocol=protocol, friction_scale=friction_scale)
@@ -258,10 +319,12 @@ def run(args) -> int:
 
     from uvicorn.config import WS_PROTOCOLS
     ws = "websockets-sansio" if "websockets-sansio" in WS_PROTOCOLS else "websockets"
+    # proxy headers only from --forwarded-allow-ips, in the app (server/app.py), issue 15
     server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning",
-                                           ws=ws, lifespan="on"))
+                                           ws=ws, lifespan="on", proxy_headers=False))
     shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
-    robot = f"live/{SIM_ROBOT}" if simulate else "live"
+    robot = ("robots" if _robot_count(args) > 1 else f"live/{SIM_ROBOT}") if simulate \
+        else "robots"
     _say(f"data in {data_dir}; Zenoh router on {endpoint}")
     _say(f"open http://{shown}:{port}/{robot}  (Ctrl-C stops)")
 
@@ -274,13 +337,9 @@ def run(args) -> int:
         if sim is not None:
             sim.stop_event.set()
             sim.join(timeout=2)
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        watch.stop()
+        supervisor.stop()
+        membership.close()
         viewers = getattr(app.state, "talus_viewer_hub", None)
         if viewers is not None:
             viewers.stop()
@@ -301,6 +360,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data-dir", default=os.environ.get("TALUS_DATA_DIR"))
     p.add_argument("--simulate-protocol", default=None)
     p.add_argument("--simulate-friction-scale", type=float, default=FRICTION_SCALE)
+    p.add_argument("--robots", type=int, default=1)
     p.add_argument("--database-url", default=os.environ.get("TALUS_DATABASE_URL"))
     return run(p.parse_args(argv))
 

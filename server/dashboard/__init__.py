@@ -3,7 +3,8 @@
 ``include_web(app, settings)`` is the one entry point (called by
 :func:`server.app.create_app`). It adds:
 
-- ``/login`` (public) and the pages ``/live/{robot_id}``, ``/sessions``,
+- ``/login`` (public) and the pages ``/robots`` (the clinic overview, the landing page),
+  ``/live/{robot_id}``, ``/sessions``,
   ``/sessions/{id}``, ``/subjects``, ``/subjects/{id}`` (behind the login: without a
   valid session cookie a page answers ``303`` to ``/login?next=...``);
 - ``/static/...``: the pages' own scripts and styles and the npm-built bundle
@@ -13,7 +14,8 @@
   an HttpOnly, SameSite=Strict cookie (``talus_session``) so that requests the page
   script cannot decorate (the 3D view's iframe, WebSockets) are authenticated too;
   ``POST /web/logout`` clears it;
-- ``/ws/live/{robot_id}`` (:mod:`server.dashboard.live_feed`) and ``/viewer/...``
+- ``/ws/overview`` (:mod:`server.dashboard.overview`, a tile per robot),
+  ``/ws/live/{robot_id}`` (:mod:`server.dashboard.live_feed`) and ``/viewer/...``
   (:mod:`server.dashboard.viewer`), both checking the cookie (and the Origin of
   WebSockets, :mod:`server.dashboard.cookie_auth`) before anything else.
 
@@ -40,7 +42,7 @@ def include_web(app: FastAPI, settings: Any) -> None:
     """Add the dashboard's pages, assets, live WebSocket and 3D view to ``app``."""
     from fastapi.staticfiles import StaticFiles
 
-    from server.dashboard import live_feed, pages, viewer
+    from server.dashboard import live_feed, overview, pages, viewer
 
     app.state.talus_web_settings = settings
     pages.STATIC_DIR.mkdir(parents=True, exist_ok=True)
@@ -51,4 +53,5 @@ def include_web(app: FastAPI, settings: Any) -> None:
     app.mount("/static", StaticFiles(directory=pages.STATIC_DIR), name="static")
     app.include_router(pages.router())
     app.include_router(live_feed.router())
+    app.include_router(overview.router())
     app.include_router(viewer.router())

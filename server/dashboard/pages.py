@@ -1,4 +1,5 @@
-"""The dashboard's pages: ``/login``, ``/live/{robot_id}``, ``/sessions[/{id}]``,
+"""The dashboard's pages: ``/login``, ``/robots`` (the overview, where a login lands),
+``/live/{robot_id}``, ``/sessions[/{id}]``,
 ``/subjects[/{id}]``, and the cookie endpoints ``/web/session``, ``/web/token``,
 ``/web/logout``, ``/web/robots``.
 
@@ -41,9 +42,11 @@ class Page:
     stylesheets: tuple[str, ...] = ("vendor/uPlot.min.css", "talus.css")
 
 
-PAGES = {"live": Page("Live monitor", "live"), "sessions": Page("Sessions", "sessions"),
+PAGES = {"robots": Page("Robots", "robots"),
+         "live": Page("Live monitor", "live"), "sessions": Page("Sessions", "sessions"),
          "review": Page("Session review", "review"), "subjects": Page("Subjects", "subjects"),
-         "subject": Page("Subject", "subject")}
+         "subject": Page("Subject", "subject"), "account": Page("Account", "account")}
+PAGES["admin"] = Page("Administration", "admin")   # /admin/users, /admin/audit
 LOGIN = Page("Log in", "login", body="login.html", stylesheets=("talus.css",))
 
 
@@ -77,13 +80,25 @@ def _serve_page(request: Request, name: str):
     return _html(PAGES[name])
 
 
+@dataclass(frozen=True)
+class _Who:
+    """The cookie's user, as :func:`sessions.audit.record` names who did something."""
+
+    id: int
+    username: str | None
+
+
 def router() -> APIRouter:
     r = APIRouter(include_in_schema=False)
 
     @r.get("/")
     def root(request: Request):
-        target = "/live" if cookie_user(request) else "/login"
+        target = "/robots" if cookie_user(request) else "/login"
         return RedirectResponse(target, status_code=303)
+
+    @r.get("/robots")
+    def robots_page(request: Request):
+        return _serve_page(request, "robots")
 
     @r.get("/login")
     def login_page():
@@ -109,6 +124,17 @@ def router() -> APIRouter:
     @r.get("/subjects/{subject_id}")
     def subject_page(request: Request, subject_id: str):
         return _serve_page(request, "subject")
+
+    @r.get("/admin/users")
+    @r.get("/admin/audit")
+    def admin_page(request: Request):
+        # the same page for every role: the API answers 403 to all but an admin
+        return _serve_page(request, "admin")
+
+    @r.get("/account")
+    def account_page(request: Request):
+        """Change your password (issue 15)."""
+        return _serve_page(request, "account")
 
     @r.post("/web/session")
     async def open_session(request: Request):
@@ -139,7 +165,14 @@ def router() -> APIRouter:
                             headers={"Cache-Control": "no-store"})
 
     @r.post("/web/logout")
-    def logout():
+    def logout(request: Request):
+        """Clear the cookie and revoke its token (and the account's older ones: the
+        store's token version, issue 15) so that a copied cookie or token is dead too."""
+        claims = cookie_user(request)
+        store = getattr(request.app.state, "store", None)
+        if claims is not None and store is not None:
+            store.revoke_tokens(int(claims["sub"]), by=_Who(int(claims["sub"]),
+                                                            claims.get("username")))
         resp = JSONResponse({"ok": True})
         resp.delete_cookie(COOKIE, path="/")
         return resp

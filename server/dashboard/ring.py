@@ -79,3 +79,22 @@ def interleave(first: np.ndarray, second: np.ndarray, j: int) -> list:
     out[0::2] = first[:, j]
     out[1::2] = second[:, j]
     return [None if not math.isfinite(v) else round(v, 5) for v in out.tolist()]
+
+
+def rounded(x: np.ndarray, digits: int) -> list:
+    return [None if not math.isfinite(v) else round(v, digits) for v in x.tolist()]
+
+
+def bucket_mean(t: np.ndarray, x: np.ndarray, width_s: float, t_end: float) -> np.ndarray:
+    """The mean of ``x`` per bucket, for the buckets :func:`decimate`
+    keeps (those ending by ``t_end``); NaN values are left out, NaN for a bucket of none."""
+    b = np.floor(t / width_s).astype(np.int64)
+    keep = (b + 1) * width_s <= t_end + 1e-12
+    b, x = b[keep], x[keep]
+    if b.size == 0:
+        return np.empty(0)
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(b)) + 1])
+    known = np.isfinite(x)
+    total = np.add.reduceat(np.where(known, x, 0.0), starts)
+    count = np.add.reduceat(known.astype(np.float64), starts)
+    return np.where(count > 0, total / np.maximum(count, 1.0), np.nan)

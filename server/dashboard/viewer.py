@@ -22,6 +22,11 @@ brace, the foot on the robot's foot plate turning about the ankle axis y with th
 angle, the Anklebot's two linear actuators from the brace to either side of the foot
 plate, and two arrows at the toes for the passive (blue) and active (orange) ankle torque,
 drawn as the equivalent vertical force at the toe (length proportional to torque).
+
+The camera (:mod:`server.dashboard.framing`) stands where the shank and the foot over the
+robot's whole range of motion (25 deg dorsiflexion to 45 deg plantarflexion) just fill the
+panel, seen from the side the foot turns in, so the foot stays in view, large, whatever
+angle it follows.
 """
 
 from __future__ import annotations
@@ -31,13 +36,20 @@ import contextlib
 import math
 import threading
 import time
+from typing import Annotated
+from urllib.parse import urlsplit
 
 import numpy as np
 from fastapi import APIRouter, HTTPException, Request, WebSocket
-from fastapi.responses import Response
+from fastapi.responses import JSONResponse, Response
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from estimation.model import DORSIFLEXION_LIMIT_RAD, PLANTARFLEXION_LIMIT_RAD
+from server.dashboard import viser_guard
 from server.dashboard.cookie_auth import cookie_user, ws_guard
+from server.dashboard.framing import ankle_extent, frame_box
 from server.dashboard.live_feed import E, S, live_hub
+from server.dashboard.quota import QuotaExceeded, may_see
 from sessions.ids import ROBOT_ID_RE
 
 KINDS = ("live", "review")
@@ -50,6 +62,16 @@ BRACE_Z_M = 0.30
 FOOT_ATTACH_X_M = 0.11
 ACTUATOR_Y_M = 0.085
 TOE_X_M = 0.20
+#: The camera: vertical field of view, the panel's aspect (width / height; the dashboard's
+#: panel is 580+ x 360 px) and the side it looks from (toes to the right, a little from
+#: the front and above, so the foot's rotation about y is seen nearly face on).
+CAMERA_FOV_RAD = math.radians(40.0)
+CAMERA_ASPECT = 1.6
+CAMERA_DIRECTION = (0.45, -1.0, 0.3)
+#: The scene's extent over the range of motion (the shank, its label, the foot plate).
+SCENE_LO, SCENE_HI = ankle_extent(SHANK_TOP_M + 0.04, 0.05, (-0.09, 0.21), (-0.081, -0.01),
+                                  ACTUATOR_Y_M + 0.02, DORSIFLEXION_LIMIT_RAD,
+                                  PLANTARFLEXION_LIMIT_RAD)
 
 
 def _ry(angle: float) -> tuple[float, float, float, float]:
@@ -78,6 +100,7 @@ class AnkleScene:
     def __init__(self, title: str):
         import viser
 
+        viser_guard.install()   # the port answers only the proxy (issue 15)
         self.server = viser.ViserServer(host="127.0.0.1", port=0, label=title, verbose=False)
         self.last_used = time.monotonic()
         self.pose = (0.0, 0.0, 0.0, 0.0)
@@ -86,11 +109,14 @@ class AnkleScene:
         gui.configure_theme(show_logo=False, show_share_button=False, dark_mode=False,
                             brand_color=(20, 90, 160))
         gui.main_panel.minimize()
-        self.server.initial_camera.position = (0.34, -0.50, 0.24)
-        self.server.initial_camera.look_at = (0.05, 0.0, 0.14)
+        position, look_at = frame_box(SCENE_LO, SCENE_HI, CAMERA_DIRECTION, CAMERA_FOV_RAD,
+                                      CAMERA_ASPECT)
+        self.server.initial_camera.fov = CAMERA_FOV_RAD
+        self.server.initial_camera.position = position
+        self.server.initial_camera.look_at = look_at
         s.set_up_direction("+z")
-        s.add_grid("/floor", width=1.2, height=1.2, cell_size=0.05, section_size=0.25,
-                   position=(0.0, 0.0, -0.09))
+        s.add_grid("/floor", width=0.6, height=0.4, cell_size=0.05, section_size=0.25,
+                   position=(0.06, 0.0, SCENE_LO[2] - 0.01))
         # shank (tibia + calf) and the knee brace the actuators hang from
         s.add_cylinder("/shank", radius=0.045, height=SHANK_TOP_M, color=(226, 196, 170),
                        position=(0.0, 0.0, SHANK_TOP_M / 2))
@@ -169,19 +195,34 @@ class AnkleScene:
 class ViewerHub:
     """The channels' scenes, started on first use and stopped when idle."""
 
-    def __init__(self, live_hub_getter=None):
+    def __init__(self, live_hub_getter=None, per_user: int = 4, total: int = 16,
+                 idle_stop_s: float = IDLE_STOP_S):
         self._scenes: dict[str, AnkleScene] = {}
+        self._users: dict[str, set] = {}      # scene key -> users who opened it
         self._lock = threading.Lock()
         self._live_hub_getter = live_hub_getter
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self.per_user = per_user
+        self.total = total
+        self.idle_stop_s = idle_stop_s
 
-    def scene(self, kind: str, ident: str) -> AnkleScene:
+    def scene(self, kind: str, ident: str, user: object = None) -> AnkleScene:
+        """The channel's scene, started if need be; :class:`QuotaExceeded` when a new one
+        would pass the caps (``total`` scenes, ``per_user`` scenes a user opened)."""
         key = f"{kind}/{ident}"
         with self._lock:
             sc = self._scenes.get(key)
+            if user is not None and user not in self._users.get(key, ()):
+                mine = sum(1 for us in self._users.values() if user in us)
+                if mine >= self.per_user:
+                    raise QuotaExceeded(f"you have {self.per_user} 3D views open")
             if sc is None:
+                if len(self._scenes) >= self.total:
+                    raise QuotaExceeded(f"{self.total} 3D views are open on this server")
                 sc = self._scenes[key] = AnkleScene(f"Talus {kind} {ident}")
+            if user is not None:
+                self._users.setdefault(key, set()).add(user)
             sc.last_used = time.monotonic()
             if self._thread is None:  # follows live scenes, stops idle ones
                 self._thread = threading.Thread(target=self._follow_live, daemon=True,
@@ -202,8 +243,11 @@ class ViewerHub:
                 if now - last_sweep >= SWEEP_S:
                     last_sweep = now
                     idle = [k for k, v in self._scenes.items()
-                            if now - v.last_used > IDLE_STOP_S and not v.server.get_clients()]
+                            if now - v.last_used > self.idle_stop_s
+                            and not v.server.get_clients()]
                 stopping = [self._scenes.pop(k) for k in idle]
+                for k in idle:
+                    self._users.pop(k, None)
             for sc in stopping:
                 sc.stop()
             if hub is None:
@@ -231,19 +275,79 @@ class ViewerHub:
             for sc in self._scenes.values():
                 sc.stop()
             self._scenes.clear()
+            self._users.clear()
+
+    def count(self) -> int:
+        with self._lock:
+            return len(self._scenes)
 
 
 def viewer_hub(app) -> ViewerHub:
     hub = getattr(app.state, "talus_viewer_hub", None)
     if hub is None:
-        hub = ViewerHub(lambda: live_hub(app))
+        st = app.state.talus_web_settings
+        hub = ViewerHub(lambda: live_hub(app), per_user=st.viewers_per_user,
+                        total=st.viewers_total, idle_stop_s=st.viewer_idle_s)
         app.state.talus_viewer_hub = hub
     return hub
 
 
-def _check(kind: str, ident: str) -> None:
-    if kind not in KINDS or not ROBOT_ID_RE.fullmatch(ident):
+def _check(kind: str, ident: str, request: Request | WebSocket, user: dict) -> None:
+    """404 unless the robot or session exists and the user may see it (issue 15)."""
+    if kind not in KINDS or not ROBOT_ID_RE.fullmatch(ident) or not may_see(
+            request.app, user, kind, ident):
         raise HTTPException(404, "no such view")
+
+
+def _user(request: Request) -> dict:
+    user = cookie_user(request)
+    if user is None:
+        raise HTTPException(401, "not logged in")
+    return user
+
+
+def _scene(request, kind: str, ident: str, user: dict) -> AnkleScene:
+    try:
+        return viewer_hub(request.app).scene(kind, ident, user=user["sub"])
+    except QuotaExceeded as exc:
+        raise HTTPException(429, str(exc), headers={"Retry-After": "60"}) from None
+
+
+def _audit(request, user: dict, kind: str, ident: str) -> None:
+    store = getattr(request.app.state, "store", None)
+    if store is not None:
+        target = f"robot:{ident}" if kind == "live" else f"session:{ident}"
+        store.audit(_Who(int(user["sub"]), user.get("username")), "view", target,
+                    {"viewer": kind})
+
+
+class _Who:
+    def __init__(self, id: int, username: str | None):
+        self.id = id
+        self.username = username
+
+
+class PoseIn(BaseModel):
+    """The pose the review page posts under its time cursor (finite numbers or absent)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
+    theta_rad: Annotated[float, Field(ge=-10, le=10)] = 0.0
+    theta_ref_rad: Annotated[float, Field(ge=-10, le=10)] = 0.0
+    tau_passive_nm: Annotated[float, Field(ge=-1e4, le=1e4)] = 0.0
+    tau_active_nm: Annotated[float, Field(ge=-1e4, le=1e4)] = 0.0
+
+
+def _same_origin_json(request: Request) -> None:
+    """CSRF: a cookie-authenticated POST must come from our own pages, as JSON."""
+    origin = request.headers.get("origin")
+    if origin is not None and urlsplit(origin).netloc != request.headers.get("host", ""):
+        raise HTTPException(403, "cross-origin request refused")
+    site = request.headers.get("sec-fetch-site")
+    if site is not None and site not in ("same-origin", "none"):
+        raise HTTPException(403, "cross-site request refused")
+    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if ctype != "application/json":
+        raise HTTPException(415, "send the pose as application/json")
 
 
 _HOP = {"connection", "keep-alive", "transfer-encoding", "content-encoding",
@@ -255,53 +359,62 @@ def router() -> APIRouter:
 
     @r.get("/viewer/{kind}/{ident}")
     def bare(request: Request, kind: str, ident: str):
-        if cookie_user(request) is None:
-            raise HTTPException(401, "not logged in")
+        _check(kind, ident, request, _user(request))
         return Response(status_code=307, headers={"Location": f"/viewer/{kind}/{ident}/"})
 
     @r.get("/viewer/{kind}/{ident}/{path:path}")
     async def http_proxy(request: Request, kind: str, ident: str, path: str):
-        if cookie_user(request) is None:
-            raise HTTPException(401, "not logged in")
-        _check(kind, ident)
-        scene = viewer_hub(request.app).scene(kind, ident)
+        user = _user(request)
+        _check(kind, ident, request, user)
+        scene = _scene(request, kind, ident, user)
+        if not path:
+            _audit(request, user, kind, ident)
         import httpx
         url = f"http://127.0.0.1:{scene.port}/{path}"
         async with httpx.AsyncClient() as client:
             up = await client.get(url, params=request.query_params,
-                                  headers={"accept-encoding": "identity"}, timeout=10.0)
+                                  headers={"accept-encoding": "identity",
+                                           **viser_guard.headers()}, timeout=10.0)
         headers = {k: v for k, v in up.headers.items() if k.lower() not in _HOP}
         headers["cache-control"] = "no-store"
         return Response(up.content, status_code=up.status_code, headers=headers)
 
     @r.post("/viewer/review/{session_id}/pose")
     async def review_pose(request: Request, session_id: str):
-        if cookie_user(request) is None:
-            raise HTTPException(401, "not logged in")
-        _check("review", session_id)
-        body = await request.json()
-
-        def num(name: str) -> float:
-            v = body.get(name)
-            return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else 0.0
-
-        scene = viewer_hub(request.app).scene("review", session_id)
-        scene.set_pose(num("theta_rad"), num("theta_ref_rad"), num("tau_passive_nm"),
-                       num("tau_active_nm"))
+        user = _user(request)
+        _same_origin_json(request)
+        _check("review", session_id, request, user)
+        try:
+            pose = PoseIn.model_validate_json(await request.body())
+        except ValidationError as exc:
+            return JSONResponse(status_code=422, content={"detail": [
+                {"loc": ["body", *e["loc"]], "msg": e["msg"], "type": e["type"]}
+                for e in exc.errors()]})
+        scene = _scene(request, "review", session_id, user)
+        scene.set_pose(pose.theta_rad, pose.theta_ref_rad, pose.tau_passive_nm,
+                       pose.tau_active_nm)
         return {"ok": True}
 
     async def ws_proxy(websocket: WebSocket, kind: str, ident: str) -> None:
-        if await ws_guard(websocket) is None:
+        user = await ws_guard(websocket)
+        if user is None:
             return
-        if kind not in KINDS or not ROBOT_ID_RE.fullmatch(ident):
+        if kind not in KINDS or not ROBOT_ID_RE.fullmatch(ident) or not may_see(
+                websocket.app, user, kind, ident):
             await websocket.close(code=1008)
             return
         import websockets
-        scene = viewer_hub(websocket.app).scene(kind, ident)
+        try:
+            scene = viewer_hub(websocket.app).scene(kind, ident, user=user["sub"])
+        except QuotaExceeded:
+            await websocket.close(code=1013)
+            return
+        _audit(websocket, user, kind, ident)
         protocols = websocket.scope.get("subprotocols") or []
         try:
             upstream = await websockets.connect(
                 f"ws://127.0.0.1:{scene.port}", subprotocols=protocols or None,
+                additional_headers=viser_guard.headers(),
                 max_size=50 * 1024 * 1024, compression=None, open_timeout=10)
         except (OSError, websockets.WebSocketException):
             await websocket.close(code=1011)

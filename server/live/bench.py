@@ -5,8 +5,9 @@
   in this process on the same monotonic clock. The worker is a separate ``talus worker``
   process, so a sample makes two Zenoh hops on loopback.
 - **capacity**: more and more 2 kHz robots (replayed simulator samples, ``--spf`` samples
-  per frame) into one worker. A step passes when every estimate arrives (no loss) and the
-  p99 latency stays under 50 ms, i.e. the worker keeps up instead of building a backlog.
+  per frame) into one worker. A step passes when every estimate arrives once (no loss, no
+  duplicate) and the worker keeps up: the last estimate arrives within 1 s of the last
+  frame (the backlog it built). The p50/p99 latencies are printed beside it.
   The worker's CPU comes from /proc, which gives the CPU per robot.
 - **floor** (``--echo PATH``): the cost floor of the stack. A Zenoh router
   (``talus router``) in its own process, then, one after the other in the same run, the
@@ -55,7 +56,8 @@ REALTIME: list[str] = []   # ["--realtime"] with --realtime
 class WorkerProcess:
     """A process that prints a line with ``ready`` once up (the worker by default)."""
 
-    def __init__(self, endpoint: str, *extra: str, argv: list[str] | None = None):
+    def __init__(self, endpoint: str, *extra: str, argv: list[str] | None = None,
+                 ready: str = "ready"):
         if argv is None:
             argv = [sys.executable, "-m", "server.cli", "worker", "--zenoh-listen", endpoint,
                     "--estimator", "kalman", *REALTIME, *extra]
@@ -63,7 +65,7 @@ class WorkerProcess:
             argv, cwd=ROOT, stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL, text=True, env={**os.environ, "TALUS_LOG_LEVEL": "ERROR"})
         for line in self.proc.stdout:
-            if "ready" in line:
+            if ready in line:
                 break
         else:
             raise RuntimeError(f"{argv[1:3]} did not start")
@@ -130,7 +132,7 @@ def _publish(session, robot_ids: list[str], spf: int, n_samples: int,
              block: np.ndarray) -> dict[str, np.ndarray]:
     """Publish every robot at 2 kHz (absolute schedule) from one thread; return put times."""
     from server.live.robot_sim import RobotPublisher
-    pubs = [RobotPublisher(session, rid) for rid in robot_ids]
+    pubs = [RobotPublisher(session, rid, samples_per_frame=spf) for rid in robot_ids]
     stamps = {rid: np.zeros(n_samples, np.int64) for rid in robot_ids}
     time.sleep(0.5)   # let the worker see the new publishers' tokens
     period = spf * DT_S
@@ -181,11 +183,13 @@ def run_step(n_robots: int, spf: int, seconds: float, block: np.ndarray,
         robot_ids = [f"bench{i}" for i in range(n_robots)]
         receiver = Receiver(session, robot_ids, n)
         time.sleep(0.3)
-        cpu0, t0 = worker.cpu_since_start(), time.monotonic()
+        cpu0, t0, own0 = worker.cpu_since_start(), time.monotonic(), time.process_time()
         stamps = _publish(session, robot_ids, spf, n, block)
         elapsed = time.monotonic() - t0
         cpu = worker.cpu_since_start() - cpu0
+        own = time.process_time() - own0
         complete = receiver.wait_all(10.0)
+        drain_s = time.monotonic() - t0 - elapsed   # the backlog left when publishing ended
         lat = _latencies_ms(stamps, receiver, spf)
         received = sum(receiver.count.values())
         return {"robots": n_robots, "spf": spf, "samples_sent": n * n_robots,
@@ -196,6 +200,7 @@ def run_step(n_robots: int, spf: int, seconds: float, block: np.ndarray,
                 "p999_ms": float(np.percentile(lat, 99.9)) if lat.size else float("nan"),
                 "max_ms": float(lat.max()) if lat.size else float("nan"),
                 "worker_cpu_percent": 100.0 * cpu / elapsed,
+                "bench_cpu_percent": 100.0 * own / elapsed, "drain_s": drain_s,
                 "cpu_percent_per_robot": 100.0 * cpu / elapsed / n_robots}
     finally:
         session.close()
@@ -223,7 +228,7 @@ def bench_floor(echo: str | None, seconds: float, rounds: int = 1) -> dict | Non
     block = _replay_block()
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     router = WorkerProcess(endpoint, argv=[sys.executable, "-m", "server.cli", "router",
-                                           "--listen", endpoint])
+                                           "--listen", endpoint], ready="listening")
     targets = {
         "echo": [sys.executable, str(Path(echo).resolve()), endpoint, "bench0"],
         "worker": [sys.executable, "-m", "server.cli", "worker", "--zenoh-mode", "client",
@@ -262,12 +267,16 @@ def bench_capacity(spf: int, steps: list[int], seconds: float) -> None:
     block = _replay_block()
     print(f"capacity, 2 kHz robots, {spf} samples/frame ({2000 // spf} frames/s per robot), "
           f"{seconds:g} s per step:")
-    print("  robots  lost  p50 ms   p99 ms   worker CPU %  CPU %/robot  verdict")
+    print("  (sustained: no sample lost or estimated twice, and the worker kept up: every "
+          "estimate in within 1 s of the last frame)")
+    print("  robots  lost  p50 ms   p99 ms  backlog s  worker CPU %  CPU %/robot  "
+          "publisher CPU %  verdict", flush=True)
     for n in steps:
         r = run_step(n, spf, seconds, block)
-        ok = r["lost"] == 0 and r["duplicates"] == 0 and r["p99_ms"] < 50.0
+        ok = r["lost"] == 0 and r["duplicates"] == 0 and r["drain_s"] < 1.0
         print(f"  {n:6d} {r['lost']:5d} {r['p50_ms']:7.2f} {r['p99_ms']:8.2f} "
-              f"{r['worker_cpu_percent']:13.1f} {r['cpu_percent_per_robot']:12.2f}  "
+              f"{r['drain_s']:10.2f} {r['worker_cpu_percent']:13.1f} "
+              f"{r['cpu_percent_per_robot']:12.2f} {r['bench_cpu_percent']:16.1f}  "
               f"{'sustained' if ok else 'NOT sustained'}", flush=True)
         if not ok:
             break
@@ -330,6 +339,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--realtime", action="store_true",
                    help="SCHED_FIFO for the worker and this process (see talus worker --help)")
     args = p.parse_args(argv)
+    import gc
+    _replay_block()
+    gc.freeze()   # this process times every frame: no full collections of numba's objects
     if args.realtime:
         from server.live._runtime import set_realtime
         if set_realtime(True, priority=19):

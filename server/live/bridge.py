@@ -8,7 +8,11 @@ re-encodes kinds 3 and 4 as kind 1. It counts rejected frames by reason, logs th
 limited rate, and holds the robot's liveliness token while it runs.
 
 - UDP (``--udp HOST:PORT``): one datagram is one frame. A datagram carries at most 65507
-  bytes, so at most 1000 kind-1 or 909 kind-3 records.
+  bytes, so at most 1000 kind-1 or 909 kind-3 records. A datagram that starts with ``{`` is
+  the driver's controller state as JSON (docs/protocol.md, "From a hardware driver"): the
+  bridge checks it (:func:`server.live.controller.driver_state`), publishes it on
+  ``talus/robots/{id}/controller`` with ``accepts_commands: false`` and repeats the last one
+  once a second (:meth:`Bridge.tick`); a bad one is counted under ``controller``.
 - stdin (``--stdin``): frames back to back. The header gives each frame's length. After
   bytes that cannot start a frame, the bridge skips ahead one byte at a time until a
   plausible header (and counts a ``resync``).
@@ -19,6 +23,7 @@ from __future__ import annotations
 import logging
 import socket
 import threading
+import time
 from collections import Counter
 from collections.abc import Iterator
 from typing import BinaryIO
@@ -36,8 +41,13 @@ _PLAUSIBLE_KINDS = (wire.KIND_SAMPLES, wire.KIND_RAW_ACTUATOR, wire.KIND_LOAD_CE
 class Bridge:
     """Validate and republish frames for one robot (``publisher`` has ``put(bytes)``)."""
 
-    def __init__(self, publisher, robot_id: str, geometry: wire.RobotGeometry | None = None):
+    def __init__(self, publisher, robot_id: str, geometry: wire.RobotGeometry | None = None,
+                 controller_publisher=None):
         self.publisher = publisher
+        self.controller_publisher = controller_publisher
+        self.controller_states = 0
+        self._last_state: bytes | None = None
+        self._last_state_at = 0.0
         self.robot_id = wire.check_robot_id(robot_id)
         self.geometry = geometry
         self.frames = 0
@@ -46,6 +56,8 @@ class Bridge:
         self._rlog = RateLimitedLog(log)
 
     def handle(self, payload: bytes) -> bool:
+        if payload[:1] == b"{" or (payload[:1].isspace() and payload.lstrip()[:1] == b"{"):
+            return self.handle_controller(payload)
         try:
             frame = wire.decode_samples(payload, self.geometry)
         except wire.FrameError as exc:
@@ -61,8 +73,37 @@ class Bridge:
         self.samples += frame.count
         return True
 
+    def handle_controller(self, payload: bytes) -> bool:
+        """A driver's controller datagram -> the robot's controller key."""
+        from server.live import controller as wc
+        try:
+            fields = wc.driver_state(payload, self.robot_id)
+        except wc.ControllerMessageError as exc:
+            self.rejected["controller"] += 1
+            self._rlog.warning("controller", "robot %s: controller datagram rejected: %s",
+                               self.robot_id, exc)
+            return False
+        message = wc.controller_message(self.robot_id, fields, False)
+        if self.controller_publisher is not None:
+            self.controller_publisher.put(message)
+        self._last_state = message
+        self._last_state_at = time.monotonic()
+        self.controller_states += 1
+        return True
+
+    def tick(self, now: float | None = None) -> None:
+        """Repeat the last controller state if a second has passed (any thread)."""
+        now = time.monotonic() if now is None else now
+        if self._last_state is not None and self.controller_publisher is not None \
+                and now - self._last_state_at >= 1.0:
+            self._last_state_at = now
+            self.controller_publisher.put(self._last_state)
+
     def stats(self) -> dict:
-        return {"frames": self.frames, "samples": self.samples, "rejected": dict(self.rejected)}
+        out = {"frames": self.frames, "samples": self.samples, "rejected": dict(self.rejected)}
+        if self.controller_states:
+            out["controller_states"] = self.controller_states
+        return out
 
 
 def parse_host_port(text: str) -> tuple[str, int]:

@@ -17,11 +17,11 @@ import time
 from collections import Counter
 from typing import Any
 
-import numpy as np
-
+from server.live import online_id as _online_id
 from server.live import wire
 from server.live.alerts import AlertChecker
-from server.live.intervals_adapter import interval_fields, stiffness_se_nm_per_rad
+from server.live.controller_watch import for_pipeline as _controller_watch
+from server.live.intervals_adapter import IntervalSource
 from server.live.sequence import GAP, OVERLAP, RESTART, SequenceTracker
 from server.live.store_link import LiveSession
 
@@ -56,12 +56,14 @@ class RobotPipeline:
         self.pub_status = t.publisher(wire.key(wire.STATUS_KEY, robot_id), priority="low")
         self.tracker = SequenceTracker()
         self.alerts = AlertChecker(robot_id)
+        self.controller = _controller_watch(self)     # controller state, phases (issue 14)
+        self.online = _online_id.for_pipeline(self)   # tracked K, B (issue 12), or None
         self.session: LiveSession | None = None
         self.record_offset_s = 0.0
         self.estimator = None
         self.estimator_name = ""
         self.stiffness_nm_per_rad = 0.0
-        self.stiffness_se_nm_per_rad = 0.0
+        self.intervals: IntervalSource | None = None
         self._config: tuple | None = None
         self.configure(None)
         self.samples = 0
@@ -76,6 +78,7 @@ class RobotPipeline:
         self._rate_time = time.monotonic()
         self.samples_per_s = 0.0
         self._held: list[tuple[bytes, float]] | None = None
+        self._outage: tuple[float, float] | None = None   # (last rx, back): see _note_outage
         self._hold_until = 0.0
         self.handover = None         # server.live.membership.Handover while taking over
 
@@ -102,6 +105,10 @@ class RobotPipeline:
         profile = (session.profile if session and session.profile else w.profile)
         self.alerts.session_id = session.id if session else None
         self.alerts.set_active_limit(session.active_torque_limit_nm if session else None)
+        self.controller.set_session(session.id if session else None,
+                                    session.kv_limit_nm_per_rad if session else None)
+        if self.online is not None:
+            self.online.set_session(session.id if session else None, profile)
         config = (name, tuple(sorted(params.items())), profile)
         if config == self._config:
             return
@@ -116,7 +123,7 @@ class RobotPipeline:
             est = w.estimator_factory(name, profile, w.params)
         self.estimator, self.estimator_name, self._config = est, name, config
         self.stiffness_nm_per_rad = profile.stiffness_nm_per_rad
-        self.stiffness_se_nm_per_rad = stiffness_se_nm_per_rad(profile)
+        self.intervals = IntervalSource(profile, w.dt_s)
 
     # -- the hot path ------------------------------------------------------------------------
     def handle(self, payload: bytes, now: float, publish: bool = True,
@@ -147,15 +154,20 @@ class RobotPipeline:
         records = frame.records[verdict.skip:] if verdict.skip else frame.records
         first_seq = frame.first_seq + verdict.skip
         t_s = records["t_s"]
+        if self._outage is not None:
+            self._note_outage(verdict, first_seq, float(t_s[0]))
         if verdict.kind == RESTART:
             self.estimator.reset()
+            self.intervals.reset()
             if self.last_t_s is not None and self.session is not None:
                 # Keep the session's time axis increasing across a publisher restart.
                 self.record_offset_s = self.last_t_s + self.record_offset_s \
                     + w.dt_s - float(t_s[0])
             self._event("restart", float(t_s[0]) + self.record_offset_s,
                         {"seq": first_seq, "record_time_offset_s": self.record_offset_s})
-        elif verdict.kind == GAP:
+        if self.online is not None and verdict.kind in (RESTART, GAP):
+            self.online.on_break()
+        if verdict.kind == GAP:
             self._event("gap", float(t_s[0]), {"first_missing_seq": verdict.first_missing,
                                                 "missing": verdict.missing})
         elif verdict.kind == OVERLAP:
@@ -163,27 +175,23 @@ class RobotPipeline:
                            self.robot_id, frame.first_seq)
         # Contiguous copies of the estimator's inputs, by name from the structured view.
         theta = records["theta_rad"].copy()
+        theta_dot = records["theta_dot_rad_s"].copy()
         tau_robot = records["tau_robot_nm"].copy()
         try:
-            out = self.estimator.process(theta, records["theta_dot_rad_s"].copy(), tau_robot)
+            out = self.estimator.process(theta, theta_dot, tau_robot)
         except Exception as exc:
             self.errors += 1
             w.rlog.warning((self.robot_id, "estimator"), "robot %s: estimator failed: %r",
                            self.robot_id, exc)
             return
-        iv = interval_fields(out, theta, self.stiffness_nm_per_rad,
-                             self.stiffness_se_nm_per_rad)
-        (self.pub_estimates if publish else _MUTED).put(wire.encode_estimates(
-            first_seq, t_s, iv.tau_ankle_nm, iv.tau_passive_nm, iv.tau_active_nm,
-            iv.tau_ankle_std_nm))
-        payload_out = wire.encode_estimates_v2(
-            first_seq, t_s, iv.tau_ankle_nm, iv.tau_passive_nm, iv.tau_active_nm,
-            iv.tau_ankle_std_nm, iv.tau_ankle_lo_nm, iv.tau_ankle_hi_nm, iv.tau_passive_lo_nm,
-            iv.tau_passive_hi_nm, iv.tau_active_lo_nm, iv.tau_active_hi_nm, iv.held)
-        (self.pub_estimates2 if publish else _MUTED).put(payload_out)
+        # kind 2 as before: the estimator's own point; kind 5: the point in its interval
+        payload_v1, payload_v2, iv = self.intervals.frames(first_seq, t_s, out, theta,
+                                                            theta_dot, tau_robot)
+        (self.pub_estimates if publish else _MUTED).put(payload_v1)
+        (self.pub_estimates2 if publish else _MUTED).put(payload_v2)
         alerts = () if not publish else self.alerts.check(
-            first_seq, t_s, theta, tau_robot, iv.tau_active_nm, iv.tau_active_lo_nm,
-            iv.tau_active_hi_nm)
+            first_seq, t_s, theta, tau_robot, iv["tau_active_nm"], iv["tau_active_lo_nm"],
+            iv["tau_active_hi_nm"])
         for msg in alerts:
             self.pub_alerts.put(msg)
             if self.session is not None:
@@ -195,12 +203,27 @@ class RobotPipeline:
         self._rate_samples += n
         self.last_t_s = float(t_s[-1])
         if record and self.session is not None and w.store_link is not None:
-            estimates = np.frombuffer(payload_out, wire.ESTIMATE_V2_DTYPE,
-                                      offset=wire.HEADER_SIZE)
+            estimates = iv
             if self.record_offset_s:
                 records = records.copy()
                 records["t_s"] += self.record_offset_s
             w.store_link.record(self.robot_id, self.session.id, records, estimates, first_seq)
+        self.controller.on_frame(first_seq, t_s, self.record_offset_s)
+        if self.online is not None:
+            self.online.on_frame(t_s + self.record_offset_s, theta, tau_robot,
+                                 self.controller.state_at(first_seq))
+
+    def _note_outage(self, verdict, first_seq: int, t_s: float) -> None:
+        """The first frame after the robot's token came back: unless the publisher restarted,
+        the robot was cut off (a router outage), and the session gets an ``outage`` event
+        saying how long and how many samples are missing (0 once recovery delivered them,
+        in order: :mod:`server.live.reliable`)."""
+        last_rx, back = self._outage
+        self._outage = None
+        if verdict.kind == RESTART:
+            return
+        self._event("outage", t_s, {"silent_s": round(back - last_rx, 3), "first_seq": first_seq,
+                                    "missing": verdict.missing if verdict.kind == GAP else 0})
 
     # -- state, status ----------------------------------------------------------------------
     def _event(self, kind: str, t_s: float | None, payload: dict) -> None:
@@ -249,6 +272,7 @@ class RobotPipeline:
             log.info("robot %s: alive", self.robot_id)
             if self.state == "gone":
                 self.tracker.expect_restart()
+                self._outage = (self.last_rx, now)
             if w.store_link is not None:
                 w.store_link.robot_back(self.robot_id)
             if self.state == "gone":
@@ -270,6 +294,8 @@ class RobotPipeline:
                 "session_id": self.session.id if self.session else None,
                 "recording": self.session is not None and self.worker.store_link is not None,
                 "alerts_active": self.alerts.active_kinds(),
+                "controller": self.controller.status(),
+                "identification": self.online.status() if self.online is not None else None,
                 "queue_depth": self.worker.queue_depth(), "worker_id": self.worker.worker_id,
                 "wall_time": round(time.time(), 3)}
 

@@ -17,21 +17,32 @@ from collections.abc import Callable
 
 import numpy as np
 
-from server.live import wire
+from server.live import reliable, wire
 
 #: Samples simulated per call to ``Simulation.step`` (about 0.1 s).
 SIM_BLOCK = 200
 
 
 class RobotPublisher:
-    """A robot's sample publisher and liveliness token on a Zenoh session."""
+    """A robot's sample publisher and liveliness token on a Zenoh session.
 
-    def __init__(self, session, robot_id: str, *, express: bool = True):
+    The publisher is an advanced one (:mod:`server.live.reliable`) keeping the last
+    ``cache_s`` seconds (30 s) of frames of ``samples_per_frame`` samples, so a worker
+    recovers what a router outage cut off; ``cache_s=0`` makes a plain publisher.
+    """
+
+    def __init__(self, session, robot_id: str, *, express: bool = True,
+                 cache_s: float = reliable.ROBOT_CACHE_S, samples_per_frame: int = 1):
         import zenoh
         self.robot_id = wire.check_robot_id(robot_id)
-        self.publisher = session.declare_publisher(
-            wire.key(wire.SAMPLES_KEY, robot_id), congestion_control=zenoh.CongestionControl.BLOCK,
-            express=express)
+        key = wire.key(wire.SAMPLES_KEY, robot_id)
+        if cache_s > 0:
+            self.publisher = reliable.advanced_publisher(
+                session, key, cache_s=cache_s, samples_per_frame=samples_per_frame,
+                express=express)
+        else:
+            self.publisher = session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=express)
         self.token = session.liveliness().declare_token(wire.key(wire.ALIVE_KEY, robot_id))
         self.frames = 0
         self.samples = 0

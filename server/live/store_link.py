@@ -43,6 +43,8 @@ EVENTS_PER_S = 5.0
 MAX_QUEUED = 200_000
 #: Keys of a live session's ``params`` that are for the worker, not the estimator.
 ACTIVE_LIMIT_KEYS = ("active_torque_limit_nm", "max_active_torque_nm")
+#: The session param with the subject's largest K_v, N m/rad (controller_watch alerts).
+KV_LIMIT_KEYS = ("max_kv_nm_per_rad",)
 
 
 @dataclass(frozen=True)
@@ -55,6 +57,7 @@ class LiveSession:
     profile: Profile | None
     profile_version: int | None = None
     active_torque_limit_nm: float | None = None
+    kv_limit_nm_per_rad: float | None = None
 
     @classmethod
     def from_store(cls, info: dict[str, Any]) -> LiveSession:
@@ -63,6 +66,10 @@ class LiveSession:
         for name in ACTIVE_LIMIT_KEYS:
             if name in params:
                 limit = float(params.pop(name))
+        kv_limit = None
+        for name in KV_LIMIT_KEYS:
+            if name in params:
+                kv_limit = float(params.pop(name))
         profile = None
         if info.get("profile"):
             try:
@@ -72,7 +79,7 @@ class LiveSession:
                           info.get("id"), exc)
         return cls(id=int(info["id"]), estimator=str(info["estimator"]), params=params,
                     profile=profile, profile_version=info.get("profile_version"),
-                    active_torque_limit_nm=limit)
+                    active_torque_limit_nm=limit, kv_limit_nm_per_rad=kv_limit)
 
 
 @dataclass
@@ -131,6 +138,12 @@ class StoreLink:
 
     def event(self, robot_id: str, kind: str, t_s: float | None, payload: dict) -> None:
         self._q.put(("event", robot_id, kind, t_s, payload))
+
+    def controller_state(self, robot_id: str, session_id: int, state, start_seq: int,
+                         t_start_s: float, new_phase: bool) -> None:
+        """A controller state of the robot from sample ``start_seq`` (at ``t_start_s``):
+        a ``controller`` event, and with ``new_phase`` a phase of the session."""
+        self._q.put(("ctl", robot_id, session_id, state, start_seq, t_start_s, new_phase))
 
     def robot_gone(self, robot_id: str, last_t_s: float | None, reason: str) -> None:
         self._q.put(("gone", robot_id, last_t_s, reason))
@@ -231,6 +244,8 @@ class StoreLink:
         elif tag == "event":
             _, rid, kind, t_s, payload = item
             self._event(rid, kind, t_s, payload)
+        elif tag == "ctl":
+            self._controller_state(*item[1:])
         elif tag == "gone":
             self._gone(item[1], item[2], item[3])
         elif tag == "back":
@@ -376,6 +391,32 @@ class StoreLink:
             payload = {**payload, "events_dropped_before": robot.events_dropped}
             robot.events_dropped = 0
         self.store.add_event(robot.session.id, kind, t_s, payload)
+
+    def _controller_state(self, rid: str, sid: int, state, start_seq: int, t_start_s: float,
+                          new_phase: bool) -> None:
+        """Store a robot's controller state (issue 14): the samples before it first, so the
+        phase it closes has its metrics from all of them."""
+        robot = self._robots.get(rid)
+        if robot is None or robot.session is None or robot.session.id != sid \
+                or robot.interrupted_id is not None:
+            return
+        self._flush_robot(robot)
+        if robot.recorder is not None:
+            robot.recorder.flush()
+        if new_phase:
+            phases = self.store.get_session(sid, compute_stale=False)["phases"]
+            last = phases[-1] if phases else None
+            control = (state.mode, state.kv_nm_per_rad, state.bv_nm_s_per_rad)
+            if last is not None and (last["mode"], last["k_v"], last["b_v"]) == control:
+                new_phase = False        # e.g. a worker that took the robot over
+        # the event first: the phase computes the closed phase's metrics, which may fail
+        self.store.add_event(sid, "controller", t_start_s, {
+            "seq": int(start_seq), "state_seq": int(state.seq), "mode": state.mode,
+            "k_v_nm_per_rad": state.kv_nm_per_rad, "b_v_nm_s_per_rad": state.bv_nm_s_per_rad,
+            "protocol": state.protocol, "phase": state.phase, "new_phase": bool(new_phase)})
+        if new_phase:
+            self.store.add_phase(sid, state.mode, t_start_s, state.kv_nm_per_rad,
+                                 state.bv_nm_s_per_rad)
 
     def _close_all(self) -> None:
         for robot in self._robots.values():

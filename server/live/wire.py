@@ -19,7 +19,8 @@ Record layouts (all ``<f8``; NaN where a channel is absent):
   tau_ankle_std_nm`` (std NaN for estimators without a covariance); ``first_seq`` is the seq of
   the samples the estimates belong to.
 - kind 5, estimates with intervals (96 bytes), on their own key
-  ``talus/robots/{id}/estimates2``: kind 2's five fields, then ``tau_ankle_lo_nm,
+  ``talus/robots/{id}/estimates2``: kind 2's five fields (``tau_ankle_nm`` the point of
+  the interval: kept inside the friction band at rest), then ``tau_ankle_lo_nm,
   tau_ankle_hi_nm`` (the 95 % interval), ``tau_passive_lo_nm, tau_passive_hi_nm,
   tau_active_lo_nm, tau_active_hi_nm`` (the split's bands) and ``flags`` (``u64``, bit 0
   :data:`FLAG_HELD`: the joint may be held by friction). Kind 2 stays as it was on
@@ -438,7 +439,7 @@ def held_flags(records: np.ndarray) -> np.ndarray:
 
 #: Alert kinds: what limit was crossed.
 ALERT_KINDS = ("rom_dorsiflexion", "rom_plantarflexion", "robot_torque", "active_torque",
-               "stalled")
+               "stalled", "kv_limit", "mode_change")
 
 
 def alert_message(robot_id: str, kind: str, state: str, seq: int, t_s: float, value: float,

@@ -28,6 +28,7 @@ The transport (:class:`ZenohTransport`) is a small interface, so unit tests can 
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import queue
@@ -42,8 +43,10 @@ import numpy as np
 
 from estimation.model import SAMPLE_TIME_S
 from estimation.profile import Profile
-from server.live import wire
+from server.live import reliable, wire
 from server.live._runtime import RateLimitedLog
+from server.live.controller import ALL_CONTROLLER
+from server.live.intake import WakingQueue
 from server.live.membership import Membership, Sharing, describe
 from server.live.pipeline import RobotPipeline
 from server.live.store_link import LiveSession, StoreLink
@@ -66,6 +69,11 @@ TICK_S = 0.02
 MAX_ROBOTS = 256
 
 _SAMPLES, _ALIVE, _SESSION, _STOP, _CALL, _LOOKED_UP, _MEMBERS, _RELEASED, _TAKEN = range(9)
+_CONTROLLER = 100     # a controller state message (server.live.controller_watch)
+
+
+_CACHED_SUFFIXES = tuple("/" + k.rsplit("/", 1)[1] for k in (wire.ESTIMATES_KEY,
+                                                             wire.ESTIMATES2_KEY))
 
 
 class ZenohTransport:
@@ -81,12 +89,17 @@ class ZenohTransport:
         z = self._zenoh
         prio = {"data": z.Priority.DATA, "high": z.Priority.INTERACTIVE_HIGH,
                 "low": z.Priority.DATA_LOW}[priority]
+        if key.endswith(_CACHED_SUFFIXES):   # estimates: recoverable (server/live/reliable.py)
+            return reliable.CachedPublisher(self.session, key, priority=prio)
         return self.session.declare_publisher(key, congestion_control=z.CongestionControl.BLOCK,
                                               express=True, priority=prio)
 
     def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> None:
         def on_sample(sample) -> None:
             callback(str(sample.key_expr), sample.payload.to_bytes())
+        if key == wire.ALL_SAMPLES:   # recovers what an outage cut off, in order
+            self._keep.append(reliable.advanced_subscriber(self.session, key, on_sample))
+            return
         self._keep.append(self.session.declare_subscriber(key, on_sample))
 
     def subscribe_liveliness(self, key: str, callback: Callable[[str, bool], None]) -> None:
@@ -96,6 +109,13 @@ class ZenohTransport:
             callback(str(sample.key_expr), sample.kind == put)
         self._keep.append(self.session.liveliness().declare_subscriber(key, on_token,
                                                                        history=True))
+
+    def intake(self, worker):
+        """The samples subscription as a FIFO drained by ``worker``'s processing thread."""
+        from server.live.intake import Intake
+        intake = Intake(worker, self.session, samples_tag=_SAMPLES)
+        self._keep.append(intake.subscriber)
+        return intake
 
 
 class Worker:
@@ -107,8 +127,10 @@ class Worker:
                  stall_s: float = STALL_S, status_period_s: float = STATUS_PERIOD_S,
                  estimator_factory: Callable | None = None, poll_s: float = 0.5,
                  max_robots: int = MAX_ROBOTS, worker_id: str | None = None,
-                 membership: Membership | None = None):
+                 membership: Membership | None = None, online_id: bool = True):
         self.transport = transport
+        #: Track K and B per robot (server/live/online_id.py; ``--no-online-id``).
+        self.online_id = bool(online_id)
         self.estimator_name = estimator
         self.profile = profile or Profile.from_dict(DEFAULT_PROFILE)
         self.params = dict(params or {})
@@ -126,7 +148,11 @@ class Worker:
         self.rejected_total = 0
         self.rejected_keys = 0
         self.rlog = RateLimitedLog(log)
-        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._q: queue.SimpleQueue = WakingQueue()   # wakes the intake (server/live/intake.py)
+        self.intake = None
+        self.tick_s = TICK_S
+        self._next_tick = time.monotonic() + TICK_S
+        self._next_status = time.monotonic() + self.status_period_s
         # Membership (server/live/membership.py): which robots are ours, handovers.
         self.sharing = Sharing(self, membership, members_tag=_MEMBERS,
                                released_tag=_RELEASED) if membership is not None else None
@@ -152,6 +178,16 @@ class Worker:
             self.sharing.on_alive(key, alive,
                                   lambda: self._q.put((_ALIVE, key, alive, time.monotonic())))
 
+    def on_controller(self, key: str, payload: bytes) -> None:
+        """A robot's controller state (issue 14): for the robot's owner only."""
+        sharing = self.sharing
+        if sharing is not None:
+            rid = sharing.robot_of(key)
+            with sharing.lock:
+                if rid is not None and not sharing.membership.owns(rid):
+                    return
+        self._q.put((_CONTROLLER, key, payload, time.monotonic()))
+
     def _on_session(self, robot_id: str, session: LiveSession | None) -> None:
         self._q.put((_SESSION, robot_id, session, time.monotonic()))
 
@@ -172,8 +208,13 @@ class Worker:
     def subscribe(self) -> None:
         self._pub_status = self.transport.publisher(
             wire.WORKER_STATUS_KEY.format(worker_id=self.worker_id), priority="low")
-        self.transport.subscribe(wire.ALL_SAMPLES, self.on_samples)
+        make_intake = getattr(self.transport, "intake", None)
+        if make_intake is not None:    # on Zenoh: a FIFO drained by the processing thread
+            self.intake = make_intake(self)
+        else:
+            self.transport.subscribe(wire.ALL_SAMPLES, self.on_samples)
         self.transport.subscribe_liveliness(wire.ALL_ALIVE, self.on_alive)
+        self.transport.subscribe(ALL_CONTROLLER, self.on_controller)
         if self.sharing is not None:
             self.sharing.subscribe(self.transport)
 
@@ -193,56 +234,79 @@ class Worker:
 
     # -- the processing loop --------------------------------------------------------------------
     def run(self) -> None:
+        """The queue loop; on Zenoh it hands over to the intake (server/live/intake.py) as
+        soon as ``subscribe`` made one."""
         get = self._q.get
-        next_tick = time.monotonic() + TICK_S
-        next_status = time.monotonic() + self.status_period_s
-        by_key = self._by_key
         while True:
+            if self.intake is not None:
+                return self.intake.run()
             try:
                 tag, key, value, t_rx = get(timeout=TICK_S)
             except queue.Empty:
-                tag = -1
+                tag, key, value = -1, None, None
             now = time.monotonic()
-            if tag == _SAMPLES:
-                robot = by_key.get(key)
-                if robot is None:
-                    robot = self._robot_for_key(key)
-                if robot is not None:
-                    robot.handle(value, now)
-            elif tag == _ALIVE:
-                robot = self._robot_for_key(key)
-                if robot is not None:
-                    robot.set_alive(value, now)
-            elif tag == _SESSION:
-                robot = self.robots.get(key)
-                if robot is not None:
-                    robot.configure(value)
-                    robot.publish_status(now)
-            elif tag == _LOOKED_UP:
-                robot = self.robots.get(key)
-                if robot is not None:
-                    robot.release()
-            elif tag == _CALL:
-                value()
-            elif tag == _MEMBERS:          # membership: key = old set, value = new set
-                self.sharing.apply(key, value, now)
-            elif tag == _RELEASED:
-                self.sharing.released(key, value, now)
-            elif tag == _TAKEN:
-                self.sharing.taken(key, value, now)
-            elif tag == _STOP:
+            if not self._handle_item(tag, key, value, now):
                 return
-            if now >= next_tick:
-                next_tick = now + TICK_S
-                for robot in self.robots.values():
-                    robot.tick(now)
-                if self.sharing is not None:
-                    self.sharing.tick(now)
-                if now >= next_status:
-                    next_status = now + self.status_period_s
-                    for robot in self.robots.values():
-                        robot.publish_status(now)
-                    self.publish_status()
+            self._maybe_tick(now)
+
+    def _handle_item(self, tag: int, key, value, now: float) -> bool:
+        """One queued item (a sample frame, liveliness, ...); False for stop."""
+        if tag == _SAMPLES:
+            robot = self._by_key.get(key)
+            if robot is None:
+                robot = self._robot_for_key(key)
+            if robot is not None:
+                robot.handle(value, now)
+        else:
+            return self._handle_control(tag, key, value, now)
+        return True
+
+    def _handle_control(self, tag: int, key, value, now: float) -> bool:
+        if tag == -1:
+            pass
+        elif tag == _ALIVE:
+            robot = self._robot_for_key(key)
+            if robot is not None:
+                robot.set_alive(value, now)
+        elif tag == _SESSION:
+            robot = self.robots.get(key)
+            if robot is not None:
+                robot.configure(value)
+                robot.publish_status(now)
+        elif tag == _LOOKED_UP:
+            robot = self.robots.get(key)
+            if robot is not None:
+                robot.release()
+        elif tag == _CONTROLLER:
+            robot = self._robot_for_key(key)
+            if robot is not None:
+                robot.controller.on_message(value)
+        elif tag == _CALL:
+            value()
+        elif tag == _MEMBERS:          # membership: key = old set, value = new set
+            self.sharing.apply(key, value, now)
+        elif tag == _RELEASED:
+            self.sharing.released(key, value, now)
+        elif tag == _TAKEN:
+            self.sharing.taken(key, value, now)
+        elif tag == _STOP:
+            return False
+        return True
+
+    def _maybe_tick(self, now: float) -> None:
+        """Every ``tick_s``: robots' stall checks, membership; every status period: status."""
+        if now < self._next_tick:
+            return
+        self._next_tick = now + self.tick_s
+        for robot in self.robots.values():
+            robot.tick(now)
+        if self.sharing is not None:
+            self.sharing.tick(now)
+        if now >= self._next_status:
+            self._next_status = now + self.status_period_s
+            for robot in self.robots.values():
+                robot.publish_status(now)
+            self.publish_status()
 
     def publish_status(self) -> None:
         """``talus/workers/{worker_id}/status``: what no single robot's status can show."""
@@ -299,6 +363,9 @@ def warm_up(estimator: str, profile: Profile, params: Mapping[str, Any] | None =
     for name in ESTIMATOR_NAMES:
         est = _make_estimator(name, profile, params if name == estimator else {})
         est.process(np.zeros(2), np.zeros(2), np.zeros(2))
+    from server.live.intervals_adapter import IntervalSource  # its tracker kernel too
+    IntervalSource(profile, SAMPLE_TIME_S).process(est.process(*np.zeros((3, 2))),
+                                                   *np.zeros((3, 2)))
 
 
 def run_worker(session, *, stop: threading.Event, ready: Callable[[], None] | None = None,
@@ -308,13 +375,23 @@ def run_worker(session, *, stop: threading.Event, ready: Callable[[], None] | No
     worker = Worker(ZenohTransport(session), worker_id=membership.worker_id,
                     membership=membership, **kwargs)
     warm_up(worker.estimator_name, worker.profile, worker.params)
+    # The 200,000 objects of numpy, numba and the compiled kernels made a full collection
+    # take 0.2-1 s, a stall of every robot's estimates; frozen, they are never scanned.
+    gc.freeze()
     worker.start()
     worker.subscribe()
     membership.attach(session)      # after subscribing: the ring already fills
+    watch = None
+    if worker.store_link is not None:   # sessions left with no estimating worker
+        from server.live.watch import EstimationWatch
+        watch = EstimationWatch(worker.store_link.store, membership).attach(session).start()
     if ready is not None:
         ready()
     while not stop.wait(0.2):
         pass
-    worker.stop()               # recordings flushed first, then the token goes
+    if watch is not None:
+        watch.stop()
+    worker.call(worker.sharing.leave_all)   # hand the robots over, then stop
+    worker.stop()               # recordings flushed and releases sent, then the token goes
     membership.close()
     return worker

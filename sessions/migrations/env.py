@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from alembic import context
 
+from sessions.db import include_name
 from sessions.models import Base
 
 config = context.config
@@ -12,6 +13,7 @@ if connection is None:  # pragma: no cover - only the store runs migrations
     raise RuntimeError("run migrations through sessions.db.migrate(), not the alembic CLI")
 
 context.configure(connection=connection, target_metadata=Base.metadata,
-                  render_as_batch=connection.dialect.name == "sqlite")
+                  render_as_batch=connection.dialect.name == "sqlite",
+                  include_name=include_name)
 with context.begin_transaction():
     context.run_migrations()

@@ -30,9 +30,10 @@ from sessions.store.base import (
     json_safe,
     row,
 )
+from sessions.store.metrics_stream import SYNC_METRICS_SAMPLES, compute_later
 
 #: Session params for the worker rather than the estimator (server/live/store_link.py).
-WORKER_PARAMS = ("active_torque_limit_nm", "max_active_torque_nm")
+WORKER_PARAMS = ("active_torque_limit_nm", "max_active_torque_nm", "max_kv_nm_per_rad")
 
 
 def _check_estimator(name: str, params: Mapping[str, Any]) -> None:
@@ -186,7 +187,16 @@ class LifecycleMixin(StoreBase):
             if last is not None and sess.last_sample_t_s is not None:
                 last.t_end_s = max(last.t_start_s, sess.last_sample_t_s)
             audit.record(s, by, "stop", f"session:{session_id}")
-        self.compute_metrics(session_id)
+            # Stop answers at once: a long session's metrics are computed off the request
+            # in bounded memory (sessions/store/metrics_stream.py); a read before they are
+            # done computes them (metrics_stale).
+            later = (sess.n_samples or 0) > SYNC_METRICS_SAMPLES
+            if later:
+                sess.metrics_stale = True
+        if later:
+            compute_later(self, session_id)
+        else:
+            self.compute_metrics(session_id)
         return self.get_session(session_id, compute_stale=False)
 
     def mark_interrupted(self, session_id: int, last_sample_t_s: float | None = None,
@@ -259,8 +269,9 @@ class LifecycleMixin(StoreBase):
             prev = s.scalar(sa.select(Phase).where(Phase.session_id == session_id)
                             .order_by(Phase.index.desc()).limit(1))
             if prev is not None and t_s < prev.t_start_s:
-                raise StoreInputError(f"t_s {t_s!r} is before the start of the current phase "
-                                      f"({prev.t_start_s!r})", field="t_s")
+                # a conflict with the session's state, not a malformed value (issue 15)
+                raise Conflict(f"t_s {t_s!r} is before the start of the current phase "
+                               f"({prev.t_start_s!r})")
             if prev is not None and prev.t_end_s is None:
                 prev.t_end_s = t_s
             p = Phase(session_id=session_id, index=(prev.index + 1) if prev else 0, mode=mode,

@@ -29,7 +29,7 @@ from sqlalchemy.orm import Session as OrmSession
 
 from estimation.metrics import rmse, summarize, time_lag_s
 from sessions import samples
-from sessions.models import Metric, Phase
+from sessions.models import Metric, Phase, Subject
 from sessions.store.base import StoreBase
 
 #: Below this observable share a phase gets an actionable note.
@@ -45,12 +45,17 @@ def observability(held: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     lo, hi, y = (np.asarray(a, dtype=float) for a in (lo, hi, tau_ext))
     ok = np.isfinite(lo) & np.isfinite(hi) & np.isfinite(y)
     coverage = float(np.mean((y[ok] >= lo[ok]) & (y[ok] <= hi[ok]))) if ok.any() else None
-    note = None
-    if share is not None and share < MIN_OBSERVABLE_SHARE:
-        note = (f"The joint was held by friction for {100 * (1 - share):.0f} % of this phase, "
-                "so the ankle torque is only known within the band there. To measure it, "
-                "raise K_v, or ask for larger movements.")
-    return {"observable_share": share, "coverage_95": coverage, "note": note}
+    return {"observable_share": share, "coverage_95": coverage,
+            "note": observability_note(share)}
+
+
+def observability_note(observable_share: float | None) -> str | None:
+    """The actionable note of a phase observable less than :data:`MIN_OBSERVABLE_SHARE`."""
+    if observable_share is None or observable_share >= MIN_OBSERVABLE_SHARE:
+        return None
+    return (f"The joint was held by friction for {100 * (1 - observable_share):.0f} % of this "
+            "phase, so the ankle torque is only known within the band there. To measure it, "
+            "raise K_v, or ask for larger movements.")
 
 
 #: Phases longer than this (samples: 10 min at 2 kHz) get their lag from the middle window.
@@ -106,6 +111,9 @@ class MetricsMixin(StoreBase):
             sess = self._session_row(s, session_id)
             completed = sess.status == "completed"
             full = completed or sess.metrics_stale
+            first_t, last_t = sess.first_sample_t_s, sess.last_sample_t_s
+            body_mass_kg = s.scalar(sa.select(Subject.body_mass_kg).where(
+                Subject.id == sess.subject_id))
             phase_rows = list(s.scalars(sa.select(Phase).where(Phase.session_id == session_id)
                                         .order_by(Phase.index)))
             have = set(s.scalars(sa.select(Metric.phase_id).where(
@@ -117,24 +125,26 @@ class MetricsMixin(StoreBase):
         if not todo and not completed:
             with self.read() as s:
                 return self._metrics(s, session_id)
+        # One pass over the chunks in bounded memory (sessions/store/metrics_stream.py).
+        from sessions.store.metrics_stream import BATCH_CHUNKS, summarize_stream
+        lo = None if completed else min(phases[k][2] for k in todo)
+        hi = None if completed else max(phases[k][3] for k in todo)
         with self.engine.connect() as conn:
-            if completed:
-                data = samples.read(conn, session_id)
-            else:
-                lo = min(phases[k][2] for k in todo)
-                hi = max(phases[k][3] for k in todo)
-                data = samples.read(conn, session_id, lo, None if math.isinf(hi) else hi)
-        where = samples.phase_index(data["t_s"], phases)
+            per_phase, total = summarize_stream(
+                samples.iter_batches(conn, session_id, lo,
+                                     None if hi is None or math.isinf(hi) else hi,
+                                     batch_chunks=BATCH_CHUNKS),
+                phases, todo, completed, first_t, last_t, body_mass_kg=body_mass_kg,
+                note=observability_note)
         new: list[Metric] = []
         for k in todo:
-            idx = np.flatnonzero(where == k)
-            if idx.size:
+            if k in per_phase:
                 p = phase_rows[k]
                 new.append(Metric(session_id=session_id, phase_id=p.id, label=p.mode,
-                                  values=_summary(data, idx)))
-        if completed and data["t_s"].size:
+                                  values=per_phase[k]))
+        if total is not None:
             new.append(Metric(session_id=session_id, phase_id=None, label="all",
-                              values=_summary(data, None)))
+                              values=total))
         with self.write() as s:
             q = sa.delete(Metric).where(Metric.session_id == session_id)
             if not full:

@@ -31,9 +31,12 @@ class UsersMixin(StoreBase):
         with self.write() as s:
             audit.record(s, user, action, target, detail)
 
-    def audit_entries(self, limit: int = 100, offset: int = 0) -> list[dict[str, Any]]:
+    def audit_entries(self, limit: int = 100, offset: int = 0, **filters: Any
+                      ) -> list[dict[str, Any]]:
+        """Newest first; ``filters``: ``username``, ``action``, ``subject_id``, ``since``,
+        ``until`` (see :func:`sessions.audit.entries`)."""
         with self.read() as s:
-            return audit.entries(s, limit, offset)
+            return audit.entries(s, limit, offset, **filters)
 
     # -- users ----------------------------------------------------------------------------
 
@@ -73,9 +76,30 @@ class UsersMixin(StoreBase):
         with self.read() as s:
             return [_user(u) for u in s.scalars(sa.select(User).order_by(User.id))]
 
+    def set_user_role(self, user_id: int, role: str, by: Any = None) -> dict[str, Any]:
+        """Change an account's role; the last enabled admin keeps theirs (409)."""
+        if role not in ROLES:
+            raise StoreInputError(f"role must be one of {ROLES}, got {role!r}", field="role")
+        with self.write() as s:
+            u = row(s, User, user_id, "user", lock=True)
+            if u.role == "admin" and role != "admin":
+                self._keep_an_admin(s, user_id)
+            was, u.role = u.role, role
+            audit.record(s, by, "role", f"user:{user_id}", {"role": role, "was": was})
+            return _user(u)
+
+    @staticmethod
+    def _keep_an_admin(s, user_id: int) -> None:
+        others = s.scalar(sa.select(sa.func.count(User.id)).where(
+            User.role == "admin", User.disabled.is_(False), User.id != user_id))
+        if not others:
+            raise Conflict("the last enabled admin cannot lose the admin role or be disabled")
+
     def set_user_disabled(self, user_id: int, disabled: bool, by: Any = None) -> dict[str, Any]:
         with self.write() as s:
             u = row(s, User, user_id, "user")
+            if disabled and u.role == "admin" and not u.disabled:
+                self._keep_an_admin(s, user_id)
             u.disabled = disabled
             if disabled:  # its tokens stay dead when it is enabled again
                 u.token_version = (u.token_version or 0) + 1

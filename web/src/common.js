@@ -134,6 +134,8 @@ export function el(tag, attrs = {}, ...children) {
   const e = document.createElement(tag);
   for (const [k, v] of Object.entries(attrs)) {
     if (k === "class") e.className = v;
+    // through the CSSOM: the pages' CSP (style-src 'self') refuses style attributes
+    else if (k === "style") e.style.cssText = v;
     else if (k.startsWith("on")) e.addEventListener(k.slice(2), v);
     else if (v !== undefined && v !== null && v !== false) e.setAttribute(k, v);
   }
@@ -208,12 +210,16 @@ export async function chrome(active) {
   const nav = el("header", { class: "topbar" },
     el("div", { class: "brand" }, el("span", { class: "logo" }, "T"), "Talus"),
     el("nav", {},
+      link("/robots", "Robots", "robots"),
       link("/live", "Live monitor", "live"),
       link("/sessions", "Sessions", "sessions"),
-      link("/subjects", "Subjects", "subjects")),
+      link("/subjects", "Subjects", "subjects"),
+      c.role === "admin" ? link("/admin/users", "Admin", "admin") : null),
     el("div", { class: "user" },
       el("span", { id: "user-name" }, `${sessionStorage.getItem("talus_user") || ""}${
         c.role ? ` · ${c.role}` : ""}`),
+      el("a", { href: "/account", id: "account-link", class: active === "account"
+        ? "active" : "" }, "Account"),
       el("button", { class: "ghost", id: "logout", onclick: logout }, "Log out")));
   document.body.prepend(nav);
 }

@@ -5,8 +5,17 @@ import {
   api, chrome, COLORS, DEG, el, fmt, items, notice, signCaption, softwareWebGL, timeOpts,
   E_LABEL, E_TITLE,
 } from "./common.js";
+import { RobotController } from "./controller.js";
+import { trackedText } from "./identification.js";
+import {
+  ACTIVE_FILL, BAND_FILL, bandLegend, edge, heldShade, heldSpans, PASSIVE_FILL, pct,
+} from "./bands.js";
 
 const WINDOW_S = 10;
+const OBSERVABLE_TITLE = "Share of the phase in which the joint moved, so the ankle torque "
+  + "was observable; while the joint is held by friction it is only known within the band.";
+const COVERAGE_TITLE = "With a load cell: share of samples whose measured torque lies inside "
+  + "the 95 % interval (about 95 % when the interval is calibrated).";
 const PHASES = ["passive", "active-1", "active-2", "active-3"];
 const ESTIMATORS = ["kalman", "kalman-momentum", "momentum"];   // the first is the default
 
@@ -43,6 +52,14 @@ const connPill = el("span", { class: "conn", id: "conn" }, "Connecting…");
 const phaseButtons = PHASES.map((p) => el("button", {
   class: "phase", "data-phase": p, onclick: () => markPhase(p),
 }, p));
+// the robot's controller (issue 14): commands when it takes them, its acknowledged state
+const robotCtl = new RobotController(robotFromPath, stats, (s) => showController(s));
+kvInput.addEventListener("keydown", (ev) => {   // Enter sends K_v alone; a phase button sends both
+  const kv = parseFloat(kvInput.value);
+  if (ev.key === "Enter" && robotCtl.accepts && Number.isFinite(kv)) {
+    robotCtl.command({ k_v_nm_per_rad: kv });
+  }
+});
 
 const readout = (id, label, unit) => el("div", { class: "readout" },
   el("div", { class: "k" }, label),
@@ -61,7 +78,7 @@ app.append(
     startBtn, stopBtn,
     el("div", { class: "spacer" }),
     el("label", {}, "K_v (N·m/rad)", kvInput),
-    el("div", { class: "row", id: "phases" }, phaseButtons)),
+    el("div", { class: "row", id: "phases" }, phaseButtons), robotCtl.box),
   el("div", { class: "readouts", style: "margin-bottom:1rem" },
     readout("r-angle", "Ankle angle", "°"),
     readout("r-ref", "Reference", "°"),
@@ -77,15 +94,20 @@ app.append(
           el("div", {}, "Samples/s", el("b", { id: "s-rate" }, "—")),
           el("div", {}, "Gaps", el("b", { id: "s-gaps" }, "—")),
           el("div", {}, "Rejected", el("b", { id: "s-rejected" }, "—"))),
-        el("p", { class: "muted", id: "s-worker", style: "margin:.6rem 0 0" }, "")),
+        el("p", { class: "muted", id: "s-worker", style: "margin:.6rem 0 0" }, ""),
+        // the worker's online identification (issue 12): tracked K and B, 95 % bands
+        el("p", { class: "muted", id: "s-ident", style: "margin:.3rem 0 0" }, "")),
       el("div", { class: "card", id: "view3d" }, el("div", { class: "row",
         style: "justify-content:space-between" }, el("h2", {}, "3D view"),
       el("button", { class: "ghost", id: "toggle-3d", onclick: () => toggle3d() }, "Hide"))),
       el("div", { class: "card" }, el("h2", {}, "Phase metrics (RMSE vs load cell; e eq. 5.1, RMS vs robot torque)"),
         el("table", { id: "metrics" },
           el("thead", {}, el("tr", {}, el("th", {}, "Phase"), el("th", { class: "num" }, "Start (s)"),
-            el("th", { class: "num" }, "RMSE (N·m)"), el("th", { class: "num", title: E_TITLE }, `${E_LABEL} (%)`))),
-          el("tbody", {}))),
+            el("th", { class: "num" }, "RMSE (N·m)"), el("th", { class: "num", title: E_TITLE }, `${E_LABEL} (%)`),
+            el("th", { class: "num", title: OBSERVABLE_TITLE }, "Observable (%)"),
+            el("th", { class: "num", title: COVERAGE_TITLE }, "95 % coverage (%)"))),
+          el("tbody", {})),
+        el("div", { id: "phase-notes" })),
       el("div", { class: "card" }, el("h2", {}, "Alerts"),
         el("table", { id: "alert-log" }, el("tbody", {}, el("tr", {},
           el("td", { class: "muted" }, "No alerts."))))))));
@@ -126,15 +148,24 @@ const line = (label, stroke, extra = {}) => ({ label, stroke, width: 1.6, points
 const anglePlot = mk("Ankle angle and reference", "deg", [line("angle", COLORS.angle),
   line("reference", COLORS.ref, { dash: [6, 4] })]);
 plotsBox.append(signCaption());
+// the spans held by friction in the window, and what the tests can see of the bands
+let spans = [];
+stats.heldDrawn = { ankle: 0, parts: 0 };
+stats.bandPoints = 0;
+const shade = (name) => heldShade(() => spans, (n) => { stats.heldDrawn[name] = n; });
 const plots = {
   angle: anglePlot,
   robot: mk("Robot torque", "N·m", [line("τ robot", COLORS.robot)]),
-  ankle: mk("Estimated ankle torque (±2σ band)", "N·m", [line("τ ankle", COLORS.ankle),
-    line("−2σ", "rgba(0,0,0,0)", { width: 0 }), line("+2σ", "rgba(0,0,0,0)", { width: 0 })],
-  { bands: [{ series: [3, 2], fill: COLORS.band }] }),
-  parts: mk("Passive and active parts", "N·m", [line("passive", COLORS.passive),
-    line("active", COLORS.active)]),
+  ankle: mk("Estimated ankle torque (95 % interval band)", "N·m", [line("τ ankle", COLORS.ankle),
+    edge("95 % low"), edge("95 % high")],
+  { bands: [{ series: [3, 2], fill: BAND_FILL }], plugins: [shade("ankle")] }),
+  parts: mk("Passive and active parts (95 % bands)", "N·m", [line("passive", COLORS.passive),
+    line("active", COLORS.active), edge("passive low"), edge("passive high"),
+    edge("active low"), edge("active high")],
+  { bands: [{ series: [4, 3], fill: PASSIVE_FILL }, { series: [6, 5], fill: ACTIVE_FILL }],
+    plugins: [shade("parts")] }),
 };
+plotsBox.append(bandLegend("band-legend"));
 window.addEventListener("resize", () => {
   for (const p of Object.values(plots)) p.setSize({ width: plotWidth(), height: H });
 });
@@ -152,7 +183,7 @@ class Cols {
   get last() { const x = this.cols[0]; return x.length ? x[x.length - 1] : null; }
 }
 const sBuf = new Cols(4); // t, theta(deg), ref(deg), tau_robot
-const eBuf = new Cols(6); // t, tau, lo, hi, pas, act
+const eBuf = new Cols(11); // t, tau, lo, hi, pas, act, plo, phi, alo, ahi, held
 let dirty = false;
 let newBuckets = []; // bucket starts first shown in the next draw (latency)
 let latest = {};
@@ -175,10 +206,13 @@ function onData(f) {
   }
   if (f.e) {
     const { t, tau, lo, hi, pas, act } = f.e;
+    const none = t.map(() => null);
+    const { plo = none, phi = none, alo = none, ahi = none, held = none } = f.e;
     for (let i = 0; i < t.length; i++) {
       for (const j of [0, 1]) {
         const k = 2 * i + j;
-        eBuf.push([t[i] + j * w / 2, tau[k], lo[i], hi[i], pas[k], act[k]]);
+        eBuf.push([t[i] + j * w / 2, tau[k], lo[i], hi[i], pas[k], act[k], plo[i], phi[i],
+          alo[i], ahi[i], held[i]]);
       }
     }
     const k = tau.length - 1;
@@ -224,11 +258,14 @@ function draw() {
   if (!dirty) return;
   dirty = false;
   const [st, th, rf, tr] = sBuf.cols;
-  const [et, tau, lo, hi, pas, act] = eBuf.cols;
+  const [et, tau, lo, hi, pas, act, plo, phi, alo, ahi, held] = eBuf.cols;
+  spans = heldSpans(et, held);
+  stats.heldSpans = spans.length;
+  stats.bandPoints = lo.reduce((n, v, i) => n + (v != null && hi[i] != null && hi[i] > v), 0);
   plots.angle.setData([st, th, rf]);
   plots.robot.setData([st, tr]);
   plots.ankle.setData([et, tau, lo, hi]);
-  plots.parts.setData([et, pas, act]);
+  plots.parts.setData([et, pas, act, plo, phi, alo, ahi]);
   setText("r-angle", fmt(latest.theta == null ? null : latest.theta * DEG, 1));
   setText("r-ref", fmt(latest.ref == null ? null : latest.ref * DEG, 1));
   setText("r-robot", fmt(latest.robot, 2));
@@ -266,10 +303,17 @@ function showState(st) {
   setText("s-rate", rate ? rate.toFixed(0) : "0");
   setText("s-gaps", String(Math.max(st.gaps ?? 0, w.gaps ?? 0)));
   setText("s-rejected", String((st.rejected ?? 0) + workerRejected));
-  setText("s-worker", w.state
+  // a worker's status older than 3 s is not believed: it died or hangs (issue 13)
+  const statusAge = w.wall_time ? Date.now() / 1000 - w.wall_time : 0;
+  const notice = st.notice && st.notice.message ? ` · ${new Date(st.notice.wall_time * 1000)
+    .toLocaleTimeString()}: ${st.notice.message}` : "";
+  const stale = statusAge > 3 ? `No estimating worker for ${statusAge.toFixed(0)} s (last: ${
+    w.worker_id || "?"})` : null;
+  setText("s-worker", (stale || (w.state
     ? `Estimator ${w.estimator || "—"} · worker ${w.state}${w.recording ? ` · recording session ${
       w.session_id}` : ""}${w.queue_depth ? ` · queue ${w.queue_depth}` : ""}`
-    : "No status from the estimation worker.");
+    : "No status from the estimation worker.")) + notice);
+  setText("s-ident", stale ? "" : trackedText(w.identification));
   // an alert raised before this page opened still shows (the worker lists active kinds)
   for (const kind of w.alerts_active || []) {
     if (!activeAlerts.has(kind)) {
@@ -279,18 +323,58 @@ function showState(st) {
     }
   }
   const tbody = document.querySelector("#metrics tbody");
+  if (stored) return;   // after Stop: the stored metrics, which no longer change
   // only a recording has a current phase: after Stop the last one is closed
   const rows = (st.phases || []).slice().reverse().map((p, i) => el("tr",
     { class: i === 0 && session ? "current" : "" },
     el("td", {}, p.name + (i === 0 && session ? " (current)" : "")),
     el("td", { class: "num" }, fmt(p.t_start, 1)),
     el("td", { class: "num" }, fmt(p.rmse_nm, 3)),
-    el("td", { class: "num" }, fmt(p.e_percent, 1))));
+    el("td", { class: "num" }, fmt(p.e_percent, 1)),
+    el("td", { class: "num" }, fmt(pct(p.observable_share), 0)),
+    el("td", { class: "num" }, fmt(pct(p.coverage_95), 0))));
   const sig = JSON.stringify([!!session, st.phases || []]);
   if (tbody.dataset.sig !== sig) {
     tbody.dataset.sig = sig;
     tbody.replaceChildren(...(rows.length ? rows
-      : [el("tr", {}, el("td", { colspan: 4, class: "muted" }, "No phase marked yet."))]));
+      : [el("tr", {}, el("td", { colspan: 6, class: "muted" }, "No phase marked yet."))]));
+    // a phase mostly held by friction says what to do about it
+    document.getElementById("phase-notes").replaceChildren(...(st.phases || []).filter((p) => p.note)
+      .slice(-3).map((p) => el("p", { class: "phase-note" }, `${p.name}: ${p.note}`)));
+  }
+}
+
+// After Stop the table shows the session's stored per-phase metrics (computed by the
+// store from every recorded sample), not the running figures: fetched at once and again
+// once the samples still in flight (accepted for 3 s after Stop) are in.
+let stored = null;
+const STORED_AGAIN_MS = 4000;
+async function showStored(sessionId) {
+  stored = { id: sessionId };
+  const table = document.getElementById("metrics");
+  table.dataset.stored = "pending";
+  for (const final of [false, true]) {
+    if (final) await new Promise((r) => { setTimeout(r, STORED_AGAIN_MS); });
+    if (!stored || stored.id !== sessionId) return;   // a new recording started
+    try {
+      const s = await api(`/sessions/${sessionId}`);
+      const byPhase = new Map((s.phases || []).map((p) => [p.id, p]));
+      const rows = (s.metrics || []).filter((m) => m.phase_id != null).reverse()
+        .map((m) => el("tr", {},
+          el("td", {}, `${m.label} (stored)`),
+          el("td", { class: "num" }, fmt(byPhase.get(m.phase_id)?.t_start_s, 1)),
+          el("td", { class: "num" }, fmt(m.rmse_nm, 3)),
+          el("td", { class: "num" }, fmt(m.e_percent, 1)),
+          el("td", { class: "num" }, fmt(m.observable_share == null ? null
+            : 100 * m.observable_share, 0)),
+          el("td", { class: "num" }, fmt(m.coverage_95 == null ? null : 100 * m.coverage_95, 0))));
+      if (!stored || stored.id !== sessionId) return;
+      document.querySelector("#metrics tbody").replaceChildren(...(rows.length ? rows
+        : [el("tr", {}, el("td", { colspan: 6, class: "muted" }, "No phase was stored."))]));
+      table.dataset.stored = final ? "final" : "first";
+    } catch (err) {
+      if (err.status !== 401) notice(`Could not load the stored metrics: ${err.message}`);
+    }
   }
 }
 
@@ -376,12 +460,18 @@ async function startRecording() {
   }
   try {
     session = await api("/sessions", { method: "POST", body: {
-      robot_id: robotFromPath, subject_id: subjectSel.value, estimator: estimatorSel.value,
+      robot_id: robotFromPath, subject_id: Number(subjectSel.value),
+      estimator: estimatorSel.value,
     } });
     notice("");
+    stored = null;
     renderRecording();
+    // the live phase list starts with the recording, from the phase on screen: it is the
+    // recording's first, shown once (not once before and once after Start)
+    sendWs({ type: "recording", state: "start" });
     // the phase on screen is the recording's first one, not an unstored highlight
-    if (currentPhase) await markPhase(currentPhase);
+    if (currentPhase && !robotCtl.state) await markPhase(currentPhase, { live: false });
+    showController(robotCtl.state);
   } catch (err) {
     notice(`Could not start recording: ${err.message}`);
   }
@@ -391,6 +481,8 @@ async function stopRecording() {
   try {
     await api(`/sessions/${session.id}/stop`, { method: "POST" });
     notice(`Session ${session.id} saved.`, "info");
+    sendWs({ type: "recording", state: "stop" });
+    showStored(session.id);
     session = null;
     currentPhase = null;
     for (const b of phaseButtons) b.classList.remove("current");
@@ -410,13 +502,54 @@ function renderRecording() {
   recPill.textContent = on ? `● Recording session ${session.id}` : "Not recording";
   stats.session = session;
 }
+function sendWs(msg) {
+  if (ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify(msg));
+}
 let phaseErrorShown = false;
-async function markPhase(name) {
+let shownMode = null;
+/** The robot's reported state: the buttons show what it acknowledged (while recording), and
+ *  the running phase metrics follow its mode. */
+let kvTouched = false;
+kvInput.addEventListener("input", () => { kvTouched = true; });
+function showController(s) {
+  if (!s) return;
+  // the box starts at the robot's K_v, until the therapist types one
+  if (!kvTouched && document.activeElement !== kvInput) kvInput.value = String(s.k_v_nm_per_rad);
+  if (s.accepts_commands) {
+    for (const b of phaseButtons) {
+      b.classList.toggle("current", !!session && b.dataset.phase === s.mode);
+    }
+    if (session) currentPhase = s.mode;
+  }
+  if (s.mode !== shownMode && ws && ws.readyState === WebSocket.OPEN) {
+    shownMode = s.mode;
+    ws.send(JSON.stringify({ type: "phase", name: s.mode }));
+  }
+}
+async function markPhase(name, { live = true } = {}) {
+  const kv = parseFloat(kvInput.value);
+  if (robotCtl.accepts) {
+    // the robot is driven: its phases are stored from its own controller messages
+    await robotCtl.command({ mode: name, ...(Number.isFinite(kv) ? { k_v_nm_per_rad: kv } : {}) });
+    return;
+  }
   currentPhase = name;
   for (const b of phaseButtons) b.classList.toggle("current", b.dataset.phase === name);
-  if (ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify({ type: "phase", name }));
+  // (at Start the live feed already carries the chosen phase over: live false)
+  if (live && ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify({ type: "phase", name }));
   if (!session) return;
-  const kv = parseFloat(kvInput.value);
+  if (robotCtl.state) {
+    // the robot reports its own phases: the therapist's press stays a mark
+    try {
+      await api(`/sessions/${session.id}/marks`, { method: "POST", body: {
+        kind: "mark", label: `${name}${Number.isFinite(kv) ? ` (K_v ${kv})` : ""}`,
+        t_s: stats.state?.last_t_s ?? undefined,
+      } });
+    } catch (err) {
+      notice(`Could not store the mark: ${err.message}`);
+    }
+    return;
+  }
   try {
     await api(`/sessions/${session.id}/phases`, { method: "POST", body: {
       mode: name, k_v: Number.isFinite(kv) ? kv : null,
@@ -469,3 +602,4 @@ async function loadChoices() {
 renderRecording();
 loadChoices();
 connect();
+robotCtl.start();

@@ -1,5 +1,6 @@
 // Login: the OAuth2 password form of /api/v1/auth/token, then the session cookie.
 import { notice, qs, setToken } from "./common.js";
+import { safeNext } from "./safe_next.js";
 
 if (qs("expired")) notice("Your session has expired. Please log in again.", "info");
 
@@ -19,8 +20,10 @@ document.getElementById("login-form").addEventListener("submit", async (ev) => {
       body: form,
     });
     if (!resp.ok) {
-      notice(resp.status === 401 || resp.status === 400
-        ? "Wrong user name or password." : `Login failed (${resp.status}).`);
+      notice(resp.status === 401 || resp.status === 400 ? "Wrong user name or password."
+        : resp.status === 429 ? "Too many failed logins from here: "
+          + `wait ${resp.headers.get("Retry-After") || "a few"} s and try again.`
+          : `Login failed (${resp.status}).`);
       return;
     }
     const { access_token: tok } = await resp.json();
@@ -34,8 +37,7 @@ document.getElementById("login-form").addEventListener("submit", async (ev) => {
     setToken(tok);
     const who = await cookie.json();
     sessionStorage.setItem("talus_user", who.user || "");
-    const next = qs("next");
-    location.href = next && next.startsWith("/") && !next.startsWith("//") ? next : "/live";
+    location.href = safeNext(qs("next"), "/robots");   // the clinic overview lands first
   } catch (err) {
     notice(`Cannot reach the Talus server: ${err.message}`);
   } finally {

@@ -6,6 +6,9 @@ import {
   api, chrome, COLORS, DEG, download, el, fmt, fmtDate, notice, signCaption, softwareWebGL,
   timeOpts, E_LABEL, E_TITLE,
 } from "./common.js";
+import {
+  ACTIVE_FILL, BAND_FILL, bandLegend, edge, heldShade, heldSpans, PASSIVE_FILL, pct,
+} from "./bands.js";
 
 await chrome("sessions");
 const app = document.getElementById("app");
@@ -31,6 +34,12 @@ try {
   await new Promise(() => {}); // stop here: nothing below (plots, 3D view) runs
 }
 
+// tooltips of the per-phase table's columns
+const HEAD_TITLES = [undefined, undefined, undefined, E_TITLE, undefined, undefined, undefined,
+  "Share of the phase in which the joint moved, so the ankle torque was observable; while "
+  + "the joint is held by friction it is only known within the band.",
+  "With a load cell: share of samples whose measured torque lies inside the 95 % interval "
+  + "(about 95 % when the interval is calibrated)."];
 const head = el("div", { id: "head" });
 const plotsBox = el("div", { id: "plots" });
 const metricsBody = el("tbody", {});
@@ -50,7 +59,8 @@ app.append(
       "drag: zoom · Ctrl+wheel: zoom · Shift+wheel: pan · double-click: whole session"),
     el("div", { class: "spacer" }),
     btn("export-csv", "Export CSV", () => exportAs("csv"), "primary"),
-    btn("export-json", "Export JSON", () => exportAs("json"))),
+    btn("export-json", "Export JSON", () => exportAs("json")),
+    btn("report-pdf", "Report (PDF)", () => reportPdf())),
   el("div", { class: "grid live-layout" },
     el("div", {}, plotsBox,
       el("div", { class: "card" }, el("div", { class: "row" }, el("b", {}, "Time cursor"), cursorLabel),
@@ -63,8 +73,9 @@ app.append(
       el("div", { class: "card" }, el("h2", {}, "Per-phase metrics"),
         el("table", { id: "metrics" }, el("thead", {}, el("tr", {},
           ["Phase", "Duration (s)", "RMSE (N·m)", `${E_LABEL} (%)`, "Lag (ms)",
-            "Peak active (N·m)", "ROM (°)"].map((h, i) => el("th", { class: i ? "num" : "",
-            title: i === 3 ? E_TITLE : undefined }, h)))), metricsBody)))));
+            "Peak active (N·m)", "ROM (°)", "Observable (%)", "95 % coverage (%)"].map((h, i) =>
+            el("th", { class: i ? "num" : "", title: HEAD_TITLES[i] }, h)))), metricsBody),
+        el("div", { id: "phase-notes" })))));
 
 // ---- plots -------------------------------------------------------------------------------
 const H = 180;
@@ -102,16 +113,24 @@ const mk = (title, ylabel, series, extra = {}) => {
 const anglePlot = mk("Ankle angle and reference", "deg", [line("angle", COLORS.angle),
   line("reference", COLORS.ref, { dash: [6, 4] })]);
 plotsBox.append(signCaption());
+// the spans held by friction in the visible range, and what the tests can see of the bands
+let spans = [];
+stats.heldDrawn = { ankle: 0, parts: 0 };
+const shade = (name) => heldShade(() => spans, (n) => { stats.heldDrawn[name] = n; });
 const plots = [
   anglePlot,
   mk("Robot torque", "N·m", [line("τ robot", COLORS.robot)]),
-  mk("Estimated ankle torque (±2σ band) and load cell", "N·m", [line("τ ankle", COLORS.ankle),
-    line("−2σ", "rgba(0,0,0,0)", { width: 0 }), line("+2σ", "rgba(0,0,0,0)", { width: 0 }),
+  mk("Estimated ankle torque (95 % interval band) and load cell", "N·m", [
+    line("τ ankle", COLORS.ankle), edge("95 % low"), edge("95 % high"),
     line("τ load cell", "#555", { width: 1, dash: [2, 3] })],
-  { bands: [{ series: [3, 2], fill: COLORS.band }] }),
-  mk("Passive and active parts", "N·m", [line("passive", COLORS.passive),
-    line("active", COLORS.active)]),
+  { bands: [{ series: [3, 2], fill: BAND_FILL }], plugins: [shade("ankle")] }),
+  mk("Passive and active parts (95 % bands)", "N·m", [line("passive", COLORS.passive),
+    line("active", COLORS.active), edge("passive low"), edge("passive high"),
+    edge("active low"), edge("active high")],
+  { bands: [{ series: [4, 3], fill: PASSIVE_FILL }, { series: [6, 5], fill: ACTIVE_FILL }],
+    plugins: [shade("parts")] }),
 ];
+plotsBox.append(bandLegend("band-legend"));
 window.addEventListener("resize", () => {
   for (const p of plots) p.setSize({ width: plotWidth(), height: H });
 });
@@ -185,13 +204,21 @@ function draw() {
   const deg = (a) => nul(a).map((v) => (v == null ? null : v * DEG));
   const std = nul(c.tau_ankle_std_nm);
   const tau = nul(c.tau_ankle_nm);
-  const lo = tau.map((v, i) => (v == null ? null : v - 2 * (std[i] || 0)));
-  const hi = tau.map((v, i) => (v == null ? null : v + 2 * (std[i] || 0)));
+  // the stored 95 % interval; a session recorded before it had one gets tau -+ 1.96 std
+  const stored = c.tau_ankle_lo_nm && c.tau_ankle_lo_nm.some((v) => v != null);
+  const lo = stored ? c.tau_ankle_lo_nm
+    : tau.map((v, i) => (v == null || std[i] == null ? null : v - 1.96 * std[i]));
+  const hi = stored ? c.tau_ankle_hi_nm
+    : tau.map((v, i) => (v == null || std[i] == null ? null : v + 1.96 * std[i]));
+  spans = heldSpans(t, nul(c.held));
+  stats.heldSpans = spans.length;
+  stats.bandPoints = lo.reduce((n, v, i) => n + (v != null && hi[i] != null && hi[i] > v), 0);
   const sets = [
     [t, deg(c.theta_rad), deg(c.theta_ref_rad)],
     [t, nul(c.tau_robot_nm)],
     [t, tau, lo, hi, nul(c.tau_ext_nm)],
-    [t, nul(c.tau_passive_nm), nul(c.tau_active_nm)],
+    [t, nul(c.tau_passive_nm), nul(c.tau_active_nm), nul(c.tau_passive_lo_nm),
+      nul(c.tau_passive_hi_nm), nul(c.tau_active_lo_nm), nul(c.tau_active_hi_nm)],
   ];
   plots.forEach((p, i) => {
     p.setData(sets[i], false);
@@ -279,6 +306,16 @@ async function exportAs(format) {
   }
 }
 
+/** The session report (subject, phases, dynamometry metrics, plots) made by the server. */
+async function reportPdf() {
+  try {
+    await download(`/sessions/${sessionId}/report`, `talus-session-${sessionId}.pdf`,
+      { format: "pdf" });
+  } catch (err) {
+    notice(`Report failed: ${err.message}`);
+  }
+}
+
 // ---- start -------------------------------------------------------------------------------
 function showMetrics(s) {
   const rows = (s.metrics || []).map((m) => el("tr", { class: m.label === "all" ? "current" : "" },
@@ -289,9 +326,15 @@ function showMetrics(s) {
     el("td", { class: "num" }, fmt(m.e_percent, 1)),
     el("td", { class: "num" }, fmt(m.lag_s == null ? null : m.lag_s * 1000, 1)),
     el("td", { class: "num" }, fmt(m.peak_active_nm, 2)),
-    el("td", { class: "num" }, fmt(m.rom_rad == null ? null : m.rom_rad * DEG, 1))));
+    el("td", { class: "num" }, fmt(m.rom_rad == null ? null : m.rom_rad * DEG, 1)),
+    el("td", { class: "num" }, fmt(pct(m.observable_share), 0)),
+    el("td", { class: "num" }, fmt(pct(m.coverage_95), 0))));
   metricsBody.replaceChildren(...(rows.length ? rows
-    : [el("tr", {}, el("td", { colspan: 7, class: "muted" }, "No metrics (no closed phase)."))]));
+    : [el("tr", {}, el("td", { colspan: 9, class: "muted" }, "No metrics (no closed phase)."))]));
+  // a phase mostly held by friction says what to do about it
+  document.getElementById("phase-notes").replaceChildren(...(s.metrics || [])
+    .filter((m) => m.note && m.label !== "all")
+    .map((m) => el("p", { class: "phase-note" }, `${m.label}: ${m.note}`)));
 }
 
 (async () => {
@@ -300,13 +343,17 @@ function showMetrics(s) {
     stats.session = s;
     let subject = s.subject_id;
     try { subject = (await api(`/subjects/${s.subject_id}`)).code || subject; } catch { /* */ }
-    const phases = (s.phases || []).map((p) => `${p.mode}${p.k_v != null ? ` (K_v ${p.k_v})` : ""}`);
+    // phases come from the robot's controller when it reported one (issue 14), else marks
+    const fromRobot = (s.events || []).some((e) => e.kind === "controller");
+    const phases = (s.phases || []).map((p) => `${p.mode}${p.k_v != null ? ` (K_v ${p.k_v}${
+      p.b_v != null ? `, B_v ${p.b_v}` : ""})` : ""} from ${fmt(p.t_start_s, 3)} s`);
     head.replaceChildren(
       el("h1", {}, `Session #${s.id}`),
       el("p", { class: "sub" }, el("a", { href: `/subjects/${s.subject_id}` }, `Subject ${subject}`),
         ` · robot ${s.robot_id} · ${s.estimator} · started ${fmtDate(s.started_at)} · `,
         el("span", { class: `pill ${s.status === "completed" ? "ok" : "warn"}` }, s.status),
-        phases.length ? ` · phases: ${phases.join(", ")}` : ""));
+        phases.length ? ` · phases${fromRobot ? " (from the robot's controller)" : ""}: ${
+          phases.join(", ")}` : ""));
     showMetrics(s);
     const t0 = s.first_sample_t_s ?? 0;
     const t1 = s.last_sample_t_s ?? t0 + 1;

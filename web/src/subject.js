@@ -4,11 +4,12 @@ import uPlot from "uplot";
 import {
   api, chrome, claims, DEG, download, E_LABEL, E_TITLE, el, fmt, fmtDate, items, notice,
 } from "./common.js";
+import { identifiedPoints } from "./identification.js";
 
 await chrome("subjects");
 const app = document.getElementById("app");
 const subjectId = decodeURIComponent(location.pathname.split("/")[2] || "");
-const stats = { progress: null, profiles: 0, bode: false };
+const stats = { progress: null, profiles: 0, bode: false, identified: null };
 window.__talus = stats;
 
 const head = el("div", {});
@@ -17,6 +18,7 @@ const paramsBox = el("div", { class: "params", id: "params" });
 const provBox = el("div", { id: "provenance", class: "muted" });
 const bodeBox = el("div", { id: "bode" });
 const progressBox = el("div", { id: "progress", class: "grid cols-2" });
+const identBox = el("div", { id: "identified", class: "grid cols-2" });
 const sessionsBody = el("tbody", {});
 
 app.append(head,
@@ -33,8 +35,17 @@ app.append(head,
         el("button", { id: "export-progress-csv", class: "primary", onclick: () => exportProgress("csv") },
           "Export CSV"),
         el("button", { id: "export-progress-json", onclick: () => exportProgress("json") },
-          "Export JSON"))),
+          "Export JSON"),
+        el("button", { id: "export-progress-fhir", title: "HL7 FHIR R4 Bundle of Observations",
+          onclick: () => exportProgress("fhir") }, "FHIR export"),
+        el("button", { id: "progress-report-pdf", onclick: () => progressReport() },
+          "Progress report (PDF)"))),
     progressBox),
+  el("div", { class: "card", style: "margin-bottom:1rem" },
+    el("h2", {}, "Identified stiffness and damping (95 % error bars)"),
+    el("p", { class: "muted" }, "Blue: offline, identified from a perturbation recording · "
+      + "orange, larger: online, tracked in a session's passive phases and accepted"),
+    identBox),
   el("div", { class: "card" }, el("h2", {}, "Sessions"), el("table", { id: "subject-sessions" },
     el("thead", {}, el("tr", {}, ["Session", "Started", "Robot", "Estimator", "Status"]
       .map((h) => el("th", {}, h)))), sessionsBody)));
@@ -186,12 +197,88 @@ function showProgress(rows) {
   }
 }
 
+// ---- identified K and B across versions (issue 12) -----------------------------------------
+const IDENT = [["k", "Stiffness K", "N·m/rad"], ["b", "Damping B", "N·m·s/rad"]];
+const KIND_STYLE = { offline: { stroke: "#14497f" }, online: { stroke: "#c05a00" } };
+
+/** uPlot hook: a vertical 95 % bar per point of each kind's series. */
+function errorBars(bars) {
+  return (u) => {
+    const ctx = u.ctx;
+    ctx.save();
+    ctx.lineWidth = 1.5 * devicePixelRatio;
+    bars.forEach((series, si) => {
+      ctx.strokeStyle = KIND_STYLE[si === 0 ? "offline" : "online"].stroke;
+      series.forEach((b, i) => {
+        if (!b || !(b.hi > b.lo)) return;
+        const x = u.valToPos(u.data[0][i], "x", true);
+        const y0 = u.valToPos(b.lo, "y", true);
+        const y1 = u.valToPos(b.hi, "y", true);
+        ctx.beginPath();
+        ctx.moveTo(x, y0); ctx.lineTo(x, y1);
+        ctx.moveTo(x - 4, y0); ctx.lineTo(x + 4, y0);
+        ctx.moveTo(x - 4, y1); ctx.lineTo(x + 4, y1);
+        ctx.stroke();
+      });
+    });
+    ctx.restore();
+  };
+}
+
+function showIdentified(points) {
+  stats.identified = points.length;
+  identBox.replaceChildren();
+  if (!points.length) {
+    identBox.append(el("p", { class: "muted" }, "No identified profile version yet."));
+    return;
+  }
+  const x = points.map((_, i) => i + 1);
+  const w = Math.max(320, (identBox.clientWidth || 900) / 2 - 30);
+  for (const [key, label, unit] of IDENT) {
+    const box = el("div", { class: "plot", "data-param": key });
+    identBox.append(box);
+    const of = (kind) => points.map((p) => (p.kind === kind && p[key] ? p[key].value : null));
+    const bars = ["offline", "online"].map((kind) => points.map((p) => (
+      p.kind === kind ? p[key] : null)));
+    const lo = Math.min(...points.map((p) => (p[key] ? p[key].lo : Infinity)));
+    const hi = Math.max(...points.map((p) => (p[key] ? p[key].hi : -Infinity)));
+    const pad = Math.max((hi - lo) * 0.15, Math.abs(hi) * 0.05, 1e-3);
+    // eslint-disable-next-line no-new
+    new uPlot({
+      title: `${label} (${unit})`, width: w, height: 190,
+      scales: { x: { time: false }, y: { range: [lo - pad, hi + pad] } },
+      axes: [{ label: "profile version", values: (u, vals) => vals.map((v) => {
+        const p = points[Math.round(v) - 1];
+        return Number.isInteger(v) && p ? `v${p.version}${p.session_id ? ` (s${p.session_id})` : ""}`
+          : "";
+      }) }, { size: 55 }],
+      series: [{ label: "version" },
+        ...["offline", "online"].map((kind) => ({
+          label: kind, stroke: KIND_STYLE[kind].stroke, width: 0,
+          points: { show: true, size: kind === "online" ? 11 : 8,
+            fill: KIND_STYLE[kind].stroke },
+        }))],
+      hooks: { draw: [errorBars(bars)] },
+    }, [x, of("offline"), of("online")], box);
+  }
+}
+
 async function exportProgress(format) {
+  const ext = format === "fhir" ? "fhir.json" : format;
   try {
-    await download(`/subjects/${subjectId}/progress`, `talus-subject-${subjectId}-progress.${format}`,
+    await download(`/subjects/${subjectId}/progress`, `talus-subject-${subjectId}-progress.${ext}`,
       { format });
   } catch (err) {
     notice(`Export failed: ${err.message}`);
+  }
+}
+
+async function progressReport() {
+  try {
+    await download(`/subjects/${subjectId}/report`,
+      `talus-subject-${subjectId}-progress.pdf`, { format: "pdf" });
+  } catch (err) {
+    notice(`Report failed: ${err.message}`);
   }
 }
 
@@ -254,6 +341,7 @@ function showHead(s) {
     stats.profiles = profiles.length;
     profileSel.replaceChildren(...profiles.slice().reverse().map((p) => el("option",
       { value: p.id }, `v${p.version} · ${p.robot_id} · ${p.source || ""}`)));
+    showIdentified(identifiedPoints(profiles));
     if (profiles.length) showProfile(profiles[profiles.length - 1]);
     else {
       paramsBox.replaceChildren(el("p", { class: "muted" }, "No identified profile yet."));

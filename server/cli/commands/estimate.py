@@ -25,7 +25,10 @@ def register(sub) -> None:
                    help="momentum, kalman (default) or kalman-momentum")
     p.add_argument("-o", "--output", required=True, metavar="OUT.csv",
                    help="where to write t_s, tau_ankle_nm, tau_passive_nm, tau_active_nm "
-                        "(+ tau_ankle_std_nm)")
+                        "(+ tau_ankle_std_nm), then the 95 %% interval tau_ankle_lo_nm, "
+                        "tau_ankle_hi_nm, held (1: the joint is held by friction, the "
+                        "torque known only to the band friction allows) and the split's "
+                        "bands tau_passive_lo_nm ... tau_active_hi_nm")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="override an estimator parameter (repeatable), e.g. k_i=0.85")
     p.add_argument("--sample-rate-hz", type=float, default=2000.0,
@@ -48,10 +51,13 @@ def _clean(obj):
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from estimation.errors import ParameterError
     from estimation.estimators import estimate_batch, make_estimator, run_chunked
-    from estimation.metrics import summarize
-    from estimation.model import passive_active_split
+    from estimation.intervals import coverage, stiffness_se_nm_per_rad
+    from estimation.metrics import phase_groups, summarize
+    from estimation.model import passive_active_bands
     from sessions.recording_csv import read_recording, write_csv_atomic
 
     rate = args.sample_rate_hz
@@ -75,13 +81,20 @@ def run(args: argparse.Namespace) -> int:
         out = estimate_batch(args.estimator, profile, rec.theta_rad, rec.theta_dot_rad_s,
                              rec.tau_robot_nm, dt_s, params)
     tau_ankle = out.tau_ankle_nm + 0.0   # no "-0" in the CSV
-    passive, active = passive_active_split(tau_ankle, rec.theta_rad,
-                                           profile.stiffness_nm_per_rad)
-    passive += 0.0
+    bands = passive_active_bands(tau_ankle, out.tau_ankle_lo_nm, out.tau_ankle_hi_nm,
+                                 rec.theta_rad, profile.stiffness_nm_per_rad,
+                                 stiffness_se_nm_per_rad(profile))
+    passive, active = bands["tau_passive_nm"] + 0.0, bands["tau_active_nm"]
+    held = out.held
     columns = {"t_s": rec.t_s, "tau_ankle_nm": tau_ankle,
                "tau_passive_nm": passive, "tau_active_nm": active}
     if est.has_std:
         columns["tau_ankle_std_nm"] = out.tau_ankle_std_nm
+    columns.update({"tau_ankle_lo_nm": out.tau_ankle_lo_nm + 0.0,
+                    "tau_ankle_hi_nm": out.tau_ankle_hi_nm + 0.0,
+                    "held": held.astype(np.int64)})
+    columns.update({k: bands[k] + 0.0 for k in ("tau_passive_lo_nm", "tau_passive_hi_nm",
+                                                 "tau_active_lo_nm", "tau_active_hi_nm")})
     try:
         write_csv_atomic(args.output, columns)
     except OSError as exc:
@@ -93,6 +106,21 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         summary = summarize(rec.t_s, rec.theta_rad, rec.tau_robot_nm, tau_ankle,
                             passive, active, rec.tau_ext_nm, rec.phase)
+        # the share of time the torque was observable (the joint not held by friction)
+        # and, with a load cell, how often the 95 % interval held the measured torque
+        ext = None if rec.tau_ext_nm is None else np.asarray(rec.tau_ext_nm, dtype=float)
+
+        def interval_metrics(idx) -> dict:
+            cov = None
+            if ext is not None and idx.size and np.isfinite(ext[idx]).all():
+                cov = coverage(out.tau_ankle_lo_nm[idx], out.tau_ankle_hi_nm[idx], ext[idx])
+            return {"observable_share": float(1.0 - np.mean(held[idx])) if idx.size
+                    else None, "interval_coverage": cov}
+
+        summary["overall"].update(interval_metrics(np.arange(n)))
+        for entry, (_, idx) in zip(summary["phases"], phase_groups(rec.phase, n),
+                                   strict=True):
+            entry.update(interval_metrics(idx))
         report = {"estimator": args.estimator, "params": est.params,
                   "recording": os.fspath(args.recording), "profile": os.fspath(args.profile),
                   "output": os.fspath(args.output), "columns": list(columns),

@@ -4,6 +4,7 @@
 
     talus identify friction ramp.csv [--inertia I | --profile P.json] -o robot.json
     talus identify impedance run.csv --kv 5 --bv 0 -o subject.json --plot bode.png
+    talus identify impedance run.csv --kv 5 --profile robot.json -o subject.json  # friction-aware
     talus identify gravity --body-mass-kg 68 --foot-length-m 0.253 --profile subject.json
     talus identify combine --robot robot.json --subject subject.json -o profile.json
     talus identify bench
@@ -83,6 +84,14 @@ def register(sub) -> None:
                         "2/9 of the run, within 4-8 s)")
     i.add_argument("--min-coherence", type=float, default=0.5,
                    help="bins below this coherence are left out of the fit")
+    i.add_argument("--method", choices=("auto", "time-domain", "joint", "frequency",
+                                        "plain"), default="auto",
+                   help="auto (default): the friction-aware fit when --profile holds "
+                        "friction (its Coulomb level checked against a joint fit), else "
+                        "the plain fit; time-domain / joint / frequency: the friction-aware "
+                        "fit with the profile's Coulomb level / with it fitted / as H1 of "
+                        "the friction-compensated torque (need --profile with friction); "
+                        "plain: eq. 3.14 as if there were no friction")
     i.add_argument("--bode-json", metavar="FILE.json",
                    help="write the Bode data (frequency, magnitude dB, phase deg, "
                         "coherence, model) for the dashboard")
@@ -243,11 +252,24 @@ def run_friction(args) -> int:
 
 
 def run_impedance(args) -> int:
+    from estimation.errors import IdentificationError
     from estimation.identify import identify_impedance, subject_profile
 
     rec, source = _read(args)
     base = _common.read_profile(args.profile) if args.profile else None
     pert = rec.extra.get("tau_perturbation_nm")
+    fr = base.friction if base is not None else None
+    has_friction = fr is not None and (fr.static_nm > 0 or fr.coulomb_nm > 0
+                                       or fr.viscous_nm_s_per_rad > 0)
+    method = args.method
+    if method == "auto" and not has_friction:
+        method = "plain"
+    if method != "plain":
+        if not has_friction:
+            raise IdentificationError(f"--method {method} needs --profile with the robot's "
+                                      f"friction (a robot profile from `talus identify "
+                                      f"friction`); use --method plain without one")
+        return _run_friction_aware(args, rec, source, base, pert, method)
     _progress(args, f"frequency response and fit ({len(rec)} samples, "
                     f"segments {args.segment_s or 'auto'}, band to {args.max_frequency_hz:g} Hz)")
     fit = identify_impedance(rec.t_s, rec.theta_rad, rec.theta_dot_rad_s, rec.tau_robot_nm,
@@ -265,7 +287,37 @@ def run_impedance(args) -> int:
     if args.bode_json:
         _write_json(args.bode_json, fit.bode_data())
         outputs["bode_json"] = os.path.abspath(args.bode_json)
-    details = {"fit": fit.summary(), "source": source}
+    details = {"method": "plain", "fit": fit.summary(), "source": source}
+    return _emit(args, profile, fit.values(), fit.uncertainties(), details, outputs)
+
+
+def _run_friction_aware(args, rec, source, base, pert, method: str) -> int:
+    """``talus identify impedance`` with the profile's friction taken out (issue 12)."""
+    from estimation.identify import identify_impedance_friction_aware, subject_profile
+
+    grav = base.gravity if base.gravity.mass_kg > 0 else None
+    _progress(args, f"friction-aware fit ({method}, {len(rec)} samples, friction "
+                    f"{base.friction.to_dict()})")
+    fit = identify_impedance_friction_aware(
+        rec.t_s, rec.theta_rad, rec.tau_robot_nm, friction=base.friction,
+        kv_nm_per_rad=args.kv, bv_nm_s_per_rad=args.bv, gravity=grav, method=method,
+        theta_dot_rad_s=rec.theta_dot_rad_s, theta_ref_rad=rec.theta_ref_rad,
+        tau_perturbation_nm=pert)
+    profile = subject_profile(fit, base=base, source=source)
+    outputs: dict[str, str] = {}
+    if args.plot and fit.plain_fit is not None:
+        from server.cli.identify_plots import bode_figure
+        bode_figure(fit.plain_fit, args.plot, aware=fit)
+        outputs["plot"] = os.path.abspath(args.plot)
+    elif args.plot:
+        _progress(args, f"no Bode plot: the plain fit failed ({fit.plain_error})")
+    bode = fit.bode_data()
+    if args.bode_json and bode is not None:
+        _write_json(args.bode_json, bode)
+        outputs["bode_json"] = os.path.abspath(args.bode_json)
+    details = {"method": f"friction-aware ({method})", "fit": fit.summary(),
+               "friction_bias": fit.friction_bias(), "plain": fit.plain,
+               "plain_error": fit.plain_error, "source": source}
     return _emit(args, profile, fit.values(), fit.uncertainties(), details, outputs)
 
 
@@ -313,4 +365,6 @@ def run_combine(args) -> int:
 
 def run_bench(args) -> int:
     from estimation.identify.bench import main as bench_main
-    return bench_main(["--repeat", str(args.repeat)])
+    from estimation.identify.bench_friction import main as friction_bench_main
+    rc = bench_main(["--repeat", str(args.repeat)])
+    return rc or friction_bench_main(["--repeat", str(args.repeat)])

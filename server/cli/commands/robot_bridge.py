@@ -19,6 +19,9 @@ def register(sub) -> None:
     src.add_argument("--stdin", action="store_true", help="read frames back to back from stdin")
     p.add_argument("--geometry",
                    help="robot geometry JSON (x_length_m, ...) to accept raw-actuator frames")
+    p.add_argument("--cache-s", type=float, default=30.0, metavar="S",
+                   help="keep the last S seconds of frames for subscribers that missed them "
+                        "(a router outage), 0 for a plain publisher (default 30)")
     _common.add_live_options(p, realtime=False)
     p.set_defaults(func=run)
 
@@ -43,6 +46,8 @@ def run(args: argparse.Namespace) -> int:
         geometry = (wire.RobotGeometry.from_json(Path(args.geometry).read_text())
                     if args.geometry else None)
         addr = parse_host_port(args.udp) if args.udp else None
+        if not (args.cache_s >= 0.0):
+            raise ValueError(f"--cache-s must be >= 0, got {args.cache_s}")
     except (OSError, ValueError) as exc:
         raise TalusInputError(str(exc)) from None
     stop = _runtime.stop_event()
@@ -58,8 +63,15 @@ def run(args: argparse.Namespace) -> int:
     session = zenoh_config.open_from_args(args)
     stream_counts: Counter = Counter()
     try:
-        publisher = RobotPublisher(session, args.robot_id)
-        bridge = Bridge(publisher, args.robot_id, geometry)
+        publisher = RobotPublisher(session, args.robot_id, cache_s=args.cache_s)
+        from server.live.controller import CONTROLLER_KEY
+        controller_pub = session.declare_publisher(CONTROLLER_KEY.format(robot_id=args.robot_id))
+        bridge = Bridge(publisher, args.robot_id, geometry, controller_publisher=controller_pub)
+
+        def repeat() -> None:             # the controller state once a second
+            while not stop.wait(0.25):
+                bridge.tick()
+        threading.Thread(target=repeat, daemon=True, name="talus-bridge-repeat").start()
         if sock is not None:
             frames = udp_frames(sock, stop)
             where = f"udp {sock.getsockname()[0]}:{sock.getsockname()[1]}"
@@ -84,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
         log.info("bridge done: %s", stats)
         print(f"talus robot-bridge: done {stats}", flush=True)
         publisher.close()
+        controller_pub.undeclare()
     finally:
         session.close()
         if sock is not None:

@@ -31,10 +31,18 @@ def register(sub) -> None:
                    help="PostgreSQL URL instead of the data folder (env TALUS_DATABASE_URL)")
     p.add_argument("--init-secret", action="store_true",
                    help="create DATA_DIR/secret.key (mode 0600) if missing and use it")
+    p.add_argument("--forwarded-allow-ips", default=os.environ.get("TALUS_FORWARDED_ALLOW_IPS"),
+                   metavar="IPS",
+                   help="comma-separated addresses/networks of the reverse proxies whose "
+                        "X-Forwarded-For/-Proto are believed ('*': any); default none: the "
+                        "peer address is the client's (env TALUS_FORWARDED_ALLOW_IPS)")
     p.add_argument("--simulate", action="store_true",
                    help="the whole stack on this machine with a simulated robot")
     p.add_argument("--simulate-protocol", default=None, metavar="NAME",
                    help="protocol the simulated robot runs (see talus simulate --list)")
+    p.add_argument("--robots", type=int, default=1, metavar="N",
+                   help="with --simulate: N simulated robots sim-1..sim-N (default 1), each "
+                        "with its own simulated subject (SIM-01..)")
     p.add_argument("--simulate-friction-scale", type=float, default=0.1, metavar="X",
                    help="the simulated robot's friction as a fraction of the thesis's "
                         "(default 0.1; 1 is the thesis's static 3.88 N m)")
@@ -46,7 +54,7 @@ def _first_admin(store) -> None:
     if store.user_count():
         return
     from server.cli.commands.user import read_password
-    from server.security import MIN_PASSWORD_CHARS, hash_password
+    from server.security import hash_password
     password = os.environ.get("TALUS_ADMIN_PASSWORD")
     if password is None and sys.stdin.isatty():
         print("talus serve: the store has no users; choose a password for the first "
@@ -56,9 +64,11 @@ def _first_admin(store) -> None:
         print("talus serve: the store has no users yet: add one with\n"
               "  talus user add --username NAME --role admin --data-dir DIR", file=sys.stderr)
         return
-    if len(password) < MIN_PASSWORD_CHARS:
-        raise SystemExit(f"talus serve: the admin password needs at least "
-                         f"{MIN_PASSWORD_CHARS} characters")
+    from server.passwords import PasswordPolicyError, check_password
+    try:
+        check_password(password, "admin")
+    except PasswordPolicyError as exc:
+        raise SystemExit(f"talus serve: the admin password: {exc}") from None
     store.create_user("admin", hash_password(password), "admin")
     print("talus serve: created the admin account 'admin'", file=sys.stderr)
 
@@ -85,7 +95,8 @@ def run(args) -> int:
         path = init_secret(args.data_dir)
         print(f"talus serve: using the secret in {path}", file=sys.stderr)
     try:
-        settings = load_settings(data_dir=args.data_dir, database_url=args.database_url)
+        settings = load_settings(data_dir=args.data_dir, database_url=args.database_url,
+                                 forwarded_allow_ips=args.forwarded_allow_ips)
     except SettingsError as exc:
         print(f"talus serve: {exc}", file=sys.stderr)
         return 2
@@ -103,6 +114,30 @@ def run(args) -> int:
     _first_admin(store)
     app = create_app(settings, store=store)
     print(f"talus serve: http://{args.host}:{args.port}/ (API docs at /docs)", file=sys.stderr)
-    uvicorn.run(app, host=args.host, port=args.port, log_level="info")
+    # uvicorn would believe X-Forwarded-For from 127.0.0.1 by default: never; the app
+    # reads proxy headers only from --forwarded-allow-ips (server/app.py)
+    watch = _start_watch(args, store)
+    uvicorn.run(app, host=args.host, port=args.port, log_level="info", proxy_headers=False,
+                forwarded_allow_ips="")
+    if watch is not None:
+        watch[0].stop()
+        watch[1].close()
+        watch[2].close()
     store.close()
     return 0
+
+
+def _start_watch(args, store):
+    """The API process's share of issue 13: mark ``interrupted`` a live session whose
+    robot no worker estimates (server/live/watch.py), on the --zenoh-* network."""
+    try:
+        from server.live import zenoh_config
+        from server.live.membership import Membership
+        from server.live.watch import EstimationWatch
+        session = zenoh_config.open_from_args(args)
+        members = Membership().attach(session)
+        watch = EstimationWatch(store, members).attach(session).start()
+    except Exception as exc:  # noqa: BLE001 - the API serves without it
+        print(f"talus serve: no estimation watch ({exc!r})", file=sys.stderr)
+        return None
+    return watch, members, session

@@ -67,14 +67,17 @@ def read_password(prompt: str = "password: ") -> str:
 
 
 def run_add(args) -> int:
-    from server.security import MIN_PASSWORD_CHARS, hash_password
-    from sessions.errors import StoreError
+    from server.passwords import PasswordPolicyError, check_password
 
     password = read_password(f"password for {args.username}: ")
-    if len(password) < MIN_PASSWORD_CHARS:
-        print(f"talus user: the password needs at least {MIN_PASSWORD_CHARS} characters",
-              file=sys.stderr)
+    try:
+        check_password(password, args.username)
+    except PasswordPolicyError as exc:
+        print(f"talus user: {exc}", file=sys.stderr)
         return 2
+    from server.security import hash_password
+    from sessions.errors import StoreError
+
     try:
         store = _store(args)
         user = store.create_user(args.username, hash_password(password), args.role)

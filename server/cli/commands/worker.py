@@ -34,6 +34,10 @@ def register(sub) -> None:
                         "share the robots by membership, see docs/deployment.md")
     p.add_argument("--poll", type=float, default=0.5, metavar="S",
                    help="seconds between live-session polls of the store (default 0.5)")
+    p.add_argument("--online-id", action=argparse.BooleanOptionalAction, default=True,
+                   help="track each robot's K and B during passive phases and publish them "
+                        "in its status, stored per phase as identification events "
+                        "(default on; docs/identification.md)")
     _common.add_data_dir(p)
     _common.add_live_options(p)
     p.set_defaults(func=run)
@@ -78,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
             session, stop=stop, estimator=args.estimator, profile=profile, params=params,
             store=store, geometry=geometry, stall_s=args.stall_ms / 1e3,
             status_period_s=args.status_period, poll_s=args.poll, worker_id=args.worker_id,
+            online_id=args.online_id,
             ready=lambda: _runtime.ready(f"talus worker: ready ({zenoh_config.describe(args)})"))
         log.info("stopped: %d robots, %d frames rejected", len(worker.robots),
                  worker.rejected_total)

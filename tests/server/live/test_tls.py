@@ -12,7 +12,8 @@ import subprocess
 import threading
 
 import pytest
-from conftest import ROOT, free_port
+
+from tests.server.live.conftest import ROOT, free_port
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")
 

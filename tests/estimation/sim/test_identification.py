@@ -26,8 +26,8 @@ def _fit_impedance(pert: np.ndarray, theta: np.ndarray, kv: float, bv: float):
 
 @pytest.mark.parametrize("protocol", ["identification", "mockup-identification"])
 def test_frictionless_identification_recovers_the_profile(protocol, tmp_path):
-    from server.cli.main import main
     from server.cli.commands._common import read_profile
+    from server.cli.main import main
     from sessions.recording_csv import read_recording
 
     rec_path, prof_path = tmp_path / "id.csv", tmp_path / "id.json"

@@ -8,9 +8,9 @@ import signal
 import time
 
 import numpy as np
-from conftest import estimates, free_port, received_samples, statuses
 
 from sessions.store import open_store
+from tests.server.live.conftest import estimates, free_port, received_samples, statuses
 
 
 def _last_status(messages, robot_id):
@@ -133,7 +133,8 @@ def test_router_restart_is_rejoined_within_a_second_and_the_gap_reported(compone
     worker.wait_for("talus worker: ready")
     probe = probes("client", connect=[ep])
     probe.subscribe("talus/robots/rr/*")
-    components("robot-sim", "--robot-id", "rr", *client, "--loop")
+    # --cache-s 0: a plain publisher, so the outage is a gap (test_live_outage.py: no loss)
+    components("robot-sim", "--robot-id", "rr", *client, "--loop", "--cache-s", "0")
     probe.wait(lambda m: received_samples(m, "rr") > 1000, timeout=30, what="streaming")
 
     router.signal(signal.SIGKILL)

@@ -63,7 +63,7 @@ def test_patch_refuses_impossible_values_and_keeps_the_subject(client, auth, sub
     url = f"/api/v1/subjects/{subject['id']}"
     for body, field in (({"foot_length_m": 3.0}, "body.foot_length_m"),
                         ({"body_mass_kg": -1}, "body.body_mass_kg"),
-                        ({"body_mass_kg": None}, "body_mass_kg"),
+                        ({"body_mass_kg": None}, "body.body_mass_kg"),
                         ({"unknown": 1}, "body.unknown")):
         r = client.patch(url, json=body, headers=auth["therapist"])
         assert field in _fields(r)
@@ -74,10 +74,11 @@ def test_profile_json_is_validated_by_the_profile_contract(client, auth, subject
     url = f"/api/v1/subjects/{subject['id']}/profiles"
     bad = {**EXAMPLE_PROFILE, "inertia_kg_m2": -0.1}
     r = client.post(url, json={"robot_id": "r1", "profile": bad}, headers=auth["therapist"])
-    assert _fields(r) == ["profile"] and "inertia_kg_m2" in r.json()["detail"][0]["msg"]
+    # the profile contract is in the schema (issue 15): pydantic names the field
+    assert _fields(r) == ["body.profile.inertia_kg_m2"]
     missing = {k: v for k, v in EXAMPLE_PROFILE.items() if k != "friction"}
     r = client.post(url, json={"robot_id": "r1", "profile": missing}, headers=auth["therapist"])
-    assert "friction" in r.json()["detail"][0]["msg"]
+    assert _fields(r) == ["body.profile.friction"]
     r = client.post(url, json={"robot_id": "bad robot!", "profile": EXAMPLE_PROFILE},
                     headers=auth["therapist"])
     assert "body.robot_id" in _fields(r)
@@ -86,13 +87,14 @@ def test_profile_json_is_validated_by_the_profile_contract(client, auth, subject
 
 def test_session_start_refuses_bad_fields(client, auth, subject, store):
     base = {"robot_id": "robot-bad", "subject_id": subject["id"], "estimator": "kalman"}
-    for change, field in (({"estimator": "Kalman Filter"}, "body.estimator"),
-                          ({"params": {"k_i": "high"}}, "body.params.k_i"),
-                          ({"estimator": "magic"}, "estimator"),
-                          ({"params": {"no_such_param": 1.0}}, "params"),
-                          ({"subject_id": -1}, "body.subject_id"),
-                          ({"profile_version": 0}, "body.profile_version"),
-                          ({"extra": True}, "body.extra")):
+    # one body model per estimator (issue 15): the estimator is the union's tag
+    for change, field in (({"estimator": "Kalman Filter"}, "body"),
+                          ({"params": {"q_tau": "high"}}, "body.kalman.params.q_tau"),
+                          ({"estimator": "magic"}, "body"),
+                          ({"params": {"no_such_param": 1.0}}, "body.kalman.params.no_such_param"),
+                          ({"subject_id": -1}, "body.kalman.subject_id"),
+                          ({"profile_version": 0}, "body.kalman.profile_version"),
+                          ({"extra": True}, "body.kalman.extra")):
         r = client.post("/api/v1/sessions", json={**base, **change}, headers=auth["therapist"])
         assert field in _fields(r)
     assert store.live_session_for_robot("robot-bad") is None
@@ -104,8 +106,9 @@ def test_phase_and_sample_query_errors(client, auth, subject, store):
     r = client.post(url + "/phases", json={"mode": "passive", "k_v": -5},
                     headers=auth["therapist"])
     assert "body.k_v" in _fields(r)
-    r = client.get(url + "/samples", params={"t0": 5, "t1": 1}, headers=auth["clinician"])
-    assert _fields(r) == ["t1"]
+    r = client.get(url + "/samples", params={"t0": 5, "t1": 1, "format": "json"},
+                   headers=auth["clinician"])
+    assert r.status_code == 200 and r.json()["n"] == 0  # an empty interval (issue 15)
     r = client.get(url + "/samples", params={"max_points": 1}, headers=auth["clinician"])
     assert "query.max_points" in _fields(r)
     r = client.get(url + "/samples", params={"format": "xml"}, headers=auth["clinician"])

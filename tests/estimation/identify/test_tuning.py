@@ -32,9 +32,10 @@ def test_tuned_beats_thesis_tuning_on_held_out_part(test1, name):
     assert res.after["train_rmse_nm"] <= res.before["train_rmse_nm"]
     assert res.after["test_rmse_nm"] < res.before["test_rmse_nm"]
     assert res.test_improvement_percent > 10.0
-    # the reported figures are what a plain batch run with the --param values gives
+    # the reported figures are what a plain batch run of the estimator alone (without
+    # estimation.intervals) with the --param values gives
     est = estimate_batch(name, test1.profile, c["theta_rad"], c["theta_dot_rad_s"],
-                         c["tau_robot_nm"], params=res.params).tau_ankle_nm
+                         c["tau_robot_nm"], params=res.params, intervals=False).tau_ankle_nm
     n_train = int(round(0.5 * est.size))
     assert rmse(est[n_train:], c["tau_ext_nm"][n_train:]) == pytest.approx(
         res.after["test_rmse_nm"], rel=1e-9)

@@ -107,8 +107,16 @@ def test_stream_sends_decimated_frames_with_the_spike(web):
     assert t_new == sorted(t_new) and min(t_new) >= 1.99 - 1e-9
 
 
+def _session(web) -> str:
+    """A stored session (a review view needs one that exists, issue 15)."""
+    from tests.support.store import EXAMPLE_SUBJECT
+    subject = web["store"].create_subject(EXAMPLE_SUBJECT)
+    return str(web["store"].start_session(subject["id"], "sim-1", "kalman", {})["id"])
+
+
 def test_alerts_are_pushed_at_once(web):
     hub = web["hub"]
+    web["store"].ensure_robot("sim-1")   # a live feed only for a robot that exists
     web["client"].cookies.set(COOKIE, web["token"])
     with web["client"].websocket_connect("/ws/live/sim-1") as ws:
         json.loads(ws.receive_text())
@@ -126,6 +134,7 @@ def test_viewer_reached_through_the_proxy(web):
 
     c = web["client"]
     c.cookies.set(COOKIE, web["token"])
+    web["store"].ensure_robot("sim-1")   # a 3D view only for a robot that exists
     r = c.get("/viewer/live/sim-1/")
     assert r.status_code == 200 and "<html" in r.text[:200].lower()
     scene = web["app"].state.talus_viewer_hub.scene("live", "sim-1")
@@ -138,10 +147,12 @@ def test_viewer_reached_through_the_proxy(web):
 def test_review_pose_moves_the_scene(web):
     c = web["client"]
     c.cookies.set(COOKIE, web["token"])
-    r = c.post("/viewer/review/5/pose", json={"theta_rad": 0.2, "theta_ref_rad": 0.1,
-                                              "tau_passive_nm": -3.0, "tau_active_nm": 4.0})
+    sid = _session(web)
+    r = c.post(f"/viewer/review/{sid}/pose", json={"theta_rad": 0.2, "theta_ref_rad": 0.1,
+                                                   "tau_passive_nm": -3.0,
+                                                   "tau_active_nm": 4.0})
     assert r.status_code == 200
-    scene = web["app"].state.talus_viewer_hub.scene("review", "5")
+    scene = web["app"].state.talus_viewer_hub.scene("review", sid)
     assert scene.pose == (0.2, 0.1, -3.0, 4.0)
     w, x, y, z = scene.foot.wxyz
     assert (w, x, z) == pytest.approx((math.cos(0.1), 0.0, 0.0))
@@ -155,15 +166,16 @@ def test_idle_views_are_stopped(web, monkeypatch):
 
     c = web["client"]
     c.cookies.set(COOKIE, web["token"])
-    assert c.post("/viewer/review/9/pose", json={"theta_rad": 0.1}).status_code == 200
+    sid = _session(web)
+    assert c.post(f"/viewer/review/{sid}/pose", json={"theta_rad": 0.1}).status_code == 200
     hub = web["app"].state.talus_viewer_hub
-    port = hub.scene("review", "9").port
-    monkeypatch.setattr(viewer, "IDLE_STOP_S", 0.0)
+    port = hub.scene("review", sid).port
+    monkeypatch.setattr(hub, "idle_stop_s", 0.0)
     monkeypatch.setattr(viewer, "SWEEP_S", 0.0)
     deadline = time.monotonic() + 10
-    while "review/9" in hub._scenes and time.monotonic() < deadline:
+    while f"review/{sid}" in hub._scenes and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert "review/9" not in hub._scenes
+    assert f"review/{sid}" not in hub._scenes
     import socket
     with socket.socket() as s, pytest.raises(OSError):
         s.settimeout(1)

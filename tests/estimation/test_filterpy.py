@@ -56,14 +56,15 @@ def _filterpy_kalman(inputs, params):
 def test_kalman_matches_filterpy(inputs, propagation, friction_load):
     params = {"propagation": propagation, "friction_load": friction_load}
     tau_ref, std_ref, Ps, Ks = _filterpy_kalman(inputs, params)
-    est = make_estimator("kalman", BENCH_PROFILE, DT, params)
+    est = make_estimator("kalman", BENCH_PROFILE, DT, params, intervals=False)
     out = est.process(*inputs)
     np.testing.assert_allclose(out.tau_ankle_nm, tau_ref, rtol=0, atol=1e-9)
     np.testing.assert_allclose(out.tau_ankle_std_nm, std_ref, rtol=0, atol=1e-9)
     np.testing.assert_allclose(est.P, Ps[-1], rtol=0, atol=1e-12)
     np.testing.assert_allclose(est.K, Ks[-1], rtol=0, atol=1e-9)
     # the covariance and gain path, step by step, through the Python reference
-    ref = make_estimator("kalman", BENCH_PROFILE, DT, params, compiled=False)
+    ref = make_estimator("kalman", BENCH_PROFILE, DT, params, compiled=False,
+                         intervals=False)
     for k in (0, 1, 2, 500, N - 1):
         if k == 0:
             ref.process(*(a[:1] for a in inputs))
@@ -94,7 +95,7 @@ def test_kalman_momentum_matches_filterpy(inputs):
         tau.append(-kf.x[1, 0])
         std.append(np.sqrt(kf.P[1, 1]))
         p.append(kf.x[0, 0])
-    est = make_estimator("kalman-momentum", BENCH_PROFILE, DT, params)
+    est = make_estimator("kalman-momentum", BENCH_PROFILE, DT, params, intervals=False)
     out = est.process(*inputs)
     np.testing.assert_allclose(out.tau_ankle_nm, tau, rtol=0, atol=1e-9)
     np.testing.assert_allclose(out.tau_ankle_std_nm, std, rtol=0, atol=1e-9)

@@ -6,12 +6,12 @@ import math
 
 import numpy as np
 import pytest
-from est_plant import simulate
 
 from estimation.estimators import estimate_batch
 from estimation.metrics import rmse, time_lag_s
 from estimation.model import gravity_torque_nm
 from estimation.profile import FrictionParams, GravityParams, Profile
+from tests.estimation.plant_helpers import simulate
 
 DT = 5e-4
 MOCKUP = Profile(inertia_kg_m2=0.0281, damping_nm_s_per_rad=0.761,
@@ -48,8 +48,10 @@ def matched_plant(request):
 
 
 def _run(name, profile, s, params=None):
+    # the estimator alone (the plant is eq. 3.7's own, whose stick band lets a joint creep
+    # with the applied torque balanced: the intervals' slow-slip friction is not its own)
     return estimate_batch(name, profile, s["theta_rad"], s["theta_dot_rad_s"],
-                          s["tau_robot_nm"], params=params)
+                          s["tau_robot_nm"], params=params, intervals=False)
 
 
 def test_kalman_recovers_sinusoidal_torque(matched_plant):

@@ -1,4 +1,4 @@
-"""On the independent reference recording of mock-up Test 2 (the reference_recordings fixture of tests/conftest.py)."""
+"""On the independent reference recording of mock-up Test 2 (tests/conftest.py fixtures)."""
 
 from __future__ import annotations
 

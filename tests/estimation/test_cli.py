@@ -6,11 +6,11 @@ import json
 
 import numpy as np
 import pytest
-from est_plant import simulate
 
 from estimation.profile import FrictionParams, GravityParams, Profile
 from server.cli.main import main
 from sessions.recording_csv import format_columns
+from tests.estimation.plant_helpers import simulate
 
 PROFILE = Profile(inertia_kg_m2=0.0281, damping_nm_s_per_rad=0.761, stiffness_nm_per_rad=1.2,
                   gravity=GravityParams(0.272, 0.047),
@@ -57,8 +57,18 @@ def test_estimate_writes_columns_and_json(files, columns, capsys, name, std):
     assert code == 0
     header, data = _read_csv(out)
     expected = ["t_s", "tau_ankle_nm", "tau_passive_nm", "tau_active_nm"]
-    assert header == expected + (["tau_ankle_std_nm"] if std else [])
+    bands = ["tau_ankle_lo_nm", "tau_ankle_hi_nm", "held", "tau_passive_lo_nm",
+             "tau_passive_hi_nm", "tau_active_lo_nm", "tau_active_hi_nm"]
+    assert header == expected + (["tau_ankle_std_nm"] if std else []) + bands
     assert data.shape[0] == N
+    col = {h: data[:, i] for i, h in enumerate(header)}
+    # the point inside its 95 % interval, the flag 0/1, the split's bands around the split
+    assert np.all(col["tau_ankle_lo_nm"] <= col["tau_ankle_nm"] + 1e-9)
+    assert np.all(col["tau_ankle_nm"] <= col["tau_ankle_hi_nm"] + 1e-9)
+    assert set(np.unique(col["held"])) <= {0.0, 1.0}
+    for part in ("passive", "active"):
+        assert np.all(col[f"tau_{part}_lo_nm"] <= col[f"tau_{part}_nm"] + 1e-9)
+        assert np.all(col[f"tau_{part}_nm"] <= col[f"tau_{part}_hi_nm"] + 1e-9)
     np.testing.assert_allclose(data[:, 0], columns["t_s"], atol=1e-9)
     # passive = -K_ankle * theta, active = the rest (docs/design.md)
     np.testing.assert_allclose(data[:, 2], -1.2 * columns["theta_rad"], rtol=1e-8, atol=1e-9)
@@ -72,6 +82,8 @@ def test_estimate_writes_columns_and_json(files, columns, capsys, name, std):
     assert [p["phase"] for p in summary["phases"]] == ["passive", "active-1"]
     for p in summary["phases"] + [summary["overall"]]:
         assert p["rmse_nm"] is not None and p["rmse_nm"] >= 0.0
+        assert 0.0 <= p["observable_share"] <= 1.0
+        assert 0.0 <= p["interval_coverage"] <= 1.0
         assert {"e_percent", "lag_s", "peak_active_nm", "rom_rad"} <= set(p)
     if name == "kalman":
         assert summary["phases"][1]["rmse_nm"] < 0.15

@@ -80,8 +80,8 @@ def test_reset_starts_over(inputs, name):
 def test_momentum_std_is_nan_and_kalman_std_positive(inputs):
     m = estimate_batch("momentum", BENCH_PROFILE, *inputs)
     assert np.isnan(m.tau_ankle_std_nm).all()
-    assert set(m.extra) == {"r_nm", "tau_unfiltered_nm"}
-    np.testing.assert_array_equal(m.extra["r_nm"], m.tau_ankle_nm)
+    assert set(m.extra) == {"r_nm", "tau_unfiltered_nm", "tau_ankle_raw_nm"}
+    np.testing.assert_array_equal(m.extra["r_nm"], m.extra["tau_ankle_raw_nm"])
     for name in ("kalman", "kalman-momentum"):
         out = estimate_batch(name, BENCH_PROFILE, *inputs)
         assert np.all(out.tau_ankle_std_nm > 0) and np.all(np.isfinite(out.tau_ankle_std_nm))

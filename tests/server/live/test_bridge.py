@@ -10,12 +10,12 @@ import struct
 from collections import Counter
 
 import numpy as np
-from conftest import estimates, free_port, statuses
 
 from estimation.estimators import estimate_batch
 from server.live import wire
 from server.live.bridge import Bridge, parse_host_port, stream_frames
 from server.live.worker import DEFAULT_PROFILE
+from tests.server.live.conftest import estimates, free_port, statuses
 
 GEOMETRY = {"x_length_m": 0.12, "theta_offset_rad": 0.01}
 
@@ -107,7 +107,9 @@ def test_udp_bridge_to_worker_end_to_end(components, probes, tmp_path):
                what="500 estimates")
     frames = estimates(probe.messages, "udp1")
     got = np.concatenate([f.records for f in frames])
-    assert [f.first_seq for f in frames] == list(range(0, 500, 20))
+    # every sample once, in order (a burst's frames may share one estimate frame)
+    seqs = np.concatenate([np.arange(f.first_seq, f.end_seq) for f in frames])
+    np.testing.assert_array_equal(seqs, np.arange(500))
     samples = wire.actuator_to_samples(raw, wire.RobotGeometry.from_dict(GEOMETRY))
     ref = estimate_batch("momentum", Profile.from_dict(DEFAULT_PROFILE), samples["theta_rad"],
                          samples["theta_dot_rad_s"], samples["tau_robot_nm"])

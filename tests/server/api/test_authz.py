@@ -16,9 +16,7 @@ READ = {"admin", "therapist", "clinician"}
 WRITE = {"admin", "therapist"}
 ADMIN = {"admin"}
 ALL = {"admin", "therapist", "clinician"}
-PUBLIC = {("GET", "/api/v1/health"), ("POST", "/api/v1/auth/token"),
-          # revokes the caller's tokens (the shared fixtures'): tests/security/test_tokens.py
-          ("POST", "/api/v1/auth/logout")}
+PUBLIC = {("GET", "/api/v1/health"), ("POST", "/api/v1/auth/token")}
 
 S = "/api/v1/subjects/{subject_id}"
 X = "/api/v1/sessions/{session_id}"
@@ -26,12 +24,18 @@ X = "/api/v1/sessions/{session_id}"
 MATRIX = {
     ("GET", "/api/v1/auth/me"): ALL,
     ("POST", "/api/v1/auth/password"): ALL,
+    ("POST", "/api/v1/auth/logout"): ALL,
     ("GET", "/api/v1/robots"): ALL,
+    ("GET", "/api/v1/robots/controllers"): ALL,
+    ("GET", "/api/v1/robots/{robot_id}/controller"): ALL,
+    ("POST", "/api/v1/robots/{robot_id}/command"): WRITE,
     ("GET", "/api/v1/audit"): ADMIN,
     ("GET", "/api/v1/users"): ADMIN,
     ("POST", "/api/v1/users"): ADMIN,
     ("POST", "/api/v1/users/{user_id}/disable"): ADMIN,
     ("POST", "/api/v1/users/{user_id}/enable"): ADMIN,
+    ("PATCH", "/api/v1/users/{user_id}"): ADMIN,
+    ("POST", "/api/v1/users/{user_id}/password"): ADMIN,
     ("GET", "/api/v1/subjects"): READ,
     ("POST", "/api/v1/subjects"): WRITE,
     ("GET", S): READ,
@@ -43,6 +47,7 @@ MATRIX = {
     ("GET", S + "/profiles/{robot_id}/versions"): READ,
     ("GET", S + "/profiles/{robot_id}/versions/{version}"): READ,
     ("GET", S + "/progress"): READ,
+    ("GET", S + "/report"): READ,
     ("GET", "/api/v1/sessions"): READ,
     ("POST", "/api/v1/sessions"): WRITE,
     ("GET", X): READ,
@@ -50,7 +55,9 @@ MATRIX = {
     ("POST", X + "/resume"): WRITE,
     ("POST", X + "/phases"): WRITE,
     ("POST", X + "/marks"): WRITE,
+    ("POST", X + "/identification/accept"): WRITE,
     ("GET", X + "/samples"): READ,
+    ("GET", X + "/report"): READ,
 }
 CALLERS = ("none", "expired", "forged", "admin", "therapist", "clinician")
 
@@ -89,10 +96,16 @@ def _request(world, method, path, role):
     body = None
     if (method, path) == ("POST", "/api/v1/users"):
         body = {"username": new_code("u"), "password": "password-123", "role": "clinician"}
+    elif (method, path) == ("POST", "/api/v1/auth/logout"):
+        body = {"token": "not-a-token"}   # revokes nothing (tests/security/test_tokens.py)
     elif (method, path) == ("POST", "/api/v1/auth/password"):
-        body = {"current_password": "not-it", "new_password": "a new pass phrase"}
+        body = {"current_password": "correct horse battery", "new_password": "short"}
     elif (method, path) == ("POST", "/api/v1/subjects"):
         body = {**EXAMPLE_SUBJECT, "code": new_code("NEW")}
+    elif (method, path) == ("PATCH", "/api/v1/users/{user_id}"):
+        body = {"role": "clinician"}
+    elif (method, path) == ("POST", "/api/v1/users/{user_id}/password"):
+        body = {"password": "a new pass phrase"}
     elif (method, path) == ("PATCH", S):
         body = {"notes": f"edited by {role}"}
     elif (method, path) == ("POST", S + "/profiles"):
@@ -104,6 +117,8 @@ def _request(world, method, path, role):
         body = {"mode": "passive", "k_v": 20.0, "t_s": 0.5}
     elif path.endswith("/marks"):
         body = {"t_s": 1.0, "label": "look"}
+    elif path.endswith("/command"):
+        body = {"v": 1, "k_v_nm_per_rad": 10}     # no robot answers: 409
     return method, url, body
 
 

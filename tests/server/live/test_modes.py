@@ -15,12 +15,12 @@ import shutil
 import subprocess
 import uuid
 
-import conftest
 import numpy as np
 import pytest
-from conftest import Component, estimates, free_port, received_samples, statuses
 
 from server.live import zenoh_config
+from tests.server.live import conftest
+from tests.server.live.conftest import Component, estimates, free_port, received_samples, statuses
 
 
 def _in_order(messages, robot_id: str) -> np.ndarray:

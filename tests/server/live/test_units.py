@@ -165,23 +165,6 @@ def test_worker_processes_in_order_and_survives_bad_input():
     assert worker.rejected_keys == 10 and list(worker.robots) == ["w1"]
 
 
-def test_workers_share_robots_by_shard():
-    import zlib
-    rec = wire.encode_records(wire.KIND_SAMPLES, 0, _records(5))
-    ids = [f"robot-{i}" for i in range(30)]
-    seen = []
-    for k in range(3):
-        worker = Worker(FakeTransport(), estimator="momentum", shard=(k, 3))
-        for rid in ids:
-            worker.on_samples(f"talus/robots/{rid}/samples", rec)
-        _drain(worker)
-        assert all(zlib.crc32(r.encode()) % 3 == k for r in worker.robots)
-        seen += list(worker.robots)
-    assert sorted(seen) == sorted(ids)                 # every robot, exactly one worker
-    with pytest.raises(ValueError, match="shard"):
-        Worker(FakeTransport(), shard=(3, 3))
-
-
 def test_worker_alerts_within_the_frame_and_stall_detection():
     transport = FakeTransport()
     worker = Worker(transport, estimator="momentum", stall_s=0.05)

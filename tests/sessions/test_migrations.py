@@ -43,7 +43,8 @@ def test_store_made_at_first_revision_upgrades_and_keeps_its_data(db_url):
 
 def test_models_match_the_migrated_schema(store):
     with store.engine.connect() as conn:
-        diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
+        diff = compare_metadata(MigrationContext.configure(  # chunk partitions aside
+            conn, opts={"include_name": db.include_name}), Base.metadata)
     assert diff == []
 
 

@@ -12,11 +12,11 @@ import math
 import struct
 
 import numpy as np
-from conftest import estimates, free_port, statuses
 
 from estimation.estimators import estimate_batch
 from estimation.sim import Simulation
 from server.live import wire
+from tests.server.live.conftest import estimates, free_port, statuses
 
 N_SAMPLES = 3000
 

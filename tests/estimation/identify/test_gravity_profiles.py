@@ -16,7 +16,7 @@ from estimation.identify import (
     subject_profile,
 )
 from estimation.profile import Profile
-from tests.identify import plants
+from tests.estimation.identify import plants
 
 
 def test_table1_masses(thesis):

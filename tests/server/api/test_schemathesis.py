@@ -1,7 +1,10 @@
-"""schemathesis over the OpenAPI schema: no 5xx anywhere, and every 4xx explains itself.
+"""schemathesis over the OpenAPI schema: no 5xx anywhere, every 4xx explains itself, and
+(issue 15) every one of schemathesis's checks holds: the document is the API.
 
 Runs against an app over its own throw-away store (random writes, such as users that
-schemathesis creates, stay there). Examples per operation are bounded to stay fast.
+schemathesis creates, stay there). Examples per operation are bounded and the generation
+is derandomized (a fixed seed), to stay fast and repeatable; the CLI run against a live
+``talus serve`` is in the issue's note.
 """
 
 from __future__ import annotations
@@ -75,3 +78,47 @@ def test_no_server_error_and_readable_client_errors(fuzz_env, mode):
         except Unsatisfiable:
             # an operation without parameters or body has no invalid input to make
             assert mode == GenerationMode.NEGATIVE, op.label
+
+
+def _all_checks():
+    from schemathesis.checks import CHECKS, load_all_checks
+    load_all_checks()
+    return [c for c in CHECKS.get_all() if callable(c)]
+
+
+@pytest.mark.parametrize("mode", [GenerationMode.POSITIVE, GenerationMode.NEGATIVE])
+def test_every_schemathesis_check_holds(fuzz_env, mode):
+    """``schemathesis run --checks all`` in-process: status codes, content types, headers,
+    response schemas, positive data accepted, negative data refused, 405 with Allow."""
+    from schemathesis.core.failures import FailureGroup
+
+    checks = _all_checks()
+    assert len(checks) >= 10
+    # The one check a schema cannot make hold: an upload's bytes are `format: binary`, so
+    # schemathesis counts any file (a PNG) as valid data, while a file that is not a
+    # recording CSV is refused with 422 (RFC 9110: well-formed, not processable).
+    upload_checks = [c for c in checks if c.__name__ != "positive_data_acceptance"]
+    schema = schemathesis.openapi.from_asgi("/openapi.json", fuzz_env["app"])
+    failures: list[str] = []
+    for op in (r.ok() for r in schema.get_all_operations()):
+        if op.path.endswith(("/disable", "/logout")):
+            continue      # would lock the fuzzer's own accounts out
+
+        @given(case=op.as_strategy(generation_mode=mode))
+        @settings(max_examples=MAX_EXAMPLES, deadline=None, derandomize=True, database=None,
+                  suppress_health_check=list(HealthCheck))
+        def run(case):
+            admin_path = case.path.startswith(("/api/v1/users", "/api/v1/audit"))
+            token = fuzz_env["admin" if admin_path else "therapist"]
+            try:
+                case.call_and_validate(headers={"Authorization": f"Bearer {token}"},
+                                       checks=upload_checks if case.path.endswith(
+                                           "/identify") else checks)
+            except (AssertionError, FailureGroup) as exc:
+                failures.append(f"{case.method} {case.formatted_path}: {exc}"[:600])
+
+        try:
+            run()
+        except Unsatisfiable:
+            assert mode == GenerationMode.NEGATIVE, op.label
+    assert not failures, "\n".join(failures[:10])

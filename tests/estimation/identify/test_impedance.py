@@ -9,7 +9,7 @@ import pytest
 from estimation.errors import IdentificationError
 from estimation.identify import identify_impedance, perturbation_torque
 from sessions.recording_csv import read_recording
-from tests.identify import plants
+from tests.estimation.identify import plants
 
 CASE_STUDY = {"inertia_kg_m2": 0.04, "damping_nm_s_per_rad": 1.992,
               "stiffness_nm_per_rad": 29.78}

@@ -9,7 +9,7 @@ import pytest
 from estimation.errors import IdentificationError
 from estimation.identify import identify_friction, thesis_arithmetic
 from sessions.recording_csv import read_recording
-from tests.identify import plants
+from tests.estimation.identify import plants
 
 TRUTH = {"static_nm": 3.88, "coulomb_nm": 3.76, "viscous_nm_s_per_rad": 0.61}
 

@@ -1,0 +1,335 @@
+"""The per-process hub of the live feed: one Zenoh subscription set, a ring buffer per robot.
+
+:class:`LiveHub` subscribes to every robot's keys (``talus/robots/{robot_id}/...``, listed
+in :mod:`server.dashboard.live_feed`), decodes their frames (:func:`decode_frame`) and keeps
+the last ``RING_S`` seconds of each robot in a :class:`RobotFeed`; :func:`live_hub` is the
+app's hub, opened on first use. The browser side (decimated frames, the websocket) is
+:mod:`server.dashboard.live_feed`; :mod:`server.dashboard.quota` asks the hub whether a
+robot is known, which is why the hub lives here and not there.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from fastapi import FastAPI
+
+from estimation.intervals import Z95
+from estimation.model import SAMPLE_TIME_S
+from server.dashboard.live_metrics import PhaseMetric
+from server.dashboard.ring import Ring
+from server.live import wire
+from sessions.ids import ROBOT_ID_RE
+
+log = logging.getLogger("talus.live")
+
+KEY_PREFIX = "talus/robots"
+RING_S = 30.0          # seconds kept per robot
+RATE_HZ = 1.0 / SAMPLE_TIME_S   # 2 kHz
+
+__all__ = ["E", "KEY_PREFIX", "LiveHub", "RATE_HZ", "RING_S", "RobotFeed", "S", "V2_HOLD_S",
+           "decode_frame", "live_hub"]
+
+#: Column of each wire field in the rings' plain float rows (the wire's record order; the
+#: estimate rows are kind 5's floats then ``held`` as 0/1, NaN unknown).
+S = {name: i for i, name in enumerate(wire.SAMPLE_DTYPE.names)}
+E = {name: i for i, name in enumerate(wire.ESTIMATE_V2_FIELDS + ("held",))}
+#: After a kind-5 frame, kind-2 frames of the same robot are ignored this long (s).
+V2_HOLD_S = 2.0
+
+
+def decode_frame(payload: bytes, kind: int) -> tuple[int, np.ndarray]:
+    """``(first_seq, rows)`` of a frame of ``kind`` (1 samples, 2 or 5 estimates) as a plain
+    ``(count, n_fields)`` float array (columns :data:`S`, :data:`E`: a kind-2 frame gets
+    the interval ``tau -+ 1.96 std`` and ``held`` NaN); :mod:`server.live.wire` checks it
+    (FrameError)."""
+    if kind == 1:
+        frame = wire.decode_samples(payload)
+        rec = frame.records
+        return frame.first_seq, rec.view("<f8").reshape(len(rec), len(rec.dtype.names))
+    if kind == wire.KIND_ESTIMATES_V2:
+        frame = wire.decode_estimates_v2(payload)
+        rec = frame.records
+        rows = np.empty((len(rec), len(E)))
+        rows[:, :-1] = rec.view("<f8").reshape(len(rec), len(rec.dtype.names))[:, :-1]
+        rows[:, -1] = wire.held_flags(rec)
+        return frame.first_seq, rows
+    frame = wire.decode_estimates(payload)
+    rec = frame.records
+    rows = np.full((len(rec), len(E)), np.nan)
+    rows[:, :len(rec.dtype.names)] = rec.view("<f8").reshape(len(rec), len(rec.dtype.names))
+    half = Z95 * rows[:, E["tau_ankle_std_nm"]]
+    rows[:, E["tau_ankle_lo_nm"]] = rows[:, E["tau_ankle_nm"]] - half
+    rows[:, E["tau_ankle_hi_nm"]] = rows[:, E["tau_ankle_nm"]] + half
+    return frame.first_seq, rows
+
+
+@dataclass
+class RobotFeed:
+    """What the hub knows of one robot."""
+
+    robot_id: str
+    samples: Ring = field(default_factory=lambda: Ring(int(RING_S * RATE_HZ), len(S)))
+    estimates: Ring = field(default_factory=lambda: Ring(int(RING_S * RATE_HZ), len(E)))
+    alive: bool = False
+    expected_seq: int | None = None
+    gaps: int = 0
+    rejected: int = 0
+    status: dict = field(default_factory=dict)
+    alerts: deque = field(default_factory=lambda: deque(maxlen=50))
+    alert_serial: int = 0
+    phases: list = field(default_factory=list)
+    #: False after a recording stopped: the phases' running figures stay as they were.
+    phases_running: bool = True
+    notice: dict = field(default_factory=dict)   # what the stack says happened (LiveHub.notify)
+    v2_until: float = -math.inf     # monotonic time until which kind-2 frames are ignored
+    _rate: deque = field(default_factory=lambda: deque(maxlen=64))
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def add_samples(self, first_seq: int, rows: np.ndarray) -> None:
+        with self.lock:
+            if self.expected_seq is not None and first_seq > self.expected_seq:
+                self.gaps += first_seq - self.expected_seq
+            self.expected_seq = first_seq + rows.shape[0]
+            self.samples.extend(rows)
+            self._rate.append((time.monotonic(), self.samples.n))
+
+    def add_estimates(self, rows: np.ndarray) -> None:
+        with self.lock:
+            self.estimates.extend(rows)
+            if not self.phases or not self.phases_running:
+                return
+            # Per-phase RMS error of the estimate against tau_ext (load cell / truth).
+            ph = self.phases[-1]
+            s = self.samples.last(min(self.samples.n, 4 * rows.shape[0] + 64))
+            if s.shape[0] == 0:
+                return
+            t_s = s[:, S["t_s"]]
+            idx = np.searchsorted(t_s, rows[:, E["t_s"]])
+            ok = idx < s.shape[0]
+            idx, est = idx[ok], rows[ok]
+            match = np.abs(t_s[idx] - est[:, E["t_s"]]) < 0.25 / RATE_HZ
+            match &= est[:, E["t_s"]] >= ph.t_start
+            matched = s[idx[match]]
+            ph.error.add(est[match, E["tau_ankle_nm"]], matched[:, S["tau_robot_nm"]],
+                         matched[:, S["tau_ext_nm"]])
+            ph.add_interval(est[match, E["held"]], est[match, E["tau_ankle_lo_nm"]],
+                            est[match, E["tau_ankle_hi_nm"]], matched[:, S["tau_ext_nm"]])
+
+    def add_alert(self, alert: dict) -> None:
+        with self.lock:
+            self.alert_serial += 1
+            alert = {"serial": self.alert_serial, "received": time.time(), **alert}
+            self.alerts.append(alert)
+
+    def mark_phase(self, name: str) -> None:
+        with self.lock:
+            t = float(self.samples.buf[(self.samples.n - 1) % self.samples.capacity,
+                                       S["t_s"]]) if self.samples.n else 0.0
+            self.phases.append(PhaseMetric(name=name, t_start=t))
+            self.phases_running = True
+            del self.phases[:-12]
+
+    def recording(self, state: str) -> None:
+        """A recording starts or stops.
+
+        Start: the phase list starts afresh with the phase the robot is in (the last one
+        marked, unless a recording stopped since), its figures from now: that phase is
+        the recording's first. Stop: the running figures freeze."""
+        with self.lock:
+            if state == "start":
+                last = self.phases[-1] if self.phases and self.phases_running else None
+                t = float(self.samples.buf[(self.samples.n - 1) % self.samples.capacity,
+                                           S["t_s"]]) if self.samples.n else 0.0
+                self.phases = [PhaseMetric(name=last.name, t_start=t)] if last else []
+                self.phases_running = True
+            elif state == "stop":
+                self.phases_running = False
+
+    def rate_hz(self) -> float:
+        with self.lock:
+            if len(self._rate) < 2:
+                return 0.0
+            now = time.monotonic()
+            t1, n1 = self._rate[-1]
+            if now - t1 > 1.0:
+                return 0.0
+            t0, n0 = self._rate[0]
+            return (n1 - n0) / (t1 - t0) if t1 > t0 else 0.0
+
+    def state(self) -> dict:
+        rate = self.rate_hz()
+        with self.lock:
+            last_t = (float(self.samples.buf[(self.samples.n - 1) % self.samples.capacity,
+                                             S["t_s"]]) if self.samples.n else None)
+            return {"alive": self.alive, "rate_hz": round(rate, 1), "gaps": self.gaps,
+                    "rejected": self.rejected, "last_t_s": last_t, "status": self.status,
+                    "phases": [p.as_dict() for p in self.phases], "notice": self.notice}
+
+
+class LiveHub:
+    """One Zenoh subscription set per process, fanned out to every browser."""
+
+    def __init__(self, zenoh_session=None):
+        self.session = zenoh_session
+        self.feeds: dict[str, RobotFeed] = {}
+        self._lock = threading.Lock()
+        self._subs: list = []
+        self._loops: set = set()
+
+    # -- Zenoh side ---------------------------------------------------------------
+    def start(self) -> LiveHub:
+        if self.session is None:
+            return self
+        s = self.session
+        self._subs = [
+            s.declare_subscriber(f"{KEY_PREFIX}/*/samples", self._on_samples),
+            s.declare_subscriber(f"{KEY_PREFIX}/*/estimates", self._on_estimates),
+            s.declare_subscriber(f"{KEY_PREFIX}/*/estimates2", self._on_estimates2),
+            s.declare_subscriber(f"{KEY_PREFIX}/*/alerts", self._on_alert),
+            s.declare_subscriber(f"{KEY_PREFIX}/*/status", self._on_status),
+            s.liveliness().declare_subscriber(f"{KEY_PREFIX}/*/alive", self._on_alive,
+                                              history=True),
+        ]
+        return self
+
+    def stop(self) -> None:
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception:  # noqa: BLE001 - closing anyway
+                pass
+        self._subs = []
+
+    def feed(self, robot_id: str) -> RobotFeed:
+        with self._lock:
+            f = self.feeds.get(robot_id)
+            if f is None:
+                f = self.feeds[robot_id] = RobotFeed(robot_id)
+            return f
+
+    def notify(self, robot_id: str, message: str) -> None:
+        """A status message for the robot's live page (a worker restarted, a session
+        interrupted); it shows in the frames' ``st.notice`` until the next one."""
+        f = self.feed(robot_id)
+        with f.lock:
+            f.notice = {"message": message, "wall_time": round(time.time(), 3)}
+
+    def known(self, robot_id: str) -> bool:
+        """Whether this robot has been heard of on Zenoh (data, status or liveliness)."""
+        f = self.feeds.get(robot_id)
+        return f is not None and bool(f.alive or f.samples.n or f.estimates.n or f.status
+                                      or f.alerts)
+
+    def drop_if_unused(self, robot_id: str) -> None:
+        """Free the feed a browser made for a robot that has sent nothing (issue 15)."""
+        with self._lock:
+            f = self.feeds.get(robot_id)
+            if f is not None and not self.known(robot_id):
+                del self.feeds[robot_id]
+
+    def robots(self) -> list[dict]:
+        return [{"robot_id": rid, **{k: v for k, v in f.state().items()
+                                      if k in ("alive", "rate_hz")}}
+                for rid, f in sorted(self.feeds.items())]
+
+    @staticmethod
+    def _robot_of(sample) -> str | None:
+        parts = str(sample.key_expr).split("/")
+        rid = parts[2] if len(parts) >= 4 else None
+        return rid if rid and ROBOT_ID_RE.fullmatch(rid) else None
+
+    def ingest(self, robot_id: str, channel: str, payload: bytes) -> None:
+        """Take one payload of ``channel`` for a robot (Zenoh callback, tests, bench)."""
+        f = self.feed(robot_id)
+        try:
+            if channel == "samples":
+                f.add_samples(*decode_frame(payload, 1))
+            elif channel == "estimates":
+                if time.monotonic() >= f.v2_until:
+                    f.add_estimates(decode_frame(payload, wire.KIND_ESTIMATES)[1])
+            elif channel == "estimates2":
+                rows = decode_frame(payload, wire.KIND_ESTIMATES_V2)[1]
+                f.v2_until = time.monotonic() + V2_HOLD_S
+                f.add_estimates(rows)
+            elif channel == "alerts":
+                alert = json.loads(payload)
+                f.add_alert(alert if isinstance(alert, dict) else {"message": str(alert)})
+            elif channel == "status":
+                status = json.loads(payload)
+                if isinstance(status, dict):
+                    with f.lock:
+                        f.status = status
+        except ValueError as exc:  # wire.FrameError, bad JSON
+            with f.lock:
+                f.rejected += 1
+            log.debug("robot %s: %s frame rejected: %s", robot_id, channel, exc)
+
+    def _on(self, channel: str, sample) -> None:
+        rid = self._robot_of(sample)
+        if rid is not None:
+            self.ingest(rid, channel, sample.payload.to_bytes())
+
+    def _on_samples(self, sample) -> None:
+        self._on("samples", sample)
+
+    def _on_estimates(self, sample) -> None:
+        self._on("estimates", sample)
+
+    def _on_estimates2(self, sample) -> None:
+        self._on("estimates2", sample)
+
+    def _on_alert(self, sample) -> None:
+        self._on("alerts", sample)
+
+    def _on_status(self, sample) -> None:
+        self._on("status", sample)
+
+    def _on_alive(self, sample) -> None:
+        rid = self._robot_of(sample)
+        if rid is None:
+            return
+        import zenoh
+        self.feed(rid).alive = sample.kind == zenoh.SampleKind.PUT
+
+
+_hub_lock = threading.Lock()
+
+
+def live_hub(app: FastAPI):
+    """The app's :class:`LiveHub`, opened on first use.
+
+    ``server.cli.stack`` (or a test) may set ``app.state.talus_live_hub`` beforehand; else a
+    Zenoh session is opened from the settings' Zenoh options.
+    """
+    with _hub_lock:
+        hub = getattr(app.state, "talus_live_hub", None)
+        if hub is None:
+            hub = LiveHub(_open_zenoh(app.state.talus_web_settings)).start()
+            app.state.talus_live_hub = hub
+        return hub
+
+
+def _open_zenoh(settings: Any):
+    """The API process's Zenoh session, from TALUS_ZENOH_MODE/CONNECT/LISTEN."""
+    import os
+
+    from server.live import zenoh_config
+
+    def env_list(name: str) -> list[str]:
+        return [e.strip() for e in os.environ.get(name, "").split(",") if e.strip()]
+
+    return zenoh_config.open_session(os.environ.get("TALUS_ZENOH_MODE", "peer"),
+                                     env_list("TALUS_ZENOH_CONNECT"),
+                                     env_list("TALUS_ZENOH_LISTEN"),
+                                     config_file=os.environ.get("TALUS_ZENOH_CONFIG"))
+
+
