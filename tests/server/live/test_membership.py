@@ -234,7 +234,10 @@ def test_sigkill_moves_robots_within_1s_and_the_session_keeps_every_sample(
         pub.join(2)
     last = pub.seq
     survivor = next(w for w in ws if w is not victim)
-    time.sleep(0.5)
+    # the last frame estimated (so the survivor has it) before it stops and flushes
+    for r in robots:
+        est.probe.wait(lambda msgs, r=r: any(a + n >= last for t, a, n in est.frames[r]),
+                       timeout=5, what=f"{r} estimated to the end")
     survivor.stop()                                      # flushes its recordings
     for r in robots:
         sid = sessions[r]
