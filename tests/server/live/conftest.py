@@ -123,6 +123,23 @@ def statuses(messages, robot_id: str) -> list[dict]:
     return [decode_json(p) for _, p in messages.get(f"talus/robots/{robot_id}/status", [])]
 
 
+def last_status(messages, robot_id: str) -> dict | None:
+    s = statuses(messages, robot_id)
+    return s[-1] if s else None
+
+
+def wait_until(predicate, timeout: float = 15.0, what: str = "condition", poll_s: float = 0.05):
+    """Poll ``predicate`` until it returns something true (returned) or ``timeout`` passes."""
+    deadline = time.monotonic() + timeout
+    while True:
+        result = predicate()
+        if result:
+            return result
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(poll_s)
+
+
 def estimates(messages, robot_id: str):
     from server.live.wire import decode_estimates
     return [decode_estimates(p) for _, p in messages.get(f"talus/robots/{robot_id}/estimates",

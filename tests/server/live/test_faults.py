@@ -3,6 +3,7 @@ frozen with SIGSTOP, a router restarted mid-run; and two robots with two live se
 
 from __future__ import annotations
 
+import functools
 import re
 import signal
 import time
@@ -10,23 +11,15 @@ import time
 import numpy as np
 
 from sessions.store import open_store
-from tests.server.live.conftest import estimates, free_port, received_samples, statuses
+from tests.server.live.conftest import (
+    estimates,
+    free_port,
+    last_status,
+    received_samples,
+    wait_until,
+)
 
-
-def _last_status(messages, robot_id):
-    s = statuses(messages, robot_id)
-    return s[-1] if s else None
-
-
-def _wait_store(predicate, timeout=15.0, what="store state"):
-    deadline = time.monotonic() + timeout
-    while True:
-        result = predicate()
-        if result:
-            return result
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
+_wait_store = functools.partial(wait_until, what="store state")
 
 
 def test_two_sessions_sigkill_marks_interrupted_and_restart_resumes(components, probes,
@@ -47,16 +40,16 @@ def test_two_sessions_sigkill_marks_interrupted_and_restart_resumes(components, 
               for i, rid in enumerate(("ra", "rb"))}
 
     def recording(rid, sid, n=2000):
-        st = _last_status(probe.messages, rid)
+        st = last_status(probe.messages, rid)
         return st and st["session_id"] == sid and st["recording"] and st["samples"] >= n
     probe.wait(lambda m: recording("ra", sa["id"]) and recording("rb", sb["id"]), timeout=30,
                what="both robots recording")
-    assert _last_status(probe.messages, "ra")["estimator"] == "kalman"
-    assert _last_status(probe.messages, "rb")["estimator"] == "momentum"
+    assert last_status(probe.messages, "ra")["estimator"] == "kalman"
+    assert last_status(probe.messages, "rb")["estimator"] == "momentum"
 
     killed_at = time.monotonic()
     robots["ra"].signal(signal.SIGKILL)
-    probe.wait(lambda m: (_last_status(m, "ra") or {}).get("state") == "gone", timeout=5,
+    probe.wait(lambda m: (last_status(m, "ra") or {}).get("state") == "gone", timeout=5,
                what="ra gone")
     seen_gone_s = time.monotonic() - killed_at
     print(f"SIGKILL: robot seen gone after {seen_gone_s * 1e3:.0f} ms")
@@ -65,19 +58,19 @@ def test_two_sessions_sigkill_marks_interrupted_and_restart_resumes(components, 
                        and i, what="session ra interrupted")
     assert info["last_sample_t_s"] > 0.9
     assert store.session_info(sb["id"])["status"] == "live"
-    n_rb = _last_status(probe.messages, "rb")["samples"]
-    probe.wait(lambda m: _last_status(m, "rb")["samples"] > n_rb + 1000, timeout=10,
+    n_rb = last_status(probe.messages, "rb")["samples"]
+    probe.wait(lambda m: last_status(m, "rb")["samples"] > n_rb + 1000, timeout=10,
                what="rb still streaming")
 
     # The robot comes back (a new process, seq from 0): the session resumes.
     robots["ra"] = components("robot-sim", "--robot-id", "ra", "--zenoh-connect", ep, "--loop")
     _wait_store(lambda: store.session_info(sa["id"])["status"] == "live",
                 what="session ra resumed")
-    probe.wait(lambda m: _last_status(m, "ra")["restarts"] == 1
-               and _last_status(m, "ra")["state"] == "streaming", timeout=10,
+    probe.wait(lambda m: last_status(m, "ra")["restarts"] == 1
+               and last_status(m, "ra")["state"] == "streaming", timeout=10,
                what="ra streaming again")
-    n_ra = _last_status(probe.messages, "ra")["samples"]
-    probe.wait(lambda m: _last_status(m, "ra")["samples"] > n_ra + 1000, timeout=10,
+    n_ra = last_status(probe.messages, "ra")["samples"]
+    probe.wait(lambda m: last_status(m, "ra")["samples"] > n_ra + 1000, timeout=10,
                what="ra recording again")
     for c in robots.values():
         c.stop()
@@ -107,7 +100,7 @@ def test_frozen_robot_is_noticed_well_before_the_lease(components, probes):
     probe.wait(lambda m: received_samples(m, "frozen") > 1000, timeout=30, what="streaming")
     stopped_at = time.monotonic()
     robot.signal(signal.SIGSTOP)
-    st = probe.wait(lambda m: (s := _last_status(m, "frozen")) and s["state"] == "stalled"
+    st = probe.wait(lambda m: (s := last_status(m, "frozen")) and s["state"] == "stalled"
                     and s, timeout=5, what="stalled status")
     noticed_s = time.monotonic() - stopped_at
     print(f"SIGSTOP: stall noticed after {noticed_s * 1e3:.0f} ms")
@@ -118,7 +111,7 @@ def test_frozen_robot_is_noticed_well_before_the_lease(components, probes):
     assert alerts[-1]["kind"] == "stalled" and alerts[-1]["state"] == "raised"
     assert 0.15 <= alerts[-1]["value"] < 1.0
     robot.signal(signal.SIGCONT)
-    probe.wait(lambda m: _last_status(m, "frozen")["state"] == "streaming", timeout=5,
+    probe.wait(lambda m: last_status(m, "frozen")["state"] == "streaming", timeout=5,
                what="streaming after SIGCONT")
     alerts = [decode_json(p) for _, p in probe.messages["talus/robots/frozen/alerts"]]
     assert (alerts[-1]["kind"], alerts[-1]["state"]) == ("stalled", "cleared")
@@ -152,7 +145,7 @@ def test_router_restart_is_rejoined_within_a_second_and_the_gap_reported(compone
     rejoin_s = arrival - back_at
     print(f"router restart: estimates again {rejoin_s * 1e3:.0f} ms after the router's return")
     assert rejoin_s < 1.0, f"rejoined after {rejoin_s:.2f} s"
-    st = probe.wait(lambda m: (s := _last_status(m, "rr")) and s["gaps"] >= 1 and s,
+    st = probe.wait(lambda m: (s := last_status(m, "rr")) and s["gaps"] >= 1 and s,
                     timeout=10, what="gap in status")
     assert st["missing_samples"] >= 1000          # about a second of samples was lost
     frames = estimates(probe.messages, "rr")

@@ -23,8 +23,10 @@ from server.live import wire
 from server.live.worker import Worker
 from sessions.store import open_store
 from tests.server.live.check_membership import Publisher, run
-from tests.server.live.conftest import free_port
+from tests.server.live.conftest import free_port, wait_until
 from tests.server.live.test_units import FakeTransport, _drain, _records
+
+_wait = wait_until
 
 SUBJECT = {"code": "S01", "body_mass_kg": 70, "foot_length_m": 0.26, "affected_side": "left"}
 
@@ -179,17 +181,6 @@ def test_independent_scenario_sigkill_of_one_of_two_workers():
     assert fig["samples_estimated_twice"] == {r: 0 for r in fig["robots"]}
     assert all(ms is not None and ms < 1000.0 for ms in fig["back_after_kill_ms"].values())
     assert fig["tail_4s_missing"] == {r: 0 for r in fig["robots"]}
-
-
-def _wait(pred, timeout=15.0, what="condition"):
-    deadline = time.monotonic() + timeout
-    while True:
-        got = pred()
-        if got:
-            return got
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
 
 
 def test_sigkill_moves_robots_within_1s_and_the_session_keeps_every_sample(

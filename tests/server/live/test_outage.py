@@ -5,6 +5,7 @@ estimates can be recovered the same way by any advanced subscriber."""
 
 from __future__ import annotations
 
+import functools
 import shutil
 import signal
 import socket
@@ -18,25 +19,11 @@ import numpy as np
 import pytest
 
 from sessions.store import open_store
-from tests.server.live.conftest import free_port, statuses
+from tests.server.live.conftest import free_port, last_status, wait_until
+
+_wait = functools.partial(wait_until, timeout=20.0)
 
 OUTAGE_S = 3.0   # the router is away this long (the outage itself, not a wait)
-
-
-def _last_status(messages, robot_id):
-    s = statuses(messages, robot_id)
-    return s[-1] if s else None
-
-
-def _wait(predicate, timeout=20.0, what="condition"):
-    deadline = time.monotonic() + timeout
-    while True:
-        result = predicate()
-        if result:
-            return result
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
 
 
 def _restart_router(components, router, ep):
@@ -64,11 +51,11 @@ def test_router_restart_mid_session_leaves_every_sample_stored(components, probe
     probe.subscribe("talus/robots/ro/status")
     robot = components("robot-sim", "--robot-id", "ro", *client, "--loop",
                        "--samples-per-frame", "20")
-    probe.wait(lambda m: (s := _last_status(m, "ro")) and s["recording"]
+    probe.wait(lambda m: (s := last_status(m, "ro")) and s["recording"]
                and s["samples"] >= 4000, timeout=30, what="recording")
 
     router = _restart_router(components, router, ep)
-    probe.wait(lambda m: (s := _last_status(m, "ro")) and s["samples"]
+    probe.wait(lambda m: (s := last_status(m, "ro")) and s["samples"]
                >= (OUTAGE_S + 4.0) * 2000, timeout=30, what="streaming again after the outage")
     robot.stop()                       # SIGTERM: the last frames go out before the token
     _wait(lambda: store.session_info(sess["id"])["status"] == "interrupted", timeout=10,

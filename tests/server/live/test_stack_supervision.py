@@ -4,6 +4,7 @@ session, live again if it was interrupted meanwhile)."""
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import re
@@ -12,21 +13,13 @@ import time
 from pathlib import Path
 
 from tests.browser._stack import ARTIFACTS, api_token, running_stack
+from tests.server.live.conftest import wait_until
+
+_wait = functools.partial(wait_until, timeout=60.0, poll_s=0.1)
 
 
 def _log(name: str) -> str:
     return (ARTIFACTS / name).read_text()
-
-
-def _wait(pred, timeout=60.0, what="condition"):
-    deadline = time.monotonic() + timeout
-    while True:
-        got = pred()
-        if got:
-            return got
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.1)
 
 
 def _notice(base: str, token: str, pattern: str, timeout: float = 30.0) -> str:
