@@ -99,10 +99,12 @@ def momentum_run(theta, theta_dot, tau_robot, c, s, out_r, out_unfiltered):
 
 
 @njit(cache=True)
-def kalman_run(theta, theta_dot, tau_robot, c, st, x, P, K, out_tau, out_std):
+def kalman_run(theta, theta_dot, tau_robot, c, st, x, P, K, out_tau, out_std, out_nis):
     """The 4-state Kalman filter over a frame (``st[0]``: started flag).
 
-    ``x = [theta_dot, theta, tau_d, int tau_d]``, ``P`` 4x4, ``K`` 4x2 (last gain).
+    ``x = [theta_dot, theta, tau_d, int tau_d]``, ``P`` 4x4, ``K`` 4x2 (last gain);
+    ``out_nis`` the normalized innovation squared ``y' S^-1 y`` (NaN on a run's first
+    sample, which has no prediction; :mod:`estimation.consistency`).
     The state lives in local scalars during the loop (``P`` by its upper triangle);
     the products are those of :func:`estimation.kalman.predict` and
     :func:`estimation.kalman.update` with the zeros and ones of ``F`` and ``I - K H``
@@ -125,7 +127,8 @@ def kalman_run(theta, theta_dot, tau_robot, c, st, x, P, K, out_tau, out_std):
     p11, p12, p13, p22, p23, p33 = P[1, 1], P[1, 2], P[1, 3], P[2, 2], P[2, 3], P[3, 3]
     k00 = k01 = k10 = k11 = k20 = k21 = k30 = k31 = 0.0
     for k in range(theta.size):
-        if st[0] == 0.0:
+        started = st[0] != 0.0
+        if not started:
             st[0] = 1.0
             x0, x1, x2, x3 = theta_dot[k], theta[k], 0.0, 0.0
             p00, p11, p22, p33 = r0, r1, c[K_P0_TAU], c[K_P0_INT]
@@ -174,6 +177,8 @@ def kalman_run(theta, theta_dot, tau_robot, c, st, x, P, K, out_tau, out_std):
         i00 = s11 / det
         i01 = -p01 / det
         i11 = s00 / det
+        out_nis[k] = (y0 * y0 * i00 + 2.0 * y0 * y1 * i01 + y1 * y1 * i11 if started
+                      else math.nan)                # NIS = y' S^-1 y
         k00 = p00 * i00 + p01 * i01                 # K = P H' S^-1
         k01 = p00 * i01 + p01 * i11
         k10 = p01 * i00 + p11 * i01
@@ -232,8 +237,9 @@ def kalman_run(theta, theta_dot, tau_robot, c, st, x, P, K, out_tau, out_std):
 
 @njit(cache=True)
 def kalman_momentum_run(theta, theta_dot, tau_robot, c, st, x, P, K, out_tau, out_std,
-                        out_p):
-    """The combined [p, tau_d] filter over a frame (``st[0]``: started flag), ``K`` 2-vector.
+                        out_p, out_nis):
+    """The combined [p, tau_d] filter over a frame (``st[0]``: started flag), ``K`` 2-vector;
+    ``out_nis`` the normalized innovation squared ``y^2 / S`` (NaN on a run's first sample).
 
     Returns -1, or the index of a non-finite input (then nothing is changed).
     """
@@ -246,7 +252,8 @@ def kalman_momentum_run(theta, theta_dot, tau_robot, c, st, x, P, K, out_tau, ou
     r = c[KM_RP]
     for k in range(theta.size):
         z = inertia * theta_dot[k]
-        if st[0] == 0.0:
+        started = st[0] != 0.0
+        if not started:
             st[0] = 1.0
             x[0] = z
             x[1] = 0.0
@@ -275,6 +282,7 @@ def kalman_momentum_run(theta, theta_dot, tau_robot, c, st, x, P, K, out_tau, ou
         K[0] = P[0, 0] / s
         K[1] = P[1, 0] / s
         y = z - x[0]
+        out_nis[k] = y * y / s if started else math.nan   # NIS = y^2 / S
         x[0] += K[0] * y
         x[1] += K[1] * y
         # Joseph form with A = I - K H = [[1 - K0, 0], [-K1, 1]]

@@ -208,7 +208,7 @@ class Estimator:
     - ``kernel_name``: its loop in :mod:`estimation._kernels`, called as
       ``kernel(theta, theta_dot, tau_robot, c, *kernel_state, *outputs)`` and returning -1
       or the index of a non-finite sample (then nothing is changed);
-    - ``n_outputs`` (2 or 3) arrays per frame, and ``_output(*outputs) -> EstimateOutput``;
+    - ``n_outputs`` (2 to 4) arrays per frame, and ``_output(*outputs) -> EstimateOutput``;
     - ``_reset_state`` (sets the state arrays and ``kernel_state``, the tuple of them the
       kernel updates in place), and for the reference path ``_load_state``,
       ``_reference_sample(state, theta, theta_dot, tau_robot) -> (state, outputs)`` and
@@ -280,8 +280,9 @@ class Estimator:
     def _run(self, theta, theta_dot, tau_robot) -> EstimateOutput:
         n = theta.size
         empty = np.empty   # unrolled: a comprehension costs 0.3 us a frame, 15 % of a 1-sample one
-        outputs = ((empty(n), empty(n)) if self.n_outputs == 2 else
-                   (empty(n), empty(n), empty(n)))
+        m = self.n_outputs
+        outputs = ((empty(n), empty(n)) if m == 2 else (empty(n), empty(n), empty(n))
+                   if m == 3 else (empty(n), empty(n), empty(n), empty(n)))
         if self.compiled:
             bad = self._kernel(theta, theta_dot, tau_robot, self.c, *self.kernel_state,
                                *outputs)

@@ -6,7 +6,8 @@ State, input and measurement (eq. 2.17-2.18, 4.5-4.6)::
     z = [theta_dot, theta] = H x,               H = [[1, 0, 0, 0], [0, 1, 0, 0]]
 
 ``tau_d = -tau_ankle`` is the disturbance of the thesis; the estimate returned is
-``tau_ankle = -x[2]`` with standard deviation ``sqrt(P[2, 2])``.
+``tau_ankle = -x[2]`` with standard deviation ``sqrt(P[2, 2])``; ``extra["nis"]`` is the
+normalized innovation squared ``y' S^-1 y`` (:mod:`estimation.consistency`).
 
 Continuous model ``x_dot = f(x, u)`` (eq. 2.10-2.17; the disturbance is a sinusoid of
 angular frequency ``w0 = 2 pi disturbance_hz``, eq. 2.13-2.16)::
@@ -202,11 +203,20 @@ def initial_state(theta_rad: float, theta_dot_rad_s: float, c: KalmanConstants
     return x, P
 
 
+def nis(x_prior: np.ndarray, P_prior: np.ndarray, z: np.ndarray, R: np.ndarray) -> float:
+    """The normalized innovation squared ``y' S^-1 y``, ``y = z - H x-``, ``S = H P- H' + R``
+    (chi-square with 2 degrees of freedom when the filter's model is exact)."""
+    y = z - H @ x_prior
+    return float(y @ np.linalg.solve(H @ P_prior @ H.T + R, y))
+
+
 def step(x: np.ndarray | None, P: np.ndarray | None, theta_rad: float,
          theta_dot_rad_s: float, tau_robot_nm: float, c: KalmanConstants
-         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One sample (``x is None``: the first); returns ``(x, P, K)``."""
-    if x is None:
+         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """One sample (``x is None``: the first); returns ``(x, P, K, nis)`` (``nis`` NaN on the
+    first sample, which has no prediction)."""
+    first = x is None
+    if first:
         x, P = initial_state(theta_rad, theta_dot_rad_s, c)
     else:
         tau_gb = (gravity_torque(x[1], c.mass_kg, c.com_distance_m)
@@ -214,7 +224,8 @@ def step(x: np.ndarray | None, P: np.ndarray | None, theta_rad: float,
         x, P, _ = predict(x, P, input_torque(theta_dot_rad_s, tau_robot_nm, -x[2] - tau_gb, c),
                           c)
     R = np.diag([c.r_theta_dot, c.r_theta])
-    return update(x, P, np.array([theta_dot_rad_s, theta_rad]), R)
+    z = np.array([theta_dot_rad_s, theta_rad])
+    return (*update(x, P, z, R), math.nan if first else nis(x, P, z, R))
 
 
 # --- the stateful filter -------------------------------------------------------------------
@@ -226,7 +237,7 @@ class KalmanEstimator(Estimator):
     has_std = True
     PARAMS = PARAMS
     kernel_name = "kalman_run"
-    n_outputs = 2            # tau_ankle, its std
+    n_outputs = 3            # tau_ankle, its std, the NIS
     make_constants = staticmethod(constants)
 
     def _reset_state(self) -> None:
@@ -244,12 +255,12 @@ class KalmanEstimator(Estimator):
         self._started[0] = 1.0
 
     def _reference_sample(self, state, theta_rad, theta_dot_rad_s, tau_robot_nm):
-        x, P, K = step(state[0], state[1], theta_rad, theta_dot_rad_s, tau_robot_nm,
-                       self.constants)
-        return (x, P, K), (-x[2], math.sqrt(max(P[2, 2], 0.0)))
+        x, P, K, q = step(state[0], state[1], theta_rad, theta_dot_rad_s, tau_robot_nm,
+                          self.constants)
+        return (x, P, K), (-x[2], math.sqrt(max(P[2, 2], 0.0)), q)
 
-    def _output(self, tau, std) -> EstimateOutput:
-        return EstimateOutput(tau, std, {})
+    def _output(self, tau, std, nis) -> EstimateOutput:
+        return EstimateOutput(tau, std, {"nis": nis})
 
 
 ESTIMATOR_CLASS = KalmanEstimator

@@ -15,7 +15,8 @@ so that (eq. 2.34-2.35, 4.10)::
 discretized as ``F = I + A_c Ts``, ``G = Ts B_c`` (sec. 4.2.3; the model is linear, no
 relinearization), then the Kalman cycle of eq. 2.25-2.29 with P updated in Joseph form.
 The estimate is ``tau_ankle = -x[1]`` with standard deviation ``sqrt(P[1, 1])``;
-``extra["p_nm_s"]`` is the filtered momentum.
+``extra["p_nm_s"]`` is the filtered momentum, ``extra["nis"]`` the normalized innovation
+squared (:mod:`estimation.consistency`).
 
 Defaults: ``Q = diag(2.5e-5, 4.5e-5)`` (eq. 4.11). Eq. 4.12 prints ``R = diag(2e-7,
 2e-5)`` for a scalar measurement; the default takes the first value, 2e-7 (N m s)^2,
@@ -104,17 +105,26 @@ def update(x, P, z: float, r: float) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return x, P, K[:, 0]
 
 
+def nis(x_prior, P_prior, z: float, r: float) -> float:
+    """The normalized innovation squared ``y^2 / S``, ``y = z - H x-``, ``S = H P- H' + r``
+    (chi-square with 1 degree of freedom when the filter's model is exact)."""
+    y = z - x_prior[0]
+    return float(y * y / (P_prior[0, 0] + r))
+
+
 def step(x, P, theta_rad: float, theta_dot_rad_s: float, tau_robot_nm: float,
-         c: KalmanMomentumConstants) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One sample (``x is None``: the first); returns ``(x, P, K)``."""
+         c: KalmanMomentumConstants) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """One sample (``x is None``: the first); returns ``(x, P, K, nis)`` (``nis`` NaN on the
+    first sample, which has no prediction)."""
     z = c.inertia_kg_m2 * theta_dot_rad_s                   # p measured = I theta_dot
-    if x is None:
+    first = x is None
+    if first:
         x = np.array([z, 0.0])
         P = np.diag([c.r_p, c.p0_tau])
     else:
         u = model_torque(theta_rad, theta_dot_rad_s, tau_robot_nm, -x[1], c)
         x, P = predict(x, P, u, c)
-    return update(x, P, z, c.r_p)
+    return (*update(x, P, z, c.r_p), math.nan if first else nis(x, P, z, c.r_p))
 
 
 class KalmanMomentumEstimator(Estimator):
@@ -124,7 +134,7 @@ class KalmanMomentumEstimator(Estimator):
     has_std = True
     PARAMS = PARAMS
     kernel_name = "kalman_momentum_run"
-    n_outputs = 3            # tau_ankle, its std, the filtered momentum p
+    n_outputs = 4            # tau_ankle, its std, the filtered momentum p, the NIS
     make_constants = staticmethod(constants)
 
     def _reset_state(self) -> None:
@@ -142,12 +152,12 @@ class KalmanMomentumEstimator(Estimator):
         self._started[0] = 1.0
 
     def _reference_sample(self, state, theta_rad, theta_dot_rad_s, tau_robot_nm):
-        x, P, K = step(state[0], state[1], theta_rad, theta_dot_rad_s, tau_robot_nm,
-                       self.constants)
-        return (x, P, K), (-x[1], math.sqrt(max(P[1, 1], 0.0)), x[0])
+        x, P, K, q = step(state[0], state[1], theta_rad, theta_dot_rad_s, tau_robot_nm,
+                          self.constants)
+        return (x, P, K), (-x[1], math.sqrt(max(P[1, 1], 0.0)), x[0], q)
 
-    def _output(self, tau, std, p) -> EstimateOutput:
-        return EstimateOutput(tau, std, {"p_nm_s": p})
+    def _output(self, tau, std, p, nis) -> EstimateOutput:
+        return EstimateOutput(tau, std, {"p_nm_s": p, "nis": nis})
 
 
 ESTIMATOR_CLASS = KalmanMomentumEstimator
