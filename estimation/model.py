@@ -161,7 +161,8 @@ def passive_active_bands(tau_ankle_nm, tau_ankle_lo_nm, tau_ankle_hi_nm, theta_r
         active  = tau - passive
         active_lo = active - hypot(tau - lo, half_p),  active_hi = active + hypot(hi - tau, half_p)
 
-    The passive part carries the stiffness's standard error ``se_K``; the active part
+    ``K`` and ``se_K`` may be per-sample arrays (a tracked stiffness,
+    :mod:`estimation.identify.tracked_split`). The passive part carries ``se_K``; the active part
     carries both that and the ankle torque's interval ``[lo, hi]`` (taken as independent,
     so the half-widths add in quadrature). Keys: ``tau_passive_nm``, ``tau_passive_lo_nm``,
     ``tau_passive_hi_nm``, ``tau_active_nm``, ``tau_active_lo_nm``, ``tau_active_hi_nm``.
@@ -169,7 +170,7 @@ def passive_active_bands(tau_ankle_nm, tau_ankle_lo_nm, tau_ankle_hi_nm, theta_r
     tau = np.asarray(tau_ankle_nm, dtype=float)
     theta = np.asarray(theta_rad, dtype=float)
     passive, active = passive_active_split(tau, theta, stiffness_nm_per_rad)
-    half_p = z * abs(float(stiffness_se_nm_per_rad)) * np.abs(theta)
+    half_p = z * np.abs(np.asarray(stiffness_se_nm_per_rad, dtype=float)) * np.abs(theta)
     lo = np.asarray(tau_ankle_lo_nm, dtype=float)
     hi = np.asarray(tau_ankle_hi_nm, dtype=float)
     return {"tau_passive_nm": passive, "tau_passive_lo_nm": passive - half_p,

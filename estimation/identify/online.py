@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimation.errors import IdentificationError
+from estimation.identify.active import ActiveStiffness, ActiveStiffnessFilter
 from estimation.identify.friction_design import FIT_FILTER_HZ, angle_noise_rad, design
 from estimation.model import SAMPLE_TIME_S
 from estimation.profile import FrictionParams, GravityParams, Profile
@@ -191,6 +192,9 @@ class OnlineImpedanceTracker:
         self._prior_mean = m
         self.R0 = np.diag(1.0 / s[self._cols] ** 2)
         self.r0 = self.R0 @ m[self._cols]
+        #: The active phases' stiffness filter (:mod:`estimation.identify.active`), fed the
+        #: rows of samples not learnt from while it runs; None: off.
+        self.active: ActiveStiffnessFilter | None = None
         self.reset()
 
     def reset(self) -> None:
@@ -209,6 +213,8 @@ class OnlineImpedanceTracker:
         self._fresh_from = self.margin      # first row of the buffer not yet fed
         self._noise_sum = 0.0
         self._noise_n = 0
+        if getattr(self, "active", None) is not None:
+            self.active.stop()
 
     def update(self, theta_rad, tau_robot_nm, learn: bool = True) -> TrackedImpedance:
         """Process one frame of samples; return the estimate after it."""
@@ -242,6 +248,8 @@ class OnlineImpedanceTracker:
             if not self.track_inertia:
                 y = y - self.fixed_inertia_kg_m2 * d.X[new, 0]
             self.moving_seen += int(d.moving[new].sum())
+            if self.active is not None and self.active.running:
+                self._feed_active(d, new, n)
             self._fit(X, y, ok, self._learn[new])
             # keep 2 m samples: the next window's first new row then has m before it
             keep = 2 * m
@@ -250,6 +258,17 @@ class OnlineImpedanceTracker:
             self._learn = self._learn[-keep:]
             self._fresh_from = keep - m
         return self.estimate()
+
+    def _feed_active(self, d, new: np.ndarray, n: int) -> None:
+        """Rows of held samples to the active filter: ``z = y - I x_dd - B x_d - c``."""
+        idx = new[d.rows[new] & ~self._learn[new]]
+        if idx.size == 0:
+            return
+        p = self._prior_mean.copy()
+        p[self._cols] = self.p
+        X = d.X[idx]
+        z = d.y[idx] - p[0] * X[:, 0] - p[1] * X[:, 1] - p[3]
+        self.active.feed(X[:, 2], z, self.samples_seen - n + idx, self.sigma2)
 
     def _fit(self, X, y, ok, learn) -> None:
         if ok.any():
@@ -328,10 +347,18 @@ class SessionTracker:
     :meth:`phase_records` gives, per phase, the estimate at its end with its standard
     errors (to store), :meth:`accepted` the estimate if it is good enough to become a
     profile version (:func:`estimation.identify.profiles.online_profile`).
+
+    ``track_active=True`` also tracks K through active phases with
+    :class:`~estimation.identify.active.ActiveStiffnessFilter` (started from the passive
+    fit; a phase's record then holds ``active``); :meth:`stiffness` is the K for the split.
+    The passive fit and :meth:`accepted` never learn from active phases.
     """
 
-    def __init__(self, friction: FrictionParams, prior: ImpedancePrior, **options):
+    def __init__(self, friction: FrictionParams, prior: ImpedancePrior, *,
+                 track_active: bool = False, **options):
         self.tracker = OnlineImpedanceTracker(friction, prior, **options)
+        if track_active:
+            self.tracker.active = ActiveStiffnessFilter(self.tracker.dt_s, self.tracker.kappa)
         self._records: dict[str, dict] = {}
         self._order: list[str] = []
         self.passive_phases: list[str] = []
@@ -340,6 +367,14 @@ class SessionTracker:
     def update(self, theta_rad, tau_robot_nm, *, phase: str, passive: bool
                ) -> TrackedImpedance:
         rows_before = self.tracker.rows_used
+        act = self.tracker.active
+        if act is not None and passive == act.running:
+            if passive:
+                act.stop()
+            else:       # an active stretch starts from the passive fit, K and its band
+                now = self.tracker.estimate()
+                act.start(now.stiffness_nm_per_rad, now.stiffness_se_nm_per_rad,
+                          self.tracker.samples_seen)
         est = self.tracker.update(theta_rad, tau_robot_nm, learn=passive)
         phase = str(phase)
         if phase not in self._records:
@@ -350,6 +385,12 @@ class SessionTracker:
         rec["rows_used"] += est.rows_used - rows_before
         rec.update({"t_end_s": est.t_s, "values": est.values(),
                     "uncertainties": est.uncertainties()})
+        if act is not None and not passive:
+            a = act.estimate(self.tracker.samples_seen)
+            rec["active"] = {"stiffness_nm_per_rad": a.stiffness_nm_per_rad,
+                             "stiffness_se_nm_per_rad": a.stiffness_se_nm_per_rad,
+                             "voluntary_nm": a.voluntary_nm, "rows_used": a.rows_used,
+                             "rows_held": a.rows_held, "latched": a.latched}
         if passive and rec["rows_used"] > 0 and phase not in self.passive_phases:
             self.passive_phases.append(phase)
         self.last = est
@@ -358,6 +399,17 @@ class SessionTracker:
     def phase_records(self) -> list[dict]:
         """``[{phase, passive, t_start_s, t_end_s, rows_used, values, uncertainties}]``."""
         return [dict(self._records[p]) for p in self._order]
+
+    def stiffness(self) -> tuple[float, float, str]:
+        """``(K, se_K, source)`` for the passive/active split now: the active filter's in an
+        active phase it tracks (``source`` ``"active"``), else the passive fit's (held
+        through active phases without ``track_active``)."""
+        act = self.tracker.active
+        if act is not None and act.running:
+            a: ActiveStiffness = act.estimate(self.tracker.samples_seen)
+            return a.stiffness_nm_per_rad, a.stiffness_se_nm_per_rad, "active"
+        return (self.last.stiffness_nm_per_rad, self.last.stiffness_se_nm_per_rad,
+                "passive")
 
     def accepted(self) -> TrackedImpedance | None:
         """The current estimate if it is precise enough to store as a profile version."""
