@@ -34,6 +34,11 @@ def register(sub) -> None:
     p.add_argument("--sample-rate-hz", type=float, default=2000.0,
                    help="the rate the recording must have (default 2000; 0 accepts any "
                         "uniform rate)")
+    p.add_argument("--track-impedance", action="store_true",
+                   help="split with the tracked stiffness instead of the profile's: K "
+                        "tracked from the passive phases of the phase column (and through "
+                        "active ones, held where not identifiable), its standard error in "
+                        "the bands; off by default (docs/identification.md)")
     p.add_argument("--json", action="store_true",
                    help="print a summary with per-phase metrics as JSON on stdout")
     p.set_defaults(func=run)
@@ -81,9 +86,19 @@ def run(args: argparse.Namespace) -> int:
         out = estimate_batch(args.estimator, profile, rec.theta_rad, rec.theta_dot_rad_s,
                              rec.tau_robot_nm, dt_s, params)
     tau_ankle = out.tau_ankle_nm + 0.0   # no "-0" in the CSV
+    k_split, se_split = profile.stiffness_nm_per_rad, stiffness_se_nm_per_rad(profile)
+    tracked = None
+    if args.track_impedance:
+        from estimation.identify.tracked_split import passive_mask, tracked_stiffness
+        if rec.phase is None:
+            raise ParameterError("--track-impedance needs the recording's phase column "
+                                 "(the passive phases are where K is learnt)")
+        tracked = tracked_stiffness(rec.theta_rad, rec.tau_robot_nm,
+                                    passive_mask(rec.phase, n), profile, dt_s=dt_s)
+        k_split = tracked["stiffness_nm_per_rad"]
+        se_split = tracked["stiffness_se_nm_per_rad"]
     bands = passive_active_bands(tau_ankle, out.tau_ankle_lo_nm, out.tau_ankle_hi_nm,
-                                 rec.theta_rad, profile.stiffness_nm_per_rad,
-                                 stiffness_se_nm_per_rad(profile))
+                                 rec.theta_rad, k_split, se_split)
     passive, active = bands["tau_passive_nm"] + 0.0, bands["tau_active_nm"]
     held = out.held
     columns = {"t_s": rec.t_s, "tau_ankle_nm": tau_ankle,
@@ -95,6 +110,9 @@ def run(args: argparse.Namespace) -> int:
                     "held": held.astype(np.int64)})
     columns.update({k: bands[k] + 0.0 for k in ("tau_passive_lo_nm", "tau_passive_hi_nm",
                                                  "tau_active_lo_nm", "tau_active_hi_nm")})
+    if tracked is not None:
+        columns["stiffness_nm_per_rad"] = tracked["stiffness_nm_per_rad"]
+        columns["stiffness_se_nm_per_rad"] = tracked["stiffness_se_nm_per_rad"]
     try:
         write_csv_atomic(args.output, columns)
     except OSError as exc:
@@ -125,6 +143,8 @@ def run(args: argparse.Namespace) -> int:
                   "recording": os.fspath(args.recording), "profile": os.fspath(args.profile),
                   "output": os.fspath(args.output), "columns": list(columns),
                   "sample_rate_hz": 1.0 / dt_s, **summary}
+        if tracked is not None:
+            report["tracked_impedance"] = tracked["phase_records"]
         print(json.dumps(_clean(report), indent=1, allow_nan=False))
     return 0
 

@@ -4,6 +4,8 @@ simulator's ankle tests, where the voluntary torque moves in the angle's band.""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -90,3 +92,26 @@ def test_split_with_a_per_sample_stiffness_equals_the_scalar_one():
     b = passive_active_bands(tau, tau - 1, tau + 1, theta, np.full(50, 30.0), np.full(50, 1.5))
     for key in a:
         np.testing.assert_allclose(a[key], b[key])
+
+
+def test_estimate_track_impedance_option(tmp_path, capsys):
+    from server.cli.main import main
+    from sessions.recording_csv import read_recording
+
+    rec, prof = tmp_path / "rec.csv", tmp_path / "p.json"
+    assert main(["simulate", "--protocol", "ankle-test1", "--seed", "1", "-o", str(rec),
+                 "--profile-out", str(prof)]) == 0
+    plain, tracked = tmp_path / "plain.csv", tmp_path / "tracked.csv"
+    assert main(["estimate", str(rec), "--profile", str(prof), "-o", str(plain)]) == 0
+    capsys.readouterr()
+    assert main(["estimate", str(rec), "--profile", str(prof), "-o", str(tracked),
+                 "--track-impedance", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert [r["passive"] for r in report["tracked_impedance"]] == [True, False]
+    a = np.genfromtxt(plain, delimiter=",", names=True)
+    b = np.genfromtxt(tracked, delimiter=",", names=True)
+    theta = read_recording(rec).theta_rad
+    np.testing.assert_allclose(b["tau_passive_nm"], -b["stiffness_nm_per_rad"] * theta,
+                               atol=1e-6)
+    np.testing.assert_array_equal(a["tau_ankle_nm"], b["tau_ankle_nm"])   # estimator untouched
+    assert "stiffness_nm_per_rad" not in a.dtype.names
