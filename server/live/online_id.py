@@ -35,8 +35,13 @@ publisher restart the next :data:`HOLD_SAMPLES` samples are fed with
 learning off, so the rows across the break (in the tracker's filter window) stay out of
 the fit.
 
-The estimator keeps using the stored profile: tracked values are shown and stored, not fed
-back (docs/identification.md).
+Options (off by default, docs/identification.md): ``track_active``
+(``--online-id-active``) feeds the active phases too, to the active-phase stiffness filter
+(:mod:`estimation.identify.active`; the passive fit still learns from passive phases only,
+and active phases get their events, with the filter's ``active`` record);
+:meth:`OnlineIdentification.split_stiffness` is the K and band that
+``--online-id-split`` puts into the robot's passive/active split. The estimator keeps using
+the stored profile.
 """
 
 from __future__ import annotations
@@ -80,8 +85,11 @@ class OnlineIdentification:
     """
 
     def __init__(self, robot_id: str, *, dt_s: float,
-                 event: Callable[[str, float | None, dict], None] | None = None):
+                 event: Callable[[str, float | None, dict], None] | None = None,
+                 track_active: bool = False):
         self.robot_id = robot_id
+        #: Also track K through active phases (``talus worker --online-id-active``).
+        self.track_active = bool(track_active)
         self.dt_s = float(dt_s)
         self._event = event or (lambda *a: None)
         self.session_id: int | None = None
@@ -113,7 +121,7 @@ class OnlineIdentification:
         grav = profile.gravity if profile.gravity.mass_kg > 0 else None
         try:
             self.st = SessionTracker(profile.friction, prior_for(profile), dt_s=self.dt_s,
-                                     gravity=grav)
+                                     gravity=grav, track_active=self.track_active)
         except Exception as exc:              # a profile the tracker cannot use
             log.warning("robot %s: no online identification (%s)", self.robot_id, exc)
             self.st = None
@@ -146,7 +154,7 @@ class OnlineIdentification:
             self._phase_t0 = float(t_s[0])
         learn = mode in LEARN_MODES
         self._last_t = float(t_s[-1])
-        if not learn:
+        if not learn and not (self.track_active and mode is not None):
             # Nothing is learnt outside passive phases: the tracker is not fed at all (its
             # filters would run for nothing), and its window must not span the skipped
             # samples when learning resumes.
@@ -216,6 +224,14 @@ class OnlineIdentification:
         if rec is not None:
             self._event("identification", rec.get("t_end_s", self._last_t), rec)
 
+    def split_stiffness(self) -> tuple[float, float] | None:
+        """``(K, se_K)`` for the passive/active split (``--online-id-split``): the active
+        filter's in an active phase it tracks, else the passive fit's; None: no tracker."""
+        if self.st is None:
+            return None
+        k, se, _ = self.st.stiffness()
+        return k, se
+
     def status(self) -> dict[str, Any] | None:
         """The ``identification`` field of the robot's status JSON (docs/protocol.md)."""
         st = self.st
@@ -231,7 +247,17 @@ class OnlineIdentification:
                 "phase": self.phase, "learning": self.mode in LEARN_MODES,
                 "rows_used": est.rows_used, "moving_share": est.moving_share,
                 "prior": st.tracker.prior.source, "accepted": st.accepted() is not None,
-                "errors": self.errors}
+                "errors": self.errors, **self._active_status()}
+
+    def _active_status(self) -> dict[str, Any]:
+        """With ``track_active``: the K the split would use now and where it comes from."""
+        if not self.track_active or self.st is None:
+            return {}
+        k, se, source = self.st.stiffness()
+        act = self.st.tracker.active
+        return {"split_stiffness_nm_per_rad": k, "split_stiffness_se_nm_per_rad": se,
+                "split_stiffness_source": source,
+                "active_latched": bool(act is not None and act.running and act.latched)}
 
 
 def for_pipeline(pipe) -> OnlineIdentification | None:
@@ -239,4 +265,5 @@ def for_pipeline(pipe) -> OnlineIdentification | None:
     the worker runs with ``online_id=False`` (``talus worker --no-online-id``)."""
     if not getattr(pipe.worker, "online_id", False):
         return None
-    return OnlineIdentification(pipe.robot_id, dt_s=pipe.worker.dt_s, event=pipe._event)
+    return OnlineIdentification(pipe.robot_id, dt_s=pipe.worker.dt_s, event=pipe._event,
+                                track_active=getattr(pipe.worker, "online_id_active", False))

@@ -184,6 +184,11 @@ class RobotPipeline:
             w.rlog.warning((self.robot_id, "estimator"), "robot %s: estimator failed: %r",
                            self.robot_id, exc)
             return
+        if self.online is not None and getattr(w, "online_id_split", False):
+            tracked = self.online.split_stiffness()   # K of the frames before (causal)
+            if tracked is not None:
+                (self.intervals.stiffness_nm_per_rad,
+                 self.intervals.stiffness_se_nm_per_rad) = tracked
         # kind 2 as before: the estimator's own point; kind 5: the point in its interval
         payload_v1, payload_v2, iv = self.intervals.frames(first_seq, t_s, out, theta,
                                                             theta_dot, tau_robot)

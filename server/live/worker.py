@@ -127,10 +127,14 @@ class Worker:
                  stall_s: float = STALL_S, status_period_s: float = STATUS_PERIOD_S,
                  estimator_factory: Callable | None = None, poll_s: float = 0.5,
                  max_robots: int = MAX_ROBOTS, worker_id: str | None = None,
-                 membership: Membership | None = None, online_id: bool = True):
+                 membership: Membership | None = None, online_id: bool = True,
+                 online_id_active: bool = False, online_id_split: bool = False):
         self.transport = transport
         #: Track K and B per robot (server/live/online_id.py; ``--no-online-id``).
         self.online_id = bool(online_id)
+        #: ... through active phases too; the tracked K in the split (both off by default).
+        self.online_id_active = bool(online_id_active)
+        self.online_id_split = bool(online_id_split) and self.online_id
         self.estimator_name = estimator
         self.profile = profile or Profile.from_dict(DEFAULT_PROFILE)
         self.params = dict(params or {})

@@ -38,6 +38,15 @@ def register(sub) -> None:
                    help="track each robot's K and B during passive phases and publish them "
                         "in its status, stored per phase as identification events "
                         "(default on; docs/identification.md)")
+    p.add_argument("--online-id-active", action=argparse.BooleanOptionalAction,
+                   default=False,
+                   help="also track K through active phases (held, with a widening band, "
+                        "where the voluntary torque makes it unidentifiable; default off)")
+    p.add_argument("--online-id-split", action=argparse.BooleanOptionalAction,
+                   default=False,
+                   help="split the estimate into passive and active parts with the tracked "
+                        "K and its band instead of the profile's (default off: it did not "
+                        "help on the simulator's ankle tests, docs/identification.md)")
     _common.add_data_dir(p)
     _common.add_live_options(p)
     p.set_defaults(func=run)
@@ -82,7 +91,8 @@ def run(args: argparse.Namespace) -> int:
             session, stop=stop, estimator=args.estimator, profile=profile, params=params,
             store=store, geometry=geometry, stall_s=args.stall_ms / 1e3,
             status_period_s=args.status_period, poll_s=args.poll, worker_id=args.worker_id,
-            online_id=args.online_id,
+            online_id=args.online_id, online_id_active=args.online_id_active,
+            online_id_split=args.online_id_split,
             ready=lambda: _runtime.ready(f"talus worker: ready ({zenoh_config.describe(args)})"))
         log.info("stopped: %d robots, %d frames rejected", len(worker.robots),
                  worker.rejected_total)

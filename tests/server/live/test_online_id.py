@@ -120,3 +120,61 @@ def test_frame_size_does_not_change_the_estimate(run60):
     assert out[0]["stiffness_nm_per_rad"] == pytest.approx(out[1]["stiffness_nm_per_rad"],
                                                            rel=1e-9)
     assert np.isfinite(out[0]["damping_se_nm_s_per_rad"])
+
+
+def test_active_phases_are_tracked_and_stored_with_the_option():
+    """``--online-id-active`` on the simulator's ankle test 3 (passive, then active-2 where
+    the voluntary torque follows the angle): the active filter holds K with a widening
+    band, says so, and the active phase gets its events."""
+    from estimation.sim import run_protocol
+    res = run_protocol("ankle-test3", seed=1)
+    c = res.columns
+    events = []
+    oid = OnlineIdentification("r5", dt_s=0.0005, track_active=True,
+                               event=lambda kind, t, p: events.append((kind, t, p)))
+    oid.set_session(3, res.profile)
+    _feed(oid, c, 0.0, 12.0, _state("passive"), spf=40)
+    passive = oid.status()
+    assert passive["split_stiffness_source"] == "passive"
+    _feed(oid, c, 12.0, 24.0, _state("active-2"), spf=40)
+    s = oid.status()
+    assert s["split_stiffness_source"] == "active" and s["active_latched"]
+    assert s["split_stiffness_nm_per_rad"] == pytest.approx(
+        passive["stiffness_nm_per_rad"], abs=1.0)
+    assert s["split_stiffness_se_nm_per_rad"] > 3 * passive["stiffness_se_nm_per_rad"]
+    assert s["stiffness_nm_per_rad"] == pytest.approx(passive["stiffness_nm_per_rad"], rel=1e-3)
+    active = [p for _, _, p in events if p["phase"] == "2 active-2"]
+    assert active and active[-1]["active"]["latched"] and not active[-1]["passive"]
+    assert oid.split_stiffness() == pytest.approx(
+        (s["split_stiffness_nm_per_rad"], s["split_stiffness_se_nm_per_rad"]))
+
+
+def test_worker_splits_with_the_tracked_stiffness_when_asked():
+    from server.live import wire
+    from server.live.worker import Worker
+    from tests.server.live.test_intervals import FakeTransport, _records
+
+    rec = _records(400)
+    out = {}
+    for split in (False, True):
+        transport = FakeTransport()
+        worker = Worker(transport, online_id_split=split)
+        worker.on_samples("talus/robots/w6/samples",
+                          wire.encode_records(wire.KIND_SAMPLES, 0, rec[:40]))
+        worker._q.put((3, None, None, 0.0))
+        worker.run()
+        worker.robots["w6"].online.split_stiffness = lambda: (50.0, 2.0)   # a tracked K
+        for i in range(40, 400, 40):
+            worker.on_samples("talus/robots/w6/samples",
+                              wire.encode_records(wire.KIND_SAMPLES, i, rec[i:i + 40]))
+        worker._q.put((3, None, None, 0.0))
+        worker.run()
+        sent = transport.sent["talus/robots/w6/estimates2"]
+        frames = [wire.decode_estimates_v2(p) for p in sent]
+        out[split] = np.concatenate([f.records for f in frames[1:]])
+    theta = rec["theta_rad"][40:]
+    np.testing.assert_allclose(out[True]["tau_passive_nm"], -50.0 * theta, atol=1e-12)
+    half = out[True]["tau_passive_hi_nm"] - out[True]["tau_passive_nm"]
+    np.testing.assert_allclose(half, 1.959963984540054 * 2.0 * np.abs(theta), atol=1e-9)
+    assert not np.allclose(out[False]["tau_passive_nm"], -50.0 * theta)
+    np.testing.assert_array_equal(out[False]["tau_ankle_nm"], out[True]["tau_ankle_nm"])
