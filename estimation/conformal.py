@@ -53,12 +53,13 @@ import numpy as np
 from numba import njit
 
 from estimation.errors import ParameterError
+from estimation.loadcell import load_cell_torque_nm
 from estimation.model import SAMPLE_TIME_S
 
 #: The recalibrator's constants (name -> (default, unit, meaning)).
 CONFORMAL_PARAMS: dict[str, tuple[float, str, str]] = {
     "alpha": (0.05, "", "target miscoverage (0.05: a 95 % interval)"),
-    "gamma": (0.0005, "", "step of alpha_t per sample with a truth (Gibbs & Candès's gamma)"),
+    "gamma": (0.001, "", "step of alpha_t per sample with a truth (Gibbs & Candès's gamma)"),
     "window_s": (2.0, "s", "how far back the scores whose quantile scales the interval go"),
     "max_scale": (10.0, "", "largest factor shown on the base half-widths"),
 }
@@ -225,6 +226,18 @@ class ConformalRecalibrator:
         outs = [np.empty(n) for _ in range(5)]
         conformal_run(*arrays, self.c, self.s, self.ring, self.srt, *outs)
         return ConformalOutput(*outs)
+
+
+def load_cell_truth(tau_ext_nm=None, load_cell_v=None) -> np.ndarray | None:
+    """The torque a load cell reads: ``load_cell_v`` by eq. 4.1-4.2 where a recording has
+    it, else ``tau_ext_nm``; None without either (or with no finite value)."""
+    if load_cell_v is not None:
+        y = np.asarray(load_cell_torque_nm(np.asarray(load_cell_v, dtype=float)), dtype=float)
+    elif tau_ext_nm is not None:
+        y = np.asarray(tau_ext_nm, dtype=float)
+    else:
+        return None
+    return y if np.isfinite(y).any() else None
 
 
 def recalibrate(out, tau_true_nm, dt_s: float = SAMPLE_TIME_S,

@@ -33,6 +33,8 @@ from estimation.reproduce.experiments import (
 from estimation.reproduce.figures import plot_ankle, plot_fig18, plot_fig24, plot_friction_bias
 from estimation.reproduce.identification import friction_aware_identification
 from estimation.reproduce.identification import section as friction_aware_section
+from estimation.reproduce.online_calibration import online_calibration
+from estimation.reproduce.online_calibration import section as online_calibration_section
 from estimation.reproduce.thesis import THESIS_E, THESIS_TABLE3, THESIS_TEST1
 
 # --- formatting ------------------------------------------------------------------------------
@@ -412,7 +414,8 @@ def _left_out(r: dict[str, Any]) -> list[str]:
 
 def _calibration(r: dict[str, Any]) -> list[str]:
     """The 95 % intervals' calibration (:mod:`~estimation.reproduce.calibration`)."""
-    return calibration_section(r.get("calibration", []), r.get("seeds", [0])[0])
+    return (calibration_section(r.get("calibration", []), r.get("seeds", [0])[0])
+            + online_calibration_section(r.get("online_calibration")))
 
 
 SECTIONS = (_setup, _friction_ramp, _chapter4_test1, _table3, _chapter5, _limits,
@@ -480,6 +483,8 @@ def reproduce(out_dir: str | Path, seeds: list[int] | None = None,
     r["friction_aware"] = friction_aware_identification(seeds[0])
     log("calibration of the 95 % intervals (every protocol, friction x0.1 / x0.5 / x1)")
     r["calibration"] = calibration(seeds[0])
+    log("NIS/NEES of the Kalman filters, intervals recalibrated against a load cell (ACI)")
+    r["online_calibration"] = online_calibration(seeds[0])
     (out / "results.json").write_text(json.dumps(_clean(r), indent=1) + "\n", encoding="utf-8")
     (out / "README.md").write_text(render(r), encoding="utf-8")
     log(f"wrote {out / 'README.md'}")

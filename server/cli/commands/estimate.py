@@ -39,8 +39,19 @@ def register(sub) -> None:
                         "tracked from the passive phases of the phase column (and through "
                         "active ones, held where not identifiable), its standard error in "
                         "the bands; off by default (docs/identification.md)")
+    p.add_argument("--conformal", action="store_true",
+                   help="recalibrate the 95 %% interval online against the recording's load "
+                        "cell (tau_ext_nm, or load_cell_v by eq. 4.1-4.2) by adaptive "
+                        "conformal inference; while held it only widens "
+                        "(docs/design.md, estimation/conformal.py)")
+    p.add_argument("--nis-scale", action="store_true",
+                   help="Kalman filters: scale the moving interval by sqrt(NIS / m), the "
+                        "windowed normalized innovation squared; off by default (it "
+                        "under-covers on the simulator, docs/reproduction)")
     p.add_argument("--json", action="store_true",
-                   help="print a summary with per-phase metrics as JSON on stdout")
+                   help="print a summary with per-phase metrics as JSON on stdout (with "
+                        "the Kalman filters' NIS/NEES consistency and, with --conformal, "
+                        "the recalibration's figures)")
     p.set_defaults(func=run)
 
 
@@ -85,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         out = estimate_batch(args.estimator, profile, rec.theta_rad, rec.theta_dot_rad_s,
                              rec.tau_robot_nm, dt_s, params)
+    online = _online_intervals(args, out, rec, dt_s)
     tau_ankle = out.tau_ankle_nm + 0.0   # no "-0" in the CSV
     k_split, se_split = profile.stiffness_nm_per_rad, stiffness_se_nm_per_rad(profile)
     tracked = None
@@ -145,8 +157,55 @@ def run(args: argparse.Namespace) -> int:
                   "sample_rate_hz": 1.0 / dt_s, **summary}
         if tracked is not None:
             report["tracked_impedance"] = tracked["phase_records"]
+        report.update(online)
         print(json.dumps(_clean(report), indent=1, allow_nan=False))
     return 0
+
+
+def _online_intervals(args: argparse.Namespace, out, rec, dt_s: float) -> dict:
+    """``--nis-scale`` and ``--conformal`` on ``out``'s interval (in place); the JSON
+    summary's ``consistency`` (Kalman filters) and ``conformal`` entries."""
+    import numpy as np
+
+    from estimation.conformal import ConformalRecalibrator, aci_bound, load_cell_truth
+    from estimation.consistency import NisScaler, run_consistency
+    from estimation.errors import ParameterError
+    from estimation.intervals import coverage
+
+    truth = load_cell_truth(rec.tau_ext_nm, rec.extra.get("load_cell_v"))
+    report: dict = {}
+    consistency = run_consistency(args.estimator, out, truth, dt_s)
+    if consistency is not None:
+        report["consistency"] = consistency
+    if args.nis_scale:
+        if consistency is None:
+            raise ParameterError(f"--nis-scale needs a Kalman filter (kalman, "
+                                 f"kalman-momentum), not {args.estimator!r}")
+        out.tau_ankle_lo_nm, out.tau_ankle_hi_nm, _ = NisScaler(args.estimator, dt_s).process(
+            out.tau_ankle_nm, out.tau_ankle_lo_nm, out.tau_ankle_hi_nm, out.held,
+            out.extra["nis"])
+    if args.conformal:
+        if truth is None:
+            raise ParameterError("--conformal needs a load-cell torque in the recording "
+                                 "(a tau_ext_nm or load_cell_v column with values)")
+        base_lo, base_hi = out.tau_ankle_lo_nm, out.tau_ankle_hi_nm
+        rc = ConformalRecalibrator(dt_s)
+        r = rc.process(out.tau_ankle_nm, base_lo, base_hi, out.held, truth)
+        out.tau_ankle_lo_nm, out.tau_ankle_hi_nm = r.tau_ankle_lo_nm, r.tau_ankle_hi_nm
+        ok = np.isfinite(truth)
+        moving = ok & ~out.held
+        report["conformal"] = {
+            **rc.params, "samples_with_truth": int(ok.sum()),
+            "coverage_before": coverage(base_lo[ok], base_hi[ok], truth[ok]),
+            "coverage_after": coverage(r.tau_ankle_lo_nm[ok], r.tau_ankle_hi_nm[ok],
+                                       truth[ok]),
+            "coverage_moving_after": coverage(r.tau_ankle_lo_nm[moving],
+                                              r.tau_ankle_hi_nm[moving], truth[moving]),
+            "mean_err_moving": float(np.mean(r.err[moving])) if moving.any() else None,
+            "bound_moving": aci_bound(rc.params["alpha"], rc.params["gamma"],
+                                      int(moving.sum())),
+            "alpha_t_final": {"moving": rc.alpha_t[0], "held": rc.alpha_t[1]}}
+    return report
 
 
 def _common_params(args: argparse.Namespace) -> dict:
