@@ -145,8 +145,12 @@ def conformal_run(point, lo, hi, held, y, c, s, ring, srt, out_lo, out_hi, out_a
         if j == 1:
             shown = max(shown, 1.0)          # held: only widen (the friction band stays)
         p = point[k]
-        out_lo[k] = p - shown * (p - lo[k])
-        out_hi[k] = p + shown * (hi[k] - p)
+        if shown == 1.0:                      # the base interval, exactly
+            out_lo[k] = lo[k]
+            out_hi[k] = hi[k]
+        else:
+            out_lo[k] = p - shown * (p - lo[k])
+            out_hi[k] = p + shown * (hi[k] - p)
         out_alpha[k] = a
         out_scale[k] = shown
         yk = y[k]

@@ -64,6 +64,8 @@ class RobotPipeline:
         self.estimator_name = ""
         self.stiffness_nm_per_rad = 0.0
         self.intervals: IntervalSource | None = None
+        #: The interval recalibrated online against the load cell (``--conformal``).
+        self.recal = None
         self._config: tuple | None = None
         self.configure(None)
         self.samples = 0
@@ -124,6 +126,9 @@ class RobotPipeline:
         self.estimator, self.estimator_name, self._config = est, name, config
         self.stiffness_nm_per_rad = profile.stiffness_nm_per_rad
         self.intervals = IntervalSource(profile, w.dt_s)
+        if getattr(w, "conformal", False):
+            from estimation.conformal import ConformalRecalibrator
+            self.recal = ConformalRecalibrator(w.dt_s)
 
     # -- the hot path ------------------------------------------------------------------------
     def handle(self, payload: bytes, now: float, publish: bool = True,
@@ -159,6 +164,8 @@ class RobotPipeline:
         if verdict.kind == RESTART:
             self.estimator.reset()
             self.intervals.reset()
+            if self.recal is not None:
+                self.recal.reset()
             if self.last_t_s is not None and self.session is not None:
                 # Keep the session's time axis increasing across a publisher restart.
                 self.record_offset_s = self.last_t_s + self.record_offset_s \
@@ -184,6 +191,16 @@ class RobotPipeline:
             w.rlog.warning((self.robot_id, "estimator"), "robot %s: estimator failed: %r",
                            self.robot_id, exc)
             return
+        if self.recal is not None and out.tau_ankle_lo_nm is not None:
+            # with a load cell (tau_ext_nm; NaN without one: nothing learnt), the interval
+            # recalibrated online, only widened while held (estimation/conformal.py)
+            try:
+                r = self.recal.process(out.tau_ankle_nm, out.tau_ankle_lo_nm,
+                                       out.tau_ankle_hi_nm, out.held, records["tau_ext_nm"])
+                out.tau_ankle_lo_nm, out.tau_ankle_hi_nm = r.tau_ankle_lo_nm, r.tau_ankle_hi_nm
+            except Exception as exc:   # noqa: BLE001 - an addition: never block estimates
+                w.rlog.warning((self.robot_id, "conformal"), "robot %s: recalibration "
+                               "failed: %r", self.robot_id, exc)
         if self.online is not None and getattr(w, "online_id_split", False):
             tracked = self.online.split_stiffness()   # K of the frames before (causal)
             if tracked is not None:

@@ -128,8 +128,11 @@ class Worker:
                  estimator_factory: Callable | None = None, poll_s: float = 0.5,
                  max_robots: int = MAX_ROBOTS, worker_id: str | None = None,
                  membership: Membership | None = None, online_id: bool = True,
-                 online_id_active: bool = False, online_id_split: bool = False):
+                 online_id_active: bool = False, online_id_split: bool = False,
+                 conformal: bool = False):
         self.transport = transport
+        #: Recalibrate the intervals online against a load cell (``--conformal``).
+        self.conformal = bool(conformal)
         #: Track K and B per robot (server/live/online_id.py; ``--no-online-id``).
         self.online_id = bool(online_id)
         #: ... through active phases too; the tracked K in the split (both off by default).

@@ -47,6 +47,11 @@ def register(sub) -> None:
                    help="split the estimate into passive and active parts with the tracked "
                         "K and its band instead of the profile's (default off: it did not "
                         "help on the simulator's ankle tests, docs/identification.md)")
+    p.add_argument("--conformal", action=argparse.BooleanOptionalAction, default=False,
+                   help="recalibrate each robot's 95 %% interval online against its load "
+                        "cell (tau_ext_nm) by adaptive conformal inference, only widening "
+                        "it while held; robots without one are unchanged (default off; "
+                        "docs/design.md)")
     _common.add_data_dir(p)
     _common.add_live_options(p)
     p.set_defaults(func=run)
@@ -92,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
             store=store, geometry=geometry, stall_s=args.stall_ms / 1e3,
             status_period_s=args.status_period, poll_s=args.poll, worker_id=args.worker_id,
             online_id=args.online_id, online_id_active=args.online_id_active,
-            online_id_split=args.online_id_split,
+            online_id_split=args.online_id_split, conformal=args.conformal,
             ready=lambda: _runtime.ready(f"talus worker: ready ({zenoh_config.describe(args)})"))
         log.info("stopped: %d robots, %d frames rejected", len(worker.robots),
                  worker.rejected_total)
