@@ -236,9 +236,11 @@ def _conformal_lines(rows: list[dict[str, Any]], long: list[dict[str, Any]]) -> 
            "α_t+1 = α_t + γ (α − err_t) with "
            f"α = {p['alpha']:g}, γ = {p['gamma']:g}; while the joint is held a separate "
            "calibrator may only widen the interval, which must keep the band static friction "
-           "allows. The truth is the mock-up's load cell (eq. 4.1-4.2) and, on the ankle, "
-           "the simulated torque. `kalman`, coverage all / moving / rest (%), median width "
-           "and mean score S:", "",
+           "allows. It learns from the mock-up's load cell (eq. 4.1-4.2, with its noise) and, "
+           "on the ankle, from the simulated torque; coverage and score are measured "
+           "against the simulated, noise-free torque (so on the mock-up, whose interval "
+           "is learnt around a noisy reading, coverage stays above 95 %). `kalman`, "
+           "coverage all / moving / rest (%), median width and mean score S:", "",
            "| protocol | friction | coverage now | coverage recalibrated | width now / "
            "recalibrated (N m) | S now | S recalibrated |",
            "| --- | --- | --- | --- | --- | --- | --- |"]
@@ -251,7 +253,8 @@ def _conformal_lines(rows: list[dict[str, Any]], long: list[dict[str, Any]]) -> 
         out += ["", f"Long runs ({long[0]['samples'] // 1000}k+ samples, "
                 f"{LONG_PASSES} passes of a protocol in one run) with the base interval made "
                 "too narrow (×0.3) or too wide (×3) on purpose: coverage while not held (the "
-                "part the moving calibrator controls) before and after, overall, the mean "
+                "part the moving calibrator controls) against the reading it learns from, "
+                "before and after, overall, the mean "
                 "miscoverage while moving against Gibbs & Candès's bound "
                 "|mean err − α| ≤ (max(α₁, 1 − α₁) + γ) / (γ T), and the scores.", "",
                 "| protocol | friction | base × | moving samples | coverage moving base → "
