@@ -35,13 +35,21 @@ averaged velocity tells rest (below ``rest_fraction * delta``) from a slow slip.
   ``tau = c + I theta_dd + d (tau_s + tau_c) / 2 + tau_v theta_d`` (while the torques
   change slowly: the band's centre must not jitter, as under a random perturbation, by
   more than ``slip_gate``; else the estimator's value);
-- at rest, four hypotheses carry the torque on from where the hold (or its last event)
+- at rest, five hypotheses carry the torque on from where the hold (or its last event)
   began, ``y0`` with the band's centre ``c0`` and the estimate ``h0`` then::
 
       A  y0                        a passive ankle: -K theta is constant while theta is
       B  y0 + (c_lp - c0)          constant friction: the ankle follows the robot's pull
       E  y0 + (tau_hat - h0)       the estimator's own course
       T  y0 + r t                  the torque rate r the joint stopped with, carried on
+      R  y0 + beta (c_lp - c0)     the subject's own law: a subject tracking a target tied
+                                   to the robot's reference changes its torque beta times
+                                   as fast as the robot's (beta 0 passive, about 1 holding
+                                   still, about 2 + K/K_v moving against the robot); beta
+                                   is what the last transitions measured, ``dy / dc`` from
+                                   the hold's anchor, moved toward by ``1 - exp(-dc^2 /
+                                   follow_info)`` (a small dc says little), within
+                                   ``follow_max``
 
   their mixture, each projected into the band, weighed by ``w_m``, is the point, itself
   projected into (H);
@@ -52,6 +60,11 @@ averaged velocity tells rest (below ``rest_fraction * delta``) from a slow slip.
   q t``) is weighed by the likelihood ``N(y; y_m, v_p + v_e)`` and fused with it by the
   gain ``g = v_p / (v_p + v_e)``; ``v_e`` holds ``event_sd``, the centre's motion and
   jitter and ``I theta_dd``;
+- a transition the point missed by more than ``surprise_z`` standard deviations
+  (``(y - point)^2 > z^2 (v_p + v_e)``) says the subject changed what it does (a new
+  exercise: the hypotheses' record is of the old one); the estimator's course, which
+  assumes no behaviour, then takes the weight (all others at the floor) until the next
+  transitions tell the hypotheses apart again;
 - while the joint stays at rest, a hypothesis that leaves the band (by more than
   ``edge_margin * tau_s``) loses weight by the normal likelihood of its excess, tempered so
   that ``evidence_s`` of samples count as one observation; no weight falls below
@@ -143,27 +156,35 @@ INTERVAL_PARAMS: dict[str, tuple[float, str, str]] = {
     "slip_gate_floor": (0.15, "N m", "the slip gate is never tighter than this"),
     "offset_s": (0.1, "s", "decay time of the correction the break-away hands the estimate"),
     "acc_widen": (2.0, "", "band widening per N m of inertial torque I theta_dd while held"),
+    "follow_info": (1.5, "(N m)^2", "centre change dc^2 at which one transition moves "
+                    "hypothesis R's gain beta 63 % of the way to its dy / dc"),
+    "follow_max": (6.0, "", "largest |beta| hypothesis R carries"),
+    "surprise_z": (5.0, "", "a transition missed by the point by more than this many sd is a "
+                   "change of behaviour: E takes the weight (0: never)"),
 }
 
 # constant layout
 (P_DT, P_I, P_B, P_M, P_L, P_TS, P_TC, P_TV, P_DELTA, P_SE_S, P_SE_C, P_SE_V, P_SE_G_REL,
  P_Z, P_HOLD_A, P_CREEP, P_KAPPA, P_WFLOOR, P_PRIOR, P_LP_A, P_RES_A, P_RELEASE, P_NOISE_A,
  P_CLP_A, P_Q_HOLD, P_VAR_START, P_VAR_EVT, P_MARGIN, P_MAX_SLOPE, P_ACC_K,
- P_OFFSET_S, P_SURE, P_SLIP_GATE, P_GATE_FLOOR, P_PRIOR_E) = range(35)
-N_CONST = 35
+ P_OFFSET_S, P_SURE, P_SLIP_GATE, P_GATE_FLOOR, P_PRIOR_E, P_FOLLOW_INFO, P_FOLLOW_MAX,
+ P_SURPRISE) = range(38)
+N_CONST = 38
 
 #: Hypotheses on the torque while held: A constant ankle torque (a passive ankle: its
 #: ``-K theta`` is constant while theta is), B constant friction (the torque follows the
 #: band, as a subject pushing back against the robot), E the estimator's own course, T the
-#: torque rate the joint stopped with, carried on.
-N_HYP = 4
-H_A, H_B, H_E, H_T = range(N_HYP)
+#: torque rate the joint stopped with, carried on, R the band's centre followed with the
+#: gain ``beta`` past transitions measured (the subject's own law).
+N_HYP = 5
+H_A, H_B, H_E, H_T, H_R = range(N_HYP)
 
 # state layout: scalars, then the hypotheses' weights and anchors
+# (S_BETA: hypothesis R's gain; S_YREF: the torque at the hold's anchor, for its fit)
 (S_STARTED, S_PREV_W, S_LP_PHYS, S_LP_HAT, S_RESID, S_NOISE, S_TR1, S_TR2, S_N_TR, S_VF,
  S_CLP, S_IN_HOLD, S_C0, S_H0, S_TH0, S_T_HOLD, S_VAR0, S_SLOPE, S_T_REL, S_LAST,
- S_OFFSET, S_THF, S_SLIP, S_VF2, S_CS, S_CVAR) = range(26)
-S_W = 26
+ S_OFFSET, S_THF, S_SLIP, S_VF2, S_CS, S_CVAR, S_BETA, S_YREF) = range(28)
+S_W = 28
 S_Y = S_W + N_HYP
 N_STATE = S_Y + N_HYP
 
@@ -248,6 +269,9 @@ def interval_constants(profile: Profile, dt_s: float = SAMPLE_TIME_S,
     c[P_SURE] = p["rest_fraction"]
     c[P_SLIP_GATE] = p["slip_gate"]
     c[P_GATE_FLOOR] = p["slip_gate_floor"]
+    c[P_FOLLOW_INFO] = p["follow_info"]
+    c[P_FOLLOW_MAX] = p["follow_max"]
+    c[P_SURPRISE] = p["surprise_z"]
     return c
 
 
@@ -256,16 +280,17 @@ _friction = njit(cache=True)(model.friction_torque)
 
 
 @njit(cache=True)
-def _predict(clp, tau_hat, s, out):
+def _predict(clp, tau_hat, c, s, out):
     """The held torque by hypothesis (``out``, length :data:`N_HYP`)::
 
-        A: y_A            B: y_B + (c_lp - c0)
+        A: y_A            B: y_B + (c_lp - c0)          R: y_R + beta (c_lp - c0)
         E: y_E + (tau_hat - h0)                T: y_T + slope t
     """
     out[H_A] = s[S_Y + H_A]
     out[H_B] = s[S_Y + H_B] + (clp - s[S_C0])
     out[H_E] = s[S_Y + H_E] + (tau_hat - s[S_H0])
     out[H_T] = s[S_Y + H_T] + s[S_SLOPE] * s[S_T_HOLD]
+    out[H_R] = s[S_Y + H_R] + s[S_BETA] * (clp - s[S_C0])
 
 
 @njit(cache=True)
@@ -296,6 +321,7 @@ def _anchor(y0, clp, theta, tau_hat, c, s):
     s[S_TH0] = theta
     s[S_VAR0] = c[P_VAR_START]
     s[S_T_HOLD] = 0.0
+    s[S_YREF] = y0
 
 
 @njit(cache=True)
@@ -305,16 +331,33 @@ def _event(y_evt, var_evt, clp, theta, tau_hat, c, s, pred):
     Each hypothesis's prediction ``y_m`` (variance ``var_p = var0 + q t``) is weighed by
     the event's likelihood ``N(y_evt; y_m, var_p + var_evt)`` and fused with it by the
     scalar Kalman gain ``g = var_p / (var_p + var_evt)``; the fused values re-anchor the
-    hold (T keeps its rate).
+    hold (T keeps its rate). R's gain moves toward this hold's ``dy / dc``; a miss of the
+    point by more than ``surprise_z`` sd hands the weight to E (a change of behaviour).
     """
     var_p = s[S_VAR0] + c[P_Q_HOLD] * s[S_T_HOLD]
     v = var_p + var_evt
     g = var_p / v
-    _predict(clp, tau_hat, s, pred)
+    _predict(clp, tau_hat, c, s, pred)
     for m in range(N_HYP):
         s[S_W + m] *= math.exp(-0.5 * (y_evt - pred[m]) ** 2 / v) + 1e-300
         s[S_Y + m] = pred[m] + g * (y_evt - pred[m])
     _normalise(s, c[P_WFLOOR])
+    if c[P_SURPRISE] > 0.0 and (y_evt - s[S_LAST]) ** 2 > c[P_SURPRISE] ** 2 * v:
+        # a change of behaviour: E takes the weight as far as the estimator is trusted
+        # (its residual variance against the prediction's)
+        f = min(v / s[S_RESID], 1.0) if s[S_RESID] > 0.0 else 1.0
+        for m in range(N_HYP):
+            s[S_W + m] *= 1.0 - f
+        s[S_W + H_E] += f
+        _normalise(s, c[P_WFLOOR])
+    # R's gain: toward this hold's dy / dc, as far as dc tells (not where the centre
+    # jitters, under a random perturbation, beyond the slip gate: no law to learn there)
+    dc = clp - s[S_C0]
+    gate = max(c[P_SLIP_GATE] * c[P_TS], c[P_GATE_FLOOR])
+    if dc != 0.0 and c[P_FOLLOW_INFO] > 0.0 and s[S_CVAR] <= gate * gate:
+        r = min(max((y_evt - s[S_YREF]) / dc, -c[P_FOLLOW_MAX]), c[P_FOLLOW_MAX])
+        s[S_BETA] += (1.0 - math.exp(-dc * dc / c[P_FOLLOW_INFO])) * (r - s[S_BETA])
+    s[S_YREF] = y_evt
     s[S_C0] = clp
     s[S_H0] = tau_hat
     s[S_TH0] = theta
@@ -353,6 +396,8 @@ def _step(theta, theta_dot, tau_robot, tau_hat, c, s, out, pred):
         s[S_THF] = theta
         s[S_VF2] = theta_dot
         s[S_CS] = centre
+        s[S_BETA] = 0.0
+        s[S_YREF] = tau_hat
         for m in range(N_HYP):
             s[S_W + m] = c[P_PRIOR]
         s[S_W + H_E] = c[P_PRIOR_E]
@@ -430,6 +475,7 @@ def _step(theta, theta_dot, tau_robot, tau_hat, c, s, out, pred):
             else:
                 for m in range(N_HYP):
                     s[S_Y + m] = y
+                s[S_YREF] = y
                 s[S_C0] = clp
                 s[S_H0] = tau_hat
                 s[S_TH0] = thf
@@ -439,7 +485,7 @@ def _step(theta, theta_dot, tau_robot, tau_hat, c, s, out, pred):
             if abs(thf - s[S_TH0]) > c[P_CREEP]:
                 d = 1.0 if thf > s[S_TH0] else -1.0
                 _event(cs + acc + d * ts, var_evt, clp, thf, tau_hat, c, s, pred)
-            _predict(clp, tau_hat, s, pred)
+            _predict(clp, tau_hat, c, s, pred)
             # the joint stays held: a hypothesis whose torque leaves the band (beyond a
             # margin for the detection's delay) loses weight by the normal likelihood of
             # its excess, tempered so that evidence_s of held samples count as one
