@@ -8,7 +8,9 @@
   out (time-domain least squares on the moving samples; issue 12), and
   :func:`sufficient_perturbation`, the excitation that moves a joint held by friction;
 - :class:`OnlineImpedanceTracker` / :func:`track_impedance`: K and B (and I) tracked
-  during therapy by recursive least squares with forgetting;
+  during therapy by recursive least squares with forgetting; through active phases by
+  :mod:`~estimation.identify.active` (held where not identifiable), and the split with
+  the tracked K in :mod:`~estimation.identify.tracked_split`;
 - :func:`identify_gravity`: mass and CoM of foot + foot-plate (eq. 3.15-3.16);
 - :func:`robot_profile`, :func:`subject_profile`, :func:`combine_profiles`: profiles
   with provenance.

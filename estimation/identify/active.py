@@ -16,13 +16,13 @@ which is the only thing that can separate it from ``K theta``)::
 ``h = [G theta, 1]``; one row per ``kappa`` (the filter's correlation length), ``r`` the
 passive fit's residual variance. **Identifiability.** When the voluntary torque moves in
 the same band as the angle (the thesis's 0.25-Hz tasks) the data cannot tell ``K theta``
-from ``u``; the filter then sees innovations far larger than ``S`` predicts. For the
-first ``BURN_IN_ROWS`` rows of a phase ``K`` is held (only ``u`` is updated) while a
-running mean of the normalised innovation ``e^2 / S`` is gathered; once that mean exceeds
-``NIS_GATE`` the phase is *latched*: ``K`` stays held for the rest of the phase while
-``P_KK`` keeps growing, so the band widens instead of the filter inventing a stiffness
-(an unlatched gate that reopens lets the grown ``P_KK`` throw K anywhere: +226 N m/rad on
-``ankle-test3``). Without rows (the subject holds the joint still, active-1) ``K`` is
+from ``u``; the filter then sees innovations far larger than ``S`` predicts. A running
+mean of the normalised innovation ``e^2 / S`` is kept; once it exceeds ``NIS_GATE`` the
+phase is *latched*: ``K`` goes back to the passive fit's value and stays held for the
+rest of the phase while ``P_KK`` keeps growing, so the band widens instead of the filter
+inventing a stiffness (a gate that reopens lets the grown ``P_KK`` throw K anywhere:
++226 N m/rad on ``ankle-test3``). Until ``BURN_IN_ROWS`` rows have passed the test the
+estimate shows the passive K. Without rows (the subject holds the joint still, active-1) ``K`` is
 held and its band widens the same way.
 """
 
@@ -41,11 +41,12 @@ VOLUNTARY_RATE_NM = 0.2
 VOLUNTARY_PRIOR_SD_NM = 5.0
 #: Memory of the normalised-innovation mean, rows (~0.3 s at one row per 6 ms).
 NIS_MEMORY_ROWS = 50
-#: Rows at an active phase's start during which K is held and only the test runs.
+#: Rows at an active phase's start before its K is shown (the test needs them).
 BURN_IN_ROWS = 100
 #: Mean normalised innovation above which the rows contradict a slow voluntary torque.
 NIS_GATE = 4.0
-#: The row variance r when no passive fit gave one, N m^2.
+#: The row variance r when no passive fit gave one, N m^2 (K is then held: without the
+#: passive rows' scatter the innovation test has no scale).
 DEFAULT_ROW_VARIANCE_NM2 = 0.05
 
 
@@ -94,6 +95,7 @@ class ActiveStiffnessFilter:
         self.stride = max(int(round(kappa)), 1)
         self.running = False
         self.x = np.zeros(2)
+        self._k0 = 0.0
         self.P = np.eye(2)
         self.q = np.zeros(2)
         self._t = 0
@@ -107,6 +109,7 @@ class ActiveStiffnessFilter:
               sample: int) -> None:
         k = float(stiffness_nm_per_rad)
         self.x = np.array([k, 0.0])
+        self._k0 = k
         self.P = np.diag([float(stiffness_se_nm_per_rad) ** 2, VOLUNTARY_PRIOR_SD_NM ** 2])
         self.q = np.array([(STIFFNESS_RATE * max(abs(k), 1.0)) ** 2, VOLUNTARY_RATE_NM ** 2])
         self._t, self._skip, self._nis = int(sample), 0, 1.0
@@ -117,11 +120,14 @@ class ActiveStiffnessFilter:
     def stop(self) -> None:
         self.running = False
 
-    def feed(self, h: np.ndarray, z: np.ndarray, samples: np.ndarray, r: float) -> None:
-        """The rows ``z = h [K, u]'`` at ``samples`` (one in ``stride`` is used)."""
+    def feed(self, h: np.ndarray, z: np.ndarray, samples: np.ndarray, r: float | None
+             ) -> None:
+        """The rows ``z = h [K, u]'`` at ``samples`` (one in ``stride`` is used); ``r`` the
+        passive rows' variance (None: no passive fit yet, K is held)."""
         if not self.running:
             return
-        r = max(float(r), 1e-9) if r is not None else DEFAULT_ROW_VARIANCE_NM2
+        no_scale = r is None
+        r = DEFAULT_ROW_VARIANCE_NM2 if no_scale else max(float(r), 1e-9)
         a = 1.0 / NIS_MEMORY_ROWS
         for hk, zk, sk in zip(h, z, samples, strict=True):
             self._skip -= 1
@@ -130,18 +136,21 @@ class ActiveStiffnessFilter:
             self._skip = self.stride
             self.P = akf_predict(self.P, self.q, (int(sk) - self._t) * self.dt_s)
             self._t = int(sk)
-            hold = self.latched or self.rows_used < BURN_IN_ROWS
+            hold = self.latched or no_scale
             self.x, self.P, nis = akf_update(self.x, self.P, np.array([hk, 1.0]), zk, r,
                                              hold_first=hold)
             self._nis += a * (min(nis, 100.0) - self._nis)
-            if self.rows_used >= NIS_MEMORY_ROWS and self._nis > NIS_GATE:
-                self.latched = True
+            if (not self.latched and self.rows_used >= NIS_MEMORY_ROWS
+                    and self._nis > NIS_GATE):
+                self.latched = True          # the phase's K: the passive fit's, held
+                self.x[0] = self._k0
             self.rows_used += 1
             self.rows_held += int(hold)
 
     def estimate(self, sample: int) -> ActiveStiffness:
         """K and its standard error at ``sample`` (the band grows since the last row)."""
         p_kk = self.P[0, 0] + self.q[0] * max(int(sample) - self._t, 0) * self.dt_s
-        return ActiveStiffness(float(self.x[0]), math.sqrt(max(p_kk, 0.0)),
+        k = self.x[0] if self.rows_used >= BURN_IN_ROWS else self._k0   # not tested yet
+        return ActiveStiffness(float(k), math.sqrt(max(p_kk, 0.0)),
                                float(-self.x[1]), self.rows_used, self.rows_held,
                                self.latched)

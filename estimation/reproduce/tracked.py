@@ -12,10 +12,12 @@ and per phase:
 - ``rmse_active_fixed`` / ``rmse_active_tracked`` against the simulator's active torque
   (``tau_active_true_nm = tau_ankle + K theta``, the passive K's split, so the
   stiffening counts as active), and ``..._vol_...`` against its voluntary torque
-  (``tau_voluntary_true_nm``, the split the issue asks for: the stiffening not active).
+  (``tau_voluntary_true_nm``, the split the issue asks for: the stiffening not active);
+  ``rmse_vol_oracle``: the same with the true ``K_eff(t)`` in the split, the most any
+  tracking could gain.
 
-``python -m estimation.reproduce.tracked [--seeds 1,2,3] [--estimator kalman]`` prints
-the table (docs/identification.md quotes it).
+:func:`truth_fit` is the best the data allow. ``python -m estimation.reproduce.tracked
+[--seeds 1,2,3] [--estimator kalman]`` prints both (docs/identification.md quotes them).
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ def run_test(protocol: str, seed: int, estimator: str = "kalman",
     k_trk = trk["stiffness_nm_per_rad"]
     act_fix = tau + k_fix * theta
     act_trk = tau + k_trk * theta
+    act_oracle = tau + c["stiffness_true_nm_per_rad"] * theta    # the true K_eff(t)
     rows = []
     for label in dict.fromkeys(phase.tolist()):
         m = phase == label
@@ -66,8 +69,23 @@ def run_test(protocol: str, seed: int, estimator: str = "kalman",
             "rmse_active_tracked": _rms(act_trk[m] - c["tau_active_true_nm"][m]),
             "rmse_vol_fixed": _rms(act_fix[m] - c["tau_voluntary_true_nm"][m]),
             "rmse_vol_tracked": _rms(act_trk[m] - c["tau_voluntary_true_nm"][m]),
+            "rmse_vol_oracle": _rms(act_oracle[m] - c["tau_voluntary_true_nm"][m]),
         })
     return rows
+
+
+def truth_fit(protocol: str, seed: int) -> dict[str, float]:
+    """What the data allow at best: least squares of the simulator's *true* ankle torque on
+    ``[theta, theta_d, 1]`` (a constant voluntary torque) over the active phase, against
+    the mean true ``K_eff``. Far from ``K_eff`` where the voluntary torque moves with the
+    angle, whatever the estimator or the tracker."""
+    res = run_protocol(protocol, seed=seed)
+    c = res.columns
+    m = np.asarray(c["phase"]) != "passive"
+    X = np.column_stack([c["theta_true_rad"][m], c["theta_dot_true_rad_s"][m],
+                         np.ones(int(m.sum()))])
+    p = np.linalg.lstsq(X, -c["tau_ext_nm"][m], rcond=None)[0]
+    return {"k_fit": float(p[0]), "k_eff": float(c["stiffness_true_nm_per_rad"][m].mean())}
 
 
 def experiment(seeds, estimator: str = "kalman", track_active: bool = True
@@ -95,11 +113,17 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     seeds = [int(s) for s in a.seeds.split(",")]
     cols = ("k_eff", "k_tracked", "k_se", "k_err_fixed", "k_err_tracked",
-            "rmse_active_fixed", "rmse_active_tracked", "rmse_vol_fixed", "rmse_vol_tracked")
+            "rmse_active_fixed", "rmse_active_tracked", "rmse_vol_fixed", "rmse_vol_tracked",
+            "rmse_vol_oracle")
     print("test         phase     " + " ".join(f"{c:>12s}" for c in cols))
     for row in experiment(seeds, a.estimator, not a.hold_active):
         print(f"{row['test']:12s} {row['phase']:9s} "
               + " ".join(f"{row[c]:12.3f}" for c in cols))
+    print("least squares of the true ankle torque on [theta, theta_d, 1], active phases:")
+    for name in TESTS:
+        fits = [truth_fit(name, seed) for seed in seeds]
+        print(f"{name:12s} K fit " + " ".join(f"{f['k_fit']:7.1f}" for f in fits)
+              + "   K_eff " + " ".join(f"{f['k_eff']:5.1f}" for f in fits))
     return 0
 
 
