@@ -4,7 +4,8 @@ Errors answer JSON with a readable ``detail``: 401 (no, bad or expired token), 4
 (the role may not), 404 (no such record), 409 (conflict: a second live session on a
 robot, a duplicate code), 422 (bad input: ``detail`` lists each problem with ``loc``
 naming the field, including ``body`` for a body over the size limit), 429 (login
-backoff). Nothing is stored when a request is refused.
+backoff; identification jobs over their limits, :mod:`server.identify_jobs`). Nothing is
+stored when a request is refused.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from fastapi.responses import JSONResponse
 
 from server import contract, headers
 from server.api import router
+from server.identify_jobs import IdentifyJobs
 from server.limits import BodyGate
 from server.settings import Settings
 from sessions.errors import Conflict, NotFound, StoreError, StoreInputError
@@ -50,7 +52,10 @@ def create_app(settings: Settings, store: Store | None = None, *, web: bool = Tr
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
+        if app.state.identify_jobs.closed:   # started again after a shutdown
+            app.state.identify_jobs = IdentifyJobs(app.state.store, settings)
         yield
+        app.state.identify_jobs.close()
         if own_store:
             app.state.store.close()
 
@@ -62,6 +67,7 @@ def create_app(settings: Settings, store: Store | None = None, *, web: bool = Tr
     app.state.settings = settings
     app.state.store = store if store is not None else open_store(
         data_dir=settings.data_dir, database_url=settings.database_url)
+    app.state.identify_jobs = IdentifyJobs(app.state.store, settings)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(StoreError, _store_error)
     app.include_router(router)

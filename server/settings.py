@@ -5,7 +5,8 @@ Environment: ``TALUS_SECRET_KEY`` (required: signs the access tokens),
 ``TALUS_MAX_BODY_BYTES``, ``TALUS_MAX_UPLOAD_BYTES``, ``TALUS_LOGIN_*`` (backoff), and the
 hardening settings of issue 15 (``TALUS_FORWARDED_ALLOW_IPS``, ``TALUS_MAX_INFLATED_BYTES``,
 ``TALUS_MAX_INFLATE_RATIO``, ``TALUS_API_DOCS``, ``TALUS_LIVE_STREAMS_*``,
-``TALUS_VIEWERS_*``, ``TALUS_VIEWER_IDLE_S``; docs/deployment.md lists them all).
+``TALUS_VIEWERS_*``, ``TALUS_VIEWER_IDLE_S``), ``TALUS_IDENTIFY_*`` (identification jobs;
+docs/deployment.md lists them all).
 
 There is no shipped secret. A missing ``TALUS_SECRET_KEY`` is refused with a
 :class:`SettingsError`, unless the data folder holds a ``secret.key`` file that the
@@ -64,6 +65,12 @@ class Settings(BaseSettings):
     viewers_total: int = Field(16, ge=1)
     #: A 3D view nobody has watched for this long is stopped (its thread and port freed).
     viewer_idle_s: float = Field(60.0, gt=0)
+    #: Identification jobs (``POST .../profiles/identify``): worker threads per API process,
+    #: queued or running jobs per user (all processes), and uploads a process holds at once
+    #: (each up to ``max_upload_bytes`` in memory until its job runs); more are a 429.
+    identify_workers: int = Field(2, ge=1, le=32)
+    identify_jobs_per_user: int = Field(4, ge=1)
+    identify_jobs_total: int = Field(16, ge=1)
 
 
 def secret_path(data_dir: str | os.PathLike) -> Path:

@@ -7,6 +7,7 @@
           +-- NotFound (LookupError)  no such subject / session / profile / user
           +-- Conflict              a second live session on a robot, a duplicate code, ...
           +-- StoreInputError (TalusInputError)  a bad value, with the field named
+          +-- LimitReached          too many unfinished jobs (per user or in total)
 
 ``StoreInputError`` also derives from :class:`estimation.errors.TalusInputError`
 (a ``ValueError``) so the CLI reports it like any other bad input.
@@ -35,3 +36,11 @@ class StoreInputError(StoreError, TalusInputError):
     def __init__(self, message: str, *, field: str | None = None):
         super().__init__(message)
         self.field = field
+
+
+class LimitReached(StoreError):
+    """A per-user or total limit is reached (the API answers 429 with ``Retry-After``)."""
+
+    def __init__(self, message: str, *, retry_after_s: float = 5.0):
+        super().__init__(message)
+        self.retry_after_s = retry_after_s

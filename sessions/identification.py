@@ -6,7 +6,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import io
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from estimation.errors import TalusInputError
@@ -53,7 +53,8 @@ def identify_upload(raw: bytes, filename: str, kind: str, kv_nm_per_rad: float,
                     bv_nm_s_per_rad: float, base: Mapping[str, Any] | None, *,
                     method: str = "auto",
                     max_inflated_bytes: int = 512 * 1024 * 1024,
-                    max_inflate_ratio: float = 100.0
+                    max_inflate_ratio: float = 100.0,
+                    progress: Callable[[float, str], None] | None = None
                     ) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
     """(profile JSON, recording provenance, fit quality) of one upload, or StoreInputError.
 
@@ -67,7 +68,10 @@ def identify_upload(raw: bytes, filename: str, kind: str, kv_nm_per_rad: float,
 
     A gzipped upload is inflated in chunks under ``max_inflated_bytes`` and
     ``max_inflate_ratio`` (:func:`sessions.inflate.inflate`); an over-long CSV field is a
-    StoreInputError too (the csv module's ``field larger than field limit``)."""
+    StoreInputError too (the csv module's ``field larger than field limit``).
+
+    ``progress(fraction, stage)``, if given, hears the stages: decoding the upload (0.05),
+    fitting (0.3, once the recording is read) and fitted (0.85)."""
     from estimation.identify import (
         identify_friction,
         identify_impedance,
@@ -85,8 +89,10 @@ def identify_upload(raw: bytes, filename: str, kind: str, kv_nm_per_rad: float,
                               f"and the subject has no profile with friction on this robot "
                               f"(identify the robot's friction first, or use auto/plain)",
                               field="method")
+    report = progress or (lambda _fraction, _stage: None)
     source = {"filename": filename[:200], "sha256": hashlib.sha256(raw).hexdigest(),
               "bytes": len(raw)}
+    report(0.05, "decoding the recording")
     try:
         text = inflate(raw, max_inflated_bytes, max_inflate_ratio) if is_gzip(raw) else raw
         rec = parse_recording(io.StringIO(text.decode("utf-8")), sample_rate_hz=None)
@@ -102,6 +108,7 @@ def identify_upload(raw: bytes, filename: str, kind: str, kv_nm_per_rad: float,
         raise StoreInputError(f"file: {exc}", field="file") from None
     source.update({"samples": len(rec), "duration_s": float(rec.t_s[-1] - rec.t_s[0]),
                    "sample_rate_hz": rec.sample_rate_hz})
+    report(0.3, f"fitting ({kind}, {len(rec)} samples, {source['duration_s']:.1f} s)")
     try:
         if aware:
             assert base_profile is not None
@@ -134,6 +141,7 @@ def identify_upload(raw: bytes, filename: str, kind: str, kv_nm_per_rad: float,
             quality = fit.summary()
     except TalusInputError as exc:
         raise StoreInputError(f"file: {exc}", field="file") from None
+    report(0.85, "fitted")
     return json_safe(profile.to_dict()), source, json_safe(quality)
 
 

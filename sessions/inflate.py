@@ -10,12 +10,16 @@ limit, having held at most the limit plus one chunk:
 (the ratio is checked once the output passes ``RATIO_FLOOR_BYTES``, so small
 uploads, which compress a lot relative to gzip's fixed overhead, are not refused).
 Multi-member gzip files (``cat a.gz b.gz``) are read member by member under the same
-limits. Errors are :class:`InflateError` (a ``ValueError``) naming the limit.
+limits. Errors are :class:`InflateError` (a ``ValueError``) naming the limit
+(:class:`OverLimit` for a limit). :func:`check_limits` runs the same limits over the file
+holding one chunk at a time and refuses only an :class:`OverLimit` (the identify route's
+check before it queues the job).
 """
 
 from __future__ import annotations
 
 import zlib
+from collections.abc import Iterator
 
 CHUNK_BYTES = 1 << 20
 RATIO_FLOOR_BYTES = 1 << 20
@@ -26,13 +30,17 @@ class InflateError(ValueError):
     """Not gzip, truncated, or over a limit (the message says which)."""
 
 
+class OverLimit(InflateError):
+    """The file inflates past a limit (size or ratio)."""
+
+
 def is_gzip(raw: bytes) -> bool:
     return raw[:2] == GZIP_MAGIC
 
 
-def inflate(raw: bytes, max_bytes: int, max_ratio: float) -> bytes:
-    """The decompressed bytes of the gzip ``raw``, or :class:`InflateError` (see module)."""
-    out = bytearray()
+def _inflated_chunks(raw: bytes, max_bytes: int, max_ratio: float) -> Iterator[bytes]:
+    """The decompressed chunks of the gzip ``raw`` under the limits (see module)."""
+    total = 0
     data = memoryview(raw)
     compressed = max(1, len(raw))
     while data:
@@ -43,14 +51,15 @@ def inflate(raw: bytes, max_bytes: int, max_ratio: float) -> bytes:
                 chunk = d.decompress(buf, CHUNK_BYTES)
             except zlib.error as exc:
                 raise InflateError(f"not a readable gzip file ({exc})") from None
-            out += chunk
-            if len(out) > max_bytes:
-                raise InflateError(f"the file inflates to more than {max_bytes} bytes "
-                                   f"(the limit)")
-            if len(out) > RATIO_FLOOR_BYTES and len(out) / compressed > max_ratio:
-                raise InflateError(f"the file inflates more than {max_ratio:g} times its "
-                                   f"compressed size (the limit): refused as a "
-                                   f"decompression bomb")
+            total += len(chunk)
+            if total > max_bytes:
+                raise OverLimit(f"the file inflates to more than {max_bytes} bytes "
+                                f"(the limit)")
+            if total > RATIO_FLOOR_BYTES and total / compressed > max_ratio:
+                raise OverLimit(f"the file inflates more than {max_ratio:g} times its "
+                                f"compressed size (the limit): refused as a "
+                                f"decompression bomb")
+            yield chunk
             buf = d.unconsumed_tail
             if d.eof:
                 break
@@ -60,4 +69,26 @@ def inflate(raw: bytes, max_bytes: int, max_ratio: float) -> bytes:
         data = memoryview(rest) if rest and is_gzip(rest) else memoryview(b"")
         if rest and not is_gzip(rest) and rest.strip(b"\x00"):
             raise InflateError("not a readable gzip file (trailing garbage)")
+
+
+def inflate(raw: bytes, max_bytes: int, max_ratio: float) -> bytes:
+    """The decompressed bytes of the gzip ``raw``, or :class:`InflateError` (see module)."""
+    out = bytearray()
+    for chunk in _inflated_chunks(raw, max_bytes, max_ratio):
+        out += chunk
     return bytes(out)
+
+
+def check_limits(raw: bytes, max_bytes: int, max_ratio: float) -> None:
+    """:class:`OverLimit` if the gzip ``raw`` inflates past a limit; nothing else is
+    checked (a file that is not gzip, or not a readable one, passes: reading it is left to
+    :func:`inflate`). Holds one chunk at a time."""
+    if not is_gzip(raw):
+        return
+    try:
+        for _chunk in _inflated_chunks(raw, max_bytes, max_ratio):
+            pass
+    except OverLimit:
+        raise
+    except InflateError:
+        return

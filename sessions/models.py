@@ -208,3 +208,36 @@ class LoginFailure(Base):
     count: Mapped[int] = mapped_column(sa.Integer)
     last_at: Mapped[datetime] = mapped_column()
     locked_until: Mapped[datetime | None] = mapped_column(nullable=True)
+
+
+class IdentificationJob(Base):
+    """An identification from an uploaded recording, run in the background (revision 0005).
+
+    ``runner_*`` name the API process whose executor holds the job (its upload is held in
+    that process's memory only until the job runs); a job left ``queued`` or ``running`` by
+    a process that is gone reads as ``failed`` (:mod:`sessions.store.jobs`)."""
+
+    __tablename__ = "identification_jobs"
+    __table_args__ = (sa.Index("ix_identification_jobs_user_state", "created_by", "state"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    subject_id: Mapped[int] = mapped_column(sa.ForeignKey("subjects.id"), index=True)
+    robot_id: Mapped[str] = mapped_column(sa.String(64))
+    kind: Mapped[str] = mapped_column(sa.String(16))
+    method: Mapped[str] = mapped_column(sa.String(16))
+    kv_nm_per_rad: Mapped[float] = mapped_column(sa.Float)
+    bv_nm_s_per_rad: Mapped[float] = mapped_column(sa.Float)
+    filename: Mapped[str] = mapped_column(sa.String(200))
+    upload_bytes: Mapped[int] = mapped_column(sa.BigInteger)
+    state: Mapped[str] = mapped_column(sa.String(16))
+    progress: Mapped[float] = mapped_column(sa.Float, default=0.0)
+    message: Mapped[str] = mapped_column(sa.String(500), default="")
+    error: Mapped[str | None] = mapped_column(sa.Text, nullable=True)
+    profile_id: Mapped[int | None] = mapped_column(sa.ForeignKey("profiles.id"), nullable=True)
+    runner_host: Mapped[str] = mapped_column(sa.String(255))
+    runner_pid: Mapped[int] = mapped_column(sa.Integer)
+    runner_id: Mapped[str] = mapped_column(sa.String(64))
+    created_by: Mapped[int | None] = mapped_column(sa.ForeignKey("users.id"), nullable=True)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    started_at: Mapped[datetime | None] = mapped_column(nullable=True)
+    updated_at: Mapped[datetime] = mapped_column(default=utcnow)
+    finished_at: Mapped[datetime | None] = mapped_column(nullable=True)

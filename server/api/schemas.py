@@ -222,6 +222,47 @@ class ProfilePublic(Out):
     created_at: datetime
 
 
+
+# -- identification jobs -----------------------------------------------------------------------
+
+IdentifyKind = Literal["impedance", "friction"]
+#: ``method`` of an impedance upload (sessions.identification.IMPEDANCE_METHODS).
+IdentifyMethod = Literal["auto", "time-domain", "joint", "frequency", "plain"]
+JobState = Literal["queued", "running", "done", "failed"]
+
+
+class IdentificationJobPublic(Out):
+    """An identification from an upload, run in the background (server/identify_jobs.py)."""
+
+    id: int
+    subject_id: int
+    robot_id: str
+    kind: IdentifyKind
+    method: IdentifyMethod
+    kv_nm_per_rad: float
+    bv_nm_s_per_rad: float
+    filename: str
+    upload_bytes: int
+    state: JobState = Field(description="queued, running, then done or failed")
+    progress: float = Field(ge=0, le=1, description="0 to 1, by stage: decoding, fitting, "
+                                                    "storing")
+    message: str = Field(description="the current stage, in words")
+    profile: ProfilePublic | None = Field(description="the new profile version (done)")
+    error: str | None = Field(description="why it failed (failed): what a synchronous call "
+                                          "would have answered as a 422")
+    created_by: int | None
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+
+
+#: The headers of the identify route's answers, as the OpenAPI document gives them.
+LOCATION_HEADER = {"Location": {"description": "the job: /api/v1/identification-jobs/{id}",
+                                "required": True, "schema": {"type": "string"}}}
+RETRY_AFTER_HEADER = {"Retry-After": {"description": "seconds to wait before trying again",
+                                      "required": True,
+                                      "schema": {"type": "integer", "minimum": 1}}}
+
 # -- sessions --------------------------------------------------------------------------------
 
 def _param_type(spec: Any) -> Any:

@@ -3,14 +3,20 @@
 from __future__ import annotations
 
 import json
+import math
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, File, Form, Query, UploadFile, status
+from fastapi import APIRouter, File, Form, HTTPException, Query, Request, UploadFile, status
 from fastapi.responses import Response
 
 from server.api.schemas import (
+    LOCATION_HEADER,
     LOGIN_RESPONSES,
     NOT_FOUND,
+    RETRY_AFTER_HEADER,
+    IdentificationJobPublic,
+    IdentifyKind,
+    IdentifyMethod,
     Message,
     ProfileCreate,
     ProfilePublic,
@@ -22,7 +28,7 @@ from server.api.schemas import (
 )
 from server.deps import PatientReader, PatientWriter, SettingsDep, StoreDep
 from sessions import exports
-from sessions.errors import NotFound
+from sessions.errors import LimitReached, StoreInputError
 
 router = APIRouter(prefix="/subjects", tags=["subjects"], responses=LOGIN_RESPONSES)
 SubjectId = RowId
@@ -106,19 +112,33 @@ def create_profile(subject_id: SubjectId, body: ProfileCreate, user: PatientWrit
                              recording=body.recording, fit_quality=body.fit_quality, by=user)
 
 
-@router.post("/{subject_id}/profiles/identify", response_model=ProfilePublic,
-             status_code=status.HTTP_201_CREATED, responses=NOT_FOUND)
+@router.post("/{subject_id}/profiles/identify", response_model=IdentificationJobPublic,
+             status_code=status.HTTP_202_ACCEPTED, responses={
+                 **NOT_FOUND,
+                 202: {"description": "the job, queued: follow `Location` (GET "
+                                      "/api/v1/identification-jobs/{job_id}) to its end",
+                       "headers": LOCATION_HEADER},
+                 429: {"model": Message, "headers": RETRY_AFTER_HEADER,
+                       "description": "too many identification jobs queued or running "
+                                      "(per user, or held by this server): retry after "
+                                      "`Retry-After` seconds"}})
 def identify_profile(subject_id: SubjectId, user: PatientWriter, store: StoreDep,
-                     settings: SettingsDep,
+                     settings: SettingsDep, request: Request, response: Response,
                      file: Annotated[UploadFile, File(description="recording CSV (.csv or "
                                                                   ".csv.gz)")],
                      robot_id: Annotated[RobotId, Form()],
-                     kind: Annotated[Literal["impedance", "friction"], Form()] = "impedance",
+                     kind: Annotated[IdentifyKind, Form()] = "impedance",
                      kv_nm_per_rad: Annotated[float, Form(ge=0, le=10000)] = 0.0,
                      bv_nm_s_per_rad: Annotated[float, Form(ge=0, le=10000)] = 0.0,
-                     method: Annotated[Literal["auto", "time-domain", "joint", "frequency",
-                                               "plain"], Form()] = "auto") -> dict:
-    """A new profile version identified from an uploaded recording (thesis chapter 3).
+                     method: Annotated[IdentifyMethod, Form()] = "auto") -> dict:
+    """Identify a new profile version from an uploaded recording (thesis chapter 3), as a
+    background job: the answer is ``202`` with the job and its ``Location``; the job ends
+    ``done`` with the new profile version, or ``failed`` with ``error`` saying why (a file
+    that is not a recording CSV, a run that barely moves and the perturbation that would
+    do, a method the base profile cannot serve).
+
+    Checked here: the form fields, the upload's size and (gzip) inflated size and ratio
+    (422 naming ``file``), the subject (404), the job limits (429 with ``Retry-After``).
 
     ``method`` (impedance): ``auto`` takes the base profile's friction out (the
     friction-aware fit of issue 12, its Coulomb level checked against the recording)
@@ -132,20 +152,23 @@ def identify_profile(subject_id: SubjectId, user: PatientWriter, store: StoreDep
     control ``K_v``/``B_v`` (eq. 3.12-3.14); ``friction``: friction from a torque ramp
     (eq. 3.8-3.11). The rest of the profile comes from the subject's latest profile on
     that robot. The provenance records the recording (name, SHA-256) and the fit."""
-    store.get_subject(subject_id)  # 404 before the (slow) fit
-    from sessions import identification
+    from sessions.inflate import OverLimit, check_limits
+    store.get_subject(subject_id)  # 404 before reading the upload
     raw = file.file.read()
-    base = None
     try:
-        base = store.get_profile(subject_id, robot_id)["profile"]
-    except NotFound:
-        pass
-    profile, recording, fit_quality = identification.identify_upload(
-        raw, file.filename or "upload.csv", kind, kv_nm_per_rad, bv_nm_s_per_rad, base,
-        method=method, max_inflated_bytes=settings.max_inflated_bytes,
-        max_inflate_ratio=settings.max_inflate_ratio)
-    return store.add_profile(subject_id, robot_id, profile, source=f"identification:{kind}",
-                             recording=recording, fit_quality=fit_quality, by=user)
+        check_limits(raw, settings.max_inflated_bytes, settings.max_inflate_ratio)
+    except OverLimit as exc:
+        raise StoreInputError(f"file: {exc}", field="file") from None
+    try:
+        job = request.app.state.identify_jobs.submit(
+            subject_id, robot_id, raw, file.filename or "upload.csv", kind=kind, method=method,
+            kv_nm_per_rad=kv_nm_per_rad, bv_nm_s_per_rad=bv_nm_s_per_rad, user=user)
+    except LimitReached as exc:
+        raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS, detail=str(exc),
+                            headers={"Retry-After": str(max(1, math.ceil(exc.retry_after_s)))}
+                            ) from None
+    response.headers["Location"] = f"/api/v1/identification-jobs/{job['id']}"
+    return job
 
 
 @router.get("/{subject_id}/progress", responses={

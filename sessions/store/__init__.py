@@ -26,7 +26,8 @@ missing record :class:`NotFound`, a conflicting one :class:`Conflict`.
 - :mod:`~sessions.store.readings`: the recorder and the sample reads;
 - :mod:`~sessions.store.metrics`: the per-phase and per-session metrics;
 - :mod:`~sessions.store.recovery`: sessions left live by a dead recorder;
-- :mod:`~sessions.store.handover`: what a worker taking over a robot reads.
+- :mod:`~sessions.store.handover`: what a worker taking over a robot reads;
+- :mod:`~sessions.store.jobs`: identification jobs (state, progress, result).
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ from sessions import db
 from sessions.errors import Conflict, NotFound, StoreError, StoreInputError
 from sessions.store.base import json_safe
 from sessions.store.handover import HandoverMixin
+from sessions.store.jobs import JobsMixin
 from sessions.store.lifecycle import WORKER_PARAMS, LifecycleMixin
 from sessions.store.metrics import LAG_WINDOW_SAMPLES, MetricsMixin
 from sessions.store.readings import ReadingsMixin
@@ -62,7 +64,7 @@ __all__ = [
 
 
 class Store(UsersMixin, TokensMixin, SubjectsMixin, LifecycleMixin, ReadingsMixin, MetricsMixin,
-            RecoveryMixin, HandoverMixin):
+            RecoveryMixin, HandoverMixin, JobsMixin):
     """One database. Thread-safe: every call takes a pooled connection of its own."""
 
 

@@ -48,6 +48,7 @@ MATRIX = {
     ("GET", S + "/profiles/{robot_id}/versions/{version}"): READ,
     ("GET", S + "/progress"): READ,
     ("GET", S + "/report"): READ,
+    ("GET", "/api/v1/identification-jobs/{job_id}"): READ,
     ("GET", "/api/v1/sessions"): READ,
     ("POST", "/api/v1/sessions"): WRITE,
     ("GET", X): READ,
@@ -85,13 +86,19 @@ def world(store, users, new_code):
         rec.append(seq, smp, est)
     victim = store.create_user(new_code("victim"), security.hash_password("password-123"),
                                "clinician")
-    return {"subject": subject, "session": sess, "victim": victim, "new_code": new_code}
+    job = store.create_identification_job(subject["id"], "robot-authz", kind="impedance",
+                                          method="auto", kv_nm_per_rad=5, bv_nm_s_per_rad=0,
+                                          filename="x.csv", upload_bytes=1,
+                                          runner_id="authz", max_unfinished=1)
+    return {"subject": subject, "session": sess, "victim": victim, "new_code": new_code,
+            "job": job}
 
 
 def _request(world, method, path, role):
     new_code = world["new_code"]
     ids = {"subject_id": world["subject"]["id"], "session_id": world["session"]["id"],
-           "user_id": world["victim"]["id"], "robot_id": "robot-authz", "version": 1}
+           "user_id": world["victim"]["id"], "robot_id": "robot-authz", "version": 1,
+           "job_id": world["job"]["id"]}
     url = path.format(**ids)
     body = None
     if (method, path) == ("POST", "/api/v1/users"):

@@ -6,15 +6,27 @@ import re
 
 import pytest
 
+from tests.support.jobs import follow
 from tests.support.store import EXAMPLE_PROFILE
 
 
-def _upload(client, auth, subject, raw, *, name="kv5.csv.gz", mime="application/gzip",
-            **form):
+def _post(client, auth, subject, raw, *, name="kv5.csv.gz", mime="application/gzip",
+          role="therapist", **form):
     return client.post(f"/api/v1/subjects/{subject['id']}/profiles/identify",
                        data={"robot_id": "robot-id", "kind": "impedance", "kv_nm_per_rad": "5",
                              **form},
-                       files={"file": (name, raw, mime)}, headers=auth["therapist"])
+                       files={"file": (name, raw, mime)}, headers=auth[role])
+
+
+def _identify(client, auth, subject, raw, **kw):
+    """The finished job of an upload (202, then followed to its end)."""
+    return follow(client, _post(client, auth, subject, raw, **kw), auth["therapist"])
+
+
+def _profile_of(job):
+    assert job["state"] == "done", job
+    assert job["progress"] == 1.0 and job["error"] is None and job["finished_at"]
+    return job["profile"]
 
 
 def test_frictionless_run_against_a_profile_claiming_friction(client, auth, subject, store,
@@ -27,9 +39,7 @@ def test_frictionless_run_against_a_profile_claiming_friction(client, auth, subj
     B is the truth minus 0.61. The plain fit beside it has the whole 1.992."""
     store.add_profile(subject["id"], "robot-id", EXAMPLE_PROFILE)   # base: gravity, friction
     raw = (recordings_dir / "ankle-identification-kv5.csv.gz").read_bytes()
-    r = _upload(client, auth, subject, raw)
-    assert r.status_code == 201, r.text
-    out = r.json()
+    out = _profile_of(_identify(client, auth, subject, raw))
     assert out["version"] == 2 and out["source"] == "identification:impedance"
     q = out["fit_quality"]
     assert q["fit"] == "friction-aware" and q["method"] == "auto"
@@ -52,9 +62,7 @@ def test_frictionless_run_against_a_profile_claiming_friction(client, auth, subj
 def test_plain_method_is_the_old_fit(client, auth, subject, store, recordings_dir):
     store.add_profile(subject["id"], "robot-id", EXAMPLE_PROFILE)
     raw = (recordings_dir / "ankle-identification-kv5.csv.gz").read_bytes()
-    r = _upload(client, auth, subject, raw, method="plain")
-    assert r.status_code == 201, r.text
-    out = r.json()
+    out = _profile_of(_identify(client, auth, subject, raw, method="plain"))
     assert out["fit_quality"]["fit"] == "plain" and out["fit_quality"]["warnings"] == []
     assert out["profile"]["damping_nm_s_per_rad"] == pytest.approx(1.992, rel=0.1)
     assert out["profile"]["stiffness_nm_per_rad"] == pytest.approx(29.78, rel=0.1)
@@ -62,12 +70,12 @@ def test_plain_method_is_the_old_fit(client, auth, subject, store, recordings_di
 
 def test_no_base_friction_uses_the_plain_fit(client, auth, subject, recordings_dir):
     raw = (recordings_dir / "ankle-identification-kv5.csv.gz").read_bytes()
-    r = _upload(client, auth, subject, raw)              # no base profile at all
-    assert r.status_code == 201, r.text
-    assert r.json()["fit_quality"]["fit"] == "plain"
-    assert r.json()["profile"]["inertia_kg_m2"] == pytest.approx(0.04, rel=0.1)
-    r = _upload(client, auth, subject, raw, method="joint")
-    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["method"]
+    out = _profile_of(_identify(client, auth, subject, raw))     # no base profile at all
+    assert out["fit_quality"]["fit"] == "plain"
+    assert out["profile"]["inertia_kg_m2"] == pytest.approx(0.04, rel=0.1)
+    job = _identify(client, auth, subject, raw, method="joint")
+    assert job["state"] == "failed" and job["profile"] is None
+    assert job["error"].startswith("method: joint takes the base profile's friction out")
 
 
 def _friction_run_csv(amplitude_nm: float) -> bytes:
@@ -85,9 +93,8 @@ def test_thesis_friction_run_is_recovered_where_the_plain_fit_is_biased(client, 
     within 10 %
     of the plant in I, B, K; the plain fit's B is far off (issue 12: +160...+340 %)."""
     store.add_profile(subject["id"], "robot-id", EXAMPLE_PROFILE)   # the thesis's friction
-    r = _upload(client, auth, subject, _friction_run_csv(20.0), name="f.csv", mime="text/csv")
-    assert r.status_code == 201, r.text
-    out = r.json()
+    out = _profile_of(_identify(client, auth, subject, _friction_run_csv(20.0), name="f.csv",
+                                mime="text/csv"))
     q = out["fit_quality"]
     assert q["fit"] == "friction-aware" and q["warnings"] == [] and q["moving_share"] >= 0.45
     assert out["profile"]["inertia_kg_m2"] == pytest.approx(0.04, rel=0.1)
@@ -100,29 +107,26 @@ def test_thesis_friction_run_is_recovered_where_the_plain_fit_is_biased(client, 
 
 def test_run_that_barely_moves_is_refused_naming_a_perturbation(client, auth, subject, store):
     store.add_profile(subject["id"], "robot-id", EXAMPLE_PROFILE)
-    r = _upload(client, auth, subject, _friction_run_csv(3.0), name="f.csv", mime="text/csv")
-    assert r.status_code == 422, r.text
-    detail = r.json()["detail"][0]
-    assert detail["loc"] == ["file"] and "barely moves" in detail["msg"]
-    peak = float(re.search(r"perturbation of ([0-9.]+) N m peak", detail["msg"]).group(1))
+    job = _identify(client, auth, subject, _friction_run_csv(3.0), name="f.csv", mime="text/csv")
+    assert job["state"] == "failed" and job["profile"] is None, job
+    assert job["error"].startswith("file: ") and "barely moves" in job["error"]
+    peak = float(re.search(r"perturbation of ([0-9.]+) N m peak", job["error"]).group(1))
     assert 3.0 < peak < 23.0         # more than this run's, within the actuator's limit
     assert len(store.list_profiles(subject["id"])) == 1
 
 
 def test_a_ramp_is_not_an_impedance_run(client, auth, subject, store, recordings_dir):
     raw = (recordings_dir / "friction-ramp-10nm-per-s.csv.gz").read_bytes()
-    r = client.post(f"/api/v1/subjects/{subject['id']}/profiles/identify",
-                    data={"robot_id": "robot-id", "kind": "impedance", "kv_nm_per_rad": "5"},
-                    files={"file": ("ramp.csv.gz", raw, "application/gzip")},
-                    headers=auth["therapist"])
-    assert r.status_code == 422
-    assert r.json()["detail"][0]["loc"] == ["file"]
+    job = _identify(client, auth, subject, raw, name="ramp.csv.gz")
+    assert job["state"] == "failed" and job["error"].startswith("file: ")
     assert store.list_profiles(subject["id"]) == []
 
 
-def test_garbage_upload_is_422_naming_file(client, auth, subject):
-    r = client.post(f"/api/v1/subjects/{subject['id']}/profiles/identify",
-                    data={"robot_id": "robot-id"},
-                    files={"file": ("x.csv", b"\x00\x01garbage", "text/csv")},
-                    headers=auth["therapist"])
-    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["file"]
+def test_garbage_upload_fails_the_job_naming_file(client, auth, subject, store):
+    job = _identify(client, auth, subject, b"\x00\x01garbage", name="x.csv", mime="text/csv")
+    assert job["state"] == "failed" and job["profile"] is None
+    assert job["error"].startswith("file: ") and "'t_s' is missing" in job["error"]
+    png = b"\x89PNG\r\n\x1a\n" + bytes(range(256))           # what schemathesis sends
+    job = _identify(client, auth, subject, png, name="x.png", mime="image/png")
+    assert job["state"] == "failed" and job["error"].startswith("file: ")
+    assert store.list_profiles(subject["id"]) == []
