@@ -68,10 +68,12 @@ averaged velocity tells rest (below ``rest_fraction * delta``) from a slow slip.
 - while the joint stays at rest, a hypothesis that leaves the band (by more than
   ``edge_margin * tau_s``) loses weight by the normal likelihood of its excess, tempered so
   that ``evidence_s`` of samples count as one observation; no weight falls below
-  ``weight_floor``, A starts with the most (``1 - 3 prior_weight``).
+  ``weight_floor``, A starts with the most (``1 - 3 prior_weight - prior_estimator_weight``;
+  B, T and R start at the floor and carry nothing until a transition speaks for them).
 
 Projection onto a band that holds the truth never moves a point away from it, so at rest
 the estimate is never outside (H) and never worse than the hypotheses it mixes, projected.
+(``I theta_dd``, itself an estimate, widens that band on its side instead of shifting it.)
 
 **While moving.** The point is the estimator's, plus the correction the break-away handed
 it, decaying as the estimator catches up: ``(y_A - tau_hat) e^(-t / offset_s)`` weighed by
@@ -133,7 +135,8 @@ INTERVAL_PARAMS: dict[str, tuple[float, str, str]] = {
     "creep_angle_rad": (3.0e-4, "rad", "angle change inside a hold that counts as a creep"),
     "evidence_s": (0.05, "s", "time over which held samples count as one observation"),
     "weight_floor": (0.02, "", "least weight a hypothesis keeps"),
-    "prior_weight": (0.05, "", "initial weight of hypotheses B and T"),
+    "prior_weight": (0.02, "", "initial weight of hypotheses B, T and R (at the floor: "
+                     "they carry nothing until a transition speaks for them)"),
     "prior_estimator_weight": (0.3, "", "initial weight of hypothesis E (A, passive, has the "
                                "rest)"),
     "lp_s": (0.01, "s", "low-pass time constant of the inversion and the estimate"),
@@ -511,7 +514,7 @@ def _step(theta, theta_dot, tau_robot, tau_hat, c, s, out, pred):
             # above: the joint may be slipping between the samples read as still)
             gate = max(c[P_SLIP_GATE] * ts, c[P_GATE_FLOOR])
             if (centre - cs) ** 2 + s[S_CVAR] <= gate * gate:
-                y = min(max(y, centre + acc - ts), centre + acc + ts)
+                y = min(max(y, centre + min(acc, 0.0) - ts), centre + max(acc, 0.0) + ts)
         lo = min(centre + acc - half - c[P_ACC_K] * abs(acc), y)
         hi = max(centre + acc + half + c[P_ACC_K] * abs(acc), y)
         s[S_T_REL] = 0.0
