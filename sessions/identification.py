@@ -154,17 +154,18 @@ def accept_online_fit(store: Any, session_id: int, by: Any = None) -> dict[str, 
     ``I, B, K``. The rest of the profile is the session's own profile, or the subject's
     latest on the session's robot. The version's provenance is "online, session N,
     phases ..." (:func:`estimation.identify.online_profile`), its source
-    ``identification:online``, its fit quality the event's payload. StoreInputError on
-    ``session_id`` when the session has no accepted fit or no profile to start from."""
+    ``identification:online``, its fit quality the event's payload. Conflict (the session's
+    state, not the request, is in the way: the API's 409) when the session has no accepted
+    fit, no profile to start from, or an unreadable stored fit."""
     from estimation.identify import TrackedImpedance, online_profile
-    from sessions.errors import NotFound
+    from sessions.errors import Conflict, NotFound
     sess = store.get_session(session_id, compute_stale=False)
     found = [e for e in sess.get("events", [])
              if e["kind"] == "identification" and (e["payload"] or {}).get("accepted")]
     if not found:
-        raise StoreInputError("session_id: this session has no accepted online fit (the "
-                              "worker's tracker needs about 10 s of passive movement with "
-                              "K known within 5 % and B within 10 %)", field="session_id")
+        raise Conflict("this session has no accepted online fit (the worker's tracker needs "
+                       "about 10 s of passive movement with K known within 5 % and B within "
+                       "10 %)")
     event = max(found, key=lambda e: e["id"])
     payload = event["payload"]
     base = sess.get("profile")
@@ -172,15 +173,13 @@ def accept_online_fit(store: Any, session_id: int, by: Any = None) -> dict[str, 
         try:
             base = store.get_profile(sess["subject_id"], sess["robot_id"])["profile"]
         except NotFound:
-            raise StoreInputError("session_id: no profile to start from (the session has "
-                                  "none and the subject has none on its robot)",
-                                  field="session_id") from None
+            raise Conflict("no profile to start from (the session has none and the subject "
+                           "has none on its robot)") from None
     fields = set(TrackedImpedance.__dataclass_fields__)
     try:
         tracked = TrackedImpedance(**{k: payload["accepted"][k] for k in fields})
     except (KeyError, TypeError) as exc:
-        raise StoreInputError(f"session_id: the stored online fit is unreadable ({exc})",
-                              field="session_id") from None
+        raise Conflict(f"the stored online fit is unreadable ({exc})") from None
     phases = [str(p) for p in payload.get("passive_phases") or [payload.get("phase", "")]]
     profile = online_profile(tracked, base=Profile.from_dict(base), session=session_id,
                              phases=phases)

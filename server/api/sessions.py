@@ -110,12 +110,16 @@ def add_mark(session_id: SessionId, body: MarkCreate, user: SessionRunner,
 
 
 @router.post("/{session_id}/identification/accept", response_model=ProfilePublic,
-             status_code=status.HTTP_201_CREATED, responses=NOT_FOUND)
+             status_code=status.HTTP_201_CREATED,
+             responses={**NOT_FOUND, 409: {"model": Message,
+                                           "description": "the session has no accepted "
+                                                          "online fit (or no profile to "
+                                                          "start from)"}})
 def accept_online_fit(session_id: SessionId, user: PatientWriter, store: StoreDep) -> dict:
     """The session's accepted online fit (the worker's tracked K and B, issue 12) as a new
     profile version of the subject on the session's robot: provenance "online, session N,
-    phases ...", source ``identification:online``; audited. 422 on ``session_id`` when the
-    session has no accepted fit (docs/identification.md)."""
+    phases ...", source ``identification:online``; audited. 409 when the session has no
+    accepted fit (docs/identification.md)."""
     from sessions.identification import accept_online_fit as accept
     return accept(store, session_id, by=user)
 

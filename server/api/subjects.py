@@ -117,7 +117,10 @@ def create_profile(subject_id: SubjectId, body: ProfileCreate, user: PatientWrit
                  **NOT_FOUND,
                  202: {"description": "the job, queued: follow `Location` (GET "
                                       "/api/v1/identification-jobs/{job_id}) to its end",
-                       "headers": LOCATION_HEADER},
+                       "headers": LOCATION_HEADER, "links": {"GetIdentificationJob": {
+                           "operationRef": "#/paths/~1api~1v1~1identification-jobs~1{job_id}"
+                                           "/get",
+                           "parameters": {"job_id": "$response.body#/id"}}}},
                  429: {"model": Message, "headers": RETRY_AFTER_HEADER,
                        "description": "too many identification jobs queued or running "
                                       "(per user, or held by this server): retry after "

@@ -1,5 +1,6 @@
 """Finding 1 (upload bomb) and 11 (an over-long CSV field): the identify upload is
-inflated in bounded chunks, and a bad file is a clear 422 naming ``file``."""
+inflated in bounded chunks; a bomb is a 422 naming ``file`` before any job is queued, and
+a file that cannot be read fails its identification job with a clear ``file:`` message."""
 
 from __future__ import annotations
 
@@ -49,6 +50,7 @@ def test_inflate_reads_real_gzip_including_several_members():
 
 
 def test_the_identify_route_refuses_a_bomb_with_422(client, auth, session, store):
+    """Before any job is queued: the inflate limits are checked in the request."""
     sid = session["subject_id"]
     r = client.post(f"/api/v1/subjects/{sid}/profiles/identify", headers=auth["therapist"],
                     files={"file": ("bomb.csv.gz", _bomb(200), "application/gzip")},
@@ -59,14 +61,19 @@ def test_the_identify_route_refuses_a_bomb_with_422(client, auth, session, store
     assert len(store.list_profiles(sid)) == 1          # nothing stored
 
 
-def test_an_over_long_csv_field_is_a_422_not_a_500(client, auth, session):
+def test_an_over_long_csv_field_fails_the_job_clearly_not_a_500(client, auth, session):
+    """(The upload is identified as a background job: the message that was the 422's is
+    the failed job's ``error``.)"""
     import csv
+
+    from tests.support.jobs import follow
     sid = session["subject_id"]
     long_field = "1" * (csv.field_size_limit() + 10)
     body = f"t_s,theta_rad,theta_dot_rad_s,tau_robot_nm\n{long_field},0,0,0\n".encode()
     r = client.post(f"/api/v1/subjects/{sid}/profiles/identify", headers=auth["therapist"],
                     files={"file": ("long.csv", body, "text/csv")},
                     data={"robot_id": "robot-sec"})
-    assert r.status_code == 422, r.text
-    (d,) = r.json()["detail"]
-    assert d["loc"] == ["file"] and "field" in d["msg"]
+    job = follow(client, r, auth["therapist"])
+    assert job["state"] == "failed", job
+    assert job["error"].startswith("file: not a readable CSV recording")
+    assert f"at most {csv.field_size_limit()} characters" in job["error"]

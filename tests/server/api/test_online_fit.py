@@ -88,13 +88,15 @@ def test_only_therapists_and_admins_accept(client, auth, subject, store, tracked
         assert r.status_code == 403, (role, r.text)
 
 
-def test_a_session_without_an_accepted_fit_is_422(client, auth, subject, store,
+def test_a_session_without_an_accepted_fit_is_409(client, auth, subject, store,
                                                   tracked_events):
     early = [(k, t, {**p, "accepted": None}) for k, t, p in tracked_events]
     sess = _session_with(store, subject, early)
     r = client.post(f"/api/v1/sessions/{sess['id']}/identification/accept",
                     headers=auth["therapist"])
-    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["session_id"]
+    # the session's state is in the way, not the request (a 422 would say the request
+    # was invalid, which the schema says it is not)
+    assert r.status_code == 409 and "no accepted online fit" in r.json()["detail"]
     assert len(store.list_profiles(subject["id"])) == 1
     r = client.post("/api/v1/sessions/999999/identification/accept",
                     headers=auth["therapist"])

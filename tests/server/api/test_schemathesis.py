@@ -94,10 +94,9 @@ def test_every_schemathesis_check_holds(fuzz_env, mode):
 
     checks = _all_checks()
     assert len(checks) >= 10
-    # The one check a schema cannot make hold: an upload's bytes are `format: binary`, so
-    # schemathesis counts any file (a PNG) as valid data, while a file that is not a
-    # recording CSV is refused with 422 (RFC 9110: well-formed, not processable).
-    upload_checks = [c for c in checks if c.__name__ != "positive_data_acceptance"]
+    # (every check on every route, the upload's too: a file that is not a recording CSV
+    # is accepted, 202, and fails its identification job; tests/server/api/
+    # test_identification_jobs.py)
     schema = schemathesis.openapi.from_asgi("/openapi.json", fuzz_env["app"])
     failures: list[str] = []
     for op in (r.ok() for r in schema.get_all_operations()):
@@ -112,8 +111,7 @@ def test_every_schemathesis_check_holds(fuzz_env, mode):
             token = fuzz_env["admin" if admin_path else "therapist"]
             try:
                 case.call_and_validate(headers={"Authorization": f"Bearer {token}"},
-                                       checks=upload_checks if case.path.endswith(
-                                           "/identify") else checks)
+                                       checks=checks)
             except (AssertionError, FailureGroup) as exc:
                 failures.append(f"{case.method} {case.formatted_path}: {exc}"[:600])
 
