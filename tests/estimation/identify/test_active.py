@@ -115,3 +115,19 @@ def test_estimate_track_impedance_option(tmp_path, capsys):
                                atol=1e-6)
     np.testing.assert_array_equal(a["tau_ankle_nm"], b["tau_ankle_nm"])   # estimator untouched
     assert "stiffness_nm_per_rad" not in a.dtype.names
+
+
+def test_the_tracked_split_changes_nothing_on_ankle_test_3():
+    """The figures behind "off by default" (docs/identification.md): on the active phase
+    the tracked split is the fixed one to within 0.01 N m, and even the true K_eff(t)
+    would gain little beside the estimator's own error."""
+    from estimation.reproduce.tracked import run_test, truth_fit
+    rows = {r["phase"]: r for r in run_test("ankle-test3", seed=1)}
+    a = rows["active-2"]
+    assert abs(a["rmse_active_tracked"] - a["rmse_active_fixed"]) < 0.01
+    assert abs(a["rmse_vol_tracked"] - a["rmse_vol_fixed"]) < 0.01
+    assert a["rmse_vol_oracle"] < a["rmse_vol_fixed"] < 1.3 * a["rmse_vol_oracle"]
+    assert rows["passive"]["rmse_active_tracked"] == pytest.approx(
+        rows["passive"]["rmse_active_fixed"], abs=0.005)
+    fit = truth_fit("ankle-test3", seed=1)        # even the true torques do not give K_eff
+    assert abs(fit["k_fit"] - fit["k_eff"]) > 50.0
