@@ -162,7 +162,7 @@ INTERVAL_PARAMS: dict[str, tuple[float, str, str]] = {
     "follow_info": (1.5, "(N m)^2", "centre change dc^2 at which one transition moves "
                     "hypothesis R's gain beta 63 % of the way to its dy / dc"),
     "follow_max": (6.0, "", "largest |beta| hypothesis R carries"),
-    "surprise_z": (5.0, "", "a transition missed by the point by more than this many sd is a "
+    "surprise_z": (4.0, "", "a transition missed by the point by more than this many sd is a "
                    "change of behaviour: E takes the weight (0: never)"),
 }
 

@@ -11,6 +11,7 @@ import pytest
 
 from estimation.estimators import ESTIMATOR_NAMES, estimate_batch, make_estimator
 from estimation.intervals import (
+    S_BETA,
     IntervalTracker,
     coverage,
     intervals_batch,
@@ -165,3 +166,25 @@ def test_split_bands_carry_the_stiffness_error_and_the_interval():
                                np.hypot([0.3, 4.0, 0.1], half))
     np.testing.assert_allclose(b["tau_active_hi_nm"] - b["tau_active_nm"],
                                np.hypot([0.4, 4.0, 0.2], half))
+
+
+def test_held_point_learns_the_subjects_law_against_the_robot():
+    """Ankle test 3 (active-2, the thesis's friction): the subject moves against the robot,
+    so while the joint is held its torque changes about (K + 2 K_v) / K_v times as fast as
+    the robot's (the subject model's feedforward, sec. 5.1); hypothesis R measures that gain
+    at the transitions, and the point beats the estimator alone (a seed the report does
+    not use)."""
+    res = run_protocol("ankle-test3", seed=8)
+    c, p = res.columns, res.profile
+    raw = estimate_batch("kalman", p, c["theta_rad"], c["theta_dot_rad_s"], c["tau_robot_nm"],
+                         intervals=False).tau_ankle_nm
+    tracker = IntervalTracker(p)
+    iv = tracker.process(c["theta_rad"], c["theta_dot_rad_s"], c["tau_robot_nm"], raw)
+    active = np.asarray(c["phase"]) == "active-2"
+    kv = float(c["kv_nm_per_rad"][active][-1])
+    law = (p.stiffness_nm_per_rad + 2.0 * kv) / kv
+    assert 0.7 * law < tracker.s[S_BETA] < 1.5 * law
+    y = c["tau_ext_nm"][active]
+    rmse_now = np.sqrt(np.mean((iv.tau_ankle_nm[active] - y) ** 2))
+    rmse_raw = np.sqrt(np.mean((raw[active] - y) ** 2))
+    assert rmse_now < 0.9 * rmse_raw
