@@ -83,6 +83,9 @@ def run(args: argparse.Namespace) -> int:
     profile = _common.read_profile(args.profile)
     rec = read_recording(args.recording, sample_rate_hz=rate or None)
     dt_s = 1.0 / rate if rate else rec.dt_s
+    if args.track_impedance and rec.phase is None:
+        raise ParameterError("--track-impedance needs the recording's phase column "
+                             "(the passive phases are where K is learnt)")
     est = make_estimator(args.estimator, profile, dt_s, params)
     n = len(rec)
     if n * dt_s > PROGRESS_MIN_S:
@@ -102,9 +105,6 @@ def run(args: argparse.Namespace) -> int:
     tracked = None
     if args.track_impedance:
         from estimation.identify.tracked_split import passive_mask, tracked_stiffness
-        if rec.phase is None:
-            raise ParameterError("--track-impedance needs the recording's phase column "
-                                 "(the passive phases are where K is learnt)")
         tracked = tracked_stiffness(rec.theta_rad, rec.tau_robot_nm,
                                     passive_mask(rec.phase, n), profile, dt_s=dt_s)
         k_split = tracked["stiffness_nm_per_rad"]

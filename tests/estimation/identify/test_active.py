@@ -115,6 +115,16 @@ def test_estimate_track_impedance_option(tmp_path, capsys):
                                atol=1e-6)
     np.testing.assert_array_equal(a["tau_ankle_nm"], b["tau_ankle_nm"])   # estimator untouched
     assert "stiffness_nm_per_rad" not in a.dtype.names
+    # without a phase column there is nothing to learn K from: refused, naming the option
+    lines = rec.read_text().splitlines()
+    i = lines[0].split(",").index("phase")
+    bare = tmp_path / "bare.csv"
+    bare.write_text("\n".join(",".join(c for j, c in enumerate(ln.split(",")) if j != i)
+                              for ln in lines) + "\n")
+    capsys.readouterr()
+    assert main(["estimate", str(bare), "--profile", str(prof), "-o", str(tmp_path / "x.csv"),
+                 "--track-impedance"]) != 0
+    assert "--track-impedance needs the recording's phase column" in capsys.readouterr().err
 
 
 def test_the_tracked_split_changes_nothing_on_ankle_test_3():
