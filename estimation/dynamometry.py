@@ -215,6 +215,7 @@ class DynamometryAccumulator:
         self._wave = {k: [0.0, 0, 0.0] for k in ("robot", "ankle")}   # sum sq, n, max |.|
         self._rest: dict[str, np.ndarray] = {}
         self._blocks: dict[str, list[np.ndarray]] = {k: [] for k in _KEEP}
+        self._packed = 0      # leading entries of each list that are packed runs
 
     def add(self, batch: Mapping[str, np.ndarray]) -> None:
         """Add samples: ``batch`` maps :data:`CHANNELS` names to equal-length arrays."""
@@ -259,10 +260,16 @@ class DynamometryAccumulator:
         if self._rest:
             cols = {k: np.concatenate([self._rest[k], v]) for k, v in cols.items()}
         m = cols["t_s"].size // self.block * self.block
-        self._rest = {k: v[m:] for k, v in cols.items()}
+        self._rest = {k: v[m:].copy() for k, v in cols.items()}   # not a view of the batch
         if m:
             for k, v in cols.items():
                 self._blocks[k].append(_block_mean(v[:m], self.block))
+            # every 32 batches, one array of their block means: a long pass keeps a few
+            # arrays, not a trail of small ones each pinning a heap page among temporaries
+            if len(self._blocks["t_s"]) > self._packed + 32:
+                for parts in self._blocks.values():
+                    parts[self._packed:] = [np.concatenate(parts[self._packed:])]
+                self._packed += 1
 
     def block_means(self) -> dict[str, np.ndarray]:
         """The block means so far, the last partial block included."""

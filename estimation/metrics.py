@@ -22,7 +22,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
+from scipy import fft as sp_fft
 
 # the dynamometry metrics (issue 16) live in their own module; re-exported here
 from estimation.dynamometry import Dynamometry, dynamometry, session_dynamometry  # noqa: F401
@@ -98,17 +98,17 @@ def time_lag_s(estimate: np.ndarray, reference: np.ndarray, dt_s: float,
     est = np.asarray(estimate, dtype=float)
     ref = np.asarray(reference, dtype=float)
     ok = np.isfinite(est) & np.isfinite(ref)
-    est = est[ok] - est[ok].mean()
-    ref = ref[ok] - ref[ok].mean()
+    est = est[ok]
+    est -= est.mean()
+    ref = ref[ok]
+    ref -= ref.mean()
+    del ok
     n = est.size
     if n < 3 or not (np.any(est) and np.any(ref)):
         return math.nan
-    xc = signal.correlate(est, ref, mode="full", method="fft")
-    lags = signal.correlation_lags(n, n, mode="full")
     max_lag = min(int(round(max_lag_s / dt_s)), n - 3)
-    window = np.abs(lags) <= max_lag
-    xc, lags = xc[window], lags[window]
-    xc = _pearson_per_lag(est, ref, lags, xc)
+    lags = np.arange(-max_lag, max_lag + 1)
+    xc = _pearson_per_lag(est, ref, lags, _cross_correlation(est, ref, max_lag))
     k = int(np.argmax(xc))
     frac = 0.0
     if 0 < k < xc.size - 1:
@@ -119,20 +119,44 @@ def time_lag_s(estimate: np.ndarray, reference: np.ndarray, dt_s: float,
     return float((lags[k] + frac) * dt_s)
 
 
+def _cross_correlation(est: np.ndarray, ref: np.ndarray, max_lag: int) -> np.ndarray:
+    """``sum_i est[i + L] * ref[i]`` for ``L = -max_lag .. max_lag``: the products of
+    ``scipy.signal.correlate(est, ref, method="fft")`` (the same transforms, so the same
+    numbers), with one spectrum at a time and only the lags asked for kept (a third of
+    the memory of the full correlation: it ran on every long phase's window)."""
+    n = est.size
+    size = sp_fft.next_fast_len(2 * n - 1, True)
+    spec = sp_fft.rfft(est, size)
+    spec *= sp_fft.rfft(ref[::-1], size)
+    full = sp_fft.irfft(spec, size)       # full[j] is the lag j - (n - 1)
+    del spec
+    return full[n - 1 - max_lag:n + max_lag].copy()
+
+
+def _cumsum0(v: np.ndarray) -> np.ndarray:
+    out = np.empty(v.size + 1)
+    out[0] = 0.0
+    np.cumsum(v, out=out[1:])
+    return out
+
+
 def _pearson_per_lag(est: np.ndarray, ref: np.ndarray, lags: np.ndarray,
                      sxy: np.ndarray) -> np.ndarray:
     """Correlation coefficient of ``est[i + L]`` with ``ref[i]`` over each lag's overlap."""
     n = est.size
-    c1 = np.concatenate(([0.0], np.cumsum(est)))
-    c2 = np.concatenate(([0.0], np.cumsum(est * est)))
-    d1 = np.concatenate(([0.0], np.cumsum(ref)))
-    d2 = np.concatenate(([0.0], np.cumsum(ref * ref)))
     pos = np.maximum(lags, 0)
     neg = np.maximum(-lags, 0)
     m = n - np.abs(lags)
     # est covers [pos, pos + m), ref covers [neg, neg + m)
-    sx, sxx = c1[pos + m] - c1[pos], c2[pos + m] - c2[pos]
-    sy, syy = d1[neg + m] - d1[neg], d2[neg + m] - d2[neg]
+    c = _cumsum0(est)
+    sx = c[pos + m] - c[pos]
+    c = _cumsum0(est * est)
+    sxx = c[pos + m] - c[pos]
+    c = _cumsum0(ref)
+    sy = c[neg + m] - c[neg]
+    c = _cumsum0(ref * ref)
+    syy = c[neg + m] - c[neg]
+    del c
     cov = sxy - sx * sy / m
     var = np.maximum(sxx - sx * sx / m, 1e-300) * np.maximum(syy - sy * sy / m, 1e-300)
     return cov / np.sqrt(var)

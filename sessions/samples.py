@@ -69,7 +69,9 @@ def iter_batches(conn: sa.Connection, session_id: int, t0: float | None = None,
                 if not keep.all():
                     part = {k: v[keep] for k, v in part.items()}
             parts.append(part)
-        yield _concat(parts)
+        batch = [_concat(parts)]
+        del rows, by_id, parts, part     # nothing of it held here while the caller
+        yield batch.pop()                # works on the batch
 
 
 def read(conn: sa.Connection, session_id: int, t0: float | None = None,

@@ -126,10 +126,10 @@ class MetricsMixin(StoreBase):
             with self.read() as s:
                 return self._metrics(s, session_id)
         # One pass over the chunks in bounded memory (sessions/store/metrics_stream.py).
-        from sessions.store.metrics_stream import BATCH_CHUNKS, summarize_stream
+        from sessions.store.metrics_stream import BATCH_CHUNKS, small_page_cache, summarize_stream
         lo = None if completed else min(phases[k][2] for k in todo)
         hi = None if completed else max(phases[k][3] for k in todo)
-        with self.engine.connect() as conn:
+        with self.engine.connect() as conn, small_page_cache(conn):
             per_phase, total = summarize_stream(
                 samples.iter_batches(conn, session_id, lo,
                                      None if hi is None or math.isinf(hi) else hi,

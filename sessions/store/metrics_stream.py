@@ -26,9 +26,10 @@ running sums (:class:`Accumulator`), so memory stays under a few MB whatever the
 
 from __future__ import annotations
 
+import contextlib
 import math
 import warnings
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -40,6 +41,8 @@ from estimation.metrics import time_lag_s
 LAG_WINDOW_S = 30.0
 #: Chunks (of at most a second each) decoded at a time.
 BATCH_CHUNKS = 4
+#: Batches between two :func:`release_memory` calls during the pass.
+TRIM_EVERY_BATCHES = 16
 
 
 def _fin(x: np.ndarray) -> np.ndarray:
@@ -74,6 +77,7 @@ class Accumulator:
     cover_n: int = 0
     _lag_parts: list = field(default_factory=list)
     _lag: dict | None = None
+    _lag_due: bool = False
 
     def add(self, b: Mapping[str, np.ndarray]) -> None:
         t = b["t_s"]
@@ -116,10 +120,16 @@ class Accumulator:
         self.cover_n += int(okc.sum())
         if self.lag_bounds is not None and self._lag is None:
             keep = (t >= self.lag_bounds[0]) & (t <= self.lag_bounds[1])
-            if keep.any():
-                self._lag_parts.append((t[keep], hat[keep], ext[keep]))
-            if t[-1] > self.lag_bounds[1]:
-                self._lag = self._compute_lag()    # past the window: drop its samples
+            if keep.any():                # as stored (float32): half the float64 copies
+                self._lag_parts.append((t[keep], b["tau_ankle_nm"][keep],
+                                        b["tau_ext_nm"][keep]))
+            self._lag_due = bool(t[-1] > self.lag_bounds[1])   # past the window: settle()
+
+    def settle(self) -> None:
+        """Compute the lag once the pass has left its window, and drop the window's
+        samples (called between batches, when the batch's arrays are released)."""
+        if self._lag_due and self._lag is None:
+            self._lag = self._compute_lag()
 
     def _compute_lag(self) -> dict:
         parts, self._lag_parts = self._lag_parts, []
@@ -129,14 +139,18 @@ class Accumulator:
         hat = np.concatenate([p[1] for p in parts])
         ext = np.concatenate([p[2] for p in parts])
         del parts
+        release_memory()                  # the cross-correlation's peak on a trimmed heap
         if not (np.isfinite(hat) & np.isfinite(ext)).any():
             return {}
         dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+        n, span = t.size, float(t[-1] - t[0]) + dt
+        del t
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             lag = time_lag_s(hat, ext, dt)
-        return {"lag_s": lag if math.isfinite(lag) else None, "n": t.size,
-                "span_s": float(t[-1] - t[0]) + dt}
+        del hat, ext
+        release_memory()                  # its FFT buffers, freed just now
+        return {"lag_s": lag if math.isfinite(lag) else None, "n": n, "span_s": span}
 
     def result(self, note: Callable[[float | None], str | None] | None = None
                ) -> dict[str, Any]:
@@ -170,6 +184,26 @@ class Accumulator:
         return out
 
 
+#: SQLite's page cache (KiB) on the pass's connection: each chunk is read once, so the
+#: default 2 MB cache would only keep pages the pass never reads again.
+PASS_PAGE_CACHE_KIB = 256
+
+
+@contextlib.contextmanager
+def small_page_cache(conn, kib: int = PASS_PAGE_CACHE_KIB) -> Iterator[None]:
+    """Run a pass on ``conn`` with a SQLite page cache of ``kib`` KiB, then give it back
+    its own size (shrinking frees the pages over the limit). Other databases: as is."""
+    if conn.dialect.name != "sqlite":
+        yield
+        return
+    before = int(conn.exec_driver_sql("PRAGMA cache_size").scalar())
+    conn.exec_driver_sql(f"PRAGMA cache_size=-{int(kib)}")
+    try:
+        yield
+    finally:
+        conn.exec_driver_sql(f"PRAGMA cache_size={before}")
+
+
 def lag_bounds(t_start: float, t_end: float, first_t: float | None,
                last_t: float | None, window_s: float = LAG_WINDOW_S) -> tuple[float, float]:
     """The middle ``window_s`` of a phase's span (clipped to the recorded samples)."""
@@ -200,7 +234,11 @@ def summarize_stream(batches: Iterable[Mapping[str, np.ndarray]],
     dyn = {k: dm.DynamometryAccumulator(passive=phases[k][1] == "passive",
                                         block_samples=dm.STORE_BLOCK_SAMPLES) for k in todo}
     dyn_total = dm.DynamometryAccumulator(block_samples=dm.STORE_BLOCK_SAMPLES)
-    for b in batches:
+    i = 0
+    for b in batches:       # not enumerate(): its tuple would hold the last batch
+        i += 1
+        if i % TRIM_EVERY_BATCHES == 0:
+            release_memory()
         d = dm.store_batch(b)
         if total is not None:
             total.add(b)
@@ -216,6 +254,9 @@ def summarize_stream(batches: Iterable[Mapping[str, np.ndarray]],
             elif idx.size:
                 a.add({c: v[idx] for c, v in b.items()})
                 dyn[k].add({c: v[idx] for c, v in d.items()})
+        del b, d, where
+        for a in acc.values():
+            a.settle()
     per_phase = {k: a.result(note) for k, a in acc.items() if a.n}
     whole = total.result(note) if total is not None and total.n else None
     # the session's row pools the phases (passive stiffness, active repetitions)
@@ -267,6 +308,27 @@ def _fixed_mmap_threshold(nbytes: int = 256 * 1024) -> None:
         pass
 
 
+_libc = None
+
+
+def release_memory() -> None:
+    """Hand the allocator's free pages back to the system (glibc ``malloc_trim``).
+
+    What a pass frees stays in the process otherwise: in the thread's own malloc arena,
+    or spread over holes of the main heap that a later allocation touches again, so the
+    resident size only grows. A trim costs well under a millisecond here (Linux/glibc
+    only; elsewhere nothing happens)."""
+    global _libc
+    if _libc is None:
+        try:
+            import ctypes
+            _libc = ctypes.CDLL("libc.so.6").malloc_trim
+        except (OSError, AttributeError):
+            _libc = False
+    if _libc:
+        _libc(0)
+
+
 def _later_loop(q) -> None:
     import logging
     log = logging.getLogger("talus.store.metrics")
@@ -278,3 +340,5 @@ def _later_loop(q) -> None:
         except Exception as exc:  # noqa: BLE001 - a later read computes them again
             log.warning("metrics of session %s: %r (they are computed on the next read)",
                         sid, exc)
+        finally:
+            release_memory()

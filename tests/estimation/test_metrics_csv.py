@@ -44,6 +44,33 @@ def test_time_lag_of_a_delayed_sine(lag_s):
     assert metrics.time_lag_s(est, ref, dt) == pytest.approx(lag_s, abs=2e-3)
 
 
+def _lag_by_full_correlation(est, ref, dt_s, max_lag_s=2.0):
+    """The lag as first written: scipy.signal.correlate over every lag, then the window."""
+    from scipy import signal
+    ok = np.isfinite(est) & np.isfinite(ref)
+    est, ref = est[ok] - est[ok].mean(), ref[ok] - ref[ok].mean()
+    n = est.size
+    xc = signal.correlate(est, ref, mode="full", method="fft")
+    lags = signal.correlation_lags(n, n, mode="full")
+    window = np.abs(lags) <= min(int(round(max_lag_s / dt_s)), n - 3)
+    xc = metrics._pearson_per_lag(est, ref, lags[window], xc[window])
+    k = int(np.argmax(xc))
+    frac = 0.0
+    if 0 < k < xc.size - 1:
+        y0, y1, y2 = xc[k - 1], xc[k], xc[k + 1]
+        frac = 0.5 * (y0 - y2) / (y0 - 2.0 * y1 + y2)
+    return float((lags[window][k] + frac) * dt_s)
+
+
+@pytest.mark.parametrize("n, shift", [(60_000, 7), (12_345, -40), (500, 3), (5_000, 0)])
+def test_time_lag_equals_the_full_cross_correlation(n, shift):
+    rng = np.random.default_rng(n)
+    ref = np.sin(2 * np.pi * 1.3 * np.arange(n) / 2000.0) + 0.3 * rng.standard_normal(n)
+    est = np.roll(ref, shift) + 0.05 * rng.standard_normal(n)
+    est[rng.random(n) < 0.02] = np.nan
+    assert metrics.time_lag_s(est, ref, 0.0005) == _lag_by_full_correlation(est, ref, 0.0005)
+
+
 def test_summarize_per_phase():
     t = np.arange(4) * 0.5
     out = metrics.summarize(t, np.zeros(4), np.ones(4), np.array([1, 1, 2, 2.0]),

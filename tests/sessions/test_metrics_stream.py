@@ -41,7 +41,8 @@ def _batches(d, size):
 
 
 def _close(a, b):
-    a = {k: v for k, v in a.items() if k != "dynamometry"}   # tests/estimation/test_dynamometry.py
+    a = {k: v for k, v in a.items() if k != "dynamometry"}   # _close_dyn
+    b = {k: v for k, v in b.items() if k != "dynamometry"}
     assert set(a) == set(b), set(a) ^ set(b)
     for k, v in b.items():
         if isinstance(v, float):
@@ -60,6 +61,52 @@ def test_streamed_metrics_equal_the_whole_array_ones():
         _close(per[k], _summary(d, np.flatnonzero(where == k)))
     _close(total, _summary(d, None))
     assert per[0]["lag_s"] == pytest.approx(7 / 2000.0, abs=2e-4)   # the lag we built in
+
+
+def _close_dyn(a, b, path="dynamometry"):
+    """Streamed dynamometry against the whole-array one: same keys, numbers within 1e-9."""
+    if isinstance(b, dict):
+        assert set(a) == set(b), (path, set(a) ^ set(b))
+        for k in b:
+            _close_dyn(a[k], b[k], f"{path}.{k}")
+    elif isinstance(b, (list, tuple)):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _close_dyn(x, y, f"{path}[{i}]")
+    elif isinstance(b, float):
+        assert a == pytest.approx(b, rel=1e-9, abs=1e-12), path
+    else:
+        assert a == b, path
+
+
+def _whole_array_reference(d, phases, body_mass_kg=None):
+    """Every metric from all samples in memory at once: ``_summary`` per phase and
+    overall, ``estimation.dynamometry.session_dynamometry`` with the store's blocks."""
+    from estimation import dynamometry as dm
+    where = samples.phase_index(d["t_s"], phases)
+    idx = [np.flatnonzero(where == k) for k in range(len(phases))]
+    dyn = dm.session_dynamometry(d, [(p[1], i) for p, i in zip(phases, idx, strict=True)],
+                                 body_mass_kg, block_samples=dm.STORE_BLOCK_SAMPLES)
+    per = [{**_summary(d, i), "dynamometry": r} for i, r in zip(idx, dyn["phases"], strict=True)]
+    return per, {**_summary(d, None), "dynamometry": dyn["overall"]}
+
+
+@pytest.mark.parametrize("size", [2000, 1234, 8000, 30_000])
+def test_streamed_dynamometry_equals_the_whole_array_one(size):
+    d = _data(30_000)
+    d["theta_rad"] = 0.3 * np.sin(2 * np.pi * 0.4 * d["t_s"])        # cycles to count
+    d["theta_ref_rad"] = d["theta_rad"].copy()
+    phases = [(0, "passive", 0.0, 4.0), (1, "active-1", 4.0, 9.5), (2, "active-2", 9.5, math.inf)]
+    per, total = ms.summarize_stream(_batches(d, size), phases, [0, 1, 2], True,
+                                     float(d["t_s"][0]), float(d["t_s"][-1]),
+                                     body_mass_kg=70.0)
+    ref_per, ref_total = _whole_array_reference(d, phases, 70.0)
+    for k in range(3):
+        _close(per[k], ref_per[k])
+        _close_dyn(per[k]["dynamometry"], ref_per[k]["dynamometry"])
+    _close(total, ref_total)
+    _close_dyn(total["dynamometry"], ref_total["dynamometry"])
+    assert total["dynamometry"]["n_repetitions"] > 0
 
 
 def test_a_long_phase_takes_its_lag_from_the_middle_window_only():
@@ -97,3 +144,40 @@ def test_stop_answers_first_and_the_metrics_follow(store, monkeypatch):
     by = {r["label"]: r for r in rows}
     assert by["all"]["n_samples"] == 8000 and by["passive"]["n_samples"] == 8000
     assert store.get_session(sid)["metrics"] == rows             # nothing left stale
+
+
+def test_a_stopped_session_stores_the_whole_array_metrics(store, monkeypatch):
+    """Recorded through the store, stopped, metrics computed off the request in one pass
+    over the chunks: the stored rows equal the whole-array figures of the same samples."""
+    from sessions.bench import EXAMPLE_SUBJECT, synthetic_stream
+    from sessions.store import lifecycle
+    monkeypatch.setattr(lifecycle, "SYNC_METRICS_SAMPLES", 1000)
+    subj = store.create_subject(EXAMPLE_SUBJECT)
+    sid = store.start_session(subj["id"], "r1", "kalman", {})["id"]
+    n = 90_000                                                  # 45 s, three phases
+    with store.recorder(sid) as rec:
+        for j, mode in enumerate(("passive", "active-1", "active-2")):
+            rec.flush()
+            store.add_phase(sid, mode, j * 15.0, k_v=20.0)
+            seq, smp, est = synthetic_stream(n // 3, seed=j, t0=j * 15.0, seq0=j * n // 3)
+            for i in range(0, n // 3, 200):
+                rec.append(seq[i:i + 200], {k: v[i:i + 200] for k, v in smp.items()},
+                           {k: v[i:i + 200] for k, v in est.items()})
+    store.stop_session(sid)
+    import time
+    deadline = time.monotonic() + 60
+    while len(rows := store.get_session(sid, compute_stale=False)["metrics"]) < 4:
+        assert time.monotonic() < deadline, rows
+        time.sleep(0.02)
+    with store.engine.connect() as conn:
+        d = samples.read(conn, sid)
+        phases = samples.phase_table(conn, sid)
+    ref_per, ref_total = _whole_array_reference(d, phases, EXAMPLE_SUBJECT["body_mass_kg"])
+    by = {r["label"]: r for r in rows}
+    for k, p in enumerate(phases):
+        got = {c: v for c, v in by[p[1]].items() if c not in ("phase_id", "phase_index", "label")}
+        _close(got, ref_per[k])
+        _close_dyn(got["dynamometry"], ref_per[k]["dynamometry"])
+    got = {c: v for c, v in by["all"].items() if c not in ("phase_id", "phase_index", "label")}
+    _close(got, ref_total)
+    _close_dyn(got["dynamometry"], ref_total["dynamometry"])
