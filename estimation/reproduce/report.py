@@ -244,9 +244,12 @@ def _chapter5(r: dict[str, Any]) -> list[str]:
     add("\nThe talus defaults include `estimation.intervals`: while the joint is held by "
         "friction the estimate is the point inside the band static friction allows that "
         "the joint's last transitions (break-away, creep, slow slip) and the hypotheses of "
-        "a passive ankle, of one pushing back against the robot and of the estimator's own "
-        "course point to; \"estimator alone\" is the registry's defaults without it (as "
-        "Talus was before issue 11).\n")
+        "a passive ankle, of one pushing back against the robot, of the subject's own law "
+        "(its torque following the robot's with the gain the last transitions measured: "
+        "about (K + 2 K_v) / K_v for a subject moving against the robot) and of the "
+        "estimator's own course point to (the estimator's course takes over after a "
+        "transition no hypothesis foresaw, a change of exercise); \"estimator alone\" is the "
+        "registry's defaults without it (as Talus was before issue 11).\n")
     pk = r["ch5"]["thesis"]
     add("\nPassive phase, peak of the estimated ankle torque: thesis 1.2 N m (test 1) and "
         f"1.49 N m (test 2); ours {pk['ankle-test1']['passive']['peak_estimate_nm'][0]:.2f} "
