@@ -19,9 +19,18 @@ running sums (:class:`Accumulator`), so memory stays under a few MB whatever the
   :data:`LAG_WINDOW_S` seconds of the phase, whose bounds are known from the phase table
   before the pass: the only samples kept, and only until the pass leaves the window
   (``lag_window_s`` says how long it was). A lag does not drift within a phase, and 30 s
-  hold 60 000 samples; the FFT over them costs about 10 MB. A phase shorter than the
-  window gets its lag from all its samples, so its figures equal
-  :func:`estimation.metrics.summarize`'s.
+  hold 60 000 samples (1 MB as stored); the cross-correlation over them peaks at about
+  5 MB, between two batches. A phase shorter than the window gets its lag from all its
+  samples, so its figures equal :func:`estimation.metrics.summarize`'s.
+
+What the process keeps of a pass is what the allocator keeps: the pass frees its arrays
+as it goes, but freed memory stays resident (in the metrics thread's own malloc arena, or
+in holes of the heap that later temporaries touch again), so :func:`release_memory` hands
+it back every :data:`TRIM_EVERY_BATCHES` batches, around each lag and after the pass, and
+on SQLite the pass reads through a small page cache (:func:`small_page_cache`).
+``python -m sessions.stop_bench`` measures it: a 20-minute session's pass peaks under
+12 MB above the process's size before the stop, and leaves it within about 1 MB of it
+(a few MB more on the first stop of a process: the FFT plan, the thread, a connection).
 """
 
 from __future__ import annotations

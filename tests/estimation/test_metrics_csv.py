@@ -45,7 +45,8 @@ def test_time_lag_of_a_delayed_sine(lag_s):
 
 
 def _lag_by_full_correlation(est, ref, dt_s, max_lag_s=2.0):
-    """The lag as first written: scipy.signal.correlate over every lag, then the window."""
+    """The lag as first written: scipy.signal.correlate over every lag, then the window
+    and the correlation coefficients from prefix sums."""
     from scipy import signal
     ok = np.isfinite(est) & np.isfinite(ref)
     est, ref = est[ok] - est[ok].mean(), ref[ok] - ref[ok].mean()
@@ -53,13 +54,20 @@ def _lag_by_full_correlation(est, ref, dt_s, max_lag_s=2.0):
     xc = signal.correlate(est, ref, mode="full", method="fft")
     lags = signal.correlation_lags(n, n, mode="full")
     window = np.abs(lags) <= min(int(round(max_lag_s / dt_s)), n - 3)
-    xc = metrics._pearson_per_lag(est, ref, lags[window], xc[window])
+    lags, sxy = lags[window], xc[window]
+    c1, c2 = (np.concatenate(([0.0], np.cumsum(v))) for v in (est, est * est))
+    d1, d2 = (np.concatenate(([0.0], np.cumsum(v))) for v in (ref, ref * ref))
+    pos, neg, m = np.maximum(lags, 0), np.maximum(-lags, 0), n - np.abs(lags)
+    sx, sxx = c1[pos + m] - c1[pos], c2[pos + m] - c2[pos]
+    sy, syy = d1[neg + m] - d1[neg], d2[neg + m] - d2[neg]
+    var = np.maximum(sxx - sx * sx / m, 1e-300) * np.maximum(syy - sy * sy / m, 1e-300)
+    xc = (sxy - sx * sy / m) / np.sqrt(var)
     k = int(np.argmax(xc))
     frac = 0.0
     if 0 < k < xc.size - 1:
         y0, y1, y2 = xc[k - 1], xc[k], xc[k + 1]
         frac = 0.5 * (y0 - y2) / (y0 - 2.0 * y1 + y2)
-    return float((lags[window][k] + frac) * dt_s)
+    return float((lags[k] + frac) * dt_s)
 
 
 @pytest.mark.parametrize("n, shift", [(60_000, 7), (12_345, -40), (500, 3), (5_000, 0)])
