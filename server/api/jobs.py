@@ -17,7 +17,11 @@ def get_identification_job(job_id: RowId, user: PatientReader, store: StoreDep) 
     ``message`` (the stage), then ``profile`` (the new version) or ``error`` (why not).
 
     A job whose API process stopped before it finished reads as ``failed``
-    ("interrupted: ..."). 404 for a job that does not exist."""
+    ("interrupted: ..."). 404 for a job that does not exist. A read of a finished job (its
+    profile or error) is audited; the polls while it runs are not (one row each would say
+    nothing about the subject)."""
     out = store.get_identification_job(job_id)
-    store.audit(user, "read", f"subject:{out['subject_id']}", {"identification_job": job_id})
+    if out["state"] in ("done", "failed"):
+        store.audit(user, "read", f"subject:{out['subject_id']}",
+                    {"identification_job": job_id, "state": out["state"]})
     return out

@@ -5,6 +5,7 @@ import {
   api, chrome, claims, DEG, download, E_LABEL, E_TITLE, el, fmt, fmtDate, items, notice,
 } from "./common.js";
 import { identifiedPoints } from "./identification.js";
+import { identifyUploadForm } from "./identify_upload.js";
 
 await chrome("subjects");
 const app = document.getElementById("app");
@@ -329,13 +330,7 @@ function showHead(s) {
 }
 
 // ---- start -------------------------------------------------------------------------------
-(async () => {
-  try {
-    showHead(await api(`/subjects/${subjectId}`));
-  } catch (err) {
-    notice(`Could not load subject ${subjectId}: ${err.message}`);
-    return;
-  }
+async function loadProfiles() {
   try {
     profiles = items(await api(`/subjects/${subjectId}/profiles`));
     stats.profiles = profiles.length;
@@ -349,6 +344,19 @@ function showHead(s) {
     }
   } catch (err) {
     notice(`Could not load profiles: ${err.message}`);
+  }
+}
+
+(async () => {
+  try {
+    showHead(await api(`/subjects/${subjectId}`));
+  } catch (err) {
+    notice(`Could not load subject ${subjectId}: ${err.message}`);
+    return;
+  }
+  await loadProfiles();
+  if (canWrite) {    // identification jobs: upload, progress, then the new version
+    head.after(identifyUploadForm(subjectId, stats, () => loadProfiles()));
   }
   try {
     showProgress(progressOf(await api(`/subjects/${subjectId}/progress`)));

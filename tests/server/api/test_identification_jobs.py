@@ -114,7 +114,7 @@ def test_unknown_job_and_unknown_subject_are_404(client, auth):
     assert r.status_code == 404 and "subject" in r.json()["detail"]
 
 
-def test_roles(client, auth, subject):
+def test_roles(client, auth, subject, store):
     r = _post(client, auth["clinician"], subject["id"], b"t_s\n0\n", name="x.csv")
     assert r.status_code == 403                    # the clinician only reads
     r = _post(client, {}, subject["id"], b"t_s\n0\n", name="x.csv")
@@ -125,6 +125,10 @@ def test_roles(client, auth, subject):
         got = client.get(f"{J}/{job['id']}", headers=auth[role])
         assert got.status_code == 200 and got.json()["id"] == job["id"]
     assert client.get(f"{J}/{job['id']}").status_code == 401
+    reads = [e for e in store.audit_entries(200) if e["username"] == "clinician-1"
+             and e["detail"].get("identification_job") == job["id"]]
+    assert reads and reads[0]["action"] == "read"
+    assert reads[0]["target"] == f"subject:{subject['id']}"
 
 
 @pytest.fixture()
