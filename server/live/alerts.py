@@ -109,6 +109,29 @@ class AlertChecker:
                                              channels[lim.channel][i], i))
         return out
 
+    def quiet(self, stats) -> bool:
+        """True when :meth:`check` would walk no sample of a frame whose signals have the
+        extremes ``stats`` (so it returns no message): per channel of
+        :data:`server.live.frame_path.STAT_CHANNELS` (theta, |tau_robot|, |tau_active|)
+        the max and min ignoring NaN and 1.0 if any NaN. An inactive limit walks when some
+        value exceeds it (the max does), an active one when some value is not at or above
+        its clear level (the min is not, or a NaN). False for a limit it cannot tell."""
+        for lim in self._limits:
+            if lim.channel == "theta" and lim.sign != 0.0:
+                hi, lo = (stats[0], stats[1]) if lim.sign > 0 else (-stats[1], -stats[0])
+                nan = stats[2]
+            elif lim.channel in ("tau_robot", "tau_active") and lim.sign == 0.0:
+                j = 3 if lim.channel == "tau_robot" else 6
+                hi, lo, nan = stats[j], stats[j + 1], stats[j + 2]
+            else:
+                return False
+            if not lim.active:
+                if hi > lim.raise_above:
+                    return False
+            elif nan or not lo >= lim.clear_below:
+                return False
+        return True
+
     def _message(self, lim: _Limit, state: str, seq: int, t_s: float, value: float,
                  i: int) -> bytes:
         limit = lim.raise_above if lim.sign >= 0 else -lim.raise_above

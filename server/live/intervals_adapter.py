@@ -194,6 +194,19 @@ class IntervalSource:
 
 
 @njit(cache=True, nogil=True)
+def fill_payloads(t, tau, std, lo, hi, held, theta, k, k_se, z, v1, v2):
+    """:func:`_fill_frames` into the kind-2 and kind-5 payloads ``v1``, ``v2`` (bytearrays
+    with their headers), the point ``tau`` in both (the compiled frame path,
+    :mod:`server.live.frame_path`); ``held`` nonzero where held."""
+    n = t.size
+    m1 = np.frombuffer(v1, np.uint8).view(np.float64)[2:].reshape((n, 5))
+    b2 = np.frombuffer(v2, np.uint8)
+    m2 = b2.view(np.float64)[2:].reshape((n, 12))
+    flags = b2.view(np.uint64)[2:].reshape((n, 12))[:, 11]
+    _fill_frames(t, tau, std, tau, lo, hi, held, theta, k, k_se, z, m1, m2, flags)
+
+
+@njit(cache=True, nogil=True)
 def _fill_frames(t, tau_raw, std, tau, lo, hi, held, theta, k, k_se, z, v1, v2, flags):
     """Kind-2 rows ``v1`` and kind-5 rows ``v2`` (+ ``flags``) with the split of the module
     docstring: ``passive = -K theta``, ``active = tau - passive``, and the bands."""

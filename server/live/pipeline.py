@@ -17,6 +17,9 @@ import time
 from collections import Counter
 from typing import Any
 
+import numpy as np
+
+from server.live import frame_path as _frame_path
 from server.live import online_id as _online_id
 from server.live import wire
 from server.live.alerts import AlertChecker
@@ -66,6 +69,8 @@ class RobotPipeline:
         self.intervals: IntervalSource | None = None
         #: The interval recalibrated online against the load cell (``--conformal``).
         self.recal = None
+        #: The compiled per-frame path for the estimator (server/live/frame_path.py), or None.
+        self.fast: _frame_path.FramePath | None = None
         self._config: tuple | None = None
         self.configure(None)
         self.samples = 0
@@ -126,6 +131,7 @@ class RobotPipeline:
         self.estimator, self.estimator_name, self._config = est, name, config
         self.stiffness_nm_per_rad = profile.stiffness_nm_per_rad
         self.intervals = IntervalSource(profile, w.dt_s)
+        self.fast = _frame_path.for_estimator(est)
         if getattr(w, "conformal", False):
             from estimation.conformal import ConformalRecalibrator
             self.recal = ConformalRecalibrator(w.dt_s)
@@ -142,22 +148,30 @@ class RobotPipeline:
                 return
             self.release()
         w = self.worker
-        try:
-            frame = wire.decode_samples(payload, w.geometry)
-        except wire.FrameError as exc:
-            self.rejected[exc.reason] += 1
-            w.rejected_total += 1
-            w.rlog.warning((self.robot_id, exc.reason), "robot %s: frame rejected: %s",
-                           self.robot_id, exc)
-            return
+        # a well-formed kind-1 frame takes the compiled path (server/live/frame_path.py)
+        scanned = self.fast.scan(payload) if self.fast is not None else None
+        if scanned is not None:
+            frame_seq, count, cols = scanned
+            all_records = np.frombuffer(payload, wire.SAMPLE_DTYPE, count, wire.HEADER_SIZE)
+        else:
+            try:
+                frame = wire.decode_samples(payload, w.geometry)
+            except wire.FrameError as exc:
+                self.rejected[exc.reason] += 1
+                w.rejected_total += 1
+                w.rlog.warning((self.robot_id, exc.reason), "robot %s: frame rejected: %s",
+                               self.robot_id, exc)
+                return
+            frame_seq, all_records = frame.first_seq, frame.records
+            count = len(all_records)
         self.last_rx = now
         if self.state != "streaming" and (self.alive or self.state != "gone"):
             self._set_state("streaming", now)
-        verdict = self.tracker.accept(frame.first_seq, frame.count)
+        verdict = self.tracker.accept(frame_seq, count)
         if not verdict.process:
             return
-        records = frame.records[verdict.skip:] if verdict.skip else frame.records
-        first_seq = frame.first_seq + verdict.skip
+        records = all_records[verdict.skip:] if verdict.skip else all_records
+        first_seq = frame_seq + verdict.skip
         t_s = records["t_s"]
         if self._outage is not None:
             self._note_outage(verdict, first_seq, float(t_s[0]))
@@ -179,7 +193,55 @@ class RobotPipeline:
                                                 "missing": verdict.missing})
         elif verdict.kind == OVERLAP:
             w.rlog.warning((self.robot_id, "overlap"), "robot %s: overlapping frame at seq %d",
-                           self.robot_id, frame.first_seq)
+                           self.robot_id, frame_seq)
+        if self.online is not None and getattr(w, "online_id_split", False):
+            tracked = self.online.split_stiffness()   # K of the frames before (causal)
+            if tracked is not None:
+                (self.intervals.stiffness_nm_per_rad,
+                 self.intervals.stiffness_se_nm_per_rad) = tracked
+        done = None
+        if scanned is not None and self.recal is None:
+            done = self._fast_frames(cols, verdict.skip, first_seq)
+            if done is None:
+                return
+        if done:
+            payload_v1, payload_v2, iv, stats = done
+            theta, tau_robot = records["theta_rad"], records["tau_robot_nm"]
+        else:
+            stats = None
+            theta, tau_robot, payload_v1, payload_v2, iv = self._frames(
+                records, first_seq, t_s)
+            if iv is None:
+                return
+        (self.pub_estimates if publish else _MUTED).put(payload_v1)
+        (self.pub_estimates2 if publish else _MUTED).put(payload_v2)
+        alerts = () if not publish or (stats is not None and self.alerts.quiet(stats)) \
+            else self.alerts.check(first_seq, t_s, theta, tau_robot, iv["tau_active_nm"],
+                                   iv["tau_active_lo_nm"], iv["tau_active_hi_nm"])
+        self._after(records, first_seq, t_s, theta, tau_robot, iv, alerts, record)
+
+    def _fast_frames(self, cols, skip: int, first_seq: int):
+        """The compiled path's payloads, or False if it failed (the readable path goes on
+        with the frame, and with the next ones), or None if the estimator refused it."""
+        try:
+            done = self.fast.frames(cols, skip, first_seq,
+                                    self.intervals.stiffness_nm_per_rad,
+                                    self.intervals.stiffness_se_nm_per_rad)
+        except Exception as exc:   # noqa: BLE001 - e.g. a kernel changed its signature
+            log.warning("robot %s: compiled frame path failed (%r): the readable path "
+                        "from now on", self.robot_id, exc)
+            self.fast = None
+            return False
+        if done is None:
+            self.errors += 1
+            self.worker.rlog.warning((self.robot_id, "estimator"), "robot %s: estimator "
+                                     "refused a frame", self.robot_id)
+        return done
+
+    def _frames(self, records, first_seq: int, t_s):
+        """The readable path: ``(theta, tau_robot, kind-2, kind-5, kind-5 records)``;
+        the last is None if the estimator failed."""
+        w = self.worker
         # Contiguous copies of the estimator's inputs, by name from the structured view.
         theta = records["theta_rad"].copy()
         theta_dot = records["theta_dot_rad_s"].copy()
@@ -190,7 +252,7 @@ class RobotPipeline:
             self.errors += 1
             w.rlog.warning((self.robot_id, "estimator"), "robot %s: estimator failed: %r",
                            self.robot_id, exc)
-            return
+            return theta, tau_robot, None, None, None
         if self.recal is not None and out.tau_ankle_lo_nm is not None:
             # with a load cell (tau_ext_nm; NaN without one: nothing learnt), the interval
             # recalibrated online, only widened while held (estimation/conformal.py)
@@ -201,19 +263,15 @@ class RobotPipeline:
             except Exception as exc:   # noqa: BLE001 - an addition: never block estimates
                 w.rlog.warning((self.robot_id, "conformal"), "robot %s: recalibration "
                                "failed: %r", self.robot_id, exc)
-        if self.online is not None and getattr(w, "online_id_split", False):
-            tracked = self.online.split_stiffness()   # K of the frames before (causal)
-            if tracked is not None:
-                (self.intervals.stiffness_nm_per_rad,
-                 self.intervals.stiffness_se_nm_per_rad) = tracked
         # kind 2 as before: the estimator's own point; kind 5: the point in its interval
         payload_v1, payload_v2, iv = self.intervals.frames(first_seq, t_s, out, theta,
                                                             theta_dot, tau_robot)
-        (self.pub_estimates if publish else _MUTED).put(payload_v1)
-        (self.pub_estimates2 if publish else _MUTED).put(payload_v2)
-        alerts = () if not publish else self.alerts.check(
-            first_seq, t_s, theta, tau_robot, iv["tau_active_nm"], iv["tau_active_lo_nm"],
-            iv["tau_active_hi_nm"])
+        return theta, tau_robot, payload_v1, payload_v2, iv
+
+    def _after(self, records, first_seq: int, t_s, theta, tau_robot, iv, alerts,
+               record: bool) -> None:
+        """Alerts, counters, the store, the controller and identification, per frame."""
+        w = self.worker
         for msg in alerts:
             self.pub_alerts.put(msg)
             if self.session is not None:

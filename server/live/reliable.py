@@ -24,6 +24,7 @@ sample per frame is 60,000 frames, about 8 MB).
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -41,6 +42,9 @@ ESTIMATE_CACHE_S = 2.0
 #: next frame shows a gap just as well; only a stream that stops right after an outage
 #: keeps its last frames missing until it sends again.
 HEARTBEAT_S: float | None = None
+#: A stream published only while matched (:class:`CachedPublisher`) goes on this long after
+#: its last subscriber went: longer than an outage that hides the subscribers should last.
+MATCH_HOLD_S = 60.0
 #: A subscriber asks a publisher that appears after it for this much of its past.
 HISTORY_S = 1.0
 #: Sample rate of a robot stream (frames per second = this / samples per frame).
@@ -91,17 +95,38 @@ class CachedPublisher:
     """An advanced publisher declared on the first ``put``, its cache sized from that
     frame's sample count (``cache_s`` seconds at 2 kHz): estimate streams, whose frame size
     follows the robot's. Congestion control BLOCK, as before (DROP lost estimates for
-    plain subscribers on a busy machine even far below capacity)."""
+    plain subscribers on a busy machine even far below capacity).
+
+    ``when_matched=True`` (the kind-5 stream): ``put`` publishes only once a subscriber
+    matches the key, then on until :data:`MATCH_HOLD_S` after the last one went. A plain
+    publisher on the key that never puts tells (Zenoh's matching listener). Nothing is
+    published (nor cached) before a first subscriber, so it sees a stream that starts then;
+    one that goes away for a while (its link, or the router, down) finds the stream
+    continued, its gap in the cache, within the hold."""
 
     def __init__(self, session, key: str, *, cache_s: float = ESTIMATE_CACHE_S,
-                 priority=None):
+                 priority=None, when_matched: bool = False):
         self._session = session
         self._key = key
         self._cache_s = float(cache_s)
         self._priority = priority
         self._pub = None
+        self._probe = self._listener = None
+        self._matched = not when_matched
+        self._unmatched_at = -math.inf     # monotonic time the last subscriber went
+        if when_matched:
+            self._probe = session.declare_publisher(key)
+            self._listener = self._probe.declare_matching_listener(self._on_matching)
+
+    def _on_matching(self, status) -> None:
+        matched = bool(status.matching)
+        if not matched and self._matched:
+            self._unmatched_at = time.monotonic()
+        self._matched = matched
 
     def put(self, payload) -> None:
+        if not self._matched and time.monotonic() - self._unmatched_at > MATCH_HOLD_S:
+            return
         pub = self._pub
         if pub is None:
             count = int.from_bytes(bytes(payload[2:4]), "little") if len(payload) >= 4 else 1
@@ -111,6 +136,10 @@ class CachedPublisher:
         pub.put(payload)
 
     def undeclare(self) -> None:
+        if self._probe is not None:
+            self._listener.undeclare()
+            self._probe.undeclare()
+            self._probe = self._listener = None
         if self._pub is not None:
             self._pub.undeclare()
             self._pub = None

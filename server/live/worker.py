@@ -90,7 +90,9 @@ class ZenohTransport:
         prio = {"data": z.Priority.DATA, "high": z.Priority.INTERACTIVE_HIGH,
                 "low": z.Priority.DATA_LOW}[priority]
         if key.endswith(_CACHED_SUFFIXES):   # estimates: recoverable (server/live/reliable.py)
-            return reliable.CachedPublisher(self.session, key, priority=prio)
+            # kind 5 only while someone subscribes to it (its values go to the store anyway)
+            return reliable.CachedPublisher(self.session, key, priority=prio,
+                                            when_matched=key.endswith(_CACHED_SUFFIXES[1]))
         return self.session.declare_publisher(key, congestion_control=z.CongestionControl.BLOCK,
                                               express=True, priority=prio)
 
@@ -367,9 +369,11 @@ def _make_estimator(name: str, profile: Profile, params: Mapping[str, Any]):
 def warm_up(estimator: str, profile: Profile, params: Mapping[str, Any] | None = None) -> None:
     """Compile the estimator kernels before the first sample arrives."""
     from estimation.estimators import ESTIMATOR_NAMES
+    from server.live import frame_path  # and the compiled per-frame path of each
     for name in ESTIMATOR_NAMES:
         est = _make_estimator(name, profile, params if name == estimator else {})
         est.process(np.zeros(2), np.zeros(2), np.zeros(2))
+        frame_path.warm_up(est)
     from server.live.intervals_adapter import IntervalSource  # its tracker kernel too
     IntervalSource(profile, SAMPLE_TIME_S).process(est.process(*np.zeros((3, 2))),
                                                    *np.zeros((3, 2)))

@@ -1,0 +1,164 @@
+"""The compiled per-frame path (server/live/frame_path.py) against the readable one: the same
+kind-2 and kind-5 bytes, alerts, counters and estimator state, frame after frame, for every
+estimator, through gaps, overlaps, restarts, rejected frames and alert crossings."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from estimation.estimators import ESTIMATOR_NAMES, make_estimator
+from estimation.model import SAMPLE_TIME_S
+from estimation.profile import Profile
+from server.live import frame_path, wire
+from server.live.alerts import AlertChecker
+from server.live.worker import DEFAULT_PROFILE, Worker
+
+KEY = "talus/robots/fp1/samples"
+
+
+class FakeTransport:
+    def __init__(self):
+        self.sent: dict[str, list[bytes]] = {}
+
+    def publisher(self, key, priority="data"):
+        sent = self.sent.setdefault(key, [])
+
+        class Pub:
+            def put(self, payload):
+                sent.append(payload)
+        return Pub()
+
+
+def _records(n: int, seed: int = 3) -> np.ndarray:
+    """A swinging, sometimes resting joint that crosses the angle and torque limits."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * SAMPLE_TIME_S
+    rec = np.empty(n, wire.SAMPLE_DTYPE)
+    rec["t_s"] = t
+    theta = 0.6 * np.sin(2 * np.pi * 0.7 * t) + 0.05 * rng.normal(size=n)
+    theta[n // 3: n // 3 + 300] = 0.1                      # held: the interval's rest branch
+    rec["theta_rad"] = theta
+    rec["theta_dot_rad_s"] = np.gradient(theta, SAMPLE_TIME_S)
+    rec["theta_dot_rad_s"][n // 3: n // 3 + 300] = 0.0
+    rec["tau_robot_nm"] = 18 * np.sin(2 * np.pi * 1.3 * t) + 4 * rng.normal(size=n)
+    rec["theta_ref_rad"] = np.nan
+    rec["tau_ext_nm"] = np.nan
+    return rec
+
+
+def _frames(rec: np.ndarray) -> list[bytes]:
+    """Frames of 1, 20 and 7 samples, with a gap, an overlap, a repeat, a restart at seq 0
+    and two bad frames (a NaN angle, a wrong length)."""
+    out, seq = [], 0
+    for spf in [1] * 30 + [20] * 40 + [7] * 20:
+        out.append(wire.encode_records(wire.KIND_SAMPLES, seq, rec[seq:seq + spf]))
+        seq += spf
+    out.append(out[-1])                                              # duplicate
+    out.append(wire.encode_records(wire.KIND_SAMPLES, seq - 3, rec[seq - 3:seq + 10]))
+    seq += 10                                                        # overlap of 3
+    seq += 50                                                        # a gap of 50
+    bad = rec[seq:seq + 5].copy()
+    bad["theta_rad"][2] = np.nan
+    out.append(wire.encode_records(wire.KIND_SAMPLES, seq, bad))
+    out.append(wire.encode_records(wire.KIND_SAMPLES, seq, rec[seq:seq + 5])[:-8])
+    for spf in [20] * 30:
+        out.append(wire.encode_records(wire.KIND_SAMPLES, seq, rec[seq:seq + spf]))
+        seq += spf
+    out.append(None)                               # the robot's token goes and comes back
+    for s in range(0, 600, 20):                                      # a restart from 0
+        out.append(wire.encode_records(wire.KIND_SAMPLES, s, rec[s:s + 20]))
+    return out
+
+
+def _run(estimator: str, payloads: list[bytes], *, compiled: bool, active_limit: float):
+    transport = FakeTransport()
+    worker = Worker(transport, estimator=estimator)
+    robot = worker._robot_for_key(KEY)
+    if not compiled:
+        robot.fast = None
+    else:
+        assert robot.fast is not None, "the compiled path must serve the built-in estimators"
+    robot.alerts.set_active_limit(active_limit)
+    for p in payloads:
+        if p is None:
+            for alive in (True, False, True):
+                robot.set_alive(alive, 0.0)
+        else:
+            worker._handle_item(0, KEY, p, 0.0)
+    return transport, robot
+
+
+@pytest.mark.parametrize("estimator", ESTIMATOR_NAMES)
+def test_compiled_path_publishes_the_same_bytes_as_the_readable_one(estimator):
+    payloads = _frames(_records(4000))
+    a, ra = _run(estimator, payloads, compiled=False, active_limit=6.0)
+    b, rb = _run(estimator, payloads, compiled=True, active_limit=6.0)
+    assert rb.fast is not None                     # it served every frame to the end
+    for topic in ("estimates", "estimates2", "alerts"):
+        key = f"talus/robots/fp1/{topic}"
+        assert a.sent.get(key) == b.sent.get(key), topic
+    assert len(a.sent["talus/robots/fp1/estimates2"]) > 150
+    assert len(a.sent["talus/robots/fp1/alerts"]) >= 4       # crossings were walked
+    assert ra.status(0.0)["rejected"] == rb.status(0.0)["rejected"] == {"non_finite": 1,
+                                                                        "length": 1}
+    assert ra.tracker.counters() == rb.tracker.counters()
+    assert rb.tracker.restarts == 1 and rb.tracker.gaps == 1
+    assert ra.samples == rb.samples and ra.estimator.samples_seen == rb.estimator.samples_seen
+    for x, y in zip(ra.estimator.kernel_state, rb.estimator.kernel_state, strict=True):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(ra.estimator.intervals.s, rb.estimator.intervals.s)
+
+
+def test_the_readable_path_serves_what_the_compiled_one_cannot():
+    profile = Profile.from_dict(DEFAULT_PROFILE)
+    assert frame_path.for_estimator(make_estimator("kalman", profile, dt_s=SAMPLE_TIME_S,
+                                                   compiled=False)) is None
+    assert frame_path.for_estimator(make_estimator("kalman", profile, dt_s=SAMPLE_TIME_S,
+                                                   intervals=False)) is None
+    assert frame_path.for_estimator(object()) is None
+    path = frame_path.for_estimator(make_estimator("momentum", profile, dt_s=SAMPLE_TIME_S))
+    rec = _records(3)
+    good = wire.encode_records(wire.KIND_SAMPLES, 7, rec)
+    seq, count, cols = path.scan(good)
+    assert (seq, count) == (7, 3)
+    for i, name in enumerate(wire.REQUIRED_SAMPLE_FIELDS):
+        np.testing.assert_array_equal(cols[i], rec[name])
+    assert np.isnan(cols[path.std_row]).all()                # momentum has no std
+    assert path.scan(bytearray(good)) is None                # not bytes: decoded as before
+    assert path.scan(good[:-1]) is None
+    bad = rec.copy()
+    bad["tau_robot_nm"][1] = math.inf
+    assert path.scan(wire.encode_records(wire.KIND_SAMPLES, 7, bad)) is None
+    absent = rec.copy()
+    absent["tau_ext_nm"] = np.nan                            # optional channels may be NaN
+    assert path.scan(wire.encode_records(wire.KIND_SAMPLES, 7, absent))[:2] == (7, 3)
+
+
+def test_alert_quiet_means_check_would_say_nothing():
+    """Where ``quiet`` says so, ``check`` returns no message and changes no state."""
+    rng = np.random.default_rng(11)
+    checker = AlertChecker("q1", active_torque_limit_nm=8.0)
+    stats = np.empty(9)
+    quiet_frames = 0
+    for k in range(3000):
+        n = int(rng.integers(1, 25))
+        scale = rng.choice([0.2, 1.0, 3.0])
+        theta = rng.normal(0, 0.4 * scale, n)
+        tau_robot = rng.normal(0, 10 * scale, n)
+        active = rng.normal(0, 4 * scale, n)
+        if k % 17 == 0:
+            active[rng.integers(n)] = np.nan
+        frame_path._extremes(theta, False, stats, 0)
+        frame_path._extremes(tau_robot, True, stats, 3)
+        frame_path._extremes(active, True, stats, 6)
+        before = [lim.active for lim in checker._limits]
+        if checker.quiet(stats):
+            quiet_frames += 1
+            assert checker.check(k, np.zeros(n), theta, tau_robot, active) == []
+            assert [lim.active for lim in checker._limits] == before
+        else:
+            checker.check(k, np.zeros(n), theta, tau_robot, active)
+    assert 300 < quiet_frames < 2900
