@@ -230,3 +230,24 @@ def test_a_job_left_running_by_a_dead_process_reads_as_interrupted(client, auth,
         assert store.get_identification_job(job_id)["state"] == "running"
     finally:
         store_jobs.unregister_runner(live)
+
+
+def test_the_openapi_document_gives_the_202_the_429_and_the_job_route(app):
+    doc = app.openapi()
+    post = doc["paths"]["/api/v1/subjects/{subject_id}/profiles/identify"]["post"]
+    job_ref = "#/components/schemas/IdentificationJobPublic"
+    assert set(post["responses"]) == {"202", "401", "403", "404", "422", "429"}
+    accepted = post["responses"]["202"]
+    assert accepted["content"]["application/json"]["schema"]["$ref"] == job_ref
+    assert accepted["headers"]["Location"]["required"] is True
+    assert accepted["links"]["GetIdentificationJob"]["parameters"] == {
+        "job_id": "$response.body#/id"}
+    busy = post["responses"]["429"]
+    assert busy["headers"]["Retry-After"]["schema"] == {"type": "integer", "minimum": 1}
+    get = doc["paths"]["/api/v1/identification-jobs/{job_id}"]["get"]
+    assert set(get["responses"]) == {"200", "401", "403", "404", "422"}
+    assert get["responses"]["200"]["content"]["application/json"]["schema"]["$ref"] == job_ref
+    job = doc["components"]["schemas"]["IdentificationJobPublic"]
+    assert job["properties"]["state"]["enum"] == ["queued", "running", "done", "failed"]
+    assert job["properties"]["progress"]["minimum"] == 0
+    assert job["properties"]["progress"]["maximum"] == 1
