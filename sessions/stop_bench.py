@@ -121,6 +121,10 @@ def _run(store, subject_id: int, run: int, args) -> None:
     after = rss_bytes()
     sampler.done.set()
     sampler.join()
+    snap = traced = None
+    if args.tracemalloc:
+        snap, traced = tracemalloc.take_snapshot(), tracemalloc.get_traced_memory()
+        tracemalloc.stop()
     rows = store.get_session(sid, compute_stale=False)["metrics"]
     mb = 1e6
     print(f"run {run}: stop answered in {answer_s * 1e3:.0f} ms (status {out['status']}); "
@@ -130,12 +134,10 @@ def _run(store, subject_id: int, run: int, args) -> None:
           f"{(at_answer - before) / mb:+.1f} MB at the answer, "
           f"{(after - before) / mb:+.1f} MB net once the metrics are stored, "
           f"{(max(sampler.peak, after) - before) / mb:+.1f} MB at the peak")
-    if args.tracemalloc:
-        snap = tracemalloc.take_snapshot()
-        cur, peak = tracemalloc.get_traced_memory()
-        tracemalloc.stop()
-        print(f"run {run}: Python allocations (tracemalloc): peak {peak / mb:.1f} MB, "
-              f"{cur / mb:.1f} MB still held; the largest held:")
+    if snap is not None:
+        print(f"run {run}: Python allocations (tracemalloc, whose own records the RSS "
+              f"figures include): peak {traced[1] / mb:.1f} MB, {traced[0] / mb:.1f} MB "
+              f"still held once the metrics are stored; the largest held:")
         for st in snap.statistics("lineno")[:6]:
             print(f"    {st}")
 
