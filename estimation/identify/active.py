@@ -24,6 +24,13 @@ inventing a stiffness (a gate that reopens lets the grown ``P_KK`` throw K anywh
 +226 N m/rad on ``ankle-test3``). Until ``BURN_IN_ROWS`` rows have passed the test the
 estimate shows the passive K. Without rows (the subject holds the joint still, active-1) ``K`` is
 held and its band widens the same way.
+
+**Band excitation.** When a perturbation moves the joint in a band above the voluntary
+torque's (:mod:`estimation.identify.band`: a causal 1.5-12 Hz band-pass regression of ``z``
+on the angle and velocity), the phase's K is the band regression's while the band-passed
+angle's RMS passes that module's criterion; when it falls below, the last band K is held
+and its band widens at ``STIFFNESS_RATE``. Without band excitation (the ankle tests 1-4)
+nothing changes: the filter above.
 """
 
 from __future__ import annotations
@@ -32,6 +39,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from estimation.identify.band import BandStiffness
 
 #: Random-walk rate of K in active phases, as a share of the passive K per sqrt(s).
 STIFFNESS_RATE = 0.05
@@ -84,6 +93,8 @@ class ActiveStiffness:
     rows_used: int
     rows_held: int
     latched: bool
+    #: ``"band"``: the band regression's K; ``"band-held"``: its last K, held; ``"filter"``.
+    method: str = "filter"
 
 
 class ActiveStiffnessFilter:
@@ -104,6 +115,8 @@ class ActiveStiffnessFilter:
         self.latched = False
         self.rows_used = 0
         self.rows_held = 0
+        self.band = BandStiffness(dt_s)
+        self._band_last: tuple[float, float, int] | None = None
 
     def start(self, stiffness_nm_per_rad: float, stiffness_se_nm_per_rad: float,
               sample: int) -> None:
@@ -116,9 +129,19 @@ class ActiveStiffnessFilter:
         self.latched = False
         self.rows_used = self.rows_held = 0
         self.running = True
+        self.band.start(k, int(sample))
+        self._band_last = None
 
     def stop(self) -> None:
         self.running = False
+        self.band.stop()
+
+    def feed_band(self, theta_f: np.ndarray, theta_d_f: np.ndarray, z: np.ndarray,
+                  samples: np.ndarray) -> None:
+        """Every held sample's ``G theta``, ``G theta_d`` and ``z``, in order (the band
+        regression's stream, :mod:`estimation.identify.band`)."""
+        if self.running:
+            self.band.feed(theta_f, theta_d_f, z, samples)
 
     def feed(self, h: np.ndarray, z: np.ndarray, samples: np.ndarray, r: float | None
              ) -> None:
@@ -149,6 +172,16 @@ class ActiveStiffnessFilter:
 
     def estimate(self, sample: int) -> ActiveStiffness:
         """K and its standard error at ``sample`` (the band grows since the last row)."""
+        if self.band.sufficient:
+            k_b, se_b, _, _ = self.band.estimate()
+            self._band_last = (k_b, se_b, int(sample))
+            return ActiveStiffness(k_b, se_b, float(-self.x[1]), self.rows_used,
+                                   self.rows_held, self.latched, "band")
+        if self._band_last is not None:       # excitation gone: hold the band's K, widen
+            k_b, se_b, s0 = self._band_last
+            var = se_b ** 2 + self.q[0] * max(int(sample) - s0, 0) * self.dt_s
+            return ActiveStiffness(k_b, math.sqrt(var), float(-self.x[1]), self.rows_used,
+                                   self.rows_held, self.latched, "band-held")
         p_kk = self.P[0, 0] + self.q[0] * max(int(sample) - self._t, 0) * self.dt_s
         k = self.x[0] if self.rows_used >= BURN_IN_ROWS else self._k0   # not tested yet
         return ActiveStiffness(float(k), math.sqrt(max(p_kk, 0.0)),

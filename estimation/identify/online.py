@@ -261,11 +261,16 @@ class OnlineImpedanceTracker:
 
     def _feed_active(self, d, new: np.ndarray, n: int) -> None:
         """Rows of held samples to the active filter: ``z = y - I x_dd - B x_d - c``."""
+        p = self._prior_mean.copy()
+        p[self._cols] = self.p
+        held = new[~self._learn[new]]          # every held sample: the band regression's
+        if held.size:
+            Xh = d.X[held]
+            zh = d.y[held] - p[0] * Xh[:, 0] - p[1] * Xh[:, 1] - p[3]
+            self.active.feed_band(Xh[:, 2], Xh[:, 1], zh, self.samples_seen - n + held)
         idx = new[d.rows[new] & ~self._learn[new]]
         if idx.size == 0:
             return
-        p = self._prior_mean.copy()
-        p[self._cols] = self.p
         X = d.X[idx]
         z = d.y[idx] - p[0] * X[:, 0] - p[1] * X[:, 1] - p[3]
         self.active.feed(X[:, 2], z, self.samples_seen - n + idx, self.sigma2)

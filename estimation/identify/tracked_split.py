@@ -48,8 +48,9 @@ def tracked_stiffness(theta_rad, tau_robot_nm, passive, profile: Profile, *,
                       dt_s: float = SAMPLE_TIME_S, track_active: bool = True,
                       prior: ImpedancePrior | None = None,
                       frame_samples: int = FRAME_SAMPLES) -> dict[str, np.ndarray]:
-    """Per-sample ``stiffness_nm_per_rad``, ``stiffness_se_nm_per_rad`` and ``active``
-    (True where the active filter gave it), plus the tracker's ``phase_records``."""
+    """Per-sample ``stiffness_nm_per_rad``, ``stiffness_se_nm_per_rad``, ``active``
+    (True where the active filter gave it) and ``method`` (``passive``, or the active
+    filter's: ``filter``, ``band``, ``band-held``), plus the tracker's ``phase_records``."""
     theta = np.asarray(theta_rad, dtype=float)
     tau = np.asarray(tau_robot_nm, dtype=float)
     passive = np.asarray(passive, dtype=bool)
@@ -60,6 +61,7 @@ def tracked_stiffness(theta_rad, tau_robot_nm, passive, profile: Profile, *,
     k = np.empty(n)
     se = np.empty(n)
     src = np.zeros(n, dtype=bool)
+    method = np.full(n, "passive", dtype=object)
     phase_no = np.r_[0, np.cumsum(passive[1:] != passive[:-1])]
     start = 0
     while start < n:
@@ -70,8 +72,10 @@ def tracked_stiffness(theta_rad, tau_robot_nm, passive, profile: Profile, *,
             stop = start + int(cut[0])
         k_now, se_now, source = st.stiffness()
         k[start:stop], se[start:stop], src[start:stop] = k_now, se_now, source == "active"
+        if source == "active":
+            method[start:stop] = st.tracker.active.estimate(st.tracker.samples_seen).method
         st.update(theta[start:stop], tau[start:stop], phase=f"{phase_no[start] + 1}",
                   passive=bool(passive[start]))
         start = stop
     return {"stiffness_nm_per_rad": k, "stiffness_se_nm_per_rad": se, "active": src,
-            "phase_records": st.phase_records()}
+            "method": method, "phase_records": st.phase_records()}
