@@ -214,8 +214,8 @@ class DynamometryAccumulator:
         self.plantar = _Direction()
         self._wave = {k: [0.0, 0, 0.0] for k in ("robot", "ankle")}   # sum sq, n, max |.|
         self._rest: dict[str, np.ndarray] = {}
-        self._blocks: dict[str, list[np.ndarray]] = {k: [] for k in _KEEP}
-        self._packed = 0      # leading entries of each list that are packed runs
+        self._blocks = {k: np.empty(256) for k in _KEEP}   # the first _nb: block means
+        self._nb = 0
 
     def add(self, batch: Mapping[str, np.ndarray]) -> None:
         """Add samples: ``batch`` maps :data:`CHANNELS` names to equal-length arrays."""
@@ -262,23 +262,27 @@ class DynamometryAccumulator:
         m = cols["t_s"].size // self.block * self.block
         self._rest = {k: v[m:].copy() for k, v in cols.items()}   # not a view of the batch
         if m:
+            end = self._nb + m // self.block
             for k, v in cols.items():
-                self._blocks[k].append(_block_mean(v[:m], self.block))
-            # every 32 batches, one array of their block means: a long pass keeps a few
-            # arrays, not a trail of small ones each pinning a heap page among temporaries
-            if len(self._blocks["t_s"]) > self._packed + 32:
-                for parts in self._blocks.values():
-                    parts[self._packed:] = [np.concatenate(parts[self._packed:])]
-                self._packed += 1
+                buf = self._blocks[k]
+                # doubled when full, a spare slot kept: one array per channel whose unused
+                # pages are never resident, not a trail of small ones pinning heap pages
+                if end >= buf.size:
+                    grown = np.empty(max(2 * buf.size, end + 1))
+                    grown[:self._nb] = buf[:self._nb]
+                    self._blocks[k] = buf = grown
+                buf[self._nb:end] = _block_mean(v[:m], self.block)
+            self._nb = end
 
     def block_means(self) -> dict[str, np.ndarray]:
-        """The block means so far, the last partial block included."""
+        """The block means so far, the last partial block included (views, valid until the
+        next :meth:`add`: the partial block's mean sits in the spare slot)."""
         out = {}
         for k in _KEEP:
-            parts = list(self._blocks[k])
-            if self._rest and self._rest[k].size:
-                parts.append(_block_mean(self._rest[k], self._rest[k].size))
-            out[k] = np.concatenate(parts) if parts else np.zeros(0)
+            buf, tail = self._blocks[k], self._rest.get(k, ())
+            if len(tail):
+                buf[self._nb] = _block_mean(tail, tail.size)[0]
+            out[k] = buf[:self._nb + (len(tail) > 0)]
         return out
 
     def result(self, body_mass_kg: float | None = None) -> Dynamometry:
@@ -463,7 +467,8 @@ def session_result(phases: Sequence[tuple[str, DynamometryAccumulator]],
     passive = [acc.block_means() for mode, acc in phases if mode == "passive"]
     passive = [b for b in passive if b["t_s"].size]
     if passive:
-        cat = {k: np.concatenate([b[k] for b in passive]) for k in _KEEP}
+        cat = passive[0] if len(passive) == 1 else {
+            k: np.concatenate([b[k] for b in passive]) for k in _KEEP}
         fit = passive_stiffness(cat["theta_rad"], cat["tau_ankle_nm"], cat["theta_dot_rad_s"],
                                 cat["t_s"])
         if fit is not None:

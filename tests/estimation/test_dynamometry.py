@@ -251,7 +251,8 @@ def _session(seed: int = 5):
 
 
 def test_batches_split_anywhere_give_the_same_result():
-    """Streaming (batches of random length) = one batch, for every block size."""
+    """Streaming (batches of random length, block means read between them) = one batch,
+    for every block size."""
     from estimation.dynamometry import DynamometryAccumulator
     data = _session()
     n = data["t_s"].size
@@ -261,8 +262,10 @@ def test_batches_split_anywhere_give_the_same_result():
         one.add(data)
         many = DynamometryAccumulator(passive=True, block_samples=block)
         cuts = np.sort(rng.choice(np.arange(1, n), 40, replace=False))
-        for a, b in zip(np.r_[0, cuts], np.r_[cuts, n], strict=True):
+        for j, (a, b) in enumerate(zip(np.r_[0, cuts], np.r_[cuts, n], strict=True)):
             many.add({k: v[a:b] for k, v in data.items()})
+            if j % 5 == 0:
+                many.block_means()      # read mid-stream: the later blocks are unchanged
         a, b = many.result(70.0).to_dict(), one.result(70.0).to_dict()
         a.pop("repetitions"), b.pop("repetitions")
         ra, rb = many.result(70.0).repetitions, one.result(70.0).repetitions
