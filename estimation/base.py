@@ -104,6 +104,11 @@ FRICTION_LOAD = ParamSpec(
     choices={"robot": 0.0, "thesis": 0.0, "net": 1.0})
 
 
+#: What :meth:`Estimator.retune` accepts (the kernels divide by I; B may be 0).
+PROFILE_INERTIA = ParamSpec(0.0, "kg m^2", "inertia I of the model", strictly_positive=True)
+PROFILE_DAMPING = ParamSpec(0.0, "N m s/rad", "damping B of the model", minimum=0.0)
+
+
 def resolve(specs: Mapping[str, ParamSpec], params: Mapping[str, Any] | None,
             estimator: str) -> dict[str, float]:
     """The defaults of ``specs`` overlaid with ``params``, each checked; unknown names refused."""
@@ -141,6 +146,10 @@ def profile_constants(profile: Profile) -> tuple[float, ...]:
 MODEL_FIELDS = ("dt_s", "inertia_kg_m2", "damping_nm_s_per_rad", "mass_kg", "com_distance_m",
                 "static_nm", "coulomb_nm", "viscous_nm_s_per_rad", "stick_velocity_rad_s",
                 "friction_load")
+
+
+_C_I = MODEL_FIELDS.index("inertia_kg_m2")
+_C_B = MODEL_FIELDS.index("damping_nm_s_per_rad")
 
 
 def constants_type(name: str, own_fields: Iterable[str]) -> type:
@@ -253,13 +262,49 @@ class Estimator:
         raise NotImplementedError
 
     def reset(self) -> None:
-        """Forget the filter state; the next sample starts a new run."""
+        """Forget the filter state; the next sample starts a new run (retuned values stay)."""
         self.samples_seen = 0
         self.constants = self.make_constants(self.profile, self.dt_s, self.params)
         self.c = np.array(self.constants, dtype=np.float64)   # the kernels' flat layout
         self._reset_state()
         if getattr(self, "intervals", None) is not None:
             self.intervals.reset()
+        tuned = getattr(self, "tuned", None)
+        if tuned:
+            self._set_model(tuned["inertia_kg_m2"], tuned["damping_nm_s_per_rad"])
+
+    def retune(self, *, inertia_kg_m2: float | None = None,
+               damping_nm_s_per_rad: float | None = None) -> dict[str, float] | None:
+        """Use another inertia and/or damping from the next sample on, keeping the state.
+
+        The constants array the kernels (and server/live/frame_path.py) read is changed in
+        place, with the interval tracker's; the state is carried over, mapped where it
+        holds the inertia (:meth:`_retune_state`). Values equal to the current ones change
+        nothing (not a bit). Returns ``{"old_*", "new_*"}`` of both, or None if unchanged.
+        """
+        old_i, old_b = self.constants.inertia_kg_m2, self.constants.damping_nm_s_per_rad
+        new_i = old_i if inertia_kg_m2 is None else PROFILE_INERTIA.check(
+            "inertia_kg_m2", inertia_kg_m2)
+        new_b = old_b if damping_nm_s_per_rad is None else PROFILE_DAMPING.check(
+            "damping_nm_s_per_rad", damping_nm_s_per_rad)
+        if new_i == old_i and new_b == old_b:
+            return None
+        self._retune_state(old_i, new_i)
+        self._set_model(new_i, new_b)
+        self.tuned = {"inertia_kg_m2": new_i, "damping_nm_s_per_rad": new_b}
+        return {"old_inertia_kg_m2": old_i, "new_inertia_kg_m2": new_i,
+                "old_damping_nm_s_per_rad": old_b, "new_damping_nm_s_per_rad": new_b}
+
+    def _set_model(self, inertia: float, damping: float) -> None:
+        self.constants = self.constants._replace(inertia_kg_m2=inertia,
+                                                 damping_nm_s_per_rad=damping)
+        self.c[_C_I], self.c[_C_B] = inertia, damping     # in place: the kernels' array
+        self.model = (inertia, damping, *self.model[2:])
+        if self.intervals is not None:
+            self.intervals.retune(inertia, damping)
+
+    def _retune_state(self, old_inertia: float, new_inertia: float) -> None:
+        """Map the state to a new inertia (the default: nothing holds it)."""
 
     def process(self, theta_rad, theta_dot_rad_s, tau_robot_nm) -> EstimateOutput:
         """Estimate one frame of samples, carrying the filter state from the last call."""

@@ -607,6 +607,10 @@ class IntervalTracker:
         """Forget the state; the next sample starts a new run."""
         self.s = np.zeros(N_STATE)
 
+    def retune(self, inertia_kg_m2: float, damping_nm_s_per_rad: float) -> None:
+        """Use another I and B from the next sample on (``Estimator.retune``), in place."""
+        self.c[P_I], self.c[P_B] = inertia_kg_m2, damping_nm_s_per_rad
+
     def process(self, theta_rad, theta_dot_rad_s, tau_robot_nm, tau_hat_nm) -> IntervalOutput:
         """One frame; a frame of unequal lengths or holding a non-finite value is refused
         (:class:`~estimation.errors.ParameterError`) and leaves the state unchanged."""

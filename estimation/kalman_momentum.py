@@ -144,6 +144,15 @@ class KalmanMomentumEstimator(Estimator):
         self.K = np.zeros(2)
         self.kernel_state = (self._started, self.x, self.P, self.K)
 
+    def _retune_state(self, old_inertia: float, new_inertia: float) -> None:
+        """The momentum ``p = I theta_dot`` scales with ``I``: ``x[0]`` and its row and
+        column of ``P`` by ``I_new / I_old`` (the same velocity, the same disturbance)."""
+        if self._started[0]:
+            g = new_inertia / old_inertia
+            self.x[0] *= g
+            self.P[0, :] *= g
+            self.P[:, 0] *= g
+
     def _load_state(self):
         return (self.x if self._started[0] else None), self.P, self.K
 

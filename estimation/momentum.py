@@ -120,6 +120,14 @@ class MomentumEstimator(Estimator):
     def r_nm(self) -> float:
         return float(self.s[3])
 
+    def _retune_state(self, old_inertia: float, new_inertia: float) -> None:
+        """``p_hat = p0 + S`` follows the new ``I``: the last sample's ``p = p0 + S + r / k_i``
+        gives its velocity, and ``p0`` moves by ``(I_new - I_old) theta_dot`` so that ``r`` goes
+        on without a step."""
+        if self.s[0]:
+            theta_dot = (self.s[1] + self.s[2] + self.s[3] / self.constants.k_i) / old_inertia
+            self.s[1] += (new_inertia - old_inertia) * theta_dot
+
     def _load_state(self):
         return tuple(self.s[1:]) if self.s[0] else None
 

@@ -39,6 +39,12 @@ def register(sub) -> None:
                         "tracked from the passive phases of the phase column (and through "
                         "active ones, held where not identifiable), its standard error in "
                         "the bands; off by default (docs/identification.md)")
+    p.add_argument("--track-estimator", action="store_true",
+                   help="retune the estimator's inertia and damping from the online "
+                        "tracker (passive phases of the phase column) when its fit is "
+                        "confident (se < 5 %% of the value, >= 1 s of moving passive rows); "
+                        "each change in the --json output under estimator_retunes; off by "
+                        "default (docs/identification.md)")
     p.add_argument("--conformal", action="store_true",
                    help="recalibrate the 95 %% interval online against the recording's load "
                         "cell (tau_ext_nm, or load_cell_v by eq. 4.1-4.2) by adaptive "
@@ -83,12 +89,22 @@ def run(args: argparse.Namespace) -> int:
     profile = _common.read_profile(args.profile)
     rec = read_recording(args.recording, sample_rate_hz=rate or None)
     dt_s = 1.0 / rate if rate else rec.dt_s
-    if args.track_impedance and rec.phase is None:
-        raise ParameterError("--track-impedance needs the recording's phase column "
-                             "(the passive phases are where K is learnt)")
+    for flag, on in (("--track-impedance", args.track_impedance),
+                     ("--track-estimator", args.track_estimator)):
+        if on and rec.phase is None:
+            raise ParameterError(f"{flag} needs the recording's phase column "
+                                 "(the passive phases are where K is learnt)")
     est = make_estimator(args.estimator, profile, dt_s, params)
     n = len(rec)
-    if n * dt_s > PROGRESS_MIN_S:
+    retunes = None
+    if args.track_estimator:
+        from estimation.identify.tracked_estimator import tracked_estimate
+        from estimation.identify.tracked_split import passive_mask
+        trk = tracked_estimate(est, rec.theta_rad, rec.theta_dot_rad_s, rec.tau_robot_nm,
+                               passive_mask(rec.phase, n), dt_s=dt_s,
+                               t0_s=float(rec.t_s[0]) if n else 0.0)
+        out, retunes = trk["output"], trk["changes"]
+    elif n * dt_s > PROGRESS_MIN_S:
         from tqdm import tqdm
         with tqdm(total=n, file=sys.stderr, unit="sample", unit_scale=True,
                   desc=f"{args.estimator}", leave=False) as bar:
@@ -157,6 +173,8 @@ def run(args: argparse.Namespace) -> int:
                   "sample_rate_hz": 1.0 / dt_s, **summary}
         if tracked is not None:
             report["tracked_impedance"] = tracked["phase_records"]
+        if retunes is not None:
+            report["estimator_retunes"] = retunes
         report.update(online)
         print(json.dumps(_clean(report), indent=1, allow_nan=False))
     return 0
