@@ -80,7 +80,12 @@ class IdentifyJobs:
                   "kind": kind, "method": method, "kv_nm_per_rad": kv_nm_per_rad,
                   "bv_nm_s_per_rad": bv_nm_s_per_rad}
         with self._lock:
-            future = self._pool.submit(self._run, job["id"], raw, params, user)
+            try:
+                future = self._pool.submit(self._run, job["id"], raw, params, user)
+            except RuntimeError:                # closed meanwhile
+                self.store.fail_identification_job(job["id"], STOPPED)
+                raise LimitReached("the server is stopping: try again shortly",
+                                   retry_after_s=RETRY_AFTER_S) from None
             self._held[job["id"]] = future
         future.add_done_callback(lambda _f, job_id=job["id"]: self._release(job_id))
         return job
@@ -115,11 +120,19 @@ class IdentifyJobs:
             store.finish_identification_job(
                 job_id, out["id"], f"done: profile version {out['version']} on {p['robot_id']}")
         except (StoreInputError, NotFound) as exc:
-            store.fail_identification_job(job_id, str(exc))
+            self._fail(job_id, str(exc))
         except Exception as exc:  # a bug must not leave the job running forever
             log.exception("identification job %s failed", job_id)
-            store.fail_identification_job(job_id, f"internal error while identifying "
-                                                  f"({type(exc).__name__}); see the server log")
+            self._fail(job_id, f"internal error while identifying ({type(exc).__name__}); "
+                               f"see the server log")
+
+    def _fail(self, job_id: int, error: str) -> None:
+        try:
+            self.store.fail_identification_job(job_id, error)
+        except Exception:
+            log.exception("could not record why identification job %s failed", job_id)
+            self.store.fail_identification_job(job_id, "failed (the reason could not be "
+                                                       "stored; see the server log)")
 
     def wait(self, job_id: int, timeout_s: float | None = None) -> None:
         """Block until the job this process holds has run (no-op for any other job)."""

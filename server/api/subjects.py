@@ -156,6 +156,7 @@ def identify_profile(subject_id: SubjectId, user: PatientWriter, store: StoreDep
     (eq. 3.8-3.11). The rest of the profile comes from the subject's latest profile on
     that robot. The provenance records the recording (name, SHA-256) and the fit."""
     from sessions.inflate import OverLimit, check_limits
+    from sessions.store.jobs import printable
     store.get_subject(subject_id)  # 404 before reading the upload
     raw = file.file.read()
     try:
@@ -164,7 +165,8 @@ def identify_profile(subject_id: SubjectId, user: PatientWriter, store: StoreDep
         raise StoreInputError(f"file: {exc}", field="file") from None
     try:
         job = request.app.state.identify_jobs.submit(
-            subject_id, robot_id, raw, file.filename or "upload.csv", kind=kind, method=method,
+            subject_id, robot_id, raw, printable(file.filename or "upload.csv", 200),
+            kind=kind, method=method,
             kv_nm_per_rad=kv_nm_per_rad, bv_nm_s_per_rad=bv_nm_s_per_rad, user=user)
     except LimitReached as exc:
         raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS, detail=str(exc),

@@ -21,6 +21,7 @@ writer's lock on SQLite), so two requests at once cannot both pass, and raises
 from __future__ import annotations
 
 import os
+import re
 import socket
 import threading
 import uuid
@@ -43,6 +44,7 @@ UNFINISHED = ("queued", "running")
 INTERRUPTED = ("interrupted: the API process that held this job stopped before it "
                "finished; upload the recording again")
 
+_CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f]")
 _live_runners: set[str] = set()
 _runners_lock = threading.Lock()
 
@@ -69,9 +71,15 @@ def _runner_gone(job: IdentificationJob, now) -> bool:
     return now - job.updated_at > timedelta(seconds=JOB_STALE_AFTER_S)
 
 
+def printable(text: str, limit: int) -> str:
+    """``text`` with control characters escaped (PostgreSQL's text refuses NUL; an upload's
+    header or name may hold anything), cut to ``limit`` characters."""
+    return _CONTROL.sub(lambda m: f"\\x{ord(m.group()):02x}", text)[:limit]
+
+
 def _fail(job: IdentificationJob, error: str, now) -> None:
     job.state = "failed"
-    job.error = error[:4000]
+    job.error = printable(error, 4000)
     job.message = "failed"
     job.updated_at = job.finished_at = now
 
@@ -120,7 +128,8 @@ class JobsMixin(StoreBase):
             j = IdentificationJob(
                 subject_id=subject_id, robot_id=robot_id, kind=kind, method=method,
                 kv_nm_per_rad=float(kv_nm_per_rad), bv_nm_s_per_rad=float(bv_nm_s_per_rad),
-                filename=filename[:200], upload_bytes=int(upload_bytes), state="queued",
+                filename=printable(filename, 200), upload_bytes=int(upload_bytes),
+                state="queued",
                 progress=0.0, message="queued", runner_host=socket.gethostname()[:255],
                 runner_pid=os.getpid(), runner_id=runner_id, created_by=user_id,
                 created_at=now, updated_at=now)
@@ -147,7 +156,7 @@ class JobsMixin(StoreBase):
             j = row(s, IdentificationJob, job_id, "identification job", lock=True)
             if j.state != "queued":
                 return False
-            j.state, j.message, j.progress = "running", message[:500], 0.0
+            j.state, j.message, j.progress = "running", printable(message, 500), 0.0
             j.started_at = j.updated_at = utcnow()
             return True
 
@@ -157,13 +166,14 @@ class JobsMixin(StoreBase):
             j = row(s, IdentificationJob, job_id, "identification job", lock=True)
             if j.state == "running":
                 j.progress = min(1.0, max(0.0, float(progress)))
-                j.message = message[:500]
+                j.message = printable(message, 500)
                 j.updated_at = utcnow()
 
     def finish_identification_job(self, job_id: int, profile_id: int, message: str) -> None:
         with self.write() as s:
             j = row(s, IdentificationJob, job_id, "identification job", lock=True)
-            j.state, j.progress, j.message, j.profile_id = "done", 1.0, message[:500], profile_id
+            j.state, j.progress, j.profile_id = "done", 1.0, profile_id
+            j.message = printable(message, 500)
             j.updated_at = j.finished_at = utcnow()
 
     def fail_identification_job(self, job_id: int, error: str) -> None:

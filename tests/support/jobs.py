@@ -10,7 +10,7 @@ FINISHED = ("done", "failed")
 
 
 def follow(client: Any, response: Any, headers: dict[str, str],
-           give_up_s: float = 600.0) -> dict[str, Any]:
+           give_up_s: float = 300.0) -> dict[str, Any]:
     """The finished job of a 202 ``response``: GET its ``Location`` until it is done or
     failed. In-process (a TestClient over an app) it first waits on the app's executor, so
     one GET is enough; over HTTP it polls. ``give_up_s`` only stops a hung run."""

@@ -126,6 +126,7 @@ def test_garbage_upload_fails_the_job_naming_file(client, auth, subject, store):
     job = _identify(client, auth, subject, b"\x00\x01garbage", name="x.csv", mime="text/csv")
     assert job["state"] == "failed" and job["profile"] is None
     assert job["error"].startswith("file: ") and "'t_s' is missing" in job["error"]
+    assert "(header: \\x00\\x01garbage)" in job["error"]    # PostgreSQL's text takes no NUL
     png = b"\x89PNG\r\n\x1a\n" + bytes(range(256))           # what schemathesis sends
     job = _identify(client, auth, subject, png, name="x.png", mime="image/png")
     assert job["state"] == "failed" and job["error"].startswith("file: ")
