@@ -28,9 +28,11 @@ as it goes, but freed memory stays resident (in the metrics thread's own malloc 
 in holes of the heap that later temporaries touch again), so :func:`release_memory` hands
 it back every :data:`TRIM_EVERY_BATCHES` batches, around each lag and after the pass, and
 on SQLite the pass reads through a small page cache (:func:`small_page_cache`).
-``python -m sessions.stop_bench`` measures it: a 20-minute session's pass peaks under
-12 MB above the process's size before the stop, and leaves it within about 1 MB of it
-(a few MB more on the first stop of a process: the FFT plan, the thread, a connection).
+``python -m sessions.stop_bench`` measures it: a 20-minute session's pass peaks 8-11 MB
+above the process's size before the stop, and leaves it within about 1 MB of it (3-5 MB
+more on the first stop of a process: the FFT plan, the thread, a connection). What grows
+with the length is the dynamometry's block means (0.15 MB a minute): 60 minutes peak at
+17-18 MB.
 """
 
 from __future__ import annotations
