@@ -40,8 +40,13 @@ Options (off by default, docs/identification.md): ``track_active``
 (:mod:`estimation.identify.active`; the passive fit still learns from passive phases only,
 and active phases get their events, with the filter's ``active`` record);
 :meth:`OnlineIdentification.split_stiffness` is the K and band that
-``--online-id-split`` puts into the robot's passive/active split. The estimator keeps using
-the stored profile.
+``--online-id-split`` puts into the robot's passive/active split. ``retune_estimator``
+(``--online-id-estimator``): :meth:`OnlineIdentification.retune_estimator` hands the
+tracked I and B to the robot's estimator (:meth:`estimation.base.Estimator.retune`, the
+state kept; the compiled frame path reads the same constants) when the fit is confident
+(:func:`estimation.identify.tracked_estimator.retune_values`), and stores an
+``estimator_retune`` event (``t_s``, old and new values, their standard errors, the
+phase). Without it the estimator keeps using the stored profile.
 """
 
 from __future__ import annotations
@@ -54,6 +59,7 @@ from typing import Any
 import numpy as np
 
 from estimation.identify import SessionTracker, body_mass_prior, profile_prior
+from estimation.identify.tracked_estimator import retune_from
 from estimation.profile import Profile
 
 log = logging.getLogger("talus.worker")
@@ -86,8 +92,12 @@ class OnlineIdentification:
 
     def __init__(self, robot_id: str, *, dt_s: float,
                  event: Callable[[str, float | None, dict], None] | None = None,
-                 track_active: bool = False):
+                 track_active: bool = False, retune_estimator: bool = False):
         self.robot_id = robot_id
+        #: Retune the robot's estimator from the fit (``talus worker --online-id-estimator``).
+        self.retune_estimator_on = bool(retune_estimator)
+        self.retunes = 0
+        self._checked = None            # the estimate last checked for a retune
         #: Also track K through active phases (``talus worker --online-id-active``).
         self.track_active = bool(track_active)
         self.dt_s = float(dt_s)
@@ -126,6 +136,7 @@ class OnlineIdentification:
             log.warning("robot %s: no online identification (%s)", self.robot_id, exc)
             self.st = None
         self._control, self._n_phase, self.phase = None, 0, ""
+        self._checked, self._restore = None, profile    # the estimator starts from it again
         self._buf, self._buffered, self._batch = [], 0, self._first_batch
         self._next_event_t = None
 
@@ -224,6 +235,53 @@ class OnlineIdentification:
         if rec is not None:
             self._event("identification", rec.get("t_end_s", self._last_t), rec)
 
+    def retune_estimator(self, est, intervals, t_s: float) -> dict[str, Any] | None:
+        """Retune ``est`` (and ``intervals``' own tracker, if any) from the fit when it is
+        confident and says something new (module docstring); the change, stored as an
+        ``estimator_retune`` event, or None. Checks each new estimate once (cheap per frame)."""
+        st = self.st
+        if not hasattr(est, "retune"):
+            return None
+        restore, self._restore = self._restore, None
+        restored = None
+        if restore is not None and getattr(est, "tuned", None):
+            # a new session or tracker: the estimator back to its profile's I and B
+            restored = self._apply(est, intervals, est.retune(
+                inertia_kg_m2=restore.inertia_kg_m2,
+                damping_nm_s_per_rad=restore.damping_nm_s_per_rad), t_s, "new session")
+        if st is None or st.last is self._checked:
+            return restored
+        self._checked = st.last
+        try:
+            change = retune_from(est, st.last, st.tracker.rows_used * self.dt_s, t_s)
+        except Exception as exc:                    # never stop the hot path
+            self.errors += 1
+            log.warning("robot %s: estimator retune failed: %r", self.robot_id, exc)
+            return restored
+        return self._apply(est, intervals, change, t_s, "tracked") or restored
+
+    def _apply(self, est, intervals, change: dict[str, Any] | None, t_s: float,
+               reason: str) -> dict[str, Any] | None:
+        if change is None:
+            return None
+        change = {"t_s": float(t_s), **change, "reason": reason}
+        try:
+            tracker = getattr(intervals, "tracker", None)
+            if tracker is not None:
+                tracker.retune(change["new_inertia_kg_m2"], change["new_damping_nm_s_per_rad"])
+        except Exception as exc:                    # never stop the hot path
+            self.errors += 1
+            log.warning("robot %s: estimator retune failed: %r", self.robot_id, exc)
+            return None
+        self.retunes += 1
+        change["phase"] = self.phase
+        log.info("robot %s: estimator retuned: B %.4g -> %.4g N m s/rad, I %.4g -> %.4g "
+                 "kg m^2", self.robot_id, change["old_damping_nm_s_per_rad"],
+                 change["new_damping_nm_s_per_rad"], change["old_inertia_kg_m2"],
+                 change["new_inertia_kg_m2"])
+        self._event("estimator_retune", t_s, change)
+        return change
+
     def split_stiffness(self) -> tuple[float, float] | None:
         """``(K, se_K)`` for the passive/active split (``--online-id-split``): the active
         filter's in an active phase it tracks, else the passive fit's; None: no tracker."""
@@ -247,7 +305,8 @@ class OnlineIdentification:
                 "phase": self.phase, "learning": self.mode in LEARN_MODES,
                 "rows_used": est.rows_used, "moving_share": est.moving_share,
                 "prior": st.tracker.prior.source, "accepted": st.accepted() is not None,
-                "errors": self.errors, **self._active_status()}
+                "errors": self.errors, **self._active_status(),
+                **({"estimator_retunes": self.retunes} if self.retune_estimator_on else {})}
 
     def _active_status(self) -> dict[str, Any]:
         """With ``track_active``: the K the split would use now and where it comes from."""
@@ -266,4 +325,6 @@ def for_pipeline(pipe) -> OnlineIdentification | None:
     if not getattr(pipe.worker, "online_id", False):
         return None
     return OnlineIdentification(pipe.robot_id, dt_s=pipe.worker.dt_s, event=pipe._event,
-                                track_active=getattr(pipe.worker, "online_id_active", False))
+                                track_active=getattr(pipe.worker, "online_id_active", False),
+                                retune_estimator=getattr(pipe.worker, "online_id_estimator",
+                                                         False))

@@ -199,6 +199,10 @@ class RobotPipeline:
             if tracked is not None:
                 (self.intervals.stiffness_nm_per_rad,
                  self.intervals.stiffness_se_nm_per_rad) = tracked
+        if self.online is not None and getattr(w, "online_id_estimator", False):
+            # the tracked I and B from this frame on (estimator and compiled path alike)
+            self.online.retune_estimator(self.estimator, self.intervals,
+                                         float(t_s[0]) + self.record_offset_s)
         done = None
         if scanned is not None and self.recal is None:
             done = self._fast_frames(cols, verdict.skip, first_seq)

@@ -131,7 +131,7 @@ class Worker:
                  max_robots: int = MAX_ROBOTS, worker_id: str | None = None,
                  membership: Membership | None = None, online_id: bool = True,
                  online_id_active: bool = False, online_id_split: bool = False,
-                 conformal: bool = False):
+                 online_id_estimator: bool = False, conformal: bool = False):
         self.transport = transport
         #: Recalibrate the intervals online against a load cell (``--conformal``).
         self.conformal = bool(conformal)
@@ -140,6 +140,8 @@ class Worker:
         #: ... through active phases too; the tracked K in the split (both off by default).
         self.online_id_active = bool(online_id_active)
         self.online_id_split = bool(online_id_split) and self.online_id
+        #: The tracked I and B in the estimator (``--online-id-estimator``, off by default).
+        self.online_id_estimator = bool(online_id_estimator) and self.online_id
         self.estimator_name = estimator
         self.profile = profile or Profile.from_dict(DEFAULT_PROFILE)
         self.params = dict(params or {})

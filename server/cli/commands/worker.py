@@ -47,6 +47,13 @@ def register(sub) -> None:
                    help="split the estimate into passive and active parts with the tracked "
                         "K and its band instead of the profile's (default off: it did not "
                         "help on the simulator's ankle tests, docs/identification.md)")
+    p.add_argument("--online-id-estimator", action=argparse.BooleanOptionalAction,
+                   default=False,
+                   help="retune each robot's estimator with the tracked I and B when the fit "
+                        "is confident (se < 5 %%, >= 1 s of moving passive rows), an "
+                        "estimator_retune event each time (default off: no gain from the "
+                        "true profile on the simulator's ankle tests, "
+                        "docs/identification.md)")
     p.add_argument("--conformal", action=argparse.BooleanOptionalAction, default=False,
                    help="recalibrate each robot's 95 %% interval online against its load "
                         "cell (tau_ext_nm) by adaptive conformal inference, only widening "
@@ -97,7 +104,8 @@ def run(args: argparse.Namespace) -> int:
             store=store, geometry=geometry, stall_s=args.stall_ms / 1e3,
             status_period_s=args.status_period, poll_s=args.poll, worker_id=args.worker_id,
             online_id=args.online_id, online_id_active=args.online_id_active,
-            online_id_split=args.online_id_split, conformal=args.conformal,
+            online_id_split=args.online_id_split,
+            online_id_estimator=args.online_id_estimator, conformal=args.conformal,
             ready=lambda: _runtime.ready(f"talus worker: ready ({zenoh_config.describe(args)})"))
         log.info("stopped: %d robots, %d frames rejected", len(worker.robots),
                  worker.rejected_total)
