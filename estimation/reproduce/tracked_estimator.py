@@ -58,9 +58,11 @@ def run_test(protocol: str, seed: int, estimator: str = "kalman", scale: float =
             row[f"{case}_tracked"] = _rmse(out[f"{case}_tracked"][m], truth[m])
             last = out[f"{case}_changes"][-1] if out[f"{case}_changes"] else None
             row[f"{case}_retunes"] = len(out[f"{case}_changes"])
+            start = prof if case == "true" else wrong
             row[f"{case}_b_final"] = (last["new_damping_nm_s_per_rad"] if last
-                                      else (prof if case == "true" else wrong
-                                            ).damping_nm_s_per_rad)
+                                      else start.damping_nm_s_per_rad)
+            row[f"{case}_i_final"] = (last["new_inertia_kg_m2"] if last
+                                      else start.inertia_kg_m2)
         rows.append(row)
     return rows
 
@@ -82,7 +84,7 @@ def experiment(seeds, estimator: str = "kalman", scale: float = 1.5,
 
 
 COLUMNS = ("true_fixed", "true_tracked", "wrong_fixed", "wrong_tracked", "true_retunes",
-           "wrong_retunes", "wrong_b_final")
+           "wrong_retunes", "wrong_b_final", "wrong_i_final")
 
 
 def main(argv: list[str] | None = None) -> int:
