@@ -8,7 +8,8 @@
   readable reference steps and passed to the compiled kernels as one float64 array.
 - :func:`as_frame`: three equal-length finite float64 arrays, or a named error.
 - :class:`Estimator`: ``process`` a frame (the numba kernel, or with ``compiled=False``
-  the readable reference step sample after sample: same numbers), ``reset``, and the
+  the readable reference step sample after sample: same numbers), ``reset``, ``retune``
+  (another I and B from the next sample on, the state kept), and the
   batch entry point :meth:`Estimator.estimate`. Subclasses give the parameter table, the
   kernel's name, the reference step and how their state and outputs are laid out.
 
