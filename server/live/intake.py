@@ -154,6 +154,13 @@ class Intake:
             self._last_loop = now
             if not q.empty() and not self._drain(now):
                 return self.close()
+            if len(batch) == 1:        # the common case below capacity: one frame
+                self._one(sample, now)
+                self.batches += 1
+                if not q.empty() and not self._drain(time.monotonic()):
+                    return self.close()
+                w._maybe_tick(now)
+                continue
             groups = self._route(batch, now)
             by_key = w._by_key
             for key, payloads in groups.items():
@@ -169,6 +176,26 @@ class Intake:
             if not q.empty() and not self._drain(time.monotonic()):
                 return self.close()
             w._maybe_tick(time.monotonic())
+
+    def _one(self, sample, now: float) -> None:
+        """A batch of one frame: :meth:`_route` and the loop of :meth:`run` without the
+        grouping (nothing to join, and the queue was found empty)."""
+        key = str(sample.key_expr)
+        if key == WAKE_KEY:
+            return
+        payload = sample.payload.to_bytes()
+        self.frames += 1
+        w = self.worker
+        sharing = w.sharing
+        if sharing is not None:
+            ours: list = []
+            sharing.on_samples(key, payload, now, ours.append)
+            if not ours:
+                return
+        if not w._q.empty():         # an item came meanwhile: the frame goes behind it
+            w._q.put((self.tag, key, payload, now))
+            return
+        w._handle_item(self.tag, key, payload, now)
 
     def _drain(self, now: float) -> bool:
         """Handle what is queued; False after stop."""
