@@ -63,7 +63,10 @@ def test_router_restart_mid_session_leaves_every_sample_stored(components, probe
     assert worker.stop() == 0          # SIGTERM: the worker flushes its recorder
     data = store.read_samples(sess["id"])
     seq = data["seq"]
-    print(f"router outage {OUTAGE_S:g} s: {seq.size} samples stored, seq {seq[0]}..{seq[-1]}")
+    missing = sorted(set(range(int(seq[-1]) + 1)) - set(seq.tolist()))
+    kinds = [e["kind"] for e in store.get_session(sess["id"], compute_stale=False)["events"]]
+    print(f"router outage {OUTAGE_S:g} s: {seq.size} samples stored, seq {seq[0]}..{seq[-1]}, "
+          f"missing {missing[:3]}..{missing[-3:]}, events {kinds}")
     assert seq[0] == 0 and seq.size == seq[-1] + 1            # every sample, once, in order
     np.testing.assert_array_equal(np.diff(seq), 1)
     assert seq.size >= (OUTAGE_S + 4.0) * 2000
