@@ -130,7 +130,10 @@ class ControllerWatch:
         if self._end_seq is not None and first_seq < self._end_seq - CLOCK_SAMPLES:
             self._clock.clear()
             self._clock_n = 0
-        self._clock.append((int(first_seq), np.asarray(t_s, dtype=float).copy(), float(offset_s)))
+        t_s = np.asarray(t_s, dtype=float)
+        if t_s.flags.writeable:      # a read-only view of a frame's bytes is kept as it is
+            t_s = t_s.copy()
+        self._clock.append((int(first_seq), t_s, float(offset_s)))
         self._clock_n += n
         while self._clock_n - len(self._clock[0][1]) >= CLOCK_SAMPLES:
             self._clock_n -= len(self._clock.popleft()[1])

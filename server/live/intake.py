@@ -63,9 +63,17 @@ def coalesce(payloads: list[bytes]) -> list[tuple[bytes, list[bytes]]]:
     is checked like any frame (:func:`server.live.wire.decode_samples`); when that fails
     (a non-finite value in one part, say) its parts go on one by one, so a bad frame is
     rejected alone, as without joining."""
+    return [(payload, parts) for payload, parts, _ in coalesce_scanned(payloads)]
+
+
+def coalesce_scanned(payloads: list[bytes], scan=None) -> list[tuple[bytes, list[bytes], object]]:
+    """:func:`coalesce` with ``scan`` (a robot's :meth:`server.live.frame_path.FramePath.scan`)
+    as the check of a joined frame: ``(payload, parts, scanned)``, ``scanned`` the scan of a
+    joined frame that checked (None otherwise), so the frame is decoded once, not twice. A
+    join that ``scan`` refuses is still checked by the readable decode (which decides)."""
     if len(payloads) < 2:
-        return [(p, [p]) for p in payloads]
-    out: list[tuple[bytes, list[bytes]]] = []
+        return [(p, [p], None) for p in payloads]
+    out: list[tuple[bytes, list[bytes], object]] = []
     run: list[bytes] = []
     first = end = total = 0
     for p in payloads:
@@ -80,27 +88,29 @@ def coalesce(payloads: list[bytes]) -> list[tuple[bytes, list[bytes]]]:
             total += count
             continue
         if run:
-            out.append(_join(run, first, total))
+            out.append(_join(run, first, total, scan))
             run = []
         if ok:
             run, first, end, total = [p], seq, seq + count, count
         else:
-            out.append((p, [p]))
+            out.append((p, [p], None))
     if run:
-        out.append(_join(run, first, total))
+        out.append(_join(run, first, total, scan))
     return out
 
 
-def _join(run: list[bytes], first_seq: int, count: int) -> tuple[bytes, list[bytes]]:
+def _join(run: list[bytes], first_seq: int, count: int, scan=None):
     if len(run) == 1:
-        return run[0], run
+        return run[0], run, None
     joined = _HEAD.pack(wire.VERSION, wire.KIND_SAMPLES, count, 0, first_seq) \
         + b"".join(p[16:] for p in run)
-    try:
-        wire.decode_samples(joined)
-    except wire.FrameError:
-        return joined, run     # the caller sees parts != [payload]: it goes one by one
-    return joined, [joined]
+    scanned = scan(joined) if scan is not None else None
+    if scanned is None:
+        try:
+            wire.decode_samples(joined)
+        except wire.FrameError:
+            return joined, run, None  # the caller sees parts != [payload]: one by one
+    return joined, [joined], scanned
 
 
 class Intake:
@@ -165,9 +175,16 @@ class Intake:
             by_key = w._by_key
             for key, payloads in groups.items():
                 # a robot's frames join once it has a pipeline (a bad key counts per frame)
-                runs = coalesce(payloads) if key in by_key else [(p, [p]) for p in payloads]
-                for payload, parts in runs:
-                    if parts[0] is payload:          # one frame, or a join that checked
+                robot = by_key.get(key)
+                if robot is None:
+                    runs = [(p, [p], None) for p in payloads]
+                else:
+                    fast = robot.fast
+                    runs = coalesce_scanned(payloads, fast.scan if fast is not None else None)
+                for payload, parts, scanned in runs:
+                    if scanned is not None and by_key.get(key) is robot:
+                        robot.handle(payload, now, scanned=(fast, scanned))   # scanned once
+                    elif parts[0] is payload:        # one frame, or a join that checked
                         w._handle_item(self.tag, key, payload, now)
                     else:                            # a join with a bad part: one by one
                         for part in parts:

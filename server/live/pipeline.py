@@ -138,10 +138,11 @@ class RobotPipeline:
 
     # -- the hot path ------------------------------------------------------------------------
     def handle(self, payload: bytes, now: float, publish: bool = True,
-               record: bool = True) -> None:
+               record: bool = True, scanned=None) -> None:
         """One sample frame. A handover (server/live/membership.py) replays frames with
         ``publish=False`` (another worker may have published them) and warms the
-        estimator with ``record=False`` too."""
+        estimator with ``record=False`` too. ``scanned``: ``(path, path.scan(payload))``
+        when the intake already scanned a joined frame (used while ``path`` is ours)."""
         if self._held is not None:
             if now < self._hold_until:
                 self._held.append((payload, now))
@@ -149,7 +150,13 @@ class RobotPipeline:
             self.release()
         w = self.worker
         # a well-formed kind-1 frame takes the compiled path (server/live/frame_path.py)
-        scanned = self.fast.scan(payload) if self.fast is not None else None
+        fast = self.fast
+        if fast is None:
+            scanned = None
+        elif scanned is not None and scanned[0] is fast:
+            scanned = scanned[1]
+        else:
+            scanned = fast.scan(payload)
         if scanned is not None:
             frame_seq, count, cols = scanned
             all_records = np.frombuffer(payload, wire.SAMPLE_DTYPE, count, wire.HEADER_SIZE)
@@ -210,18 +217,22 @@ class RobotPipeline:
                 return
         if done:
             payload_v1, payload_v2, iv, stats = done
-            theta, tau_robot = records["theta_rad"], records["tau_robot_nm"]
+            # the signals only where alerts walk the frame or identification reads it
+            walk = publish and not self.alerts.quiet(stats)
+            theta = tau_robot = None
+            if walk or self.online is not None:
+                theta, tau_robot = records["theta_rad"], records["tau_robot_nm"]
         else:
-            stats = None
+            walk = publish
             theta, tau_robot, payload_v1, payload_v2, iv = self._frames(
                 records, first_seq, t_s)
             if iv is None:
                 return
         (self.pub_estimates if publish else _MUTED).put(payload_v1)
         (self.pub_estimates2 if publish else _MUTED).put(payload_v2)
-        alerts = () if not publish or (stats is not None and self.alerts.quiet(stats)) \
-            else self.alerts.check(first_seq, t_s, theta, tau_robot, iv["tau_active_nm"],
-                                   iv["tau_active_lo_nm"], iv["tau_active_hi_nm"])
+        alerts = () if not walk else self.alerts.check(
+            first_seq, t_s, theta, tau_robot, iv["tau_active_nm"], iv["tau_active_lo_nm"],
+            iv["tau_active_hi_nm"])
         self._after(records, first_seq, t_s, theta, tau_robot, iv, alerts, record)
 
     def _fast_frames(self, cols, skip: int, first_seq: int):

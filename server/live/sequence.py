@@ -51,6 +51,12 @@ class Verdict:
         return self.kind not in (DUPLICATE, REORDERED)
 
 
+#: The verdicts with nothing to say but their kind (frozen: one instance each serves all).
+_FIRST = Verdict(FIRST, 0)
+_IN_ORDER = Verdict(IN_ORDER, 0)
+_RESTART = Verdict(RESTART, 0)
+
+
 class SequenceTracker:
     """Per-robot counters and the next expected seq (see the module docstring)."""
 
@@ -77,17 +83,17 @@ class SequenceTracker:
         expected = self.expected
         if expected is None:
             self.expected = end
-            return Verdict(FIRST, 0)
+            return _FIRST
         hint, self._restart_hint = self._restart_hint, False
         if first_seq == expected:
             self.expected = end
-            return Verdict(IN_ORDER, 0)
+            return _IN_ORDER
         if first_seq < expected and (hint or (first_seq == 0
                                               and expected - end >= RESTART_MIN_BACKJUMP)):
             self.restarts += 1
             self._holes.clear()
             self.expected = end
-            return Verdict(RESTART, 0)
+            return _RESTART
         if first_seq > expected:
             missing = first_seq - expected
             self.gaps += 1

@@ -147,3 +147,16 @@ def test_the_same_mode_and_gains_under_a_new_label_is_recorded_but_opens_no_phas
     assert [(seq, st.protocol, st.mode, new) for _, st, seq, _, new in phases] == \
         [(0, "ankle-test3", "passive", True), (100, None, "passive", False),
          (150, None, "active-1", True)]
+
+
+def test_the_clock_keeps_a_frames_times_whether_they_can_change_or_not():
+    """A frame's read-only times (a view of its bytes) are kept as they are; writable ones
+    are copied, so changing the caller's array later changes no recorded time."""
+    w = ControllerWatch("r1")
+    frozen = np.frombuffer((np.arange(10) * 0.0005).tobytes())
+    w.on_frame(0, frozen, 1.0)
+    mine = (10 + np.arange(10)) * 0.0005
+    w.on_frame(10, mine, 1.0)
+    mine[:] = -1.0
+    assert w.time_of(3) == 3 * 0.0005 + 1.0 and w.time_of(12) == 12 * 0.0005 + 1.0
+    assert w.time_of(20) is None

@@ -73,7 +73,10 @@ def _frames(rec: np.ndarray) -> list[bytes]:
     return out
 
 
-def _run(estimator: str, payloads: list[bytes], *, compiled: bool, active_limit: float):
+def _run(estimator: str, payloads: list[bytes], *, compiled: bool, active_limit: float,
+         prescan: bool = False):
+    """``prescan``: each frame comes with its scan, as the intake hands on a joined frame's
+    (every other one from a stale path, which the pipeline must ignore)."""
     transport = FakeTransport()
     worker = Worker(transport, estimator=estimator)
     robot = worker._robot_for_key(KEY)
@@ -82,10 +85,15 @@ def _run(estimator: str, payloads: list[bytes], *, compiled: bool, active_limit:
     else:
         assert robot.fast is not None, "the compiled path must serve the built-in estimators"
     robot.alerts.set_active_limit(active_limit)
-    for p in payloads:
+    for i, p in enumerate(payloads):
         if p is None:
             for alive in (True, False, True):
                 robot.set_alive(alive, 0.0)
+        elif prescan and robot.fast is not None and robot.fast.scan(p) is not None:
+            if i % 2:            # another path's scan: never used (it would not unpack)
+                robot.handle(p, 0.0, scanned=(frame_path.for_estimator(robot.estimator), ()))
+            else:
+                robot.handle(p, 0.0, scanned=(robot.fast, robot.fast.scan(p)))
         else:
             worker._handle_item(0, KEY, p, 0.0)
     return transport, robot
@@ -96,10 +104,11 @@ def test_compiled_path_publishes_the_same_bytes_as_the_readable_one(estimator):
     payloads = _frames(_records(4000))
     a, ra = _run(estimator, payloads, compiled=False, active_limit=6.0)
     b, rb = _run(estimator, payloads, compiled=True, active_limit=6.0)
+    c, _ = _run(estimator, payloads, compiled=True, active_limit=6.0, prescan=True)
     assert rb.fast is not None                     # it served every frame to the end
     for topic in ("estimates", "estimates2", "alerts"):
         key = f"talus/robots/fp1/{topic}"
-        assert a.sent.get(key) == b.sent.get(key), topic
+        assert a.sent.get(key) == b.sent.get(key) == c.sent.get(key), topic
     assert len(a.sent["talus/robots/fp1/estimates2"]) > 150
     assert len(a.sent["talus/robots/fp1/alerts"]) >= 4       # crossings were walked
     assert ra.status(0.0)["rejected"] == rb.status(0.0)["rejected"] == {"non_finite": 1,

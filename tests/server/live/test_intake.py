@@ -5,8 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from server.live import wire
-from server.live.intake import coalesce
+from estimation.estimators import make_estimator
+from estimation.profile import Profile
+from server.live import frame_path, wire
+from server.live.intake import coalesce, coalesce_scanned
+from server.live.worker import DEFAULT_PROFILE
 
 
 def _frame(first_seq: int, n: int) -> bytes:
@@ -54,3 +57,22 @@ def test_a_join_with_a_bad_part_hands_back_its_parts():
     nan[16 + 8:16 + 16] = np.array([np.nan]).tobytes()   # theta of the first record
     (payload, parts), = coalesce([bytes(nan), good])
     assert parts == [bytes(nan), good] and parts[0] is not payload
+
+
+def test_a_scanned_join_carries_its_scan_and_a_bad_one_none():
+    """The intake scans a joined frame once (the robot's compiled path) and hands the scan on:
+    the same joins as :func:`coalesce`, each checked join with the scan of its bytes."""
+    path = frame_path.for_estimator(make_estimator("kalman", Profile.from_dict(DEFAULT_PROFILE)))
+    assert path is not None
+    nan = bytearray(_frame(110, 20))                     # after a gap of 10
+    nan[16 + 8:16 + 16] = np.array([np.nan]).tobytes()
+    frames = [_frame(20 * k, 20) for k in range(5)] + [bytes(nan), _frame(130, 20),
+                                                      _frame(200, 1)]
+    out = coalesce_scanned(frames, path.scan)
+    assert [(p, parts) for p, parts, _ in out] == coalesce(frames)
+    (joined, _, scanned), (bad, bad_parts, bad_scan), (single, _, single_scan) = out
+    assert bad_scan is None and bad_parts == [bytes(nan), _frame(130, 20)]
+    assert single_scan is None                      # a frame alone: the pipeline scans it
+    again = path.scan(joined)
+    assert scanned[:2] == again[:2] == (0, 100)
+    np.testing.assert_array_equal(scanned[2][:4], again[2][:4])
