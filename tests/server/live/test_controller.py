@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from sessions.store import open_store
-from tests.server.live.conftest import free_port
+from tests.server.live.conftest import free_port, last_status
 
 B_V = 5.0
 
@@ -120,14 +120,21 @@ def test_a_sessions_phases_are_the_robots_state_changes_to_the_sample(components
     probe = probes("peer", connect=[ep])
     probe.subscribe("talus/robots/p1/controller")
     probe.subscribe("talus/robots/p1/alerts")
+    probe.subscribe("talus/robots/p1/status")
     components("robot-sim", "--robot-id", "p1", "--protocol", "ankle-test1", "--loop",
                "--zenoh-connect", ep).wait_for("talus robot-sim: publishing")
     probe.wait(lambda m: _controller(m, "p1"), what="controller state")
     # a mode change with nobody recording raises an alert
-    assert _command(probe, "p1", b'{"v": 1, "mode": "active-1"}')["ok"]
+    ack0 = _command(probe, "p1", b'{"v": 1, "mode": "active-1"}')
+    assert ack0["ok"]
     probe.wait(lambda m: any(json.loads(p)["kind"] == "mode_change"
                              for _, p in m.get("talus/robots/p1/alerts", [])),
                what="mode_change alert")
+    # the session starts at the first frame the worker takes after it learns of it: wait
+    # until the worker is past the command's sample (a loaded worker may still hold older
+    # frames, whose state, passive, would then rightly open the session)
+    probe.wait(lambda m: (s := last_status(m, "p1")) and s["last_seq"] >= ack0["seq"],
+               what="the worker past the command's sample")
 
     sess = store.start_session(subject["id"], "p1", "kalman", {"max_kv_nm_per_rad": 50.0})
     deadline = time.monotonic() + 20
@@ -153,7 +160,7 @@ def test_a_sessions_phases_are_the_robots_state_changes_to_the_sample(components
     phases = store.get_session(sess["id"])["phases"]
     tail = [(p["mode"], p["k_v"], p["b_v"]) for p in phases[-2:]]
     assert tail == [("active-2", 60.0, 5.0), ("active-2", 40.0, 5.0)], phases
-    assert phases[0]["mode"] == "active-1"          # in force when the session started
+    assert phases[0]["mode"] == "active-1", phases  # in force when the session started
     data = store.read_samples(sess["id"])
     for p, a in zip(phases[-2:], (ack, ack2), strict=True):
         i = int(np.flatnonzero(data["seq"] == a["seq"])[0])
