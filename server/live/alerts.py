@@ -71,6 +71,9 @@ class AlertChecker:
         ]
         self._active: _Limit | None = None
         self._band: tuple = (None, None)
+        #: :meth:`quiet` as bounds on the extremes, for the compiled verdict
+        #: (:func:`server.live.frame_path._quiet`); kept up to date by every change.
+        self.bounds = np.empty(9)
         self.set_active_limit(active_torque_limit_nm)
 
     def set_active_limit(self, limit_nm: float | None) -> None:
@@ -81,6 +84,33 @@ class AlertChecker:
             self._active = _Limit("active_torque", "tau_active", 0.0, float(limit_nm),
                                   ACTIVE_CLEAR_FRACTION * float(limit_nm), "N m")
             self._limits.append(self._active)
+        self._rebound()
+
+    def _rebound(self) -> None:
+        """:attr:`bounds` from the limits and their states: per channel of
+        :data:`server.live.frame_path.STAT_CHANNELS` the lowest min and the highest max
+        that raise or clear nothing, and 1.0 where a NaN changes nothing (:meth:`quiet`)."""
+        b = [-math.inf, math.inf, 1.0] * 3
+        for lim in self._limits:
+            if lim.channel == "theta" and lim.sign != 0.0:
+                j = 0
+            elif lim.channel in ("tau_robot", "tau_active") and lim.sign == 0.0:
+                j = 3 if lim.channel == "tau_robot" else 6
+            else:                     # a limit quiet cannot tell: never quiet
+                b = [math.inf, -math.inf, 0.0] * 3
+                break
+            if not lim.active:        # quiet while no value exceeds the limit
+                if lim.sign < 0:
+                    b[j] = max(b[j], -lim.raise_above)
+                else:
+                    b[j + 1] = min(b[j + 1], lim.raise_above)
+            else:                     # quiet while every value is at or above the clear level
+                if lim.sign < 0:
+                    b[j + 1] = min(b[j + 1], -lim.clear_below)
+                else:
+                    b[j] = max(b[j], lim.clear_below)
+                b[j + 2] = 0.0
+        self.bounds[:] = b
 
     def check(self, first_seq: int, t_s: np.ndarray, theta_rad: np.ndarray,
               tau_robot_nm: np.ndarray, tau_active_nm: np.ndarray,
@@ -107,6 +137,7 @@ class AlertChecker:
                     lim.active = False
                     out.append(self._message(lim, "cleared", first_seq + i, t_s[i],
                                              channels[lim.channel][i], i))
+        self._rebound()
         return out
 
     def quiet(self, stats) -> bool:

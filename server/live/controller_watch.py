@@ -127,6 +127,9 @@ class ControllerWatch:
         n = len(t_s)
         if n == 0:
             return
+        if self.session_id is None:
+            self.on_unrecorded_frame(first_seq, n)
+            return
         if self._end_seq is not None and first_seq < self._end_seq - CLOCK_SAMPLES:
             self._clock.clear()
             self._clock_n = 0
@@ -141,6 +144,15 @@ class ControllerWatch:
         if self.session_id is not None and self._session_first_seq is None:
             self._session_first_seq = int(first_seq)
         self._record_due()
+
+    def on_unrecorded_frame(self, first_seq: int, n: int) -> None:
+        """A frame of ``n`` samples while no session records: its times are not kept (they
+        place states within a session only: :meth:`_record_due` looks up seqs from the
+        session's first frame on, which :meth:`on_frame` keeps)."""
+        if self._end_seq is not None and first_seq < self._end_seq - CLOCK_SAMPLES:
+            self._clock.clear()
+            self._clock_n = 0
+        self._end_seq = int(first_seq) + n
 
     # -- queries ----------------------------------------------------------------------------
     def state_at(self, seq: int) -> ControllerState | None:

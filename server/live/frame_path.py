@@ -43,6 +43,7 @@ from numba import njit
 from estimation.base import Estimator
 from estimation.intervals import Z95, IntervalTracker, interval_run
 from estimation.model import SAMPLE_TIME_S
+from server.live import fused as _fused
 from server.live import wire
 from server.live.intervals_adapter import fill_payloads
 
@@ -111,6 +112,20 @@ def _alert_extremes(theta, tau_robot, v2, stats):
     _extremes(m2[:, 3], True, stats, 6)
 
 
+@njit(cache=True, nogil=True)
+def _quiet(stats, bounds):
+    """Whether the alerts would walk no sample of a frame whose signals have the extremes
+    ``stats`` (:func:`_alert_extremes`): per channel, the min at or above ``bounds[j]``,
+    the max at or below ``bounds[j + 1]``, and no NaN unless ``bounds[j + 2]`` allows it
+    (:attr:`server.live.alerts.AlertChecker.bounds`, the same verdict as its ``quiet``)."""
+    for j in range(0, stats.size, 3):
+        if stats[j] > bounds[j + 1] or stats[j + 1] < bounds[j]:
+            return False
+        if stats[j + 2] != 0.0 and bounds[j + 2] == 0.0:
+            return False
+    return True
+
+
 def _header(payload) -> tuple[int, int] | None:
     """``(first_seq, count)`` of a well-formed kind-1 header and length, else None."""
     if type(payload) is not bytes or len(payload) < wire.HEADER_SIZE:
@@ -170,6 +185,32 @@ class FramePath:
         self.std_row = 4 + std_index if std_index >= 0 else self.n_rows - 1
         self.nan_row = -1 if std_index >= 0 else self.n_rows - 1
         self.stats = np.empty(3 * len(STAT_CHANNELS))
+        #: The five steps in one compiled call (server/live/fused.py), or None.
+        self.fused = _fused.step_for(est.kernel_name, len(est.kernel_state), self.n_out,
+                                     tau_index, self.std_row, self.n_rows, self.nan_row)
+        self.rejected = 0     # frames the fused step handed back (non-finite, refused)
+
+    def step(self, payload: bytes, first_seq: int, count: int, k: float, k_se: float,
+             bounds: np.ndarray) -> tuple[int, bytearray, bytearray]:
+        """A well-formed kind-1 frame (:func:`_header` said ``(first_seq, count)``) from
+        its first sample, in one call (:attr:`fused`, which must be there): ``(rc,
+        kind-2 payload, kind-5 payload)``, ``rc`` :data:`server.live.fused.QUIET` or
+        ``WALK`` (the alerts, limits ``bounds``, must walk the frame), or ``BAD`` /
+        ``REFUSED`` with every state unchanged. The same bytes as :meth:`scan` then
+        :meth:`frames`."""
+        v1 = bytearray(wire.HEADER_SIZE + count * _V1_SIZE)
+        v2 = bytearray(wire.HEADER_SIZE + count * _V2_SIZE)
+        _HEAD.pack_into(v1, 0, wire.VERSION, wire.KIND_ESTIMATES, count, 0, first_seq)
+        _HEAD.pack_into(v2, 0, wire.VERSION, wire.KIND_ESTIMATES_V2, count, 0, first_seq)
+        est = self.est
+        iv = est.intervals
+        rc = self.fused(payload, est.c, *est.kernel_state, iv.c, iv.s, k, k_se, Z95, v1, v2,
+                        self.stats, bounds)
+        if rc <= _fused.WALK:
+            est.samples_seen += count
+        else:
+            self.rejected += 1
+        return rc, v1, v2
 
     def scan(self, payload) -> tuple[int, int, np.ndarray] | None:
         """``(first_seq, count, columns)`` of a well-formed kind-1 frame whose required
@@ -221,6 +262,8 @@ def warm_up(est) -> None:
     saved = [a.copy() for a in est.kernel_state], est.intervals.s.copy(), est.samples_seen
     try:
         path.frames(path.scan(payload)[2], 1, 1, 1.0, 0.1)
+        if path.fused is not None:
+            path.step(payload, 0, 2, 1.0, 0.1, np.zeros(3 * len(STAT_CHANNELS)))
     finally:
         for a, b in zip(est.kernel_state, saved[0], strict=True):
             a[...] = b

@@ -39,6 +39,8 @@ WAKE_KEY = "talus/robots/~wake/samples"
 FIFO_CAPACITY = 16384
 #: At most this many frames per batch (then ticks and the queue get their turn).
 MAX_BATCH = 512
+#: A ``recv()`` that took longer than this slept: the batch is the one frame it woke for.
+WAITED_S = 30e-6
 
 _HEAD = struct.Struct("<BBHIQ")
 _RECORD = wire.RECORD_DTYPES[wire.KIND_SAMPLES].itemsize
@@ -152,10 +154,14 @@ class Intake:
         w = self.worker
         recv, try_recv = self.subscriber.recv, self.subscriber.try_recv
         q = w._q
+        clock = time.perf_counter
         while True:
+            t_wait = clock()
             sample = recv()
             batch = [sample]
-            while len(batch) < MAX_BATCH:
+            # recv() that slept found the channel empty: one frame, no try_recv() for more
+            # (a worker behind never sleeps there, and takes its batches as before)
+            while clock() - t_wait < WAITED_S and len(batch) < MAX_BATCH:
                 more = try_recv()
                 if more is None:
                     break
@@ -204,7 +210,7 @@ class Intake:
         self.frames += 1
         w = self.worker
         sharing = w.sharing
-        if sharing is not None:
+        if sharing is not None and not sharing.owns_key(key):
             ours: list = []
             sharing.on_samples(key, payload, now, ours.append)
             if not ours:

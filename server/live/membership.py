@@ -239,6 +239,9 @@ class Sharing:
         self.releases: dict[str, tuple[dict, float]] = {}   # robot id -> (message, t)
         self.handovers = 0
         self._rid: dict[str, str | None] = {}
+        #: Keys found ours by :meth:`on_samples` under the current membership: the lock-free
+        #: check of :meth:`owns_key`, a new dict at every change of the set.
+        self._owned: dict[str, bool] = {}
         self._pub_released = None
         membership.on_change = self.on_members
 
@@ -253,6 +256,13 @@ class Sharing:
                 self._rid[key] = rid
         return rid
 
+    def owns_key(self, key: str) -> bool:
+        """True if ``key``'s robot was found ours under the membership in force now (what
+        :meth:`on_samples` would decide, without its lock: the dict read is the decision
+        just before any change that comes meanwhile, as with the lock); False: not known,
+        ask :meth:`on_samples`."""
+        return self._owned.get(key, False)
+
     def subscribe(self, transport) -> None:
         self._pub_released = transport.publisher(
             RELEASED_KEY.format(worker_id=self.worker.worker_id), priority="high")
@@ -263,6 +273,8 @@ class Sharing:
         rid = self.robot_of(key)
         with self.lock:
             if rid is None or self.membership.owns(rid):
+                if rid is not None:
+                    self._owned[key] = True
                 put(t_rx)
                 return
             ring = self.rings.get(key)
@@ -300,6 +312,7 @@ class Sharing:
     def on_members(self, old: frozenset, new: frozenset) -> None:
         """Called with the lock held: frames queued before this item are ours under
         ``old``, frames after it under ``new`` (the routing above reads the same lock)."""
+        self._owned = {}
         self.worker._q.put((self.members_tag, old, new, time.monotonic()))
 
     # -- the processing thread -------------------------------------------------------------
@@ -330,6 +343,7 @@ class Sharing:
         the token goes, so they continue from our last seq with nothing missing."""
         with self.lock:
             self.membership.leaving = True
+            self._owned = {}
             rest = self.membership.workers - {self.worker.worker_id}
         now = time.monotonic()
         for rid in list(self.worker.robots):

@@ -144,6 +144,26 @@ class OnlineIdentification:
         """A gap or publisher restart: the next samples do not learn (module docstring)."""
         self._hold = HOLD_SAMPLES
 
+    def idle(self, state: Any | None) -> bool:
+        """Whether a frame under ``state`` would feed nothing and change no phase (then
+        :meth:`on_idle_frame` does all that :meth:`on_frame` would do, without its columns)."""
+        if self.st is None:
+            return True
+        control = ((state.mode, state.kv_nm_per_rad, state.bv_nm_s_per_rad)
+                   if state is not None else None)
+        if control != self._control:
+            return False
+        mode = state.mode if state is not None else None
+        return mode not in LEARN_MODES and not (self.track_active and mode is not None)
+
+    def on_idle_frame(self, t_last_s: float) -> None:
+        """A frame :meth:`idle` said feeds nothing, its last sample at session time
+        ``t_last_s``: as :meth:`on_frame` (nothing learnt, the window held)."""
+        if self.st is None:
+            return
+        self._last_t = float(t_last_s)
+        self._hold = HOLD_SAMPLES
+
     def on_frame(self, t_s: np.ndarray, theta_rad: np.ndarray, tau_robot_nm: np.ndarray,
                  state: Any | None) -> None:
         """One frame (session time ``t_s``) under controller ``state`` (None: unknown)."""

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 import time
 from collections import Counter
 from typing import Any
@@ -20,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from server.live import frame_path as _frame_path
+from server.live import fused as _fused
 from server.live import online_id as _online_id
 from server.live import wire
 from server.live.alerts import AlertChecker
@@ -29,6 +31,9 @@ from server.live.sequence import GAP, OVERLAP, RESTART, SequenceTracker
 from server.live.store_link import LiveSession
 
 log = logging.getLogger("talus.worker")
+
+_F8 = struct.Struct("<d")
+_SAMPLE_SIZE = wire.SAMPLE_DTYPE.itemsize
 
 #: A new robot's first frames wait this long at most for its live-session lookup, so a
 #: session started before the robot is recorded (and estimated as it says) from sample 0.
@@ -71,6 +76,11 @@ class RobotPipeline:
         self.recal = None
         #: The compiled per-frame path for the estimator (server/live/frame_path.py), or None.
         self.fast: _frame_path.FramePath | None = None
+        #: Whether an in-order frame may take the fused step (:meth:`_one_call`): nothing
+        #: configured changes the estimator or the split between two frames.
+        self._plain = False
+        #: Frames that took the fused step (server/live/fused.py).
+        self.one_call_frames = 0
         self._config: tuple | None = None
         self.configure(None)
         self.samples = 0
@@ -135,6 +145,8 @@ class RobotPipeline:
         if getattr(w, "conformal", False):
             from estimation.conformal import ConformalRecalibrator
             self.recal = ConformalRecalibrator(w.dt_s)
+        self._plain = (self.recal is None and not getattr(w, "online_id_split", False)
+                       and not getattr(w, "online_id_estimator", False))
 
     # -- the hot path ------------------------------------------------------------------------
     def handle(self, payload: bytes, now: float, publish: bool = True,
@@ -143,6 +155,10 @@ class RobotPipeline:
         ``publish=False`` (another worker may have published them) and warms the
         estimator with ``record=False`` too. ``scanned``: ``(path, path.scan(payload))``
         when the intake already scanned a joined frame (used while ``path`` is ours)."""
+        fast = self.fast
+        if (fast is not None and fast.fused is not None and scanned is None and publish
+                and record and self._plain and self._one_call(fast, payload, now)):
+            return
         if self._held is not None:
             if now < self._hold_until:
                 self._held.append((payload, now))
@@ -150,7 +166,6 @@ class RobotPipeline:
             self.release()
         w = self.worker
         # a well-formed kind-1 frame takes the compiled path (server/live/frame_path.py)
-        fast = self.fast
         if fast is None:
             scanned = None
         elif scanned is not None and scanned[0] is fast:
@@ -234,6 +249,55 @@ class RobotPipeline:
             first_seq, t_s, theta, tau_robot, iv["tau_active_nm"], iv["tau_active_lo_nm"],
             iv["tau_active_hi_nm"])
         self._after(records, first_seq, t_s, theta, tau_robot, iv, alerts, record)
+
+    def _one_call(self, fast, payload: bytes, now: float) -> bool:
+        """The common frame in one compiled call (server/live/fused.py): well formed, next in
+        seq, the robot streaming, nothing held or pending. What :meth:`handle` does with it,
+        in the same order, with the same bytes out; False (nothing done) for any other frame,
+        or one the fused step hands back (a non-finite value), for the full path."""
+        if self._held is not None or self._outage is not None or self.state != "streaming":
+            return False
+        head = _frame_path._header(payload)
+        tracker = self.tracker
+        if head is None or head[0] != tracker.expected or tracker._restart_hint:
+            return False
+        first_seq, count = head
+        iv = self.intervals
+        alerts = self.alerts
+        rc, v1, v2 = fast.step(payload, first_seq, count, iv.stiffness_nm_per_rad,
+                               iv.stiffness_se_nm_per_rad, alerts.bounds)
+        if rc > _fused.WALK:
+            return False
+        tracker.expected = first_seq + count         # SequenceTracker.accept: in order
+        self.one_call_frames += 1
+        self.last_rx = now
+        self.pub_estimates.put(v1)
+        self.pub_estimates2.put(v2)
+        online = self.online
+        if rc == _fused.QUIET and self.session is None and (
+                online is None or online.idle(self.controller.state_at(first_seq))):
+            # no alert, nothing recorded or learnt: :meth:`_after` without the columns
+            t_last = _F8.unpack_from(payload, len(payload) - _SAMPLE_SIZE)[0]   # its t_s
+            self.samples += count
+            self.frames += 1
+            self._rate_samples += count
+            self.last_t_s = t_last
+            self.controller.on_unrecorded_frame(first_seq, count)
+            if online is not None:
+                online.on_idle_frame(t_last + self.record_offset_s)
+            return True
+        records = np.frombuffer(payload, wire.SAMPLE_DTYPE, count, wire.HEADER_SIZE)
+        estimates = np.frombuffer(v2, wire.ESTIMATE_V2_DTYPE, offset=wire.HEADER_SIZE)
+        estimates.flags.writeable = False
+        t_s = records["t_s"]
+        theta = tau_robot = None
+        if rc == _fused.WALK or self.online is not None:
+            theta, tau_robot = records["theta_rad"], records["tau_robot_nm"]
+        messages = () if rc == _fused.QUIET else alerts.check(
+            first_seq, t_s, theta, tau_robot, estimates["tau_active_nm"],
+            estimates["tau_active_lo_nm"], estimates["tau_active_hi_nm"])
+        self._after(records, first_seq, t_s, theta, tau_robot, estimates, messages, True)
+        return True
 
     def _fast_frames(self, cols, skip: int, first_seq: int):
         """The compiled path's payloads, or False if it failed (the readable path goes on

@@ -153,6 +153,7 @@ def test_the_clock_keeps_a_frames_times_whether_they_can_change_or_not():
     """A frame's read-only times (a view of its bytes) are kept as they are; writable ones
     are copied, so changing the caller's array later changes no recorded time."""
     w = ControllerWatch("r1")
+    w.set_session(7, None)
     frozen = np.frombuffer((np.arange(10) * 0.0005).tobytes())
     w.on_frame(0, frozen, 1.0)
     mine = (10 + np.arange(10)) * 0.0005
@@ -160,3 +161,19 @@ def test_the_clock_keeps_a_frames_times_whether_they_can_change_or_not():
     mine[:] = -1.0
     assert w.time_of(3) == 3 * 0.0005 + 1.0 and w.time_of(12) == 12 * 0.0005 + 1.0
     assert w.time_of(20) is None
+
+
+def test_without_a_session_the_clock_keeps_no_times():
+    """The times place states within a session only: none are kept before one, and the
+    session's states are placed from its first frame on (the phase gets that frame's time)."""
+    phases = []
+    w = ControllerWatch("r1", phase=lambda *a: phases.append(a))
+    w.on_frame(0, np.arange(10) * 0.0005)
+    assert w.time_of(3) is None and w._end_seq == 10
+    w.on_message(_msg(ControllerState(5, 0.0025, "passive", 10.0, 1.0)))
+    assert phases == []
+    w.set_session(3, None)
+    w.on_frame(10, (10 + np.arange(10)) * 0.0005)
+    assert w.time_of(12) == 12 * 0.0005 and w.time_of(3) is None
+    assert len(phases) == 1 and phases[0][0] == 3 and phases[0][2] == 10
+    assert phases[0][3] == 10 * 0.0005

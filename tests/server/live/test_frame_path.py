@@ -12,7 +12,7 @@ import pytest
 from estimation.estimators import ESTIMATOR_NAMES, make_estimator
 from estimation.model import SAMPLE_TIME_S
 from estimation.profile import Profile
-from server.live import frame_path, wire
+from server.live import frame_path, fused, wire
 from server.live.alerts import AlertChecker
 from server.live.worker import DEFAULT_PROFILE, Worker
 
@@ -74,9 +74,10 @@ def _frames(rec: np.ndarray) -> list[bytes]:
 
 
 def _run(estimator: str, payloads: list[bytes], *, compiled: bool, active_limit: float,
-         prescan: bool = False):
+         prescan: bool = False, fused: bool = True):
     """``prescan``: each frame comes with its scan, as the intake hands on a joined frame's
-    (every other one from a stale path, which the pipeline must ignore)."""
+    (every other one from a stale path, which the pipeline must ignore). ``fused=False``:
+    the five compiled calls for every frame (no one-call step, server/live/fused.py)."""
     transport = FakeTransport()
     worker = Worker(transport, estimator=estimator)
     robot = worker._robot_for_key(KEY)
@@ -84,6 +85,9 @@ def _run(estimator: str, payloads: list[bytes], *, compiled: bool, active_limit:
         robot.fast = None
     else:
         assert robot.fast is not None, "the compiled path must serve the built-in estimators"
+        assert robot.fast.fused is not None, "and the fused step too"
+        if not fused:
+            robot.fast.fused = None
     robot.alerts.set_active_limit(active_limit)
     for i, p in enumerate(payloads):
         if p is None:
@@ -105,20 +109,58 @@ def test_compiled_path_publishes_the_same_bytes_as_the_readable_one(estimator):
     a, ra = _run(estimator, payloads, compiled=False, active_limit=6.0)
     b, rb = _run(estimator, payloads, compiled=True, active_limit=6.0)
     c, _ = _run(estimator, payloads, compiled=True, active_limit=6.0, prescan=True)
+    d, rd = _run(estimator, payloads, compiled=True, active_limit=6.0, fused=False)
     assert rb.fast is not None                     # it served every frame to the end
+    # the in-order frames took the one-call step, the others the five calls
+    assert 100 < rb.one_call_frames < len(payloads) - 5
+    assert rd.one_call_frames == 0 and ra.one_call_frames == 0
     for topic in ("estimates", "estimates2", "alerts"):
         key = f"talus/robots/fp1/{topic}"
-        assert a.sent.get(key) == b.sent.get(key) == c.sent.get(key), topic
+        assert a.sent.get(key) == b.sent.get(key) == c.sent.get(key) == d.sent.get(key), topic
     assert len(a.sent["talus/robots/fp1/estimates2"]) > 150
     assert len(a.sent["talus/robots/fp1/alerts"]) >= 4       # crossings were walked
     assert ra.status(0.0)["rejected"] == rb.status(0.0)["rejected"] == {"non_finite": 1,
                                                                         "length": 1}
     assert ra.tracker.counters() == rb.tracker.counters()
+    for r in (ra, rd):   # what the lean frames skip is the same as the full ones did
+        assert (r.samples, r.frames, r.last_t_s) == (rb.samples, rb.frames, rb.last_t_s)
+        assert r.controller._end_seq == rb.controller._end_seq
+        assert (r.online._last_t, r.online._hold, r.online.phase) == (
+            rb.online._last_t, rb.online._hold, rb.online.phase)
     assert rb.tracker.restarts == 1 and rb.tracker.gaps == 1
     assert ra.samples == rb.samples and ra.estimator.samples_seen == rb.estimator.samples_seen
     for x, y in zip(ra.estimator.kernel_state, rb.estimator.kernel_state, strict=True):
         np.testing.assert_array_equal(x, y)
     np.testing.assert_array_equal(ra.estimator.intervals.s, rb.estimator.intervals.s)
+
+
+@pytest.mark.parametrize("estimator", ESTIMATOR_NAMES)
+def test_the_fused_step_hands_back_a_bad_frame_unchanged(estimator):
+    """A non-finite required field: BAD, no state touched; the full path then rejects the
+    frame by name, and the next good frame takes the one-call step again."""
+    transport = FakeTransport()
+    worker = Worker(transport, estimator=estimator)
+    robot = worker._robot_for_key(KEY)
+    rec = _records(60)
+    for s in range(0, 40, 2):
+        worker._handle_item(0, KEY, wire.encode_records(wire.KIND_SAMPLES, s, rec[s:s + 2]), 0.0)
+    before = ([a.copy() for a in robot.estimator.kernel_state],
+              robot.estimator.intervals.s.copy(), robot.estimator.samples_seen)
+    bad = rec[40:42].copy()
+    bad["theta_dot_rad_s"][1] = np.inf
+    payload = wire.encode_records(wire.KIND_SAMPLES, 40, bad)
+    rc, _, _ = robot.fast.step(payload, 40, 2, 1.0, 0.1, robot.alerts.bounds)
+    assert rc == fused.BAD and robot.fast.rejected == 1
+    for x, y in zip(before[0], robot.estimator.kernel_state, strict=True):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(before[1], robot.estimator.intervals.s)
+    assert before[2] == robot.estimator.samples_seen
+    n = robot.one_call_frames
+    worker._handle_item(0, KEY, payload, 0.0)
+    assert robot.rejected == {"non_finite": 1} and robot.one_call_frames == n
+    worker._handle_item(0, KEY, wire.encode_records(wire.KIND_SAMPLES, 40, rec[40:42]), 0.0)
+    assert robot.one_call_frames == n + 1 and robot.tracker.expected == 42
+    assert len(transport.sent["talus/robots/fp1/estimates"]) == 21
 
 
 def test_the_readable_path_serves_what_the_compiled_one_cannot():
@@ -164,6 +206,8 @@ def test_alert_quiet_means_check_would_say_nothing():
         frame_path._extremes(tau_robot, True, stats, 3)
         frame_path._extremes(active, True, stats, 6)
         before = [lim.active for lim in checker._limits]
+        # the compiled verdict of the fused step (server/live/fused.py) is the same
+        assert frame_path._quiet(stats, checker.bounds) == checker.quiet(stats)
         if checker.quiet(stats):
             quiet_frames += 1
             assert checker.check(k, np.zeros(n), theta, tau_robot, active) == []
