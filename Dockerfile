@@ -27,7 +27,7 @@ RUN npm run build
 # --- stage 2: the Python service ----------------------------------------------------------
 FROM python:3.11-slim-bookworm
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 \
-    TALUS_DATA_DIR=/data NUMBA_CACHE_DIR=/tmp/numba
+    TALUS_DATA_DIR=/data NUMBA_CACHE_DIR=/tmp/numba TALUS_CACHE_DIR=/tmp/talus
 WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY estimation ./estimation

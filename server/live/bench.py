@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -229,12 +230,18 @@ def bench_floor(echo: str | None, seconds: float, rounds: int = 1) -> dict | Non
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     router = WorkerProcess(endpoint, argv=[sys.executable, "-m", "server.cli", "router",
                                            "--listen", endpoint], ready="listening")
+    worker = [sys.executable, "-m", "server.cli", "worker", "--zenoh-mode", "client",
+              "--zenoh-connect", endpoint, "--no-store", "--estimator", "kalman",
+              "--status-period", "5", *REALTIME]
     targets = {
         "echo": [sys.executable, str(Path(echo).resolve()), endpoint, "bench0"],
-        "worker": [sys.executable, "-m", "server.cli", "worker", "--zenoh-mode", "client",
-                   "--zenoh-connect", endpoint, "--no-store", "--estimator", "kalman",
-                   "--status-period", "5", *REALTIME]}
-    results: dict[str, list[dict]] = {"echo": [], "worker": []}
+        "worker": worker,
+        # for reference: the worker left to the scheduler, and the echo pinned as it is
+        "worker, --cpu none": [*worker, "--cpu", "none"]}
+    if shutil.which("taskset") and len(os.sched_getaffinity(0)) > 1:
+        targets["echo, pinned"] = ["taskset", "-c", str(max(os.sched_getaffinity(0))),
+                                   *targets["echo"]]
+    results: dict[str, list[dict]] = {name: [] for name in targets}
     try:
         for _ in range(rounds):
             for name, argv in targets.items():
@@ -243,7 +250,7 @@ def bench_floor(echo: str | None, seconds: float, rounds: int = 1) -> dict | Non
         router.stop()
     print(f"floor: 1 robot at 2 kHz, 1 sample/frame, {seconds:g} s per process, {rounds} "
           f"round(s), router + clients on loopback:")
-    print("  process  CPU %   p50 ms   p99 ms   p99.9 ms  lost  duplicates")
+    print("  process             CPU %   p50 ms   p99 ms   p99.9 ms  lost  duplicates")
     summary = {}
     for name, rows in results.items():
         cpu = float(np.median([r["worker_cpu_percent"] for r in rows]))
@@ -254,11 +261,20 @@ def bench_floor(echo: str | None, seconds: float, rounds: int = 1) -> dict | Non
         dups = sum(r["duplicates"] for r in rows)
         summary[name] = {"cpu_percent": cpu, "p50_ms": p50, "p99_ms": p99, "p999_ms": p999,
                          "lost": lost, "duplicates": dups}
-        print(f"  {name:7s} {cpu:6.1f} {p50:8.3f} {p99:8.3f} {p999:10.3f} {lost:5d} {dups:11d}")
+        print(f"  {name:18s} {cpu:6.1f} {p50:8.3f} {p99:8.3f} {p999:10.3f} {lost:5d} "
+              f"{dups:11d}")
     ratio = summary["worker"]["cpu_percent"] / max(summary["echo"]["cpu_percent"], 1e-9)
     extra = summary["worker"]["p99_ms"] - summary["echo"]["p99_ms"]
     print(f"  cost ratio (worker CPU / echo CPU): {ratio:.2f} (limit 1.5); p99 worker - echo: "
           f"{extra:+.3f} ms (limit +0.5 ms)")
+    unpinned = summary["worker, --cpu none"]["cpu_percent"] / max(
+        summary["echo"]["cpu_percent"], 1e-9)
+    line = f"  for reference: the worker with --cpu none / echo {unpinned:.2f}"
+    if "echo, pinned" in summary:
+        both = summary["worker"]["cpu_percent"] / max(
+            summary["echo, pinned"]["cpu_percent"], 1e-9)
+        line += f"; the worker / the echo pinned to one CPU too {both:.2f}"
+    print(line)
     summary["cpu_ratio"], summary["p99_extra_ms"] = ratio, extra
     return summary
 

@@ -61,6 +61,8 @@ def register(sub) -> None:
                         "docs/design.md)")
     _common.add_data_dir(p)
     _common.add_live_options(p)
+    from server.live._runtime import add_cpu_option
+    add_cpu_option(p)
     p.set_defaults(func=run)
 
 
@@ -93,6 +95,10 @@ def run(args: argparse.Namespace) -> int:
     if args.shard:
         raise TalusInputError("--shard is gone: start identical workers, they share the "
                               "robots by membership on Zenoh (docs/deployment.md)")
+    try:
+        args.cpu = _runtime.check_cpu_option(args.cpu)
+    except ValueError as exc:
+        raise TalusInputError(str(exc)) from None
     if args.stall_ms <= 0 or args.status_period <= 0 or args.poll <= 0:
         raise TalusInputError("--stall-ms, --status-period and --poll must be > 0")
     stop, session = _runtime.start(args)
