@@ -95,6 +95,7 @@ from estimation.identify.friction_design import (  # noqa: F401 - importable fro
     ols,
     regressor_noise_cov,
 )
+from estimation.identify.impedance import ImpedanceValues
 from estimation.model import gravity_torque_nm
 from estimation.profile import FrictionParams, GravityParams
 
@@ -114,7 +115,7 @@ PARAMS = ("inertia_kg_m2", "damping_nm_s_per_rad", "stiffness_nm_per_rad")
 
 
 @dataclass(frozen=True)
-class FrictionAwareFit:
+class FrictionAwareFit(ImpedanceValues):
     """``I, B, K`` with the profile's friction taken out, and how the fit went."""
 
     inertia_kg_m2: float
@@ -168,16 +169,6 @@ class FrictionAwareFit:
         data["friction_aware_model_phase_deg"] = np.degrees(np.angle(model)).tolist()
         data["friction_bias"] = self.friction_bias()
         return data
-
-    def values(self) -> dict[str, float]:
-        return {"inertia_kg_m2": self.inertia_kg_m2,
-                "damping_nm_s_per_rad": self.damping_nm_s_per_rad,
-                "stiffness_nm_per_rad": self.stiffness_nm_per_rad}
-
-    def uncertainties(self) -> dict[str, float]:
-        return {"inertia_kg_m2": self.inertia_se_kg_m2,
-                "damping_nm_s_per_rad": self.damping_se_nm_s_per_rad,
-                "stiffness_nm_per_rad": self.stiffness_se_nm_per_rad}
 
     def friction_bias(self) -> dict[str, float] | None:
         """How much the plain fit would have been off, relative: ``plain / aware - 1``."""

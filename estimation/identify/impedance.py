@@ -90,8 +90,30 @@ class FrequencyResponse:
         return np.degrees(np.angle(self.z_cl))
 
 
+class ImpedanceValues:
+    """``values()`` and ``uncertainties()`` of a result with the subject's inertia, damping
+    and stiffness and their standard errors (``*_se_*``), by the profile's field names."""
+
+    inertia_kg_m2: float
+    damping_nm_s_per_rad: float
+    stiffness_nm_per_rad: float
+    inertia_se_kg_m2: float
+    damping_se_nm_s_per_rad: float
+    stiffness_se_nm_per_rad: float
+
+    def values(self) -> dict[str, float]:
+        return {"inertia_kg_m2": self.inertia_kg_m2,
+                "damping_nm_s_per_rad": self.damping_nm_s_per_rad,
+                "stiffness_nm_per_rad": self.stiffness_nm_per_rad}
+
+    def uncertainties(self) -> dict[str, float]:
+        return {"inertia_kg_m2": self.inertia_se_kg_m2,
+                "damping_nm_s_per_rad": self.damping_se_nm_s_per_rad,
+                "stiffness_nm_per_rad": self.stiffness_se_nm_per_rad}
+
+
 @dataclass(frozen=True)
-class ImpedanceFit:
+class ImpedanceFit(ImpedanceValues):
     """Identified inertia, damping and stiffness (profile field names) with standard errors."""
 
     inertia_kg_m2: float
@@ -123,16 +145,6 @@ class ImpedanceFit:
                 + (self.damping_nm_s_per_rad + self.bv_nm_s_per_rad) * s
                 + self.stiffness_nm_per_rad + self.kv_nm_per_rad
                 + self.gravity_stiffness_nm_per_rad)
-
-    def values(self) -> dict[str, float]:
-        return {"inertia_kg_m2": self.inertia_kg_m2,
-                "damping_nm_s_per_rad": self.damping_nm_s_per_rad,
-                "stiffness_nm_per_rad": self.stiffness_nm_per_rad}
-
-    def uncertainties(self) -> dict[str, float]:
-        return {"inertia_kg_m2": self.inertia_se_kg_m2,
-                "damping_nm_s_per_rad": self.damping_se_nm_s_per_rad,
-                "stiffness_nm_per_rad": self.stiffness_se_nm_per_rad}
 
     def bode_data(self) -> dict[str, Any]:
         """JSON arrays for the dashboard's Bode plot (fig. 10 / 15)."""

@@ -40,6 +40,7 @@ import numpy as np
 from estimation.errors import IdentificationError
 from estimation.identify.active import ActiveStiffness, ActiveStiffnessFilter
 from estimation.identify.friction_design import FIT_FILTER_HZ, angle_noise_rad, design
+from estimation.identify.impedance import ImpedanceValues
 from estimation.model import SAMPLE_TIME_S
 from estimation.profile import FrictionParams, GravityParams, Profile
 
@@ -110,7 +111,7 @@ def profile_prior(profile: Profile, relative_sd: float = 0.2) -> ImpedancePrior:
 
 
 @dataclass(frozen=True)
-class TrackedImpedance:
+class TrackedImpedance(ImpedanceValues):
     """The tracker's estimate after a frame: values, standard errors, how much it saw."""
 
     t_s: float
@@ -124,16 +125,6 @@ class TrackedImpedance:
     rows_used: int
     samples_seen: int
     moving_share: float
-
-    def values(self) -> dict[str, float]:
-        return {"inertia_kg_m2": self.inertia_kg_m2,
-                "damping_nm_s_per_rad": self.damping_nm_s_per_rad,
-                "stiffness_nm_per_rad": self.stiffness_nm_per_rad}
-
-    def uncertainties(self) -> dict[str, float]:
-        return {"inertia_kg_m2": self.inertia_se_kg_m2,
-                "damping_nm_s_per_rad": self.damping_se_nm_s_per_rad,
-                "stiffness_nm_per_rad": self.stiffness_se_nm_per_rad}
 
     def to_dict(self) -> dict[str, float | int]:
         return dict(self.__dict__)
