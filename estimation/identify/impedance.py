@@ -91,15 +91,9 @@ class FrequencyResponse:
 
 
 class ImpedanceValues:
-    """``values()`` and ``uncertainties()`` of a result with the subject's inertia, damping
-    and stiffness and their standard errors (``*_se_*``), by the profile's field names."""
-
-    inertia_kg_m2: float
-    damping_nm_s_per_rad: float
-    stiffness_nm_per_rad: float
-    inertia_se_kg_m2: float
-    damping_se_nm_s_per_rad: float
-    stiffness_se_nm_per_rad: float
+    """``values()`` and ``uncertainties()`` of a result that has the subject's
+    ``inertia_kg_m2``, ``damping_nm_s_per_rad`` and ``stiffness_nm_per_rad`` and their
+    standard errors (``inertia_se_kg_m2``, ...), by the profile's field names."""
 
     def values(self) -> dict[str, float]:
         return {"inertia_kg_m2": self.inertia_kg_m2,

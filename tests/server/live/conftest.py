@@ -6,6 +6,7 @@ wait on events (a line on a component's stdout, a message on a key), never on fi
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
@@ -20,6 +21,22 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[3]
+
+
+class FakeTransport:
+    """A worker's transport that keeps what each publisher was given (``sent[key]``), for
+    tests that drive a :class:`server.live.worker.Worker` without Zenoh."""
+
+    def __init__(self):
+        self.sent: dict[str, list[bytes]] = {}
+
+    def publisher(self, key, priority="data"):
+        sent = self.sent.setdefault(key, [])
+
+        class Pub:
+            def put(self, payload):
+                sent.append(payload)
+        return Pub()
 
 
 def free_port() -> int:
@@ -176,3 +193,35 @@ def probes():
     yield make
     for p in made:
         p.close()
+
+
+def command(probe, robot_id: str, payload: bytes) -> dict:
+    """A robot's answer to a command (``talus/robots/{id}/command`` query), as JSON."""
+    for reply in probe.session.get(f"talus/robots/{robot_id}/command", payload=payload,
+                                   timeout=5.0):
+        if reply.ok is not None:
+            return json.loads(reply.ok.payload.to_bytes())
+    raise AssertionError(f"no answer to {payload!r}")
+
+
+def recording_stack(components, probes, tmp_path, robot_id: str, code: str, *,
+                    status_period: float, topics: tuple[str, ...] = ("status",)):
+    """A store in ``tmp_path`` with one subject (``code``), a recording worker listening on
+    a free port, a probe on the robot's ``topics`` and ``talus robot-sim`` running ankle
+    test 1 in a loop as ``robot_id``: ``(store, subject, probe)``."""
+    from sessions.store import open_store
+
+    store = open_store(data_dir=tmp_path)
+    subject = store.create_subject({"code": code, "body_mass_kg": 70, "foot_length_m": 0.26,
+                                    "affected_side": "left"})
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    worker = components("worker", "--zenoh-listen", ep, "--data-dir", str(tmp_path),
+                        "--poll", "0.2", "--status-period", str(status_period))
+    worker.wait_for("talus worker: ready")
+    probe = probes("peer", connect=[ep])
+    for topic in topics:
+        probe.subscribe(f"talus/robots/{robot_id}/{topic}")
+    components("robot-sim", "--robot-id", robot_id, "--protocol", "ankle-test1", "--loop",
+               "--zenoh-connect", ep).wait_for("talus robot-sim: publishing")
+    return store, subject, probe
+

@@ -12,21 +12,9 @@ from estimation.estimators import estimate_batch
 from estimation.sim import Simulation
 from server.live import wire
 from server.live.worker import Worker
+from tests.server.live.conftest import FakeTransport
 
 N = 6000
-
-
-class FakeTransport:
-    def __init__(self):
-        self.sent: dict[str, list[bytes]] = {}
-
-    def publisher(self, key, priority="data"):
-        sent = self.sent.setdefault(key, [])
-
-        class Pub:
-            def put(self, payload):
-                sent.append(payload)
-        return Pub()
 
 
 @pytest.fixture(scope="module")

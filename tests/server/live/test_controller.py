@@ -12,8 +12,7 @@ import time
 
 import numpy as np
 
-from sessions.store import open_store
-from tests.server.live.conftest import free_port, last_status
+from tests.server.live.conftest import command, free_port, last_status, recording_stack
 
 B_V = 5.0
 
@@ -28,14 +27,6 @@ def _samples(messages, robot_id):
     seqs = np.concatenate([np.arange(f.first_seq, f.end_seq) for f in frames])
     rec = np.concatenate([f.records for f in frames])
     return seqs, rec
-
-
-def _command(probe, robot_id, payload: bytes) -> dict:
-    for reply in probe.session.get(f"talus/robots/{robot_id}/command", payload=payload,
-                                   timeout=5.0):
-        if reply.ok is not None:
-            return json.loads(reply.ok.payload.to_bytes())
-    raise AssertionError(f"no answer to {payload!r}")
 
 
 def _router(components):
@@ -61,7 +52,7 @@ def test_a_command_changes_the_robots_gains_at_the_sample_it_names(components, p
     for kv in (60.0, 0.0):
         probe.wait(lambda m: len(m.get("talus/robots/c1/samples", [])) > 100 * (len(acks) + 1),
                    what="samples")
-        ack = _command(probe, "c1", json.dumps({"v": 1, "k_v_nm_per_rad": kv}).encode())
+        ack = command(probe, "c1", json.dumps({"v": 1, "k_v_nm_per_rad": kv}).encode())
         assert ack["ok"] is True and ack["k_v_nm_per_rad"] == kv and isinstance(ack["seq"], int)
         acks.append(ack)
         probe.wait(lambda m, s=ack["seq"], kv=kv: any(
@@ -95,13 +86,13 @@ def test_a_command_changes_the_robots_gains_at_the_sample_it_names(components, p
     assert rms[0.0] <= rms[60.0] / 5
 
     # bad commands: refused by name, and the robot keeps publishing
-    neg = _command(probe, "c1", b'{"v": 1, "k_v_nm_per_rad": -5}')
+    neg = command(probe, "c1", b'{"v": 1, "k_v_nm_per_rad": -5}')
     assert neg["ok"] is False and "k_v" in neg["error"] and neg["field"] == "k_v_nm_per_rad"
     for payload, field in ((b"not json at all", "payload"), (b'{"v": 1, "mode": "run"}', "mode"),
                            (b'{"v": 1, "b_v_nm_s_per_rad": 99}', "b_v_nm_s_per_rad"),
                            (b'{"v": 1, "protocol": "nope"}', "protocol"), (b"\xff\x00", "payload"),
                            (b"", "payload"), (b"[]", "payload")):
-        got = _command(probe, "c1", payload)
+        got = command(probe, "c1", payload)
         assert got["ok"] is False and got["field"] == field and field in got["error"], got
     n = len(probe.messages["talus/robots/c1/samples"])
     probe.wait(lambda m: len(m["talus/robots/c1/samples"]) > n + 100, what="still publishing")
@@ -110,22 +101,12 @@ def test_a_command_changes_the_robots_gains_at_the_sample_it_names(components, p
 
 def test_a_sessions_phases_are_the_robots_state_changes_to_the_sample(components, probes,
                                                                        tmp_path):
-    store = open_store(data_dir=tmp_path)
-    subject = store.create_subject({"code": "S14", "body_mass_kg": 70, "foot_length_m": 0.26,
-                                    "affected_side": "left"})
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    worker = components("worker", "--zenoh-listen", ep, "--data-dir", str(tmp_path),
-                        "--poll", "0.2", "--status-period", "0.2")
-    worker.wait_for("talus worker: ready")
-    probe = probes("peer", connect=[ep])
-    probe.subscribe("talus/robots/p1/controller")
-    probe.subscribe("talus/robots/p1/alerts")
-    probe.subscribe("talus/robots/p1/status")
-    components("robot-sim", "--robot-id", "p1", "--protocol", "ankle-test1", "--loop",
-               "--zenoh-connect", ep).wait_for("talus robot-sim: publishing")
+    store, subject, probe = recording_stack(
+        components, probes, tmp_path, "p1", "S14", status_period=0.2,
+        topics=("controller", "alerts", "status"))
     probe.wait(lambda m: _controller(m, "p1"), what="controller state")
     # a mode change with nobody recording raises an alert
-    ack0 = _command(probe, "p1", b'{"v": 1, "mode": "active-1"}')
+    ack0 = command(probe, "p1", b'{"v": 1, "mode": "active-1"}')
     assert ack0["ok"]
     probe.wait(lambda m: any(json.loads(p)["kind"] == "mode_change"
                              for _, p in m.get("talus/robots/p1/alerts", [])),
@@ -141,7 +122,7 @@ def test_a_sessions_phases_are_the_robots_state_changes_to_the_sample(components
     while store.session_info(sess["id"])["n_samples"] < 4000:
         assert time.monotonic() < deadline, "the session records nothing"
         time.sleep(0.1)
-    ack = _command(probe, "p1", b'{"v": 1, "mode": "active-2", "k_v_nm_per_rad": 60}')
+    ack = command(probe, "p1", b'{"v": 1, "mode": "active-2", "k_v_nm_per_rad": 60}')
     assert ack["ok"] and ack["mode"] == "active-2" and ack["k_v_nm_per_rad"] == 60.0
     # K_v 60 is above the session's limit for the subject (50): an alert
     probe.wait(lambda m: any(json.loads(p)["kind"] == "kv_limit"
@@ -151,7 +132,7 @@ def test_a_sessions_phases_are_the_robots_state_changes_to_the_sample(components
     while store.session_info(sess["id"])["last_sample_t_s"] < ack["t_s"] + 1.0:
         assert time.monotonic() < deadline + 30, "the session stopped recording"
         time.sleep(0.1)
-    ack2 = _command(probe, "p1", b'{"v": 1, "k_v_nm_per_rad": 40}')
+    ack2 = command(probe, "p1", b'{"v": 1, "k_v_nm_per_rad": 40}')
     assert ack2["ok"] and ack2["seq"] > ack["seq"]
     while store.session_info(sess["id"])["last_sample_t_s"] < ack2["t_s"] + 1.0:
         assert time.monotonic() < deadline + 30, "the session stopped recording"

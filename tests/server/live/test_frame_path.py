@@ -15,21 +15,9 @@ from estimation.profile import Profile
 from server.live import frame_path, fused, wire
 from server.live.alerts import AlertChecker
 from server.live.worker import DEFAULT_PROFILE, Worker
+from tests.server.live.conftest import FakeTransport
 
 KEY = "talus/robots/fp1/samples"
-
-
-class FakeTransport:
-    def __init__(self):
-        self.sent: dict[str, list[bytes]] = {}
-
-    def publisher(self, key, priority="data"):
-        sent = self.sent.setdefault(key, [])
-
-        class Pub:
-            def put(self, payload):
-                sent.append(payload)
-        return Pub()
 
 
 def _records(n: int, seed: int = 3) -> np.ndarray:

@@ -20,6 +20,7 @@ from server.live.alerts import AlertChecker
 from server.live.intervals_adapter import interval_fields, stiffness_se_nm_per_rad
 from server.live.wire import FrameError
 from server.live.worker import DEFAULT_PROFILE, Worker
+from tests.server.live.conftest import FakeTransport
 
 #: docs/protocol.md, "Kind 5", the example frame.
 DOC_HEX = """
@@ -149,19 +150,6 @@ def test_an_estimator_without_intervals_gets_the_tracker_beside_it():
 
 
 # --- the worker publishes both frames -----------------------------------------------------
-
-class FakeTransport:
-    def __init__(self):
-        self.sent: dict[str, list[bytes]] = {}
-
-    def publisher(self, key, priority="data"):
-        sent = self.sent.setdefault(key, [])
-
-        class Pub:
-            def put(self, payload):
-                sent.append(payload)
-        return Pub()
-
 
 def _records(n):
     rng = np.random.default_rng(1)

@@ -4,20 +4,10 @@ session's stored ``identification`` events; and ``--no-online-id``."""
 
 from __future__ import annotations
 
-import json
 import math
 import time
 
-from sessions.store import open_store
-from tests.server.live.conftest import free_port, statuses
-
-
-def _command(probe, robot_id, payload: bytes) -> dict:
-    for reply in probe.session.get(f"talus/robots/{robot_id}/command", payload=payload,
-                                   timeout=5.0):
-        if reply.ok is not None:
-            return json.loads(reply.ok.payload.to_bytes())
-    raise AssertionError(f"no answer to {payload!r}")
+from tests.server.live.conftest import command, free_port, recording_stack, statuses
 
 
 def _ident(m, rid):
@@ -26,20 +16,11 @@ def _ident(m, rid):
 
 def test_worker_tracks_k_and_b_in_passive_phases_and_stores_them(components, probes,
                                                                  tmp_path):
-    store = open_store(data_dir=tmp_path)
-    subject = store.create_subject({"code": "S12", "body_mass_kg": 70, "foot_length_m": 0.26,
-                                    "affected_side": "left"})
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    worker = components("worker", "--zenoh-listen", ep, "--data-dir", str(tmp_path),
-                        "--poll", "0.2", "--status-period", "0.5")
-    worker.wait_for("talus worker: ready")
-    probe = probes("peer", connect=[ep])
-    probe.subscribe("talus/robots/o1/status")
-    components("robot-sim", "--robot-id", "o1", "--protocol", "ankle-test1", "--loop",
-               "--zenoh-connect", ep).wait_for("talus robot-sim: publishing")
+    store, subject, probe = recording_stack(components, probes, tmp_path, "o1", "S12",
+                                            status_period=0.5)
     probe.wait(lambda m: _ident(m, "o1"), what="a status with identification")
     sess = store.start_session(subject["id"], "o1", "kalman", {})
-    ack = _command(probe, "o1", b'{"v": 1, "mode": "passive", "k_v_nm_per_rad": 60}')
+    ack = command(probe, "o1", b'{"v": 1, "mode": "passive", "k_v_nm_per_rad": 60}')
     assert ack["ok"] and ack["mode"] == "passive"
     got = probe.wait(lambda m: [i for i in _ident(m, "o1") if i["learning"]
                                 and i["rows_used"] > 2000], timeout=30,

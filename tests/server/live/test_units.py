@@ -26,6 +26,7 @@ from server.live.sequence import (
     SequenceTracker,
 )
 from server.live.worker import DEFAULT_PROFILE, Worker
+from tests.server.live.conftest import FakeTransport
 
 # --- sequence tracking ---------------------------------------------------------------------
 
@@ -107,19 +108,6 @@ def test_alerts_raise_once_on_the_crossing_sample_and_clear_with_hysteresis():
 
 
 # --- the worker through a fake transport -------------------------------------------------------
-
-
-class FakeTransport:
-    def __init__(self):
-        self.sent: dict[str, list[bytes]] = {}
-
-    def publisher(self, key, priority="data"):
-        sent = self.sent.setdefault(key, [])
-
-        class Pub:
-            def put(self, payload):
-                sent.append(payload)
-        return Pub()
 
 
 def _drain(worker: Worker) -> None:
