@@ -92,3 +92,51 @@ def login(page, base: str, username: str = "admin", next_path: str = "/live") ->
     page.fill("#password", PASSWORD)
     page.click("#login-button")
     page.wait_for_url(f"{base}{next_path}*")
+
+
+@contextmanager
+def bench_app():
+    """The real app in this process, for the browser benchmarks: a store in a temporary
+    directory with one therapist, a Zenoh router session feeding the live hub, uvicorn on a
+    free port. Yields ``(base URL, the therapist's token, the router's endpoint)``; stops
+    the server, the hub, the router session and the store after."""
+    import secrets
+    import threading
+
+    import uvicorn
+
+    from server import security
+    from server.app import create_app
+    from server.dashboard import include_web
+    from server.dashboard.live_feed import LiveHub
+    from server.live import zenoh_config
+    from server.settings import load_settings
+    from sessions.store import open_store
+
+    with tempfile.TemporaryDirectory() as data_dir:
+        settings = load_settings(secret_key=secrets.token_urlsafe(48), data_dir=data_dir)
+        store = open_store(data_dir=data_dir)
+        user = store.create_user("bench", security.hash_password("bench-password"), "therapist")
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        zsession = zenoh_config.open_session("router", listen=[endpoint])
+        app = create_app(settings, store=store)
+        if not hasattr(app.state, "talus_web_settings"):
+            include_web(app, settings)
+        app.state.talus_live_hub = LiveHub(zsession).start()
+        port = free_port()
+        server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port,
+                                               log_level="warning", ws="websockets-sansio"))
+        th = threading.Thread(target=server.run, daemon=True)
+        th.start()
+        while not server.started:
+            time.sleep(0.05)
+        try:
+            yield (f"http://127.0.0.1:{port}", security.create_token(settings, user["id"],
+                                                                    "therapist"), endpoint)
+        finally:
+            server.should_exit = True
+            th.join(timeout=5)
+            app.state.talus_live_hub.stop()
+            zsession.close()
+            store.close()
+

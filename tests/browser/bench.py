@@ -18,9 +18,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import secrets
 import statistics
-import tempfile
 import threading
 import time
 
@@ -63,48 +61,23 @@ def main(argv: list[str] | None = None) -> int:
                    help="seconds between page load and measuring (default 3)")
     args = p.parse_args(argv)
 
-    import uvicorn
     from playwright.sync_api import sync_playwright
 
-    from server import security
-    from server.app import create_app
-    from server.cli.stack import free_port
-    from server.dashboard import include_web
     from server.dashboard.cookie_auth import COOKIE
-    from server.dashboard.live_feed import BUCKET_S, LiveHub
-    from server.live import zenoh_config
-    from server.settings import load_settings
-    from sessions.store import open_store
-    from tests.browser._stack import launch
+    from server.dashboard.live_feed import BUCKET_S
+    from tests.browser._stack import bench_app, launch
 
     robot = "bench-1"
     load = os.getloadavg()[0]
-    with tempfile.TemporaryDirectory() as data_dir:
-        settings = load_settings(secret_key=secrets.token_urlsafe(48), data_dir=data_dir)
-        store = open_store(data_dir=data_dir)
-        user = store.create_user("bench", security.hash_password("bench-password"), "therapist")
-        endpoint = f"tcp/127.0.0.1:{free_port()}"
-        zsession = zenoh_config.open_session("router", listen=[endpoint])
-        app = create_app(settings, store=store)
-        if not hasattr(app.state, "talus_web_settings"):
-            include_web(app, settings)
-        app.state.talus_live_hub = LiveHub(zsession).start()
-        port = free_port()
-        server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port,
-                                               log_level="warning", ws="websockets-sansio"))
-        th = threading.Thread(target=server.run, daemon=True)
-        th.start()
-        while not server.started:
-            time.sleep(0.05)
+    with bench_app() as (base, token, endpoint):
         stop = threading.Event()
         pub = threading.Thread(target=_publisher, args=(endpoint, robot, stop), daemon=True)
         pub.start()
-        token = security.create_token(settings, user["id"], "therapist")
-        base = f"http://127.0.0.1:{port}"
         try:
             with sync_playwright() as pw:
                 browser = launch(pw)
-                ctx = browser.new_context(viewport={"width": 1500, "height": 1100})
+                ctx = browser.new_context(viewport={"width": 1500, "height": 1100},
+                                          bypass_csp=True)   # the probes evaluate JS
                 ctx.add_cookies([{"name": COOKIE, "value": token, "url": base}])
                 page = ctx.new_page()
                 page.add_init_script(f"sessionStorage.setItem('talus_token', '{token}')")
@@ -131,11 +104,6 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             stop.set()
             pub.join(timeout=2)
-            server.should_exit = True
-            th.join(timeout=5)
-            app.state.talus_live_hub.stop()
-            zsession.close()
-            store.close()
 
     last = np.array([wall - (b + BUCKET_S) for b, wall in lags]) * 1000
     first = np.array([wall - b for b, wall in lags]) * 1000

@@ -14,9 +14,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import secrets
 import statistics
-import tempfile
 import threading
 import time
 
@@ -78,39 +76,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=2, help="publisher threads (default 2)")
     args = p.parse_args(argv)
 
-    import uvicorn
     from playwright.sync_api import sync_playwright
 
-    from server import security
-    from server.app import create_app
-    from server.cli.stack import free_port
-    from server.dashboard import include_web
     from server.dashboard.cookie_auth import COOKIE
-    from server.dashboard.live_feed import LiveHub
-    from server.live import zenoh_config
-    from server.settings import load_settings
-    from sessions.store import open_store
-    from tests.browser._stack import launch
+    from tests.browser._stack import bench_app, launch
 
     robots = [f"bench-{i + 1:02d}" for i in range(args.robots)]
     load = os.getloadavg()[0]
-    with tempfile.TemporaryDirectory() as data_dir:
-        settings = load_settings(secret_key=secrets.token_urlsafe(48), data_dir=data_dir)
-        store = open_store(data_dir=data_dir)
-        user = store.create_user("bench", security.hash_password("bench-password"), "therapist")
-        endpoint = f"tcp/127.0.0.1:{free_port()}"
-        zsession = zenoh_config.open_session("router", listen=[endpoint])
-        app = create_app(settings, store=store)
-        if not hasattr(app.state, "talus_web_settings"):
-            include_web(app, settings)
-        app.state.talus_live_hub = LiveHub(zsession).start()
-        port = free_port()
-        server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port,
-                                               log_level="warning", ws="websockets-sansio"))
-        th = threading.Thread(target=server.run, daemon=True)
-        th.start()
-        while not server.started:
-            time.sleep(0.05)
+    with bench_app() as (base, token, endpoint):
         stop = threading.Event()
         late: list = []
         k = max(1, args.threads)
@@ -118,8 +91,6 @@ def main(argv: list[str] | None = None) -> int:
                                  daemon=True) for i in range(k)]
         for t in pubs:
             t.start()
-        token = security.create_token(settings, user["id"], "therapist")
-        base = f"http://127.0.0.1:{port}"
         try:
             with sync_playwright() as pw:
                 browser = launch(pw)
@@ -152,11 +123,6 @@ def main(argv: list[str] | None = None) -> int:
             stop.set()
             for t in pubs:
                 t.join(timeout=3)
-            server.should_exit = True
-            th.join(timeout=5)
-            app.state.talus_live_hub.stop()
-            zsession.close()
-            store.close()
 
     print(f"load average before the run: {load:.1f} on {os.cpu_count()} cores")
     print(f"clinic overview, {args.robots} robots at 2 kHz (samples + estimates + controller "
