@@ -352,6 +352,7 @@ class Sharing:
     def _lose(self, rid: str, to: str | None, now: float) -> None:
         w = self.worker
         robot = w.robots.pop(rid)
+        robot.flush_gone()          # a token that went is the store's news before the release
         for k in [k for k, r in w._by_key.items() if r is robot]:
             del w._by_key[k]
         last_seq = robot.tracker.expected - 1 if robot.tracker.expected is not None else None

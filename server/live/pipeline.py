@@ -35,6 +35,11 @@ log = logging.getLogger("talus.worker")
 _F8 = struct.Struct("<d")
 _SAMPLE_SIZE = wire.SAMPLE_DTYPE.itemsize
 
+#: A robot's token gone, its session is interrupted this much later (at a tick): the frames
+#: it sent just before its token went come through the samples channel, which the worker
+#: may read after the liveliness message, and they are recorded first.
+GONE_GRACE_S = 0.1
+
 #: A new robot's first frames wait this long at most for its live-session lookup, so a
 #: session started before the robot is recorded (and estimated as it says) from sample 0.
 LOOKUP_HOLD_S = 1.0
@@ -97,6 +102,7 @@ class RobotPipeline:
         self._held: list[tuple[bytes, float]] | None = None
         self._outage: tuple[float, float] | None = None   # (last rx, back): see _note_outage
         self._hold_until = 0.0
+        self._gone_due: float | None = None   # when the store hears that the token went
         self.handover = None         # server.live.membership.Handover while taking over
 
     def hold_until_looked_up(self, now: float) -> None:
@@ -412,6 +418,8 @@ class RobotPipeline:
         self.publish_status(now)
 
     def tick(self, now: float) -> None:
+        if self._gone_due is not None and now >= self._gone_due:
+            self.flush_gone()
         if self._held is not None and now >= self._hold_until:
             self.release()   # the store is slow to answer: go on with the defaults
         if self.state == "streaming" and now - self.last_rx > self.worker.stall_s:
@@ -425,10 +433,11 @@ class RobotPipeline:
         if not alive:
             log.warning("robot %s: liveliness token gone", self.robot_id)
             if w.store_link is not None:
-                w.store_link.robot_gone(self.robot_id, self.last_t_s, "robot gone")
+                self._gone_due = now + GONE_GRACE_S      # its last frames may still come
             self._set_state("gone", now)
         else:
             log.info("robot %s: alive", self.robot_id)
+            self._gone_due = None    # back within the grace: nothing to interrupt
             if self.state == "gone":
                 self.tracker.expect_restart()
                 self._outage = (self.last_rx, now)
@@ -438,6 +447,15 @@ class RobotPipeline:
                 self._set_state("waiting", now)
             else:
                 self.publish_status(now)
+
+    def flush_gone(self) -> None:
+        """Tell the store now that the robot's token went, if it has not been told yet (the
+        session is interrupted after the frames read meanwhile)."""
+        if self._gone_due is None:
+            return
+        self._gone_due = None
+        if self.worker.store_link is not None:
+            self.worker.store_link.robot_gone(self.robot_id, self.last_t_s, "robot gone")
 
     def status(self, now: float) -> dict[str, Any]:
         elapsed = now - self._rate_time

@@ -301,6 +301,8 @@ class Worker:
         elif tag == _TAKEN:
             self.sharing.taken(key, value, now)
         elif tag == _STOP:
+            for robot in self.robots.values():   # tokens that went: the store hears it now
+                robot.flush_gone()
             return False
         return True
 

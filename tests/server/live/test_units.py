@@ -26,7 +26,7 @@ from server.live.sequence import (
     SequenceTracker,
 )
 from server.live.worker import DEFAULT_PROFILE, Worker
-from tests.server.live.conftest import FakeTransport
+from tests.server.live.conftest import FakeTransport, wait_until
 
 # --- sequence tracking ---------------------------------------------------------------------
 
@@ -247,3 +247,34 @@ def test_publisher_schedule_is_absolute_so_oversleep_does_not_accumulate():
     assert lateness.max() < 0.0004 + 0.00005 + 1e-12   # one wake-up's jitter, not a sum
     assert abs(t[-1] - 20.0) < 0.001                   # 20 s of schedule: no drift
     assert [r[0] for r in released[:3]] == [0, 4, 8]
+
+
+def test_frames_read_after_the_robots_token_went_are_recorded_before_the_interruption(store):
+    """The samples and the liveliness message come through two channels, and a worker may
+    read the token's end before the robot's last frames: those are still recorded, then
+    the session is interrupted (GONE_GRACE_S), with the last frame's time."""
+    from server.live.pipeline import GONE_GRACE_S
+    subject = store.create_subject({"code": "S10", "body_mass_kg": 60, "foot_length_m": 0.25,
+                                    "affected_side": "right"})
+    sess = store.start_session(subject["id"], "g1", "kalman", {})
+    worker = Worker(FakeTransport(), store=store, poll_s=0.05).start()
+    key, alive = wire.key(wire.SAMPLES_KEY, "g1"), wire.key(wire.ALIVE_KEY, "g1")
+    rec = _records(400)
+    try:
+        worker.on_alive(alive, True)
+        for i in range(0, 380, 20):
+            worker.on_samples(key, wire.encode_records(wire.KIND_SAMPLES, i, rec[i:i + 20]))
+        wait_until(lambda: "g1" in worker.robots and worker.robots["g1"].session is not None
+                   and worker.robots["g1"].samples >= 380, timeout=10, what="recording")
+        worker.on_alive(alive, False)                      # the token's end, read first
+        worker.on_samples(key, wire.encode_records(wire.KIND_SAMPLES, 380, rec[380:]))
+        wait_until(lambda: store.session_info(sess["id"])["status"] == "interrupted",
+                   timeout=10, what="interrupted")
+    finally:
+        worker.stop()
+    seq = store.read_samples(sess["id"])["seq"]
+    np.testing.assert_array_equal(seq, np.arange(400))
+    info = store.get_session(sess["id"], compute_stale=False)
+    assert [e["payload"] for e in info["events"] if e["kind"] == "interrupted"] == [
+        {"reason": "robot gone"}]
+    assert GONE_GRACE_S <= 0.2          # the interruption is still prompt
