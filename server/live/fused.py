@@ -93,21 +93,21 @@ def _digest() -> str:
     import numba
     h = hashlib.sha256(numba.__version__.encode())
     for name in (*_SOURCES, __name__):
-        __import__(name)
-        h.update(Path(sys.modules[name].__file__).read_bytes())
+        h.update(Path(importlib.util.find_spec(name).origin).read_bytes())
     return h.hexdigest()[:16]
 
 
 def source(kernel: str, n_state: int, n_out: int, tau_index: int, std_row: int, n_rows: int,
            nan_row: int, *, digest: str = "", cache: bool = True) -> str:
     """The generated module of one kernel and output layout (:class:`FramePath`'s rows)."""
-    from server.live import frame_path as fp
+    from server.live import wire
     tracker = 4 + n_out                  # the tracker's tau, lo, hi, held rows
     return _TEMPLATE.format(
         digest=digest, kernel=kernel, cache=cache,
         state=", ".join(f"s{i}" for i in range(n_state)),
         outputs=", ".join(f"cols[{4 + i}]" for i in range(n_out)),
-        n_fields=fp._N_FIELDS, n_required=fp._N_REQUIRED, n_rows=n_rows, nan_row=nan_row,
+        n_fields=len(wire.SAMPLE_FIELDS), n_required=len(wire.REQUIRED_SAMPLE_FIELDS),
+        n_rows=n_rows, nan_row=nan_row,
         bad_rc=BAD, refused_rc=REFUSED, quiet_rc=QUIET, walk_rc=WALK,
         tau_row=4 + tau_index,
         tracker_rows=", ".join(f"cols[{tracker + i}]" for i in range(4)),

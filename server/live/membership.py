@@ -28,6 +28,9 @@ Handover (:class:`Sharing`, run by the worker's processing thread):
   previous owner's token went (a crash: what it may already have published is not
   published twice). The session gets a ``handover`` event with the seqs and the gap.
 
+Long because the membership and the worker's side of it (routing, rings, handover) share one
+lock and one set of states, and are read best side by side.
+
 Split brain (a partition where two workers cannot see each other but both see a robot):
 each side owns the robot and both estimate it until the partition heals; then the sets
 agree again and the loser releases it as above. See docs/deployment.md.
@@ -239,9 +242,7 @@ class Sharing:
         self.releases: dict[str, tuple[dict, float]] = {}   # robot id -> (message, t)
         self.handovers = 0
         self._rid: dict[str, str | None] = {}
-        #: Keys found ours by :meth:`on_samples` under the current membership: the lock-free
-        #: check of :meth:`owns_key`, a new dict at every change of the set.
-        self._owned: dict[str, bool] = {}
+        self._owned: dict[str, bool] = {}   # keys found ours (owns_key); new at each change
         self._pub_released = None
         membership.on_change = self.on_members
 
@@ -257,10 +258,8 @@ class Sharing:
         return rid
 
     def owns_key(self, key: str) -> bool:
-        """True if ``key``'s robot was found ours under the membership in force now (what
-        :meth:`on_samples` would decide, without its lock: the dict read is the decision
-        just before any change that comes meanwhile, as with the lock); False: not known,
-        ask :meth:`on_samples`."""
+        """True if ``key``'s robot was found ours under the set in force (lock-free: the dict
+        is replaced at every change, as if read under the lock); False: ask :meth:`on_samples`."""
         return self._owned.get(key, False)
 
     def subscribe(self, transport) -> None:
@@ -273,8 +272,7 @@ class Sharing:
         rid = self.robot_of(key)
         with self.lock:
             if rid is None or self.membership.owns(rid):
-                if rid is not None:
-                    self._owned[key] = True
+                self._owned[key] = rid is not None
                 put(t_rx)
                 return
             ring = self.rings.get(key)

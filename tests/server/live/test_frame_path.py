@@ -203,3 +203,29 @@ def test_alert_quiet_means_check_would_say_nothing():
         else:
             checker.check(k, np.zeros(n), theta, tau_robot, active)
     assert 300 < quiet_frames < 2900
+
+
+def test_the_fused_steps_file_changes_with_any_of_its_sources(tmp_path, monkeypatch):
+    """numba's cache checks only the cached function's own file: the generated file's name
+    carries a digest of every source, so a change in any gives a new file."""
+    probe = tmp_path / "talus_digest_probe.py"
+    probe.write_text("X = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(fused, "_SOURCES", (*fused._SOURCES, "talus_digest_probe"))
+    before = fused._digest()
+    assert fused._digest() == before
+    probe.write_text("X = 2\n")
+    assert fused._digest() != before
+
+
+def test_an_unwritable_cache_dir_compiles_the_fused_step_in_memory(tmp_path, monkeypatch):
+    blocked = tmp_path / "not-a-dir"
+    blocked.write_text("")
+    monkeypatch.setenv("TALUS_CACHE_DIR", str(blocked))
+    monkeypatch.setattr(fused, "_made", {})
+    path = frame_path.for_estimator(make_estimator("momentum", Profile.from_dict(DEFAULT_PROFILE),
+                                                   dt_s=SAMPLE_TIME_S))
+    assert path.fused is not None and not blocked.is_dir()
+    payload = wire.encode_records(wire.KIND_SAMPLES, 0, _records(3))
+    rc, v1, _ = path.step(payload, 0, 3, 1.0, 0.1, AlertChecker("m1").bounds)
+    assert rc in (fused.QUIET, fused.WALK) and wire.decode_estimates(bytes(v1)).first_seq == 0
