@@ -18,9 +18,9 @@ whose file name carries a digest of every file the compiled code comes from (and
 numba's version and this module): any change gives a new file, compiled afresh, and the
 kernel's files of older digests are removed after a week unused. The files go to
 ``$TALUS_CACHE_DIR/fused`` (default ``~/.cache/talus/fused``); where that cannot be
-written the function is compiled in memory
-(not cached: about 0.6 s at each worker start). :func:`step_for` returns None if the
-function cannot be made at all, and the worker keeps the five calls.
+written the function is compiled in memory (not cached: about 0.6 s at each worker start).
+:func:`step_for` returns None if the function cannot be made at all, and the worker keeps
+the five calls.
 
 ``step(payload, c, *kernel_state, interval_c, interval_s, k, k_se, z, v1, v2, stats,
 bounds)`` returns :data:`QUIET` or :data:`WALK` (the frame is estimated, both payloads
