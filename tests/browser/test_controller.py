@@ -105,6 +105,12 @@ def test_a_therapist_drives_the_robot_and_the_phase_is_stored_from_its_sample(pa
     pg.click("#start")
     _wait(pg, "window.__talus.session && window.__talus.session.id")
     sid = pg.evaluate("window.__talus.session.id")
+    # the worker records from the first frame it takes after it learns of the session: a
+    # command before that (a loaded machine) would rightly open the session in its phase
+    deadline = time.monotonic() + WAIT_S
+    while api_get(base, f"/sessions/{sid}", token)["first_sample_t_s"] is None:
+        assert time.monotonic() < deadline, "the session does not record"
+        time.sleep(0.2)
     pg.fill("#kv", "60")
     ack = None
     for _ in range(10):
