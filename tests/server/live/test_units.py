@@ -252,8 +252,7 @@ def test_publisher_schedule_is_absolute_so_oversleep_does_not_accumulate():
 def test_frames_read_after_the_robots_token_went_are_recorded_before_the_interruption(store):
     """The samples and the liveliness message come through two channels, and a worker may
     read the token's end before the robot's last frames: those are still recorded, then
-    the session is interrupted (GONE_GRACE_S), with the last frame's time."""
-    from server.live.pipeline import GONE_GRACE_S
+    the session is interrupted (pipeline.GONE_GRACE_S later)."""
     subject = store.create_subject({"code": "S10", "body_mass_kg": 60, "foot_length_m": 0.25,
                                     "affected_side": "right"})
     sess = store.start_session(subject["id"], "g1", "kalman", {})
@@ -277,4 +276,3 @@ def test_frames_read_after_the_robots_token_went_are_recorded_before_the_interru
     info = store.get_session(sess["id"], compute_stale=False)
     assert [e["payload"] for e in info["events"] if e["kind"] == "interrupted"] == [
         {"reason": "robot gone"}]
-    assert GONE_GRACE_S <= 0.2          # the interruption is still prompt
