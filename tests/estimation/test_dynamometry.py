@@ -146,8 +146,9 @@ def test_stiffness_recovers_k_and_matches_ols_standard_error_on_white_noise():
     assert fit.stiffness_nm_per_rad == pytest.approx(-ref.slope, rel=1e-9)
     assert fit.intercept_nm == pytest.approx(ref.intercept, abs=1e-9)
     # white residuals: Newey-West's error is the textbook one, give or take its own noise
-    # (it is never taken below the OLS one)
-    assert 1.0 <= fit.stiffness_se_nm_per_rad / ref.stderr < 1.5
+    # (it is never taken below the OLS one: the floor is exactly 1 in exact arithmetic;
+    # 1e-9 relative covers our OLS error and scipy's being computed by different routes)
+    assert 1.0 - 1e-9 <= fit.stiffness_se_nm_per_rad / ref.stderr < 1.5
     assert fit.stiffness_nm_per_rad == pytest.approx(k, abs=4 * fit.stiffness_se_nm_per_rad)
 
 

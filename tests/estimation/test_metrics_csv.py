@@ -76,7 +76,11 @@ def test_time_lag_equals_the_full_cross_correlation(n, shift):
     ref = np.sin(2 * np.pi * 1.3 * np.arange(n) / 2000.0) + 0.3 * rng.standard_normal(n)
     est = np.roll(ref, shift) + 0.05 * rng.standard_normal(n)
     est[rng.random(n) < 0.02] = np.nan
-    assert metrics.time_lag_s(est, ref, 0.0005) == _lag_by_full_correlation(est, ref, 0.0005)
+    # the same lag in exact arithmetic; the correlations come by two FFT routes (ours and
+    # scipy.signal.correlate's), so allow their rounding: 1e-9 relative, 1e-12 s absolute
+    # (2e-9 of a sample) for the lag near 0
+    assert metrics.time_lag_s(est, ref, 0.0005) == pytest.approx(
+        _lag_by_full_correlation(est, ref, 0.0005), rel=1e-9, abs=1e-12)
 
 
 def test_summarize_per_phase():

@@ -67,4 +67,6 @@ def test_camera_frames_the_range_of_motion():
     for theta in (-viewer.PLANTARFLEXION_LIMIT_RAD, viewer.DORSIFLEXION_LIMIT_RAD):
         c, s = math.cos(-theta), math.sin(-theta)
         toe_z = -s * 0.21 + c * -0.081
-        assert viewer.SCENE_LO[2] <= toe_z <= viewer.SCENE_HI[2]
+        # at the plantarflexion limit the toes are the box's lowest point: toe_z equals
+        # SCENE_LO[2] in exact arithmetic (numpy's cos/sin there, math's here), so 1e-9 m
+        assert viewer.SCENE_LO[2] - 1e-9 <= toe_z <= viewer.SCENE_HI[2] + 1e-9
