@@ -29,6 +29,11 @@ FROM python:3.11-slim-bookworm
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 \
     TALUS_DATA_DIR=/data NUMBA_CACHE_DIR=/tmp/numba TALUS_CACHE_DIR=/tmp/talus
 WORKDIR /app
+COPY requirements/runtime.lock ./requirements/runtime.lock
+# The locked tree first, every download checked against its hash (the versions the suite
+# passed with, not whatever is newest on the day of the build), in a layer of its own
+# that a change of the code does not rebuild.
+RUN pip install --disable-pip-version-check --require-hashes -r requirements/runtime.lock
 COPY pyproject.toml README.md ./
 COPY estimation ./estimation
 COPY server ./server
@@ -37,7 +42,8 @@ COPY web/__init__.py ./web/__init__.py
 COPY web/templates ./web/templates
 COPY web/static ./web/static
 COPY --from=web /src/web/static/vendor ./web/static/vendor
-RUN pip install . \
+# ... then the project itself, nothing more resolved (its build backend is the locked one)
+RUN pip install --disable-pip-version-check --no-deps --no-build-isolation . \
     && useradd --create-home --uid 10001 talus \
     && mkdir -p /data && chown talus:talus /data
 USER talus
