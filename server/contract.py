@@ -6,7 +6,8 @@ match what the document says (issue 15, finding 12).
   every method the path has (``OPTIONS`` included in what is refused, never advertised).
 - **Invalid JSON is a 422**, not an undocumented 400: a body that is not UTF-8 or not
   JSON answers ``{"detail": [{"loc": ["body"], "type": "json_invalid", "msg": ...}]}``,
-  the shape of every other 422.
+  the shape of every other 422; so does a form body (multipart or urlencoded) that
+  Starlette's parser refuses (``"type": "form_invalid"``).
 - **One 422 shape, documented**: :func:`openapi` rewrites every operation's 422 to the
   ``ValidationErrors`` schema (a list of ``{loc, msg, type}``), which is what
   :func:`server.app._validation_error` and the store's input errors answer.
@@ -65,7 +66,18 @@ async def http_error(request: Request, exc: StarletteHTTPException):
         return JSONResponse(status_code=422, content={"detail": [
             {"loc": ["body"], "type": "json_invalid",
              "msg": "the body is not valid JSON (UTF-8)"}]})
+    if exc.status_code == 400 and _is_form(request):
+        # Starlette's form parser refuses a broken multipart or urlencoded body with a
+        # bare 400; it is bad input like any other, in the one documented 422 shape
+        return JSONResponse(status_code=422, content={"detail": [
+            {"loc": ["body"], "type": "form_invalid",
+             "msg": f"the form body cannot be read: {exc.detail}"}]})
     return await http_exception_handler(request, exc)
+
+
+def _is_form(request: Request) -> bool:
+    kind = request.headers.get("content-type", "").split(";", 1)[0].strip().lower()
+    return kind in ("multipart/form-data", "application/x-www-form-urlencoded")
 
 
 def install(app: FastAPI) -> None:

@@ -24,6 +24,7 @@ from server.contract import rfc3339
 from server.deps import AnyUser, AuditReader, RobotReader, SettingsDep, StoreDep
 from server.passwords import PasswordPolicyError, check_password
 from sessions.errors import NotFound, StoreInputError
+from sessions.store.base import NAME
 
 router = APIRouter()
 AUTH_ERRORS = {401: {"model": Message}, 403: {"model": Message}}
@@ -50,17 +51,22 @@ def login(request: Request, form: Annotated[OAuth2PasswordRequestForm, Depends()
     address (:mod:`server.throttle`); a slowed login is answered 429 with Retry-After,
     unchecked. The same user from another address is not affected."""
     ip = request.client.host if request.client else "unknown"
-    name = form.username[:64]
-    wait = throttle.refused_for_s(store, form.username, ip)
+    # A name no account can have (a control character, a NUL that PostgreSQL refuses in
+    # text) is a failed login like any other: throttled and audited under its escaped
+    # form, never looked up.
+    valid = NAME.fullmatch(form.username) is not None
+    username = form.username if valid else ascii(form.username)[1:-1]
+    name = username[:64]
+    wait = throttle.refused_for_s(store, username, ip)
     if wait:
         store.audit(None, "login-refused", f"user:{name}", {"ip": ip, "retry_after_s": wait})
         raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS,
                             detail=f"too many failed logins: retry in {int(wait)} s",
                             headers={"Retry-After": str(int(wait))})
-    found = store.user_credentials(form.username)
+    found = store.user_credentials(form.username) if valid else None
     ok = security.verify_password(found[1] if found else None, form.password)
     if not ok or found is None or found[0]["disabled"]:
-        throttle.failed(store, settings, form.username, ip)
+        throttle.failed(store, settings, username, ip)
         store.audit(None, "login-failed", f"user:{name}", {"ip": ip})
         raise HTTPException(status.HTTP_401_UNAUTHORIZED,
                             detail="wrong username or password, or the account is disabled",

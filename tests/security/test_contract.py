@@ -26,6 +26,21 @@ def test_invalid_json_is_a_documented_422(client, auth):
         assert r.json()["detail"][0]["loc"] == ["body"]
 
 
+def test_a_broken_form_body_is_a_documented_422(client, auth, store):
+    # Starlette's parser answers a broken multipart body with a bare 400 that the
+    # document does not name (schemathesis found it on the identification upload)
+    subject = store.create_subject({**EXAMPLE_SUBJECT, "code": "FORM-01"})
+    boundary = "d40bd5e5f5889da0f6a6e963fda77e1d"
+    body = (f"--{boundary}\r\n".encode() + "\U000b184f\u00b6\u00b9".encode()
+            + f"--{boundary}--\r\n".encode())
+    r = client.post(f"/api/v1/subjects/{subject['id']}/profiles/identify", content=body,
+                    headers={**auth["admin"],
+                             "content-type": f"multipart/form-data; boundary={boundary}"})
+    assert r.status_code == 422, r.text
+    assert r.json()["detail"][0]["loc"] == ["body"]
+    assert r.json()["detail"][0]["type"] == "form_invalid"
+
+
 def test_every_422_has_one_documented_shape(client, auth, app):
     doc = app.openapi()
     assert doc["components"]["schemas"]["ValidationErrors"]["properties"]["detail"][

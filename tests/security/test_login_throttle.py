@@ -50,6 +50,19 @@ def test_rotating_usernames_hits_the_address_budget(store, users):
     assert _login(_client(app, "198.51.100.8"), "therapist-1", PASSWORD).status_code == 200
 
 
+def test_a_username_no_account_can_have_is_a_failed_login_not_a_500(store, users):
+    # a NUL (PostgreSQL refuses it in text) or a control character in the username: 401,
+    # throttled and audited under the escaped form, like any wrong name
+    app = build_app(store, make_settings(login_user_threshold=2, login_base_delay_s=120))
+    c = _client(app, "192.0.2.44")
+    for name in ("ad\x00min", "admin-1\n", "\x00", "ad\x00min"):   # the threshold: 2
+        assert _login(c, name, "wrong-guess-x").status_code == 401
+    targets = [row["target"] for row in actions(store, "login-failed")]
+    assert "user:ad\\x00min" in targets and "user:admin-1\\n" in targets
+    assert _login(c, "ad\x00min", "wrong-guess-x").status_code == 429   # the pair's backoff
+    assert _login(c, "admin-1", PASSWORD).status_code == 200             # the real name
+
+
 def test_forwarded_for_is_believed_only_from_configured_proxies(store, users):
     fwd = {"X-Forwarded-For": "192.0.2.66"}
     plain = build_app(store, make_settings())
