@@ -140,32 +140,38 @@ def test_setup_and_image_install_the_locks_with_hashes():
 
 @pytest.mark.skipif(not Path("/proc/locks").exists(), reason="reads /proc/locks")
 def test_setup_waits_for_the_package_lock_and_says_who_holds_it(tmp_path):
-    # fcntl locks are per process: another process must hold it for /proc/locks to name it
+    # fcntl locks are per process: another process must hold it for /proc/locks to name
+    # it; the holder keeps it until told on its standard input, so no step of this test
+    # depends on how fast the machine is
     lock = tmp_path / "lock-frontend"
     lock.touch()
     holder = subprocess.Popen([sys.executable, "-c",
-                               "import fcntl, sys, time\n"
+                               "import fcntl, sys\n"
                                f"f = open({str(lock)!r}, 'w')\n"
                                "fcntl.lockf(f, fcntl.LOCK_EX)\n"
                                "print('held', flush=True)\n"
-                               "time.sleep(float(sys.argv[1]))\n", "2.5"],
-                              stdout=subprocess.PIPE, text=True)
+                               "sys.stdin.readline()\n"],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    setup = [str(ROOT / "scripts" / "setup"), "dpkg-lock"]
     try:
         assert holder.stdout.readline().strip() == "held"
         env = dict(os.environ, TALUS_DPKG_LOCK_FILES=str(lock), TALUS_DPKG_LOCK_WAIT="1")
-        refused = subprocess.run([str(ROOT / "scripts" / "setup"), "dpkg-lock"], env=env,
-                                 capture_output=True, text=True, timeout=30)
+        refused = subprocess.run(setup, env=env, capture_output=True, text=True, timeout=30)
         assert refused.returncode == 1
         assert f"held by pid {holder.pid}" in refused.stdout
         assert "still taken after 1 s" in refused.stderr
         assert "scripts/setup dpkg-lock" in refused.stderr  # the step to rerun
 
-        env["TALUS_DPKG_LOCK_WAIT"] = "20"
-        waited = subprocess.run([str(ROOT / "scripts" / "setup"), "dpkg-lock"], env=env,
-                                capture_output=True, text=True, timeout=60)
-        assert waited.returncode == 0, waited.stderr
-        assert "waiting up to 20 s" in waited.stdout
-        assert "the package lock is free after" in waited.stdout
+        env["TALUS_DPKG_LOCK_WAIT"] = "60"
+        waiting = subprocess.Popen(setup, env=env, stdout=subprocess.PIPE,
+                                   stderr=subprocess.PIPE, text=True)
+        first = waiting.stdout.readline()               # it has seen the lock taken ...
+        assert "waiting up to 60 s" in first and f"pid {holder.pid}" in first
+        holder.stdin.write("release\n")                # ... and goes on once it is free
+        holder.stdin.flush()
+        out, err = waiting.communicate(timeout=90)
+        assert waiting.returncode == 0, err
+        assert "the package lock is free after" in out
     finally:
         holder.kill()
         holder.wait()
