@@ -40,10 +40,12 @@ class EstimateOutput:
 
     With intervals (the default, :mod:`estimation.intervals`): ``tau_ankle_nm`` is the
     point, projected into what physics allows while the joint is held, inside its 95 %
-    interval ``[tau_ankle_lo_nm, tau_ankle_hi_nm]``; ``held`` is True where the joint is
-    held by friction (the torque is then known only to the band static friction allows);
-    ``extra["tau_ankle_raw_nm"]`` is the estimator's own value. Without intervals the three
-    are None and ``tau_ankle_nm`` is the estimator's own value.
+    interval ``[tau_ankle_lo_nm, tau_ankle_hi_nm]``, itself inside the proven band
+    ``[tau_ankle_min_nm, tau_ankle_max_nm]`` (while held, what static friction allows,
+    widened by the profile's uncertainty; while moving, the interval); ``held`` is True
+    where the joint is held by friction;
+    ``extra["tau_ankle_raw_nm"]`` is the estimator's own value. Without intervals the
+    interval fields are None and ``tau_ankle_nm`` is the estimator's own value.
     """
 
     tau_ankle_nm: np.ndarray
@@ -52,6 +54,8 @@ class EstimateOutput:
     tau_ankle_lo_nm: np.ndarray | None = None
     tau_ankle_hi_nm: np.ndarray | None = None
     held: np.ndarray | None = None
+    tau_ankle_min_nm: np.ndarray | None = None
+    tau_ankle_max_nm: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -320,6 +324,8 @@ class Estimator:
             out.tau_ankle_lo_nm = iv.tau_ankle_lo_nm
             out.tau_ankle_hi_nm = iv.tau_ankle_hi_nm
             out.held = iv.held
+            out.tau_ankle_min_nm = iv.tau_ankle_min_nm
+            out.tau_ankle_max_nm = iv.tau_ankle_max_nm
         self.samples_seen += theta.size
         return out
 

@@ -1,110 +1,91 @@
-"""95 % intervals for every estimator, the joint held by friction, and the point at rest.
+"""The joint held by friction, two levels of honesty, for every estimator.
 
 The equation of motion (eq. 3.6, docs/design.md's signs)::
 
     I theta_dd + B theta_d + tau_G(theta) + tau_fric = tau_robot + tau_ankle
 
-**Held by friction.** While static friction holds the joint (``theta_dd = theta_d = 0``)
-the friction balances whatever else acts, up to ``tau_s``, so the data say only::
+**What a hold proves.** While static friction holds the joint the friction balances whatever
+else acts, up to ``tau_s``, so the data say only::
 
-    tau_ankle in [c - tau_s, c + tau_s],      c = tau_G(theta) + B theta_d - tau_robot   (H)
+    tau_ankle in [c - tau_s, c + tau_s],    c = tau_G(theta) + B theta_d + I theta_dd - tau_robot
 
-Any point of that band fits the motion equally well. The interval while held is the band
-widened by the profile's uncertainty::
+an inequality constraint on the ankle torque. The *proven band*
+``[tau_ankle_min_nm, tau_ankle_max_nm]`` is that band widened by what the profile does not
+know (``z sqrt(se_s^2 + se_G^2 + sigma_n^2)``: the standard errors of ``tau_s`` and of the
+gravity torque, the robot torque's noise measured online from second differences), by the
+viscous friction of the slowest motion still classed as held (``tau_v delta``) and by
+``acc_widen |I theta_dd|`` (the inertial torque of a joint that slips slowly, itself an
+estimate). While the joint moves the proven band is the 95 % interval: nothing more is
+proven than the estimator's error model says.
 
-    half = tau_s + tau_v delta + z sqrt(se_s^2 + se_G^2 + sigma_n^2) + k_a |I theta_dd|
+**Which samples are held.** A sample is held when its measured velocity and a
+``hold_filter_s`` average of it are both within the profile's stick velocity ``delta``
+(eq. 3.7's test on two time scales; a joint without static friction is never held).
 
-with ``se_s`` the standard error of ``tau_s`` and ``se_G`` that of the gravity torque
-(from the profile's ``provenance.uncertainties`` when identification gave them, else
-:data:`DEFAULT_RELATIVE_SE` of the value), ``sigma_n`` the robot torque's noise, measured
-online from second differences (``var(tau_k - 2 tau_{k-1} + tau_{k-2}) = 6 sigma_n^2``
-for white noise), ``tau_v delta`` the viscous friction of the slowest motion still classed
-as held, and ``I theta_dd`` (from the twice-averaged velocity) the inertial torque of a
-joint that slips slowly while it accelerates (the band's centre is shifted by it too).
+**The point while held: constrained filtering with a few models.** Inside the band every
+torque fits the motion equally well, so the estimator's own state-space model carries on:
+its prediction is the prior, and the band is a constraint the point is projected onto
+(D. Simon, "Kalman filtering with state constraints", 2010). With nothing else the point is
+the estimator's, projected. What else there is are *events*: a break-away (a hold of at
+least ``min_rest_s`` left, confirmed when the averaged velocity passes ``confirm_fraction
+delta`` the same way within ``confirm_s``) or a creep (a ``creep_fast_s`` average of the
+angle leaves its ``creep_slow_s`` average by ``creep_angle_rad``) puts the friction at its
+limit in a known direction ``d``, so the torque is measured there::
 
-**Which samples are held.** A sample is held when its measured velocity and a 5 ms average
-of it are both within the profile's stick velocity ``delta`` (eq. 3.7's test on two time
-scales; a joint without static friction is never held). The test errs toward "held": a
-held sample read as moving would get the narrow moving interval. Inside a hold, the
-averaged velocity tells rest (below ``rest_fraction * delta``) from a slow slip.
+    y = c_2ms + I theta_dd + d tau_s + tau_v theta_d,   var_e = event_sd^2 + jitter + (I theta_dd)^2
 
-**The point while held.** Inside the band the estimate follows what the joint last told:
+(``c_2ms``: the band's centre averaged over ``event_centre_s``; ``jitter``: how much it
+moves about its ``lp_s`` average, a random perturbation torque). Each event updates a small
+bank of models of the torque through a hold, an interacting multiple model filter (Blom and
+Bar-Shalom, 1988), from the anchor ``y_m`` each model set at its last event:
 
-- a slow slip has the friction of eq. 3.7's slipping branch in the direction ``d`` of
-  motion, ``d (tau_s + tau_c) / 2 + tau_v theta_d`` (the Stribeck range's middle), so
-  ``tau = c + I theta_dd + d (tau_s + tau_c) / 2 + tau_v theta_d`` (while the torques
-  change slowly: the band's centre must not jitter, as under a random perturbation, by
-  more than ``slip_gate``; else the estimator's value);
-- at rest, five hypotheses carry the torque on from where the hold (or its last event)
-  began, ``y0`` with the band's centre ``c0`` and the estimate ``h0`` then::
+- E  the estimator's course: ``tau_hat + (y_E - h0) e^(-t/estimator_fade_s)`` (the event's
+  correction fades as the estimator, which saw the same data, catches up);
+- A  a constant ankle torque ``y_A`` (a passive ankle: ``-K theta`` is constant while theta is);
+- B  a constant friction ``y_B + (c - c0)`` (the ankle follows the robot's pull);
+- T  the torque rate the joint stopped with, carried on: ``y_T + r t``.
 
-      A  y0                        a passive ankle: -K theta is constant while theta is
-      B  y0 + (c_lp - c0)          constant friction: the ankle follows the robot's pull
-      E  y0 + (tau_hat - h0)       the estimator's own course
-      T  y0 + r t                  the torque rate r the joint stopped with, carried on
-      R  y0 + beta (c_lp - c0)     the subject's own law: a subject tracking a target tied
-                                   to the robot's reference changes its torque beta times
-                                   as fast as the robot's (beta 0 passive, about 1 holding
-                                   still, about 2 + K/K_v moving against the robot); beta
-                                   is what the last transitions measured, ``dy / dc`` from
-                                   the hold's anchor, moved toward by ``1 - exp(-dc^2 /
-                                   follow_info)`` (a small dc says little), within
-                                   ``follow_max``
+A model's prediction has the variance ``P_m + q_m (t + 0.25 (c - c0)^2) + (tau_s^2 / 3)(1 -
+e^(-t / band_s))`` (its posterior at the anchor, a random walk in time and in the robot's
+pull, and at most the band's own uniform variance); ``q_m`` is learned from this session's
+events (its innovations' excess over the predicted variance, per unit of that growth,
+starting from ``q_prior`` worth ``prior_events`` events). The weights are the models'
+Student-t (``nu`` degrees of freedom: an event now and then is a slip the model missed)
+likelihoods of each event, multiplied in, and nothing else: no model is a fixed prior. Before
+each event the weights relax toward the estimator's (the prior ``1 - 3 weight_floor`` on E)
+as ``1 - e^(-t / switch_s)`` of the time since the last one: what the subject did a minute
+ago says little now. Each model is then fused with the event by its own Kalman gain. The point
+is the mixture of the models' predictions, each projected into the band, projected again.
 
-  their mixture, each projected into the band, weighed by ``w_m``, is the point, itself
-  projected into (H);
-- every transition out of rest (a break-away, a creep of the averaged angle by more than
-  ``creep_angle_rad``, the start of a slow slip) puts the friction at its limit in the
-  direction of motion, so the torque is known there: ``y = c + d tau_s`` (the exact
-  friction at a transition). Each hypothesis's prediction ``y_m`` (variance ``v_p = v0 +
-  q t``) is weighed by the likelihood ``N(y; y_m, v_p + v_e)`` and fused with it by the
-  gain ``g = v_p / (v_p + v_e)``; ``v_e`` holds ``event_sd``, the centre's motion and
-  jitter and ``I theta_dd``;
-- a transition the point missed by more than ``surprise_z`` standard deviations
-  (``(y - point)^2 > z^2 (v_p + v_e)``) says the subject changed what it does (a new
-  exercise: the hypotheses' record is of the old one); the estimator's course, which
-  assumes no behaviour, then takes the weight (all others at the floor) until the next
-  transitions tell the hypotheses apart again;
-- while the joint stays at rest, a hypothesis that leaves the band (by more than
-  ``edge_margin * tau_s``) loses weight by the normal likelihood of its excess, tempered so
-  that ``evidence_s`` of samples count as one observation; no weight falls below
-  ``weight_floor``, A starts with the most (``1 - 3 prior_weight - prior_estimator_weight``;
-  B, T and R start at the floor and carry nothing until a transition speaks for them).
+**The 95 % interval while held** is the mixture's posterior: the point ``+-`` the Student-t
+quantile times the square root of the mixture's variance times a calibration scale, and
+inside the proven band. Events are free labels: the scale is the mean of each event's
+squared miss over its predicted variance (starting from 1 worth ``prior_events``), so the
+interval says what this session's breaks proved about the point, no more. With no event in
+a session the interval is the proven band.
 
-Projection onto a band that holds the truth never moves a point away from it, so at rest
-the estimate is never outside (H) and never worse than the hypotheses it mixes, projected.
-(``I theta_dd``, itself an estimate, widens that band on its side instead of shifting it.)
-
-**While moving.** The point is the estimator's, plus the correction the break-away handed
-it, decaying as the estimator catches up: ``(y_A - tau_hat) e^(-t / offset_s)`` weighed by
-the estimator's residual variance against the transition's. The uncertainty comes from a
-model of the estimator's error, the same for every estimator: the direct inversion of
-eq. 3.6 with eq. 3.7's friction (sign known while moving)::
-
-    tau_phys = I theta_dd + B theta_d + tau_G(theta) + tau_fric(theta_d) - tau_robot
-
-low-passed over ``lp_s`` next to the estimate low-passed alike; the residual variance ``v``
-is an exponential mean of their squared difference over ``resid_s`` (updated while
-moving). It holds the estimator's lag and model error and the inversion's own noise, so it
-errs wide. With the friction's uncertainty while slipping (the Stribeck range ``tau_s -
-tau_c``, the standard errors of ``tau_c``, ``tau_v``) and the estimator's transient after
-a break-away (its disturbance state was unobservable during the hold; its error starts at
-up to the band and decays over ``release_s``)::
+**While moving.** The point is the estimator's, plus the correction the last break-away handed
+it (the fused torque minus the estimator's, weighed as two measurements: the estimator's of
+its residual variance, the event's), decaying as ``e^(-t / offset_s)``; a release without an
+event carries the held point on the same way. The uncertainty comes from a model of the
+estimator's error, the same for every estimator: the direct inversion of eq. 3.6 with eq.
+3.7's friction (sign known while moving), ``tau_phys = I theta_dd + B theta_d + tau_G +
+tau_fric - tau_robot``, low-passed over ``lp_s`` beside the estimate; the residual variance
+``v`` is a running mean of their squared difference over ``resid_s`` while moving, less the
+inversion's own noise (the velocity's measured noise through ``I / dt``, low-passed), and
+with the friction's uncertainty while slipping and the estimator's transient after a hold
+(its error starts at up to the band and decays over ``release_s``)::
 
     sigma^2 = v + ((tau_s - tau_c)/2)^2 + se_c^2 + (se_v theta_d)^2 + (half e^(-t/release_s))^2
     interval = point +- z sigma
 
-The point always lies inside its interval; ``held`` is True on held samples.
+:class:`IntervalTracker` keeps the state between frames; the compiled loop :func:`interval_run`
+and the readable :func:`interval_step` run the same function (:func:`_step`, compiled or not),
+so a stream cut into frames equals one batch. The estimators run it on their own output
+(:mod:`estimation.base`).
 
-:class:`IntervalTracker` keeps the state between frames; the compiled loop
-:func:`interval_run` and the readable :func:`interval_step` run the same function
-(:func:`_step`, compiled or not), so a stream cut into frames equals one batch.
-The estimators run it on their own output (:mod:`estimation.base`); :func:`split_bands`
-gives the passive/active split with its uncertainty.
-
-Long because the docstring above is the whole model and the compiled step (:func:`_step`
-and its helpers) reads it line by line over one flat constant and state layout
-(:data:`N_CONST`, :data:`S_W`, :data:`S_Y`) that :func:`interval_constants` fills; split,
+Long because the docstring above is the whole model and the compiled step reads it line by
+line over one flat constant and state layout that :func:`interval_constants` fills; split,
 the layout and the equations would live apart from the code that indexes them.
 """
 
@@ -117,6 +98,7 @@ from typing import Any
 
 import numpy as np
 from numba import njit
+from scipy import stats
 
 from estimation import model
 from estimation.errors import ParameterError
@@ -130,66 +112,71 @@ DEFAULT_RELATIVE_SE = 0.05
 
 #: Tunable constants of the tracker (name -> (default, unit, meaning)).
 INTERVAL_PARAMS: dict[str, tuple[float, str, str]] = {
-    "z": (Z95, "", "normal quantile of the interval (1.96: 95 %)"),
+    "z": (Z95, "", "normal quantile of the moving interval and the proven band (1.96: 95 %)"),
+    "nu": (4.0, "", "degrees of freedom of the Student-t held model (likelihoods, quantile)"),
     "hold_filter_s": (0.005, "s", "time constant of the velocity average in the held test"),
-    "creep_angle_rad": (3.0e-4, "rad", "angle change inside a hold that counts as a creep"),
-    "evidence_s": (0.05, "s", "time over which held samples count as one observation"),
-    "weight_floor": (0.02, "", "least weight a hypothesis keeps"),
-    "prior_weight": (0.02, "", "initial weight of hypotheses B, T and R (at the floor: "
-                     "they carry nothing until a transition speaks for them)"),
-    "prior_estimator_weight": (0.3, "", "initial weight of hypothesis E (A, passive, has the "
-                               "rest)"),
+    "min_rest_s": (0.02, "s", "a hold shorter than this ends in no break-away event"),
+    "confirm_s": (0.02, "s", "time within which a break-away must be confirmed"),
+    "confirm_fraction": (0.5, "x delta", "averaged velocity that confirms a break-away"),
+    "creep_fast_s": (0.005, "s", "average of the angle that a creep moves"),
+    "creep_slow_s": (0.05, "s", "average of the angle a creep is measured against"),
+    "creep_angle_rad": (3.0e-4, "rad", "difference of the two averages that is a creep"),
+    "event_centre_s": (0.002, "s", "average of the band's centre an event reads"),
+    "event_sd": (0.05, "N m", "sd of an event's torque besides the centre's motion"),
+    "weight_floor": (0.01, "", "least weight a model keeps"),
+    "switch_s": (0.0, "s", "time over which the weights relax back to the estimator's "
+                 "(0: each event's likelihood alone weighs the models; on the independent "
+                 "recordings any memory of earlier holds made some runs worse than the "
+                 "estimator alone)"),
+    "calibration_s": (3.0, "s", "time over which what the events proved of the held "
+                      "interval fades back to the model's own variance"),
+    "estimator_fade_s": (2.0, "s", "decay of an event's correction to model E"),
+    "band_s": (1.0, "s", "time over which a model's variance grows to the band's own"),
+    "q_prior": (1.0, "(N m)^2/s", "prior random-walk rate of a held model"),
+    "q_floor": (0.25, "(N m)^2/s", "least random-walk rate of a held model: what no event "
+                "has tested drifts at least this fast"),
+    "prior_events": (2.0, "", "events the priors of q_m and of the calibration are worth"),
+    "start_sd": (0.3, "N m", "sd of the point the joint stopped with"),
+    "max_slope_nm_per_s": (50.0, "N m/s", "largest torque rate model T carries into a hold"),
     "lp_s": (0.01, "s", "low-pass time constant of the inversion and the estimate"),
     "resid_s": (0.5, "s", "averaging time of the residual variance"),
-    "release_s": (0.1, "s", "decay time of the estimator's error after a break-away"),
-    "noise_s": (1.0, "s", "averaging time of the torque-noise estimate"),
-    "centre_s": (0.05, "s", "low-pass of the band's centre that hypothesis B follows"),
-    "hold_drift": (1.0, "(N m)^2/s", "growth of the held prediction's variance"),
-    "start_sd": (0.3, "N m", "sd of the estimate the joint stopped with"),
-    "event_sd": (0.3, "N m", "sd of y = c + d tau_s at a transition, besides the centre's "
-                 "motion"),
-    "edge_margin": (0.1, "x tau_s", "how far past the band a held prediction may go "
-                    "unpenalised"),
-    "max_slope_nm_per_s": (50.0, "N m/s", "largest torque rate hypothesis T carries into a "
-                           "hold"),
-    "rest_fraction": (0.25, "", "the averaged velocity below this share of delta is at rest; "
-                      "above it, a held joint slips slowly"),
-    "slip_gate": (0.25, "x tau_s", "largest torque change (centre's deviation, I theta_dd) "
-                  "for which a slow slip's friction is trusted"),
-    "slip_gate_floor": (0.15, "N m", "the slip gate is never tighter than this"),
-    "offset_s": (0.1, "s", "decay time of the correction the break-away hands the estimate"),
-    "acc_widen": (2.0, "", "band widening per N m of inertial torque I theta_dd while held"),
-    "follow_info": (1.5, "(N m)^2", "centre change dc^2 at which one transition moves "
-                    "hypothesis R's gain beta 63 % of the way to its dy / dc"),
-    "follow_max": (6.0, "", "largest |beta| hypothesis R carries"),
-    "surprise_z": (4.0, "", "a transition missed by the point by more than this many sd is a "
-                   "change of behaviour: E takes the weight (0: never)"),
+    "resid_prior_nm2": (1.0, "(N m)^2", "residual variance before any motion is seen"),
+    "release_s": (0.1, "s", "decay time of the estimator's error after a hold"),
+    "noise_s": (1.0, "s", "averaging time of the torque- and velocity-noise estimates"),
+    "centre_s": (0.05, "s", "low-pass of the band's centre that model B follows"),
+    "offset_s": (0.1, "s", "decay time of the correction a release hands the estimate"),
+    "acc_widen": (2.0, "", "proven band widening per N m of inertial torque I theta_dd"),
 }
 
 # constant layout
 (P_DT, P_I, P_B, P_M, P_L, P_TS, P_TC, P_TV, P_DELTA, P_SE_S, P_SE_C, P_SE_V, P_SE_G_REL,
- P_Z, P_HOLD_A, P_CREEP, P_KAPPA, P_WFLOOR, P_PRIOR, P_LP_A, P_RES_A, P_RELEASE, P_NOISE_A,
- P_CLP_A, P_Q_HOLD, P_VAR_START, P_VAR_EVT, P_MARGIN, P_MAX_SLOPE, P_ACC_K,
- P_OFFSET_S, P_SURE, P_SLIP_GATE, P_GATE_FLOOR, P_PRIOR_E, P_FOLLOW_INFO, P_FOLLOW_MAX,
- P_SURPRISE) = range(38)
-N_CONST = 38
+ P_Z, P_NU, P_TQ, P_HOLD_A, P_MIN_REST, P_CONFIRM, P_CONFIRM_F, P_CF_A, P_CS_A, P_CREEP,
+ P_EC_A, P_VAR_EVT, P_WFLOOR, P_SWITCH, P_FADE, P_BAND_S, P_Q0, P_N0, P_VAR_START,
+ P_MAX_SLOPE, P_LP_A, P_RES_A, P_RES0, P_RELEASE, P_NOISE_A, P_CLP_A, P_OFFSET_S, P_ACC_K,
+ P_LP_GAIN, P_Q_FLOOR, P_CALIB_S) = range(44)
+N_CONST = 44
 
-#: Hypotheses on the torque while held: A constant ankle torque (a passive ankle: its
-#: ``-K theta`` is constant while theta is), B constant friction (the torque follows the
-#: band, as a subject pushing back against the robot), E the estimator's own course, T the
-#: torque rate the joint stopped with, carried on, R the band's centre followed with the
-#: gain ``beta`` past transitions measured (the subject's own law).
-N_HYP = 5
-H_A, H_B, H_E, H_T, H_R = range(N_HYP)
+#: Models of the torque through a hold: E the estimator's course, A a constant ankle
+#: torque, B a constant friction (the torque follows the robot's pull), T the torque rate
+#: the joint stopped with, carried on.
+N_MOD = 5
+M_E, M_A, M_B, M_T, M_R = range(N_MOD)
 
-# state layout: scalars, then the hypotheses' weights and anchors
-# (S_BETA: hypothesis R's gain; S_YREF: the torque at the hold's anchor, for its fit)
-(S_STARTED, S_PREV_W, S_LP_PHYS, S_LP_HAT, S_RESID, S_NOISE, S_TR1, S_TR2, S_N_TR, S_VF,
- S_CLP, S_IN_HOLD, S_C0, S_H0, S_TH0, S_T_HOLD, S_VAR0, S_SLOPE, S_T_REL, S_LAST,
- S_OFFSET, S_THF, S_SLIP, S_VF2, S_CS, S_CVAR, S_BETA, S_YREF) = range(28)
-S_W = 28
-S_Y = S_W + N_HYP
-N_STATE = S_Y + N_HYP
+# state layout: scalars, then per model its weight, anchor, posterior variance, learned q
+# and the sum of its q-samples
+(S_STARTED, S_PREV_W, S_LP_PHYS, S_LP_HAT, S_RESID, S_N_RESID, S_NOISE, S_VNOISE, S_TR1,
+ S_TR2, S_W1, S_W2, S_N_TR, S_VF, S_VF2, S_CLP, S_CS, S_CVAR, S_CE, S_THF, S_THS,
+ S_MODE, S_T_HOLD, S_T_PEND, S_PEND_Y, S_PEND_V, S_PEND_D, S_C0, S_H0, S_SLOPE, S_T_EVT,
+ S_T_REL, S_OFFSET, S_LAST, S_CAL_SUM, S_CAL_N, S_N_EVT, S_T_SW, S_REL_V, S_HELD_V) = range(40)
+S_WT = 40
+S_Y = S_WT + N_MOD
+S_P = S_Y + N_MOD
+S_Q = S_P + N_MOD
+S_QN = S_Q + N_MOD
+N_STATE = S_QN + N_MOD
+
+# modes of the hold state machine
+MOVING, HELD, PENDING = 0.0, 1.0, 2.0
 
 
 def _se(profile: Profile, key: str, value: float) -> float:
@@ -221,6 +208,8 @@ def resolve_interval_params(params: Mapping[str, Any] | None) -> dict[str, float
         out[key] = float(value)
     if out["z"] <= 0.0:
         raise ParameterError("interval parameter 'z' must be > 0")
+    if out["nu"] < 1.0:
+        raise ParameterError("interval parameter 'nu' must be >= 1")
     return out
 
 
@@ -247,34 +236,41 @@ def interval_constants(profile: Profile, dt_s: float = SAMPLE_TIME_S,
     c[P_SE_G_REL] = math.hypot(se_m / g.mass_kg if g.mass_kg else 0.0,
                                se_l / abs(g.com_distance_m) if g.com_distance_m else 0.0)
     c[P_Z] = p["z"]
+    c[P_NU] = p["nu"]
+    c[P_TQ] = float(stats.t.ppf(0.5 + 0.5 * math.erf(p["z"] / math.sqrt(2.0)), p["nu"]))
 
     def alpha(tau_s: float) -> float:
         return 1.0 if tau_s <= 0.0 else 1.0 - math.exp(-dt_s / tau_s)
 
     c[P_HOLD_A] = alpha(p["hold_filter_s"])
+    c[P_MIN_REST] = p["min_rest_s"]
+    c[P_CONFIRM] = p["confirm_s"]
+    c[P_CONFIRM_F] = p["confirm_fraction"]
+    c[P_CF_A] = alpha(p["creep_fast_s"])
+    c[P_CS_A] = alpha(p["creep_slow_s"])
     c[P_CREEP] = p["creep_angle_rad"]
-    c[P_KAPPA] = min(dt_s / p["evidence_s"], 1.0) if p["evidence_s"] > 0.0 else 1.0
+    c[P_EC_A] = alpha(p["event_centre_s"])
+    c[P_VAR_EVT] = p["event_sd"] ** 2
     c[P_WFLOOR] = min(p["weight_floor"], 0.2)
-    c[P_PRIOR] = min(p["prior_weight"], 1.0 / N_HYP)
-    c[P_PRIOR_E] = min(p["prior_estimator_weight"], 1.0 - (N_HYP - 1) * c[P_PRIOR])
+    c[P_SWITCH] = p["switch_s"]
+    c[P_FADE] = p["estimator_fade_s"]
+    c[P_BAND_S] = p["band_s"]
+    c[P_Q0] = p["q_prior"]
+    c[P_Q_FLOOR] = p["q_floor"]
+    c[P_CALIB_S] = p["calibration_s"]
+    c[P_N0] = max(p["prior_events"], 1e-6)
+    c[P_VAR_START] = p["start_sd"] ** 2
+    c[P_MAX_SLOPE] = p["max_slope_nm_per_s"]
     c[P_LP_A] = alpha(p["lp_s"])
     c[P_RES_A] = alpha(p["resid_s"])
+    c[P_RES0] = p["resid_prior_nm2"]
     c[P_RELEASE] = p["release_s"]
     c[P_NOISE_A] = alpha(p["noise_s"])
     c[P_CLP_A] = alpha(p["centre_s"])
-    c[P_Q_HOLD] = p["hold_drift"]
-    c[P_VAR_START] = p["start_sd"] ** 2
-    c[P_VAR_EVT] = p["event_sd"] ** 2
-    c[P_MARGIN] = p["edge_margin"]
-    c[P_MAX_SLOPE] = p["max_slope_nm_per_s"]
-    c[P_ACC_K] = p["acc_widen"]
     c[P_OFFSET_S] = p["offset_s"]
-    c[P_SURE] = p["rest_fraction"]
-    c[P_SLIP_GATE] = p["slip_gate"]
-    c[P_GATE_FLOOR] = p["slip_gate_floor"]
-    c[P_FOLLOW_INFO] = p["follow_info"]
-    c[P_FOLLOW_MAX] = p["follow_max"]
-    c[P_SURPRISE] = p["surprise_z"]
+    c[P_ACC_K] = p["acc_widen"]
+    # variance gain of the lp_s low-pass on white noise: a / (2 - a)
+    c[P_LP_GAIN] = c[P_LP_A] / (2.0 - c[P_LP_A])
     return c
 
 
@@ -283,94 +279,133 @@ _friction = njit(cache=True)(model.friction_torque)
 
 
 @njit(cache=True)
-def _predict(clp, tau_hat, c, s, out):
-    """The held torque by hypothesis (``out``, length :data:`N_HYP`)::
-
-        A: y_A            B: y_B + (c_lp - c0)          R: y_R + beta (c_lp - c0)
-        E: y_E + (tau_hat - h0)                T: y_T + slope t
-    """
-    out[H_A] = s[S_Y + H_A]
-    out[H_B] = s[S_Y + H_B] + (clp - s[S_C0])
-    out[H_E] = s[S_Y + H_E] + (tau_hat - s[S_H0])
-    out[H_T] = s[S_Y + H_T] + s[S_SLOPE] * s[S_T_HOLD]
-    out[H_R] = s[S_Y + H_R] + s[S_BETA] * (clp - s[S_C0])
+def _predict(clp, tau_hat, c, s, pred, var):
+    """Each model's torque now (``pred``) and its variance (``var``), from its anchor."""
+    t = s[S_T_EVT]
+    dc = clp - s[S_C0]
+    fade = math.exp(-t / c[P_FADE]) if c[P_FADE] > 0.0 else 0.0
+    pred[M_E] = tau_hat + (s[S_Y + M_E] - s[S_H0]) * fade
+    pred[M_A] = s[S_Y + M_A]
+    pred[M_B] = s[S_Y + M_B] + dc
+    pred[M_T] = s[S_Y + M_T] + s[S_SLOPE] * t
+    pred[M_R] = tau_hat
+    # (never more than the band's own uniform variance: the constraint bounds it)
+    cap = c[P_TS] * c[P_TS] / 3.0 + c[P_VAR_START]
+    grow = t + 0.25 * dc * dc
+    for m in range(N_MOD):
+        var[m] = min(s[S_P + m] + max(s[S_Q + m], c[P_Q_FLOOR]) * grow, cap)
 
 
 @njit(cache=True)
 def _normalise(s, floor):
-    """Weights summing to 1, none below ``floor`` (a hypothesis can always come back)."""
+    """Weights summing to 1, none below ``floor`` (a model can always come back)."""
     t = 0.0
-    for m in range(N_HYP):
-        t += s[S_W + m]
+    for m in range(N_MOD):
+        t += s[S_WT + m]
     if not t > 0.0:
-        for m in range(N_HYP):
-            s[S_W + m] = 1.0 / N_HYP
+        for m in range(N_MOD):
+            s[S_WT + m] = 1.0 / N_MOD
         return
     t2 = 0.0
-    for m in range(N_HYP):
-        s[S_W + m] = max(s[S_W + m] / t, floor)
-        t2 += s[S_W + m]
-    for m in range(N_HYP):
-        s[S_W + m] /= t2
+    for m in range(N_MOD):
+        s[S_WT + m] = max(s[S_WT + m] / t, floor)
+        t2 += s[S_WT + m]
+    for m in range(N_MOD):
+        s[S_WT + m] /= t2
 
 
 @njit(cache=True)
-def _anchor(y0, clp, theta, tau_hat, c, s):
-    """A hold begins: every hypothesis starts from ``y0``."""
-    for m in range(N_HYP):
-        s[S_Y + m] = y0
+def _prior_weights(c, s):
+    """The estimator's weight: E and R share all but the floor of the others."""
+    for m in range(N_MOD):
+        s[S_WT + m] = _prior(m, c)
+
+
+@njit(cache=True)
+def _prior(m, c):
+    """Model ``m``'s prior weight."""
+    f = c[P_WFLOOR]
+    if m == M_E or m == M_R:
+        return 0.5 * (1.0 - (N_MOD - 2) * f)
+    return f
+
+
+@njit(cache=True)
+def _mixture(lo_b, hi_b, floor, s, pred, var):
+    """The point (the models, each projected into the band, weighed by their weight above
+    the floor: the floor lets a model come back, it adds nothing) and its variance."""
+    y = 0.0
+    wsum = 0.0
+    for m in range(N_MOD):
+        w = max(s[S_WT + m] - floor, 0.0)
+        y += w * min(max(pred[m], lo_b), hi_b)
+        wsum += w
+    if not wsum > 0.0:
+        return min(max(pred[M_R], lo_b), hi_b), var[M_R]
+    y /= wsum
+    v = 0.0
+    for m in range(N_MOD):
+        d = min(max(pred[m], lo_b), hi_b) - y
+        v += max(s[S_WT + m] - floor, 0.0) * (var[m] + d * d)
+    return y, v / wsum
+
+
+@njit(cache=True)
+def _anchor(clp, tau_hat, c, s):
+    """Re-anchor every model's clock and references at the current sample."""
     s[S_C0] = clp
     s[S_H0] = tau_hat
-    s[S_TH0] = theta
-    s[S_VAR0] = c[P_VAR_START]
-    s[S_T_HOLD] = 0.0
-    s[S_YREF] = y0
+    s[S_T_EVT] = 0.0
 
 
 @njit(cache=True)
-def _event(y_evt, var_evt, clp, theta, tau_hat, c, s, pred):
-    """A transition (break-away or creep): the torque is about ``y = c + d tau_s``.
+def _event(y_evt, var_evt, lo_b, hi_b, clp, tau_hat, c, s, pred, var):
+    """An event: the torque is about ``y_evt`` (variance ``var_evt``).
 
-    Each hypothesis's prediction ``y_m`` (variance ``var_p = var0 + q t``) is weighed by
-    the event's likelihood ``N(y_evt; y_m, var_p + var_evt)`` and fused with it by the
-    scalar Kalman gain ``g = var_p / (var_p + var_evt)``; the fused values re-anchor the
-    hold (T keeps its rate). R's gain moves toward this hold's ``dy / dc``; a miss of the
-    point by more than ``surprise_z`` sd hands the weight to E (a change of behaviour).
+    Relaxes the weights toward the estimator's for the time since the last event, weighs
+    each model by its Student-t likelihood of the event, learns its random-walk rate, fuses
+    it with the event by its Kalman gain, calibrates the held interval on the point's miss and
+    re-anchors. Returns the fused point (the weighted models, projected).
     """
-    var_p = s[S_VAR0] + c[P_Q_HOLD] * s[S_T_HOLD]
-    v = var_p + var_evt
-    g = var_p / v
-    _predict(clp, tau_hat, c, s, pred)
-    for m in range(N_HYP):
-        s[S_W + m] *= math.exp(-0.5 * (y_evt - pred[m]) ** 2 / v) + 1e-300
-        s[S_Y + m] = pred[m] + g * (y_evt - pred[m])
-    _normalise(s, c[P_WFLOOR])
-    if c[P_SURPRISE] > 0.0 and (y_evt - s[S_LAST]) ** 2 > c[P_SURPRISE] ** 2 * v:
-        # a change of behaviour: E takes the weight as far as the estimator is trusted
-        # (its residual variance against the prediction's)
-        f = min(v / s[S_RESID], 1.0) if s[S_RESID] > 0.0 else 1.0
-        for m in range(N_HYP):
-            s[S_W + m] *= 1.0 - f
-        s[S_W + H_E] += f
-        _normalise(s, c[P_WFLOOR])
-    # R's gain: toward this hold's dy / dc, as far as dc tells (not where the centre
-    # jitters, under a random perturbation, beyond the slip gate: no law to learn there)
+    _predict(clp, tau_hat, c, s, pred, var)
+    y_pt, v_pt = _mixture(lo_b, hi_b, c[P_WFLOOR], s, pred, var)
+    # calibration: the point's miss against its predicted variance (a free label)
+    s[S_CAL_SUM] += min((y_evt - y_pt) ** 2 / (v_pt + var_evt), 50.0)
+    s[S_CAL_N] += 1.0
+    # time-based switching back toward the estimator
+    p = 1.0 - math.exp(-s[S_T_SW] / c[P_SWITCH]) if c[P_SWITCH] > 0.0 else 1.0
+    if p > 0.0:
+        for m in range(N_MOD):
+            s[S_WT + m] = (1.0 - p) * s[S_WT + m] + p * _prior(m, c)
+    nu = c[P_NU]
+    t = s[S_T_EVT]
     dc = clp - s[S_C0]
-    gate = max(c[P_SLIP_GATE] * c[P_TS], c[P_GATE_FLOOR])
-    if dc != 0.0 and c[P_FOLLOW_INFO] > 0.0 and s[S_CVAR] <= gate * gate:
-        r = min(max((y_evt - s[S_YREF]) / dc, -c[P_FOLLOW_MAX]), c[P_FOLLOW_MAX])
-        s[S_BETA] += (1.0 - math.exp(-dc * dc / c[P_FOLLOW_INFO])) * (r - s[S_BETA])
-    s[S_YREF] = y_evt
-    s[S_C0] = clp
-    s[S_H0] = tau_hat
-    s[S_TH0] = theta
-    s[S_VAR0] = max(var_p * (1.0 - g), c[P_VAR_START])
-    s[S_T_HOLD] = 0.0
+    grow = t + 0.25 * dc * dc
+    for m in range(N_MOD):
+        e = y_evt - pred[m]
+        sv = var[m] + var_evt
+        s[S_WT + m] *= (1.0 + e * e / (nu * sv)) ** (-0.5 * (nu + 1.0)) / math.sqrt(sv) \
+            + 1e-300
+        # the innovation's excess over what the model predicted, per unit of growth
+        if grow > 1e-3:
+            qs = max(e * e - var_evt - s[S_P + m], 0.0) / grow
+            s[S_QN + m] += 1.0
+            s[S_Q + m] += (min(qs, 100.0 * c[P_Q0] + 100.0) - s[S_Q + m]) / (
+                c[P_N0] + s[S_QN + m])
+        g = var[m] / sv
+        s[S_Y + m] = pred[m] + g * e
+        s[S_P + m] = var[m] * (1.0 - g)
+    _normalise(s, c[P_WFLOOR])
+    s[S_N_EVT] += 1.0
+    s[S_T_SW] = 0.0
+    _anchor(clp, tau_hat, c, s)
+    _predict(clp, tau_hat, c, s, pred, var)
+    return _mixture(lo_b, hi_b, c[P_WFLOOR], s, pred, var)[0]
 
 
-def _step(theta, theta_dot, tau_robot, tau_hat, c, s, out, pred):
-    """One sample: updates the state ``s`` in place, writes ``(tau, lo, hi, held)`` to ``out``
-    (``pred`` is scratch space for the hypotheses' predictions).
+def _step(theta, theta_dot, tau_robot, tau_hat, c, s, out, pred, var):
+    """One sample: updates the state ``s`` in place, writes ``(tau, lo, hi, held, min,
+    max)`` to ``out`` (``pred``, ``var``: scratch space for the models).
 
     Plain floats and arrays only, so :func:`interval_run` compiles the very same code.
     """
@@ -384,53 +419,57 @@ def _step(theta, theta_dot, tau_robot, tau_hat, c, s, out, pred):
         s[S_PREV_W] = theta_dot
         s[S_TR1] = tau_robot
         s[S_TR2] = tau_robot
-        s[S_N_TR] = 0.0
+        s[S_W1] = theta_dot
+        s[S_W2] = theta_dot
         s[S_VF] = theta_dot
+        s[S_VF2] = theta_dot
         s[S_CLP] = centre
+        s[S_CS] = centre
+        s[S_CE] = centre
+        s[S_THF] = theta
+        s[S_THS] = theta
         s[S_LP_PHYS] = tau_hat
         s[S_LP_HAT] = tau_hat
-        s[S_RESID] = ts * ts + 0.25
-        s[S_NOISE] = 0.0
-        s[S_IN_HOLD] = 0.0
-        s[S_SLOPE] = 0.0
-        s[S_T_REL] = 0.0
+        s[S_RESID] = c[P_RES0]
         s[S_LAST] = tau_hat
-        s[S_OFFSET] = 0.0
-        s[S_THF] = theta
-        s[S_VF2] = theta_dot
-        s[S_CS] = centre
-        s[S_BETA] = 0.0
-        s[S_YREF] = tau_hat
-        for m in range(N_HYP):
-            s[S_W + m] = c[P_PRIOR]
-        s[S_W + H_E] = c[P_PRIOR_E]
-        s[S_W + H_A] = 1.0 - (N_HYP - 2) * c[P_PRIOR] - c[P_PRIOR_E]
-        _normalise(s, c[P_WFLOOR])
-    # --- torque noise from second differences: var(d2) = 6 sigma_n^2 (white noise)
+        s[S_MODE] = MOVING
+        for m in range(N_MOD):
+            s[S_Q + m] = c[P_Q0]
+            s[S_P + m] = c[P_VAR_START]
+            s[S_Y + m] = tau_hat
+        _prior_weights(c, s)
+        _anchor(centre, tau_hat, c, s)
+    # --- torque and velocity noise from second differences: var(d2) = 6 sigma^2 (white)
     if s[S_N_TR] >= 2.0:
         d2 = tau_robot - 2.0 * s[S_TR1] + s[S_TR2]
         s[S_NOISE] += c[P_NOISE_A] * (d2 * d2 / 6.0 - s[S_NOISE])
+        d2 = theta_dot - 2.0 * s[S_W1] + s[S_W2]
+        s[S_VNOISE] += c[P_NOISE_A] * (d2 * d2 / 6.0 - s[S_VNOISE])
     else:
         s[S_N_TR] += 1.0
     s[S_TR2] = s[S_TR1]
     s[S_TR1] = tau_robot
+    s[S_W2] = s[S_W1]
+    s[S_W1] = theta_dot
     se_g = c[P_SE_G_REL] * abs(tau_g)
     half = ts + c[P_TV] * delta + c[P_Z] * math.sqrt(
         c[P_SE_S] * c[P_SE_S] + se_g * se_g + s[S_NOISE])
     # --- held test (eq. 3.7's stick velocity on two time scales)
     s[S_VF] += c[P_HOLD_A] * (theta_dot - s[S_VF])
-    s[S_THF] += c[P_HOLD_A] * (theta - s[S_THF])       # low-passed angle: creeps, not noise
-    thf = s[S_THF]
-    s[S_CLP] += c[P_CLP_A] * (centre - s[S_CLP])
-    clp = s[S_CLP]
-    # (a joint without static friction is never held)
     held = ts > 0.0 and abs(theta_dot) <= delta and abs(s[S_VF]) <= delta
-    # I theta_dd of the low-passed velocity: shifts and widens the band of a joint that
-    # slips slowly (|theta_d| <= delta) but accelerates
-    # (the derivative of the twice-averaged velocity, so that velocity noise stays small)
+    # I theta_dd of the twice-averaged velocity (velocity noise stays small)
     acc = c[P_I] * (s[S_VF] - s[S_VF2]) * c[P_HOLD_A] / dt
     s[S_VF2] += c[P_HOLD_A] * (s[S_VF] - s[S_VF2])
-    # --- inversion of eq. 3.6, the residual variance, the estimate's rate
+    # angle averages for creeps; centre averages (model B, the point, an event)
+    s[S_THF] += c[P_CF_A] * (theta - s[S_THF])
+    s[S_THS] += c[P_CS_A] * (theta - s[S_THS])
+    s[S_CLP] += c[P_CLP_A] * (centre - s[S_CLP])
+    s[S_CS] += c[P_LP_A] * (centre - s[S_CS])
+    s[S_CE] += c[P_EC_A] * (centre - s[S_CE])
+    clp = s[S_CLP]
+    cs = s[S_CS]
+    s[S_CVAR] += c[P_CLP_A] * ((centre - cs) ** 2 - s[S_CVAR])
+    # --- inversion of eq. 3.6, the residual variance while moving
     theta_dd = (theta_dot - s[S_PREV_W]) / dt
     s[S_PREV_W] = theta_dot
     fric = _friction(theta_dot, 0.0, ts, c[P_TC], c[P_TV], delta)
@@ -439,99 +478,106 @@ def _step(theta, theta_dot, tau_robot, tau_hat, c, s, out, pred):
     s[S_LP_PHYS] += a * (phys - s[S_LP_PHYS])
     rate = (tau_hat - s[S_LP_HAT]) * a / dt       # d/dt of the low-passed estimate
     s[S_LP_HAT] += a * (tau_hat - s[S_LP_HAT])
-    if not held:
+    if held:
+        # the inversion says nothing while held (the friction balances): it restarts from
+        # the estimate at the release instead of carrying the hold into the residual
+        s[S_LP_PHYS] = s[S_LP_HAT]
+    else:
         r = s[S_LP_HAT] - s[S_LP_PHYS]
-        s[S_RESID] += c[P_RES_A] * (r * r - s[S_RESID])
-    # the point uses the centre averaged over lp_s (the robot torque's noise averages
-    # out); the interval the instantaneous one
-    s[S_CS] += c[P_LP_A] * (centre - s[S_CS])
-    cs = s[S_CS]
-    # how much the band's centre jitters about its lp_s average (a random perturbation
-    # torque), averaged over centre_s: while it does, a transition's torque is not known
-    # from the band
-    s[S_CVAR] += c[P_CLP_A] * ((centre - cs) ** 2 - s[S_CVAR])
-    var_evt = c[P_VAR_EVT] + (centre - clp) ** 2 + s[S_CVAR] + acc * acc
+        s[S_N_RESID] += 1.0
+        ar = max(c[P_RES_A], 1.0 / (s[S_N_RESID] + 0.1 / dt))
+        s[S_RESID] += ar * (r * r - s[S_RESID])
+    # the band (H), and the event's measurement of it
     lo_b = min(cs, centre) + acc - ts
     hi_b = max(cs, centre) + acc + ts
+    var_evt = c[P_VAR_EVT] + (centre - s[S_CE]) ** 2 + s[S_CVAR] + acc * acc
+    widen = half - ts + c[P_ACC_K] * abs(acc)
+    mode = s[S_MODE]
+    s[S_T_EVT] += dt
+    s[S_T_SW] += dt
     if held:
-        if s[S_IN_HOLD] == 0.0:
-            s[S_IN_HOLD] = 1.0
-            s[S_SLIP] = 0.0
-            _anchor(min(max(s[S_LAST], lo_b), hi_b), clp, thf, tau_hat, c, s)
+        if mode == MOVING:
+            # a hold begins: the models start where the point was
+            y0 = min(max(s[S_LAST], lo_b), hi_b)
+            for m in range(N_MOD):
+                s[S_Y + m] = y0
+                s[S_P + m] = c[P_VAR_START]
+            # E carries on the estimator with the correction in force (none: the
+            # estimator itself, projected)
+            s[S_Y + M_E] = s[S_LAST]
             ms = c[P_MAX_SLOPE]
             s[S_SLOPE] = min(max(rate, -ms), ms)
+            s[S_T_HOLD] = 0.0
+            _anchor(clp, tau_hat, c, s)
+            s[S_THS] = s[S_THF]
         else:
-            s[S_T_HOLD] += dt
-        if abs(s[S_VF]) > c[P_SURE] * delta:
-            # slipping slowly: the friction is that of a slow slip, d (tau_c..tau_s) + tau_v v
-            # (while the torques change slowly; else the estimator's value, projected)
-            d = 1.0 if s[S_VF] > 0.0 else -1.0
-            gate = max(c[P_SLIP_GATE] * ts, c[P_GATE_FLOOR])
-            if (centre - cs) ** 2 + s[S_CVAR] + acc * acc <= gate * gate:
-                y = cs + acc + d * 0.5 * (ts + c[P_TC]) + c[P_TV] * s[S_VF]
-            else:
-                y = tau_hat
-            y = min(max(y, lo_b), hi_b)
-            if s[S_SLIP] == 0.0:
-                _event(y, var_evt, clp, thf, tau_hat, c, s, pred)
-                s[S_SLIP] = 1.0
-            else:
-                for m in range(N_HYP):
-                    s[S_Y + m] = y
-                s[S_YREF] = y
-                s[S_C0] = clp
-                s[S_H0] = tau_hat
-                s[S_TH0] = thf
-                s[S_T_HOLD] = 0.0
+            s[S_T_HOLD] += dt     # (PENDING back to held: the hold goes on)
+        s[S_MODE] = HELD
+        if abs(s[S_THF] - s[S_THS]) > c[P_CREEP]:
+            d = 1.0 if s[S_THF] > s[S_THS] else -1.0
+            _event(s[S_CE] + acc + d * ts + c[P_TV] * theta_dot, var_evt, lo_b, hi_b, clp,
+                   tau_hat, c, s, pred, var)
+            s[S_THS] = s[S_THF]
+        _predict(clp, tau_hat, c, s, pred, var)
+        y, v = _mixture(lo_b, hi_b, c[P_WFLOOR], s, pred, var)
+        y = min(max(y, lo_b), hi_b)
+        # and inside the instantaneous band (H) where the centre moves little about its
+        # average (under a random perturbation torque the joint may slip between samples)
+        gate = max(0.25 * ts, 0.15)
+        if (centre - cs) ** 2 + s[S_CVAR] <= gate * gate:
+            y = min(max(y, centre + min(acc, 0.0) - ts), centre + max(acc, 0.0) + ts)
+        mn = lo_b - widen
+        mx = hi_b + widen
+        if s[S_CAL_N] > 0.0:
+            # what past events proved fades, as the weights do, with the time since the last
+            scale = (c[P_N0] + s[S_CAL_SUM]) / (c[P_N0] + s[S_CAL_N])
+            if c[P_CALIB_S] > 0.0:
+                scale = 1.0 + (scale - 1.0) * math.exp(-s[S_T_SW] / c[P_CALIB_S])
+            w = c[P_TQ] * math.sqrt(v * scale)
+            lo = max(y - w, mn)
+            hi = min(y + w, mx)
         else:
-            s[S_SLIP] = 0.0
-            if abs(thf - s[S_TH0]) > c[P_CREEP]:
-                d = 1.0 if thf > s[S_TH0] else -1.0
-                _event(cs + acc + d * ts, var_evt, clp, thf, tau_hat, c, s, pred)
-            _predict(clp, tau_hat, c, s, pred)
-            # the joint stays held: a hypothesis whose torque leaves the band (beyond a
-            # margin for the detection's delay) loses weight by the normal likelihood of
-            # its excess, tempered so that evidence_s of held samples count as one
-            # observation
-            k = c[P_KAPPA]
-            marg = c[P_MARGIN] * ts
-            ve = c[P_VAR_EVT] + c[P_VAR_START]
-            for m in range(N_HYP):
-                ex = max(lo_b - marg - pred[m], pred[m] - hi_b - marg, 0.0)
-                s[S_W + m] *= math.exp(-0.5 * k * ex * ex / ve)
-            _normalise(s, c[P_WFLOOR])
-            # the point mixes the weights above the floor (the floor only lets a
-            # hypothesis come back; a discarded one adds nothing)
-            y = 0.0
-            wsum = 0.0
-            for m in range(N_HYP):
-                w = max(s[S_W + m] - c[P_WFLOOR], 0.0)
-                y += w * min(max(pred[m], lo_b), hi_b)
-                wsum += w
-            y = y / wsum if wsum > 0.0 else min(max(pred[H_A], lo_b), hi_b)
-            # at rest the estimate does not leave the physically possible band (H) (where
-            # the band's centre jitters, under a random perturbation, the averaged one
-            # above: the joint may be slipping between the samples read as still)
-            gate = max(c[P_SLIP_GATE] * ts, c[P_GATE_FLOOR])
-            if (centre - cs) ** 2 + s[S_CVAR] <= gate * gate:
-                y = min(max(y, centre + min(acc, 0.0) - ts), centre + max(acc, 0.0) + ts)
-        lo = min(centre + acc - half - c[P_ACC_K] * abs(acc), y)
-        hi = max(centre + acc + half + c[P_ACC_K] * abs(acc), y)
+            lo = mn
+            hi = mx
+        # the held point's variance (its interval's, at the normal quantile): what the
+        # estimate may be off by when the joint lets go
+        s[S_HELD_V] = (0.5 * (hi - lo) / c[P_Z]) ** 2
         s[S_T_REL] = 0.0
     else:
-        if s[S_IN_HOLD] != 0.0:
-            if s[S_SLIP] == 0.0:
-                d = 1.0 if theta_dot > 0.0 else -1.0
-                _event(cs + acc + d * ts, var_evt, clp, thf, tau_hat, c, s, pred)
-            s[S_IN_HOLD] = 0.0
-            s[S_SLIP] = 0.0
+        if mode == HELD:
+            # the joint leaves the hold: a break-away to confirm, if the hold was long enough
+            d = 1.0 if theta_dot > 0.0 else -1.0
+            s[S_PEND_Y] = s[S_CE] + acc + d * ts + c[P_TV] * theta_dot
+            s[S_PEND_V] = var_evt
+            s[S_PEND_D] = d
+            s[S_T_PEND] = 0.0
+            s[S_MODE] = PENDING
+            s[S_OFFSET] = s[S_LAST] - tau_hat
+            s[S_REL_V] = s[S_HELD_V]
             s[S_T_REL] = 0.0
-            # the break-away tells the torque; the estimator, blind during the hold, is
-            # handed the difference, which decays as it catches up
-            # (weighed as two measurements: the estimator's, of the residual variance, and
-            # the transition's)
-            var_off = c[P_VAR_EVT] + s[S_CVAR] + acc * acc
-            s[S_OFFSET] = (s[S_Y + H_A] - tau_hat) * s[S_RESID] / (s[S_RESID] + var_off)
+            if s[S_T_HOLD] < c[P_MIN_REST]:
+                s[S_MODE] = MOVING
+        elif mode == PENDING:
+            s[S_T_PEND] += dt
+            s[S_T_REL] += dt
+            if s[S_VF] * s[S_PEND_D] > c[P_CONFIRM_F] * delta:
+                ye = s[S_PEND_Y]
+                lo_e = ye - 3.0 * math.sqrt(s[S_PEND_V])
+                hi_e = ye + 3.0 * math.sqrt(s[S_PEND_V])
+                yf = _event(ye, s[S_PEND_V], min(lo_e, lo_b), max(hi_e, hi_b), clp, tau_hat,
+                            c, s, pred, var)
+                # the release offset: the fused torque against the estimator's, weighed
+                # as two measurements
+                rv = max(s[S_RESID], 1e-6)
+                s[S_OFFSET] = (yf - tau_hat) * rv / (rv + s[S_PEND_V])
+                # after a measured break-away the release is known to the fused variance
+                _predict(clp, tau_hat, c, s, pred, var)
+                yv = _mixture(lo_b, hi_b, c[P_WFLOOR], s, pred, var)[1]
+                s[S_REL_V] = min(s[S_REL_V], yv + s[S_OFFSET] ** 2)
+                s[S_T_REL] = 0.0
+                s[S_MODE] = MOVING
+            elif s[S_T_PEND] > c[P_CONFIRM]:
+                s[S_MODE] = MOVING
         else:
             s[S_T_REL] += dt
         y = tau_hat
@@ -539,53 +585,91 @@ def _step(theta, theta_dot, tau_robot, tau_hat, c, s, out, pred):
             y += s[S_OFFSET] * math.exp(-s[S_T_REL] / c[P_OFFSET_S])
         fr = 0.5 * (ts - c[P_TC])
         sv = c[P_SE_V] * theta_dot
-        decay = half * math.exp(-s[S_T_REL] / c[P_RELEASE]) if c[P_RELEASE] > 0.0 else 0.0
-        var = (s[S_RESID] + fr * fr + c[P_SE_C] * c[P_SE_C] + sv * sv + decay * decay)
+        # the estimator's transient after a hold: it starts at what the held point was
+        # uncertain by and decays as the estimator catches up
+        decay = math.sqrt(s[S_REL_V]) * math.exp(-s[S_T_REL] / c[P_RELEASE]) \
+            if c[P_RELEASE] > 0.0 else 0.0
+        # the inversion's own noise (velocity noise through I / dt, low-passed) is not the
+        # estimator's error
+        inv = c[P_I] / dt
+        own = 2.0 * s[S_VNOISE] * inv * inv * c[P_LP_GAIN]
+        var = (max(s[S_RESID] - own, 0.25 * s[S_RESID]) + fr * fr + c[P_SE_C] * c[P_SE_C]
+               + sv * sv + decay * decay)
         w = c[P_Z] * math.sqrt(var)
         lo = y - w
         hi = y + w
+        mn = lo
+        mx = hi
     s[S_LAST] = y
     out[0] = y
     out[1] = lo
     out[2] = hi
     out[3] = 1.0 if held else 0.0
+    out[4] = mn
+    out[5] = mx
 
 
 _step_c = njit(cache=True)(_step)
+
+#: Outputs per sample of :func:`_step`.
+N_OUT = 6
 
 
 @njit(cache=True)
 def interval_run(theta, theta_dot, tau_robot, tau_hat, c, s, out_tau, out_lo, out_hi,
                  out_held):
-    """The tracker over a frame (compiled); state ``s`` updated in place."""
-    buf = np.empty(4)
-    pred = np.empty(N_HYP)
+    """The tracker over a frame (compiled), without the proven band (the live frame path
+    and its kind-5 records); state ``s`` updated in place."""
+    buf = np.empty(N_OUT)
+    pred = np.empty(N_MOD)
+    var = np.empty(N_MOD)
     for k in range(theta.size):
-        _step_c(theta[k], theta_dot[k], tau_robot[k], tau_hat[k], c, s, buf, pred)
+        _step_c(theta[k], theta_dot[k], tau_robot[k], tau_hat[k], c, s, buf, pred, var)
         out_tau[k] = buf[0]
         out_lo[k] = buf[1]
         out_hi[k] = buf[2]
         out_held[k] = buf[3]
 
 
+@njit(cache=True)
+def interval_run_band(theta, theta_dot, tau_robot, tau_hat, c, s, out_tau, out_lo, out_hi,
+                      out_held, out_min, out_max):
+    """:func:`interval_run` with the proven band; state ``s`` updated in place."""
+    buf = np.empty(N_OUT)
+    pred = np.empty(N_MOD)
+    var = np.empty(N_MOD)
+    for k in range(theta.size):
+        _step_c(theta[k], theta_dot[k], tau_robot[k], tau_hat[k], c, s, buf, pred, var)
+        out_tau[k] = buf[0]
+        out_lo[k] = buf[1]
+        out_hi[k] = buf[2]
+        out_held[k] = buf[3]
+        out_min[k] = buf[4]
+        out_max[k] = buf[5]
+
+
 def interval_step(theta_rad: float, theta_dot_rad_s: float, tau_robot_nm: float,
                   tau_hat_nm: float, c: np.ndarray, s: np.ndarray
-                  ) -> tuple[float, float, float, bool]:
-    """The readable reference: one sample, ``(tau, lo, hi, held)``, state ``s`` in place."""
-    out = np.empty(4)
+                  ) -> tuple[float, float, float, bool, float, float]:
+    """The readable reference: one sample, ``(tau, lo, hi, held, min, max)``, state ``s``
+    in place."""
+    out = np.empty(N_OUT)
     _step(float(theta_rad), float(theta_dot_rad_s), float(tau_robot_nm), float(tau_hat_nm),
-          c, s, out, np.empty(N_HYP))
-    return float(out[0]), float(out[1]), float(out[2]), bool(out[3])
+          c, s, out, np.empty(N_MOD), np.empty(N_MOD))
+    return (float(out[0]), float(out[1]), float(out[2]), bool(out[3]), float(out[4]),
+            float(out[5]))
 
 
 @dataclass
 class IntervalOutput:
-    """Per sample: the point estimate, its 95 % interval and the held flag."""
+    """Per sample: the point, its 95 % interval, the held flag and the proven band."""
 
     tau_ankle_nm: np.ndarray
     tau_ankle_lo_nm: np.ndarray
     tau_ankle_hi_nm: np.ndarray
     held: np.ndarray
+    tau_ankle_min_nm: np.ndarray
+    tau_ankle_max_nm: np.ndarray
 
 
 class IntervalTracker:
@@ -611,6 +695,17 @@ class IntervalTracker:
         """Use another I and B from the next sample on (``Estimator.retune``), in place."""
         self.c[P_I], self.c[P_B] = inertia_kg_m2, damping_nm_s_per_rad
 
+    @property
+    def events(self) -> int:
+        """Break-aways and creeps seen so far (each one a measurement of the torque)."""
+        return int(self.s[S_N_EVT])
+
+    @property
+    def weights(self) -> dict[str, float]:
+        """The held models' weights now (E the estimator's course, A constant torque,
+        B constant friction, T the rate carried on)."""
+        return {name: float(self.s[S_WT + m]) for m, name in enumerate("EABTR")}
+
     def process(self, theta_rad, theta_dot_rad_s, tau_robot_nm, tau_hat_nm) -> IntervalOutput:
         """One frame; a frame of unequal lengths or holding a non-finite value is refused
         (:class:`~estimation.errors.ParameterError`) and leaves the state unchanged."""
@@ -627,15 +722,15 @@ class IntervalTracker:
         """:meth:`process` for inputs already checked: equal-length contiguous finite float64
         arrays (what :class:`estimation.base.Estimator` has in hand)."""
         n = theta.size
-        tau, lo, hi, held = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+        tau, lo, hi, held, mn, mx = (np.empty(n) for _ in range(N_OUT))
         if self.compiled:
-            interval_run(theta, theta_dot, tau_robot, tau_hat, self.c, self.s, tau, lo, hi,
-                         held)
+            interval_run_band(theta, theta_dot, tau_robot, tau_hat, self.c, self.s, tau, lo,
+                              hi, held, mn, mx)
         else:
             for k in range(n):
-                tau[k], lo[k], hi[k], held[k] = interval_step(
+                tau[k], lo[k], hi[k], held[k], mn[k], mx[k] = interval_step(
                     theta[k], theta_dot[k], tau_robot[k], tau_hat[k], self.c, self.s)
-        return IntervalOutput(tau, lo, hi, held != 0.0)
+        return IntervalOutput(tau, lo, hi, held != 0.0, mn, mx)
 
 
 def intervals_batch(profile: Profile, theta_rad, theta_dot_rad_s, tau_robot_nm, tau_hat_nm,

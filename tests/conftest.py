@@ -1,4 +1,9 @@
-"""Shared fixtures: paths to the thesis numbers and the reference recordings in shared/."""
+"""Shared fixtures: paths to the thesis numbers and the reference recordings.
+
+Both are facts from outside the project (the thesis's tables; recordings an independent
+simulator made, with their truth), kept in ``tests/data/reference`` so that a clone runs
+every test against them; ``SOURCE.md`` there says what each recording is.
+"""
 
 from __future__ import annotations
 
@@ -8,21 +13,20 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared"
-REFERENCE = SHARED / "reference"
+REFERENCE = ROOT / "tests" / "data" / "reference"
 RECORDINGS = REFERENCE / "recordings"
 
 
 @pytest.fixture(scope="session")
 def thesis() -> dict:
-    """shared/reference/thesis-parameters.json."""
+    """tests/data/reference/thesis-parameters.json (the thesis's numbers)."""
     if not (REFERENCE / "thesis-parameters.json").is_file():
-        pytest.skip("shared/reference is not beside this checkout")
+        pytest.skip("tests/data/reference is missing from this checkout")
     return json.loads((REFERENCE / "thesis-parameters.json").read_text())
 
 
 @pytest.fixture(scope="session")
 def recordings_dir() -> Path:
     if not RECORDINGS.is_dir():
-        pytest.skip("shared/reference/recordings is not beside this checkout")
+        pytest.skip("tests/data/reference/recordings is missing from this checkout")
     return RECORDINGS

@@ -11,7 +11,6 @@ import pytest
 
 from estimation.estimators import ESTIMATOR_NAMES, estimate_batch, make_estimator
 from estimation.intervals import (
-    S_BETA,
     IntervalTracker,
     coverage,
     intervals_batch,
@@ -19,6 +18,11 @@ from estimation.intervals import (
 )
 from estimation.model import gravity_torque_nm
 from estimation.sim import run_protocol
+
+
+#: Every output of the tracker: the point, the 95 % interval, the held flag, the proven band.
+FIELDS = ("tau_ankle_nm", "tau_ankle_lo_nm", "tau_ankle_hi_nm", "held", "tau_ankle_min_nm",
+          "tau_ankle_max_nm")
 
 
 @pytest.fixture(scope="module")
@@ -47,14 +51,14 @@ def test_every_estimator_carries_the_tracker_and_streams_as_one_batch(run, outpu
     arrays = (c["theta_rad"], c["theta_dot_rad_s"], c["tau_robot_nm"])
     whole = estimate_batch(name, p, *arrays)
     np.testing.assert_array_equal(whole.extra["tau_ankle_raw_nm"], raw.tau_ankle_nm)
-    for field in ("tau_ankle_nm", "tau_ankle_lo_nm", "tau_ankle_hi_nm", "held"):
+    for field in FIELDS:
         np.testing.assert_array_equal(getattr(whole, field), getattr(iv, field))
     est = make_estimator(name, p)
     cuts = np.sort(np.random.default_rng(5).choice(np.arange(1, arrays[0].size), 25,
                                                    replace=False))
     parts = [est.process(*(a[i:j] for a in arrays))
              for i, j in zip(np.r_[0, cuts], np.r_[cuts, arrays[0].size], strict=True)]
-    for field in ("tau_ankle_nm", "tau_ankle_lo_nm", "tau_ankle_hi_nm", "held"):
+    for field in FIELDS:
         np.testing.assert_array_equal(np.concatenate([getattr(q, field) for q in parts]),
                                       getattr(whole, field))
     est.reset()
@@ -63,25 +67,27 @@ def test_every_estimator_carries_the_tracker_and_streams_as_one_batch(run, outpu
 
 
 @pytest.mark.parametrize("name", ESTIMATOR_NAMES)
-def test_interval_contains_the_friction_band_at_rest(run, outputs, name):
+def test_proven_band_contains_the_friction_band_at_rest(run, outputs, name):
     c, p = run.columns, run.profile
     _, iv = outputs[name]
     centre = gravity_torque_nm(c["theta_rad"], p.gravity) - c["tau_robot_nm"]
     ts = p.friction.static_nm
     held = iv.held
     assert held.mean() > 0.2            # the mock-up sticks at every turning point
-    assert np.all(iv.tau_ankle_lo_nm[held] <= centre[held] - ts + 1e-9)
-    assert np.all(iv.tau_ankle_hi_nm[held] >= centre[held] + ts - 1e-9)
+    assert np.all(iv.tau_ankle_min_nm[held] <= centre[held] - ts + 1e-9)
+    assert np.all(iv.tau_ankle_max_nm[held] >= centre[held] + ts - 1e-9)
     # and the truly stuck samples are flagged held
     stuck = c["theta_dot_true_rad_s"] == 0.0
     assert np.mean(held[stuck]) > 0.99
 
 
 @pytest.mark.parametrize("name", ESTIMATOR_NAMES)
-def test_point_inside_its_interval_on_every_sample(outputs, name):
+def test_point_inside_its_interval_inside_the_proven_band_on_every_sample(outputs, name):
     _, iv = outputs[name]
     assert np.all(iv.tau_ankle_lo_nm <= iv.tau_ankle_nm)
     assert np.all(iv.tau_ankle_nm <= iv.tau_ankle_hi_nm)
+    assert np.all(iv.tau_ankle_min_nm <= iv.tau_ankle_lo_nm)
+    assert np.all(iv.tau_ankle_hi_nm <= iv.tau_ankle_max_nm)
     assert np.all(np.isfinite(iv.tau_ankle_lo_nm)) and np.all(np.isfinite(iv.tau_ankle_hi_nm))
 
 
@@ -110,7 +116,7 @@ def test_stream_equals_batch_and_reference(run, outputs):
     for a, b in zip(np.r_[0, cuts], np.r_[cuts, n], strict=True):
         parts.append(tr.process(c["theta_rad"][a:b], c["theta_dot_rad_s"][a:b],
                                 c["tau_robot_nm"][a:b], est.tau_ankle_nm[a:b]))
-    for field in ("tau_ankle_nm", "tau_ankle_lo_nm", "tau_ankle_hi_nm", "held"):
+    for field in FIELDS:
         joined = np.concatenate([getattr(q, field) for q in parts])
         assert np.array_equal(joined, getattr(whole, field)), field
     # the readable reference step gives the compiled numbers
@@ -120,6 +126,7 @@ def test_stream_equals_batch_and_reference(run, outputs):
         est.tau_ankle_nm[:m])
     np.testing.assert_allclose(ref.tau_ankle_lo_nm, whole.tau_ankle_lo_nm[:m], atol=1e-9)
     np.testing.assert_allclose(ref.tau_ankle_nm, whole.tau_ankle_nm[:m], atol=1e-9)
+    np.testing.assert_allclose(ref.tau_ankle_min_nm, whole.tau_ankle_min_nm[:m], atol=1e-9)
     assert np.array_equal(ref.held, whole.held[:m])
 
 
@@ -168,23 +175,24 @@ def test_split_bands_carry_the_stiffness_error_and_the_interval():
                                np.hypot([0.4, 4.0, 0.2], half))
 
 
-def test_held_point_learns_the_subjects_law_against_the_robot():
-    """Ankle test 3 (active-2, the thesis's friction): the subject moves against the robot,
-    so while the joint is held its torque changes about (K + 2 K_v) / K_v times as fast as
-    the robot's (the subject model's feedforward, sec. 5.1); hypothesis R measures that gain
-    at the transitions, and the point beats the estimator alone (a seed the report does
-    not use)."""
-    res = run_protocol("ankle-test3", seed=8)
-    c, p = res.columns, res.profile
-    raw = estimate_batch("kalman", p, c["theta_rad"], c["theta_dot_rad_s"], c["tau_robot_nm"],
-                         intervals=False).tau_ankle_nm
+def test_a_hold_without_events_gives_the_estimators_value_projected(run):
+    """The joint still (no break-away, no creep), the robot's torque steady: the point is the
+    estimator's own value clipped to the band [c - tau_s, c + tau_s], computed here from the
+    profile, and with no event the 95 % interval is the whole proven band."""
+    p = run.profile
+    n = 4000
+    theta = np.full(n, 0.05)
+    theta_dot = np.zeros(n)
+    tau_robot = np.full(n, 1.5)
+    tau_hat = 10.0 * np.sin(np.linspace(0.0, 6.0, n))
     tracker = IntervalTracker(p)
-    iv = tracker.process(c["theta_rad"], c["theta_dot_rad_s"], c["tau_robot_nm"], raw)
-    active = np.asarray(c["phase"]) == "active-2"
-    kv = float(c["kv_nm_per_rad"][active][-1])
-    law = (p.stiffness_nm_per_rad + 2.0 * kv) / kv
-    assert 0.7 * law < tracker.s[S_BETA] < 1.5 * law
-    y = c["tau_ext_nm"][active]
-    rmse_now = np.sqrt(np.mean((iv.tau_ankle_nm[active] - y) ** 2))
-    rmse_raw = np.sqrt(np.mean((raw[active] - y) ** 2))
-    assert rmse_now < 0.9 * rmse_raw
+    iv = tracker.process(theta, theta_dot, tau_robot, tau_hat)
+    centre = float(gravity_torque_nm(0.05, p.gravity)) - 1.5
+    ts = p.friction.static_nm
+    assert iv.held.all()
+    assert tracker.events == 0
+    np.testing.assert_allclose(iv.tau_ankle_nm, np.clip(tau_hat, centre - ts, centre + ts),
+                               atol=1e-9)
+    np.testing.assert_array_equal(iv.tau_ankle_lo_nm, iv.tau_ankle_min_nm)
+    np.testing.assert_array_equal(iv.tau_ankle_hi_nm, iv.tau_ankle_max_nm)
+    assert np.all(iv.tau_ankle_min_nm < centre - ts) and np.all(iv.tau_ankle_max_nm > centre + ts)

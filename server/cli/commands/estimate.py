@@ -27,7 +27,8 @@ def register(sub) -> None:
                    help="where to write t_s, tau_ankle_nm, tau_passive_nm, tau_active_nm "
                         "(+ tau_ankle_std_nm), then the 95 %% interval tau_ankle_lo_nm, "
                         "tau_ankle_hi_nm, held (1: the joint is held by friction, the "
-                        "torque known only to the band friction allows) and the split's "
+                        "torque known only to the band friction allows), the proven band "
+                        "tau_ankle_min_nm, tau_ankle_max_nm and the split's "
                         "bands tau_passive_lo_nm ... tau_active_hi_nm")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="override an estimator parameter (repeatable), e.g. k_i=0.85")
@@ -136,6 +137,11 @@ def run(args: argparse.Namespace) -> int:
     columns.update({"tau_ankle_lo_nm": out.tau_ankle_lo_nm + 0.0,
                     "tau_ankle_hi_nm": out.tau_ankle_hi_nm + 0.0,
                     "held": held.astype(np.int64)})
+    if out.tau_ankle_min_nm is not None:
+        # the proven band (what the data prove while held, the interval while moving),
+        # never narrower than the interval a load cell or the NIS may have widened
+        columns["tau_ankle_min_nm"] = np.minimum(out.tau_ankle_min_nm, out.tau_ankle_lo_nm) + 0.0
+        columns["tau_ankle_max_nm"] = np.maximum(out.tau_ankle_max_nm, out.tau_ankle_hi_nm) + 0.0
     columns.update({k: bands[k] + 0.0 for k in ("tau_passive_lo_nm", "tau_passive_hi_nm",
                                                  "tau_active_lo_nm", "tau_active_hi_nm")})
     if tracked is not None:
