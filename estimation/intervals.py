@@ -128,12 +128,12 @@ INTERVAL_PARAMS: dict[str, tuple[float, str, str]] = {
                  "(0: each event's likelihood alone weighs the models; on the independent "
                  "recordings any memory of earlier holds made some runs worse than the "
                  "estimator alone)"),
-    "calibration_s": (3.0, "s", "time over which what the events proved of the held "
+    "calibration_s": (1.0, "s", "time over which what the events proved of the held "
                       "interval fades back to the model's own variance"),
     "estimator_fade_s": (2.0, "s", "decay of an event's correction to model E"),
     "band_s": (1.0, "s", "time over which a model's variance grows to the band's own"),
     "q_prior": (1.0, "(N m)^2/s", "prior random-walk rate of a held model"),
-    "q_floor": (0.25, "(N m)^2/s", "least random-walk rate of a held model: what no event "
+    "q_floor": (1.0, "(N m)^2/s", "least random-walk rate of a held model: what no event "
                 "has tested drifts at least this fast"),
     "prior_events": (2.0, "", "events the priors of q_m and of the calibration are worth"),
     "start_sd": (0.3, "N m", "sd of the point the joint stopped with"),
@@ -521,11 +521,6 @@ def _step(theta, theta_dot, tau_robot, tau_hat, c, s, out, pred, var):
         _predict(clp, tau_hat, c, s, pred, var)
         y, v = _mixture(lo_b, hi_b, c[P_WFLOOR], s, pred, var)
         y = min(max(y, lo_b), hi_b)
-        # and inside the instantaneous band (H) where the centre moves little about its
-        # average (under a random perturbation torque the joint may slip between samples)
-        gate = max(0.25 * ts, 0.15)
-        if (centre - cs) ** 2 + s[S_CVAR] <= gate * gate:
-            y = min(max(y, centre + min(acc, 0.0) - ts), centre + max(acc, 0.0) + ts)
         mn = lo_b - widen
         mx = hi_b + widen
         if s[S_CAL_N] > 0.0:
