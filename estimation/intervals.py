@@ -80,7 +80,7 @@ with the friction's uncertainty while slipping and the estimator's transient aft
     interval = point +- z sigma
 
 :class:`IntervalTracker` keeps the state between frames; the compiled loop :func:`interval_run`
-and the readable :func:`interval_step` run the same function (:func:`_step`, compiled or not),
+and the readable :func:`interval_step` run the same function (:func:`_run`, compiled or not),
 so a stream cut into frames equals one batch. The estimators run it on their own output
 (:mod:`estimation.base`).
 
@@ -153,8 +153,8 @@ INTERVAL_PARAMS: dict[str, tuple[float, str, str]] = {
  P_Z, P_NU, P_TQ, P_HOLD_A, P_MIN_REST, P_CONFIRM, P_CONFIRM_F, P_CF_A, P_CS_A, P_CREEP,
  P_EC_A, P_VAR_EVT, P_WFLOOR, P_SWITCH, P_FADE, P_BAND_S, P_Q0, P_N0, P_VAR_START,
  P_MAX_SLOPE, P_LP_A, P_RES_A, P_RES0, P_RELEASE, P_NOISE_A, P_CLP_A, P_OFFSET_S, P_ACC_K,
- P_LP_GAIN, P_Q_FLOOR, P_CALIB_S) = range(44)
-N_CONST = 44
+ P_LP_GAIN, P_Q_FLOOR, P_CALIB_S, P_FADE_K, P_CAL_K, P_OFF_K, P_REL_K2) = range(48)
+N_CONST = 48
 
 #: Models of the torque through a hold: E the estimator's course, A a constant ankle
 #: torque, B a constant friction (the torque follows the robot's pull), T the torque rate
@@ -167,8 +167,9 @@ M_E, M_A, M_B, M_T, M_R = range(N_MOD)
 (S_STARTED, S_PREV_W, S_LP_PHYS, S_LP_HAT, S_RESID, S_N_RESID, S_NOISE, S_VNOISE, S_TR1,
  S_TR2, S_W1, S_W2, S_N_TR, S_VF, S_VF2, S_CLP, S_CS, S_CVAR, S_CE, S_THF, S_THS,
  S_MODE, S_T_HOLD, S_T_PEND, S_PEND_Y, S_PEND_V, S_PEND_D, S_C0, S_H0, S_SLOPE, S_T_EVT,
- S_T_REL, S_OFFSET, S_LAST, S_CAL_SUM, S_CAL_N, S_N_EVT, S_T_SW, S_REL_V, S_HELD_V) = range(40)
-S_WT = 40
+ S_T_REL, S_OFFSET, S_LAST, S_CAL_SUM, S_CAL_N, S_N_EVT, S_T_SW, S_REL_V, S_HELD_V,
+ S_FADE_F, S_CAL_F, S_OFF_F, S_REL_F2) = range(44)
+S_WT = 44
 S_Y = S_WT + N_MOD
 S_P = S_Y + N_MOD
 S_Q = S_P + N_MOD
@@ -258,6 +259,16 @@ def interval_constants(profile: Profile, dt_s: float = SAMPLE_TIME_S,
     c[P_Q0] = p["q_prior"]
     c[P_Q_FLOOR] = p["q_floor"]
     c[P_CALIB_S] = p["calibration_s"]
+
+    def decay(tau_s: float) -> float:
+        # one sample's factor of e^(-t / tau_s) (0: gone at once): the decays are kept as
+        # running products, not recomputed from t every sample
+        return math.exp(-dt_s / tau_s) if tau_s > 0.0 else 0.0
+
+    c[P_FADE_K] = decay(p["estimator_fade_s"])
+    c[P_CAL_K] = decay(p["calibration_s"])
+    c[P_OFF_K] = decay(p["offset_s"])
+    c[P_REL_K2] = decay(p["release_s"]) ** 2
     c[P_N0] = max(p["prior_events"], 1e-6)
     c[P_VAR_START] = p["start_sd"] ** 2
     c[P_MAX_SLOPE] = p["max_slope_nm_per_s"]
@@ -274,16 +285,16 @@ def interval_constants(profile: Profile, dt_s: float = SAMPLE_TIME_S,
     return c
 
 
-_gravity = njit(cache=True)(model.gravity_torque)
-_friction = njit(cache=True)(model.friction_torque)
+_gravity = njit(cache=True, error_model="numpy")(model.gravity_torque)
+_friction = njit(cache=True, error_model="numpy")(model.friction_torque)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _predict(clp, tau_hat, c, s, pred, var):
     """Each model's torque now (``pred``) and its variance (``var``), from its anchor."""
     t = s[S_T_EVT]
     dc = clp - s[S_C0]
-    fade = math.exp(-t / c[P_FADE]) if c[P_FADE] > 0.0 else 0.0
+    fade = s[S_FADE_F]
     pred[M_E] = tau_hat + (s[S_Y + M_E] - s[S_H0]) * fade
     pred[M_A] = s[S_Y + M_A]
     pred[M_B] = s[S_Y + M_B] + dc
@@ -296,7 +307,7 @@ def _predict(clp, tau_hat, c, s, pred, var):
         var[m] = min(s[S_P + m] + max(s[S_Q + m], c[P_Q_FLOOR]) * grow, cap)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _normalise(s, floor):
     """Weights summing to 1, none below ``floor`` (a model can always come back)."""
     t = 0.0
@@ -314,14 +325,14 @@ def _normalise(s, floor):
         s[S_WT + m] /= t2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _prior_weights(c, s):
     """The estimator's weight: E and R share all but the floor of the others."""
     for m in range(N_MOD):
         s[S_WT + m] = _prior(m, c)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _prior(m, c):
     """Model ``m``'s prior weight."""
     f = c[P_WFLOOR]
@@ -330,7 +341,7 @@ def _prior(m, c):
     return f
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _mixture(lo_b, hi_b, floor, s, pred, var):
     """The point (the models, each projected into the band, weighed by their weight above
     the floor: the floor lets a model come back, it adds nothing) and its variance."""
@@ -350,15 +361,16 @@ def _mixture(lo_b, hi_b, floor, s, pred, var):
     return y, v / wsum
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _anchor(clp, tau_hat, c, s):
     """Re-anchor every model's clock and references at the current sample."""
     s[S_C0] = clp
     s[S_H0] = tau_hat
     s[S_T_EVT] = 0.0
+    s[S_FADE_F] = 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _event(y_evt, var_evt, lo_b, hi_b, clp, tau_hat, c, s, pred, var):
     """An event: the torque is about ``y_evt`` (variance ``var_evt``).
 
@@ -398,261 +410,301 @@ def _event(y_evt, var_evt, lo_b, hi_b, clp, tau_hat, c, s, pred, var):
     _normalise(s, c[P_WFLOOR])
     s[S_N_EVT] += 1.0
     s[S_T_SW] = 0.0
+    s[S_CAL_F] = 1.0
     _anchor(clp, tau_hat, c, s)
     _predict(clp, tau_hat, c, s, pred, var)
     return _mixture(lo_b, hi_b, c[P_WFLOOR], s, pred, var)[0]
 
 
-def _step(theta, theta_dot, tau_robot, tau_hat, c, s, out, pred, var):
-    """One sample: updates the state ``s`` in place, writes ``(tau, lo, hi, held, min,
-    max)`` to ``out`` (``pred``, ``var``: scratch space for the models).
+# the scalars the model helpers read and write through ``s`` (the rest of the loop keeps
+# them in local variables, stored back once a frame: a compiled loop over an array state
+# reloads it after every store, four times slower)
+@njit(cache=True, error_model="numpy", inline="always")
+def _sync_out(s, t_evt, t_sw, fade_f, cal_f):
+    s[S_T_EVT] = t_evt
+    s[S_T_SW] = t_sw
+    s[S_FADE_F] = fade_f
+    s[S_CAL_F] = cal_f
 
-    Plain floats and arrays only, so :func:`interval_run` compiles the very same code.
+
+def _run(theta_a, theta_dot_a, tau_robot_a, tau_hat_a, c, s, o_tau, o_lo, o_hi, o_held,
+         o_min, o_max, pred, var):
+    """The tracker over a frame: per sample ``(tau, lo, hi, held, min, max)`` into the
+    ``o_*`` arrays, the state ``s`` updated in place (``pred``, ``var``: scratch space for
+    the models).
+
+    Plain floats and arrays only, so :func:`interval_run` compiles the very same code that
+    :func:`interval_step` runs as Python.
     """
     dt = c[P_DT]
     ts = c[P_TS]
     delta = c[P_DELTA]
-    tau_g = _gravity(theta, c[P_M], c[P_L])
-    centre = tau_g + c[P_B] * theta_dot - tau_robot
-    if s[S_STARTED] == 0.0:                       # first sample
+    ci, cb, cm, cl = c[P_I], c[P_B], c[P_M], c[P_L]
+    hold_a, cf_a, cs_a, clp_a, lp_a, ec_a = (c[P_HOLD_A], c[P_CF_A], c[P_CS_A], c[P_CLP_A],
+                                             c[P_LP_A], c[P_EC_A])
+    noise_a, res_a = c[P_NOISE_A], c[P_RES_A]
+    tc, tv = c[P_TC], c[P_TV]
+    fade_k, cal_k, off_k, rel_k2 = c[P_FADE_K], c[P_CAL_K], c[P_OFF_K], c[P_REL_K2]
+    inv = ci / dt
+    own_k = 2.0 * inv * inv * c[P_LP_GAIN]
+    fr2 = (0.5 * (ts - tc)) ** 2 + c[P_SE_C] * c[P_SE_C]
+    se_v, z = c[P_SE_V], c[P_Z]
+    if s[S_STARTED] == 0.0 and theta_a.size:      # the first sample starts the state
+        th0, w0, tr0, h0 = theta_a[0], theta_dot_a[0], tau_robot_a[0], tau_hat_a[0]
+        centre0 = _gravity(th0, cm, cl) + cb * w0 - tr0
         s[S_STARTED] = 1.0
-        s[S_PREV_W] = theta_dot
-        s[S_TR1] = tau_robot
-        s[S_TR2] = tau_robot
-        s[S_W1] = theta_dot
-        s[S_W2] = theta_dot
-        s[S_VF] = theta_dot
-        s[S_VF2] = theta_dot
-        s[S_CLP] = centre
-        s[S_CS] = centre
-        s[S_CE] = centre
-        s[S_THF] = theta
-        s[S_THS] = theta
-        s[S_LP_PHYS] = tau_hat
-        s[S_LP_HAT] = tau_hat
+        s[S_PREV_W] = w0
+        s[S_TR1] = tr0
+        s[S_TR2] = tr0
+        s[S_W1] = w0
+        s[S_W2] = w0
+        s[S_VF] = w0
+        s[S_VF2] = w0
+        s[S_CLP] = centre0
+        s[S_CS] = centre0
+        s[S_CE] = centre0
+        s[S_THF] = th0
+        s[S_THS] = th0
+        s[S_LP_PHYS] = h0
+        s[S_LP_HAT] = h0
         s[S_RESID] = c[P_RES0]
-        s[S_LAST] = tau_hat
+        s[S_LAST] = h0
         s[S_MODE] = MOVING
         for m in range(N_MOD):
             s[S_Q + m] = c[P_Q0]
             s[S_P + m] = c[P_VAR_START]
-            s[S_Y + m] = tau_hat
+            s[S_Y + m] = h0
         _prior_weights(c, s)
-        _anchor(centre, tau_hat, c, s)
-    # --- torque and velocity noise from second differences: var(d2) = 6 sigma^2 (white)
-    if s[S_N_TR] >= 2.0:
-        d2 = tau_robot - 2.0 * s[S_TR1] + s[S_TR2]
-        s[S_NOISE] += c[P_NOISE_A] * (d2 * d2 / 6.0 - s[S_NOISE])
-        d2 = theta_dot - 2.0 * s[S_W1] + s[S_W2]
-        s[S_VNOISE] += c[P_NOISE_A] * (d2 * d2 / 6.0 - s[S_VNOISE])
-    else:
-        s[S_N_TR] += 1.0
-    s[S_TR2] = s[S_TR1]
-    s[S_TR1] = tau_robot
-    s[S_W2] = s[S_W1]
-    s[S_W1] = theta_dot
-    se_g = c[P_SE_G_REL] * abs(tau_g)
-    half = ts + c[P_TV] * delta + c[P_Z] * math.sqrt(
-        c[P_SE_S] * c[P_SE_S] + se_g * se_g + s[S_NOISE])
-    # --- held test (eq. 3.7's stick velocity on two time scales)
-    s[S_VF] += c[P_HOLD_A] * (theta_dot - s[S_VF])
-    held = ts > 0.0 and abs(theta_dot) <= delta and abs(s[S_VF]) <= delta
-    # I theta_dd of the twice-averaged velocity (velocity noise stays small)
-    acc = c[P_I] * (s[S_VF] - s[S_VF2]) * c[P_HOLD_A] / dt
-    s[S_VF2] += c[P_HOLD_A] * (s[S_VF] - s[S_VF2])
-    # angle averages for creeps; centre averages (model B, the point, an event)
-    s[S_THF] += c[P_CF_A] * (theta - s[S_THF])
-    s[S_THS] += c[P_CS_A] * (theta - s[S_THS])
-    s[S_CLP] += c[P_CLP_A] * (centre - s[S_CLP])
-    s[S_CS] += c[P_LP_A] * (centre - s[S_CS])
-    s[S_CE] += c[P_EC_A] * (centre - s[S_CE])
-    clp = s[S_CLP]
-    cs = s[S_CS]
-    s[S_CVAR] += c[P_CLP_A] * ((centre - cs) ** 2 - s[S_CVAR])
-    # --- inversion of eq. 3.6, the residual variance while moving
-    theta_dd = (theta_dot - s[S_PREV_W]) / dt
-    s[S_PREV_W] = theta_dot
-    fric = _friction(theta_dot, 0.0, ts, c[P_TC], c[P_TV], delta)
-    phys = c[P_I] * theta_dd + c[P_B] * theta_dot + tau_g + fric - tau_robot
-    a = c[P_LP_A]
-    s[S_LP_PHYS] += a * (phys - s[S_LP_PHYS])
-    rate = (tau_hat - s[S_LP_HAT]) * a / dt       # d/dt of the low-passed estimate
-    s[S_LP_HAT] += a * (tau_hat - s[S_LP_HAT])
-    if held:
-        # the inversion says nothing while held (the friction balances): it restarts from
-        # the estimate at the release instead of carrying the hold into the residual
-        s[S_LP_PHYS] = s[S_LP_HAT]
-    else:
-        r = s[S_LP_HAT] - s[S_LP_PHYS]
-        s[S_N_RESID] += 1.0
-        ar = max(c[P_RES_A], 1.0 / (s[S_N_RESID] + 0.1 / dt))
-        s[S_RESID] += ar * (r * r - s[S_RESID])
-    # the band (H), and the event's measurement of it
-    lo_b = min(cs, centre) + acc - ts
-    hi_b = max(cs, centre) + acc + ts
-    var_evt = c[P_VAR_EVT] + (centre - s[S_CE]) ** 2 + s[S_CVAR] + acc * acc
-    widen = half - ts + c[P_ACC_K] * abs(acc)
-    mode = s[S_MODE]
-    s[S_T_EVT] += dt
-    s[S_T_SW] += dt
-    if held:
-        if mode == MOVING:
-            # a hold begins: the models start where the point was
-            y0 = min(max(s[S_LAST], lo_b), hi_b)
-            for m in range(N_MOD):
-                s[S_Y + m] = y0
-                s[S_P + m] = c[P_VAR_START]
-            # E carries on the estimator with the correction in force (none: the
-            # estimator itself, projected)
-            s[S_Y + M_E] = s[S_LAST]
-            ms = c[P_MAX_SLOPE]
-            s[S_SLOPE] = min(max(rate, -ms), ms)
-            s[S_T_HOLD] = 0.0
-            _anchor(clp, tau_hat, c, s)
-            s[S_THS] = s[S_THF]
+        _anchor(centre0, h0, c, s)
+    prev_w, tr1, tr2, w1, w2, n_tr = (s[S_PREV_W], s[S_TR1], s[S_TR2], s[S_W1], s[S_W2],
+                                      s[S_N_TR])
+    noise, vnoise, vf, vf2, thf, ths = (s[S_NOISE], s[S_VNOISE], s[S_VF], s[S_VF2],
+                                        s[S_THF], s[S_THS])
+    clp, cs, ce, cvar, lp_phys, lp_hat = (s[S_CLP], s[S_CS], s[S_CE], s[S_CVAR],
+                                          s[S_LP_PHYS], s[S_LP_HAT])
+    n_resid, resid, mode, t_hold, t_pend = (s[S_N_RESID], s[S_RESID], s[S_MODE],
+                                            s[S_T_HOLD], s[S_T_PEND])
+    pend_y, pend_v, pend_d = s[S_PEND_Y], s[S_PEND_V], s[S_PEND_D]
+    t_evt, t_sw, fade_f, cal_f = s[S_T_EVT], s[S_T_SW], s[S_FADE_F], s[S_CAL_F]
+    t_rel, offset, off_f, rel_f2, rel_v, held_v, last = (
+        s[S_T_REL], s[S_OFFSET], s[S_OFF_F], s[S_REL_F2], s[S_REL_V], s[S_HELD_V], s[S_LAST])
+    for k in range(theta_a.size):
+        theta = theta_a[k]
+        theta_dot = theta_dot_a[k]
+        tau_robot = tau_robot_a[k]
+        tau_hat = tau_hat_a[k]
+        tau_g = _gravity(theta, cm, cl)
+        centre = tau_g + cb * theta_dot - tau_robot
+        # --- torque and velocity noise from second differences: var(d2) = 6 sigma^2
+        if n_tr >= 2.0:
+            d2 = tau_robot - 2.0 * tr1 + tr2
+            noise += noise_a * (d2 * d2 / 6.0 - noise)
+            d2 = theta_dot - 2.0 * w1 + w2
+            vnoise += noise_a * (d2 * d2 / 6.0 - vnoise)
         else:
-            s[S_T_HOLD] += dt     # (PENDING back to held: the hold goes on)
-        s[S_MODE] = HELD
-        if abs(s[S_THF] - s[S_THS]) > c[P_CREEP]:
-            d = 1.0 if s[S_THF] > s[S_THS] else -1.0
-            _event(s[S_CE] + acc + d * ts + c[P_TV] * theta_dot, var_evt, lo_b, hi_b, clp,
-                   tau_hat, c, s, pred, var)
-            s[S_THS] = s[S_THF]
-        _predict(clp, tau_hat, c, s, pred, var)
-        y, v = _mixture(lo_b, hi_b, c[P_WFLOOR], s, pred, var)
-        y = min(max(y, lo_b), hi_b)
-        mn = lo_b - widen
-        mx = hi_b + widen
-        if s[S_CAL_N] > 0.0:
-            # what past events proved fades, as the weights do, with the time since the last
-            scale = (c[P_N0] + s[S_CAL_SUM]) / (c[P_N0] + s[S_CAL_N])
-            if c[P_CALIB_S] > 0.0:
-                scale = 1.0 + (scale - 1.0) * math.exp(-s[S_T_SW] / c[P_CALIB_S])
-            w = c[P_TQ] * math.sqrt(v * scale)
-            lo = max(y - w, mn)
-            hi = min(y + w, mx)
+            n_tr += 1.0
+        tr2 = tr1
+        tr1 = tau_robot
+        w2 = w1
+        w1 = theta_dot
+        # --- held test (eq. 3.7's stick velocity on two time scales)
+        vf += hold_a * (theta_dot - vf)
+        held = ts > 0.0 and abs(theta_dot) <= delta and abs(vf) <= delta
+        # I theta_dd of the twice-averaged velocity (velocity noise stays small)
+        acc = ci * (vf - vf2) * hold_a / dt
+        vf2 += hold_a * (vf - vf2)
+        # angle averages for creeps; centre averages (model B, the point, an event)
+        thf += cf_a * (theta - thf)
+        ths += cs_a * (theta - ths)
+        clp += clp_a * (centre - clp)
+        cs += lp_a * (centre - cs)
+        ce += ec_a * (centre - ce)
+        cvar += clp_a * ((centre - cs) ** 2 - cvar)
+        # --- inversion of eq. 3.6, the residual variance while moving
+        theta_dd = (theta_dot - prev_w) / dt
+        prev_w = theta_dot
+        fric = _friction(theta_dot, 0.0, ts, tc, tv, delta)
+        phys = ci * theta_dd + cb * theta_dot + tau_g + fric - tau_robot
+        lp_phys += lp_a * (phys - lp_phys)
+        rate = (tau_hat - lp_hat) * lp_a / dt       # d/dt of the low-passed estimate
+        lp_hat += lp_a * (tau_hat - lp_hat)
+        if held:
+            # the inversion says nothing while held (the friction balances): it restarts
+            # from the estimate at the release instead of carrying the hold into the residual
+            lp_phys = lp_hat
         else:
-            lo = mn
-            hi = mx
-        # the held point's variance (its interval's, at the normal quantile): what the
-        # estimate may be off by when the joint lets go
-        s[S_HELD_V] = (0.5 * (hi - lo) / c[P_Z]) ** 2
-        s[S_T_REL] = 0.0
-    else:
-        if mode == HELD:
-            # the joint leaves the hold: a break-away to confirm, if the hold was long enough
-            d = 1.0 if theta_dot > 0.0 else -1.0
-            s[S_PEND_Y] = s[S_CE] + acc + d * ts + c[P_TV] * theta_dot
-            s[S_PEND_V] = var_evt
-            s[S_PEND_D] = d
-            s[S_T_PEND] = 0.0
-            s[S_MODE] = PENDING
-            s[S_OFFSET] = s[S_LAST] - tau_hat
-            s[S_REL_V] = s[S_HELD_V]
-            s[S_T_REL] = 0.0
-            if s[S_T_HOLD] < c[P_MIN_REST]:
-                s[S_MODE] = MOVING
-        elif mode == PENDING:
-            s[S_T_PEND] += dt
-            s[S_T_REL] += dt
-            if s[S_VF] * s[S_PEND_D] > c[P_CONFIRM_F] * delta:
-                ye = s[S_PEND_Y]
-                lo_e = ye - 3.0 * math.sqrt(s[S_PEND_V])
-                hi_e = ye + 3.0 * math.sqrt(s[S_PEND_V])
-                yf = _event(ye, s[S_PEND_V], min(lo_e, lo_b), max(hi_e, hi_b), clp, tau_hat,
-                            c, s, pred, var)
-                # the release offset: the fused torque against the estimator's, weighed
-                # as two measurements
-                rv = max(s[S_RESID], 1e-6)
-                s[S_OFFSET] = (yf - tau_hat) * rv / (rv + s[S_PEND_V])
-                # after a measured break-away the release is known to the fused variance
-                _predict(clp, tau_hat, c, s, pred, var)
-                yv = _mixture(lo_b, hi_b, c[P_WFLOOR], s, pred, var)[1]
-                s[S_REL_V] = min(s[S_REL_V], yv + s[S_OFFSET] ** 2)
-                s[S_T_REL] = 0.0
-                s[S_MODE] = MOVING
-            elif s[S_T_PEND] > c[P_CONFIRM]:
-                s[S_MODE] = MOVING
+            r = lp_hat - lp_phys
+            n_resid += 1.0
+            ar = max(res_a, 1.0 / (n_resid + 0.1 / dt))
+            resid += ar * (r * r - resid)
+        # the band (H), and the event's measurement of it
+        lo_b = min(cs, centre) + acc - ts
+        hi_b = max(cs, centre) + acc + ts
+        var_evt = c[P_VAR_EVT] + (centre - ce) ** 2 + cvar + acc * acc
+        t_evt += dt
+        t_sw += dt
+        fade_f *= fade_k
+        cal_f *= cal_k
+        if held:
+            _sync_out(s, t_evt, t_sw, fade_f, cal_f)
+            if mode == MOVING:
+                # a hold begins: the models start where the point was
+                y0 = min(max(last, lo_b), hi_b)
+                for m in range(N_MOD):
+                    s[S_Y + m] = y0
+                    s[S_P + m] = c[P_VAR_START]
+                # E carries on the estimator with the correction in force (none: the
+                # estimator itself, projected)
+                s[S_Y + M_E] = last
+                ms = c[P_MAX_SLOPE]
+                s[S_SLOPE] = min(max(rate, -ms), ms)
+                t_hold = 0.0
+                _anchor(clp, tau_hat, c, s)
+                ths = thf
+            else:
+                t_hold += dt     # (PENDING back to held: the hold goes on)
+            mode = HELD
+            if abs(thf - ths) > c[P_CREEP]:
+                d = 1.0 if thf > ths else -1.0
+                _event(ce + acc + d * ts + tv * theta_dot, var_evt, lo_b, hi_b, clp,
+                       tau_hat, c, s, pred, var)
+                ths = thf
+            _predict(clp, tau_hat, c, s, pred, var)
+            y, v = _mixture(lo_b, hi_b, c[P_WFLOOR], s, pred, var)
+            y = min(max(y, lo_b), hi_b)
+            se_g = c[P_SE_G_REL] * abs(tau_g)
+            widen = tv * delta + c[P_ACC_K] * abs(acc) + z * math.sqrt(
+                c[P_SE_S] * c[P_SE_S] + se_g * se_g + noise)
+            mn = lo_b - widen
+            mx = hi_b + widen
+            if s[S_CAL_N] > 0.0:
+                # what past events proved fades with the time since the last one
+                scale = (c[P_N0] + s[S_CAL_SUM]) / (c[P_N0] + s[S_CAL_N])
+                scale = 1.0 + (scale - 1.0) * s[S_CAL_F]
+                w = c[P_TQ] * math.sqrt(v * scale)
+                lo = max(y - w, mn)
+                hi = min(y + w, mx)
+            else:
+                lo = mn
+                hi = mx
+            # the held point's variance (its interval's, at the normal quantile): what the
+            # estimate may be off by when the joint lets go
+            held_v = (0.5 * (hi - lo) / z) ** 2
+            t_evt, t_sw, fade_f, cal_f = s[S_T_EVT], s[S_T_SW], s[S_FADE_F], s[S_CAL_F]
+            t_rel = 0.0
         else:
-            s[S_T_REL] += dt
-        y = tau_hat
-        if c[P_OFFSET_S] > 0.0:
-            y += s[S_OFFSET] * math.exp(-s[S_T_REL] / c[P_OFFSET_S])
-        fr = 0.5 * (ts - c[P_TC])
-        sv = c[P_SE_V] * theta_dot
-        # the estimator's transient after a hold: it starts at what the held point was
-        # uncertain by and decays as the estimator catches up
-        decay = math.sqrt(s[S_REL_V]) * math.exp(-s[S_T_REL] / c[P_RELEASE]) \
-            if c[P_RELEASE] > 0.0 else 0.0
-        # the inversion's own noise (velocity noise through I / dt, low-passed) is not the
-        # estimator's error
-        inv = c[P_I] / dt
-        own = 2.0 * s[S_VNOISE] * inv * inv * c[P_LP_GAIN]
-        var = (max(s[S_RESID] - own, 0.25 * s[S_RESID]) + fr * fr + c[P_SE_C] * c[P_SE_C]
-               + sv * sv + decay * decay)
-        w = c[P_Z] * math.sqrt(var)
-        lo = y - w
-        hi = y + w
-        mn = lo
-        mx = hi
-    s[S_LAST] = y
-    out[0] = y
-    out[1] = lo
-    out[2] = hi
-    out[3] = 1.0 if held else 0.0
-    out[4] = mn
-    out[5] = mx
+            if mode == HELD:
+                # the joint leaves the hold: a break-away to confirm, if the hold was long
+                # enough
+                d = 1.0 if theta_dot > 0.0 else -1.0
+                pend_y = ce + acc + d * ts + tv * theta_dot
+                pend_v = var_evt
+                pend_d = d
+                t_pend = 0.0
+                mode = PENDING if t_hold >= c[P_MIN_REST] else MOVING
+                offset = last - tau_hat
+                rel_v = held_v
+                t_rel = 0.0
+                off_f = 1.0
+                rel_f2 = 1.0
+            elif mode == PENDING:
+                t_pend += dt
+                t_rel += dt
+                off_f *= off_k
+                rel_f2 *= rel_k2
+                if vf * pend_d > c[P_CONFIRM_F] * delta:
+                    _sync_out(s, t_evt, t_sw, fade_f, cal_f)
+                    sd3 = 3.0 * math.sqrt(pend_v)
+                    lo_e = min(pend_y - sd3, lo_b)
+                    hi_e = max(pend_y + sd3, hi_b)
+                    yf = _event(pend_y, pend_v, lo_e, hi_e, clp, tau_hat, c, s, pred, var)
+                    # the release offset: the fused torque against the estimator's, weighed
+                    # as two measurements
+                    rv = max(resid, 1e-6)
+                    offset = (yf - tau_hat) * rv / (rv + pend_v)
+                    # after a measured break-away the release is known to the fused variance
+                    _predict(clp, tau_hat, c, s, pred, var)
+                    yv = _mixture(lo_b, hi_b, c[P_WFLOOR], s, pred, var)[1]
+                    rel_v = min(rel_v, yv + offset * offset)
+                    off_f = 1.0
+                    rel_f2 = 1.0
+                    t_rel = 0.0
+                    mode = MOVING
+                    t_evt, t_sw, fade_f, cal_f = (s[S_T_EVT], s[S_T_SW], s[S_FADE_F],
+                                                  s[S_CAL_F])
+                elif t_pend > c[P_CONFIRM]:
+                    mode = MOVING
+            else:
+                t_rel += dt
+                off_f *= off_k
+                rel_f2 *= rel_k2
+            y = tau_hat + offset * off_f
+            sv = se_v * theta_dot
+            # the estimator's transient after a hold starts at what the held point was
+            # uncertain by and decays as the estimator catches up; the inversion's own noise
+            # (the velocity's through I / dt, low-passed) is not the estimator's error
+            vm = max(resid - own_k * vnoise, 0.25 * resid) + fr2 + sv * sv + rel_v * rel_f2
+            w = z * math.sqrt(vm)
+            lo = y - w
+            hi = y + w
+            mn = lo
+            mx = hi
+        last = y
+        o_tau[k] = y
+        o_lo[k] = lo
+        o_hi[k] = hi
+        o_held[k] = 1.0 if held else 0.0
+        o_min[k] = mn
+        o_max[k] = mx
+    s[S_PREV_W], s[S_TR1], s[S_TR2], s[S_W1], s[S_W2], s[S_N_TR] = (prev_w, tr1, tr2, w1, w2,
+                                                                     n_tr)
+    s[S_NOISE], s[S_VNOISE], s[S_VF], s[S_VF2], s[S_THF], s[S_THS] = (noise, vnoise, vf, vf2,
+                                                                       thf, ths)
+    s[S_CLP], s[S_CS], s[S_CE], s[S_CVAR], s[S_LP_PHYS], s[S_LP_HAT] = (clp, cs, ce, cvar,
+                                                                         lp_phys, lp_hat)
+    s[S_N_RESID], s[S_RESID], s[S_MODE], s[S_T_HOLD], s[S_T_PEND] = (n_resid, resid, mode,
+                                                                      t_hold, t_pend)
+    s[S_PEND_Y], s[S_PEND_V], s[S_PEND_D] = pend_y, pend_v, pend_d
+    _sync_out(s, t_evt, t_sw, fade_f, cal_f)
+    s[S_T_REL], s[S_OFFSET], s[S_OFF_F], s[S_REL_F2], s[S_REL_V], s[S_HELD_V], s[S_LAST] = (
+        t_rel, offset, off_f, rel_f2, rel_v, held_v, last)
 
 
-_step_c = njit(cache=True)(_step)
+_run_c = njit(cache=True, error_model="numpy")(_run)
 
-#: Outputs per sample of :func:`_step`.
+#: Outputs per sample of :func:`_run`.
 N_OUT = 6
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def interval_run(theta, theta_dot, tau_robot, tau_hat, c, s, out_tau, out_lo, out_hi,
                  out_held):
     """The tracker over a frame (compiled), without the proven band (the live frame path
     and its kind-5 records); state ``s`` updated in place."""
-    buf = np.empty(N_OUT)
-    pred = np.empty(N_MOD)
-    var = np.empty(N_MOD)
-    for k in range(theta.size):
-        _step_c(theta[k], theta_dot[k], tau_robot[k], tau_hat[k], c, s, buf, pred, var)
-        out_tau[k] = buf[0]
-        out_lo[k] = buf[1]
-        out_hi[k] = buf[2]
-        out_held[k] = buf[3]
+    n = theta.size
+    _run_c(theta, theta_dot, tau_robot, tau_hat, c, s, out_tau, out_lo, out_hi, out_held,
+           np.empty(n), np.empty(n), np.empty(N_MOD), np.empty(N_MOD))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def interval_run_band(theta, theta_dot, tau_robot, tau_hat, c, s, out_tau, out_lo, out_hi,
                       out_held, out_min, out_max):
     """:func:`interval_run` with the proven band; state ``s`` updated in place."""
-    buf = np.empty(N_OUT)
-    pred = np.empty(N_MOD)
-    var = np.empty(N_MOD)
-    for k in range(theta.size):
-        _step_c(theta[k], theta_dot[k], tau_robot[k], tau_hat[k], c, s, buf, pred, var)
-        out_tau[k] = buf[0]
-        out_lo[k] = buf[1]
-        out_hi[k] = buf[2]
-        out_held[k] = buf[3]
-        out_min[k] = buf[4]
-        out_max[k] = buf[5]
+    _run_c(theta, theta_dot, tau_robot, tau_hat, c, s, out_tau, out_lo, out_hi, out_held,
+           out_min, out_max, np.empty(N_MOD), np.empty(N_MOD))
 
 
 def interval_step(theta_rad: float, theta_dot_rad_s: float, tau_robot_nm: float,
                   tau_hat_nm: float, c: np.ndarray, s: np.ndarray
                   ) -> tuple[float, float, float, bool, float, float]:
-    """The readable reference: one sample, ``(tau, lo, hi, held, min, max)``, state ``s``
-    in place."""
-    out = np.empty(N_OUT)
-    _step(float(theta_rad), float(theta_dot_rad_s), float(tau_robot_nm), float(tau_hat_nm),
-          c, s, out, np.empty(N_MOD), np.empty(N_MOD))
-    return (float(out[0]), float(out[1]), float(out[2]), bool(out[3]), float(out[4]),
-            float(out[5]))
+    """The readable reference: one sample through :func:`_run` as Python, ``(tau, lo, hi,
+    held, min, max)``, state ``s`` in place."""
+    o = [np.empty(1) for _ in range(N_OUT)]
+    _run(np.array([float(theta_rad)]), np.array([float(theta_dot_rad_s)]),
+         np.array([float(tau_robot_nm)]), np.array([float(tau_hat_nm)]), c, s, *o,
+         np.empty(N_MOD), np.empty(N_MOD))
+    return (float(o[0][0]), float(o[1][0]), float(o[2][0]), bool(o[3][0]), float(o[4][0]),
+            float(o[5][0]))
 
 
 @dataclass
@@ -722,9 +774,8 @@ class IntervalTracker:
             interval_run_band(theta, theta_dot, tau_robot, tau_hat, self.c, self.s, tau, lo,
                               hi, held, mn, mx)
         else:
-            for k in range(n):
-                tau[k], lo[k], hi[k], held[k], mn[k], mx[k] = interval_step(
-                    theta[k], theta_dot[k], tau_robot[k], tau_hat[k], self.c, self.s)
+            _run(theta, theta_dot, tau_robot, tau_hat, self.c, self.s, tau, lo, hi, held, mn,
+                 mx, np.empty(N_MOD), np.empty(N_MOD))
         return IntervalOutput(tau, lo, hi, held != 0.0, mn, mx)
 
 
