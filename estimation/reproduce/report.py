@@ -35,6 +35,8 @@ from estimation.reproduce.identification import friction_aware_identification
 from estimation.reproduce.identification import section as friction_aware_section
 from estimation.reproduce.online_calibration import online_calibration
 from estimation.reproduce.online_calibration import section as online_calibration_section
+from estimation.reproduce.sweep import reference_section, reference_table, seed_sweep, summarise
+from estimation.reproduce.sweep import sweep_section
 from estimation.reproduce.thesis import THESIS_E, THESIS_TABLE3, THESIS_TEST1
 
 # --- formatting ------------------------------------------------------------------------------
@@ -422,7 +424,8 @@ def _calibration(r: dict[str, Any]) -> list[str]:
 
 
 SECTIONS = (_setup, _friction_ramp, _chapter4_test1, _table3, _chapter5, _limits,
-            _calibration, _friction_bias, friction_aware_section, _left_out)
+            _calibration, reference_section, sweep_section, _friction_bias,
+            friction_aware_section, _left_out)
 
 
 def render(r: dict[str, Any]) -> str:
@@ -433,9 +436,12 @@ def render(r: dict[str, Any]) -> str:
 # --- the run ---------------------------------------------------------------------------------
 
 def reproduce(out_dir: str | Path, seeds: list[int] | None = None,
-              log: Callable[[str], Any] = print) -> dict[str, Any]:
-    """Run everything, write README.md, results.json and the figures into ``out_dir``."""
+              log: Callable[[str], Any] = print,
+              sweep_seeds: list[int] | None = None) -> dict[str, Any]:
+    """Run everything, write README.md, results.json and the figures into ``out_dir``
+    (``sweep_seeds``: the noise seeds of the held-joint sweep, ten by default)."""
     seeds = list(seeds) if seeds else [0, 1, 2, 3, 4]
+    sweep_seeds = list(sweep_seeds) if sweep_seeds else list(range(10))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     r: dict[str, Any] = {"seeds": seeds}
@@ -488,6 +494,10 @@ def reproduce(out_dir: str | Path, seeds: list[int] | None = None,
     r["calibration"] = calibration(seeds[0])
     log("NIS/NEES of the Kalman filters, intervals recalibrated against a load cell (ACI)")
     r["online_calibration"] = online_calibration(seeds[0])
+    log("the held-joint logic on the independent simulator's recordings")
+    r["reference_recordings"] = reference_table()
+    log(f"the held-joint logic over {len(sweep_seeds)} noise seeds")
+    r["seed_sweep"] = summarise(seed_sweep(sweep_seeds, log=log))
     (out / "results.json").write_text(json.dumps(_clean(r), indent=1) + "\n", encoding="utf-8")
     (out / "README.md").write_text(render(r), encoding="utf-8")
     log(f"wrote {out / 'README.md'}")

@@ -17,6 +17,9 @@ def register(sub) -> None:
                    help="folder for README.md, results.json and the PNG figures")
     p.add_argument("--seeds", default="0,1,2,3,4",
                    help="comma-separated seeds to average over (default 0,1,2,3,4)")
+    p.add_argument("--sweep-seeds", type=int, default=10, metavar="N",
+                   help="noise seeds of the held-joint sweep over every protocol and "
+                        "friction (default 10; at least 1)")
     p.set_defaults(func=run)
 
 
@@ -32,5 +35,8 @@ def run(args: argparse.Namespace) -> int:
         raise TalusInputError("--seeds is empty")
     from estimation.reproduce.report import reproduce
 
-    reproduce(args.output, seeds, log=lambda msg: print(msg, file=sys.stderr))
+    if args.sweep_seeds < 1:
+        raise TalusInputError(f"--sweep-seeds must be >= 1, got {args.sweep_seeds}")
+    reproduce(args.output, seeds, log=lambda msg: print(msg, file=sys.stderr),
+              sweep_seeds=list(range(args.sweep_seeds)))
     return 0
