@@ -57,6 +57,17 @@ class EstimateOutput:
     tau_ankle_min_nm: np.ndarray | None = None
     tau_ankle_max_nm: np.ndarray | None = None
 
+    def take(self, rows: np.ndarray) -> EstimateOutput:
+        """The same output at ``rows`` only (a recording's own rows of a run over its full
+        sample grid, lost rows filled)."""
+        def pick(a):
+            return None if a is None else a[rows]
+        return EstimateOutput(
+            pick(self.tau_ankle_nm), pick(self.tau_ankle_std_nm),
+            {k: v[rows] for k, v in self.extra.items()}, pick(self.tau_ankle_lo_nm),
+            pick(self.tau_ankle_hi_nm), pick(self.held), pick(self.tau_ankle_min_nm),
+            pick(self.tau_ankle_max_nm))
+
 
 @dataclass(frozen=True)
 class ParamSpec:

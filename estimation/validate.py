@@ -216,13 +216,16 @@ def validate(paths: Sequence[str | os.PathLike], estimators: Sequence[str],
     """Rows for every recording with a truth (``profile``, else each one's
     ``REC.profile.json``) x estimator; and the skipped recordings, each with why."""
     from estimation.estimators import estimate_batch
-    from sessions.recording_csv import read_recording
+    from sessions.recording_csv import fill_gaps, read_recording, sample_grid
 
     rows: list[Row] = []
     skipped: list[str] = []
     for path in find_recordings(paths):
         try:
-            rec = read_recording(path, sample_rate_hz=None)
+            rec = read_recording(path, sample_rate_hz=None, uniform=False)
+            # lost rows are predicted across, the figures taken on the recording's own rows
+            grid = sample_grid(rec.t_s)
+            full, kept = fill_gaps(rec, grid)
         except TalusInputError as exc:
             skipped.append(f"{path.name}: not a recording ({exc})")
             continue
@@ -238,13 +241,13 @@ def validate(paths: Sequence[str | os.PathLike], estimators: Sequence[str],
                                f"{path.name.split('.csv')[0]}.profile.json beside it)")
                 continue
             prof = Profile.from_json(pf.read_text(encoding="utf-8"))
-        args = (rec.theta_rad, rec.theta_dot_rad_s, rec.tau_robot_nm)
+        args = (full.theta_rad, full.theta_dot_rad_s, full.tau_robot_nm)
         for est in estimators:
             if progress is not None:
                 progress(f"{path.name}: {est}")
-            default = estimate_batch(est, prof, *args, rec.dt_s,
-                                     interval_params=interval_params)
-            alone = estimate_batch(est, prof, *args, rec.dt_s, intervals=False)
+            default = estimate_batch(est, prof, *args, grid.dt_s,
+                                     interval_params=interval_params).take(kept)
+            alone = estimate_batch(est, prof, *args, grid.dt_s, intervals=False).take(kept)
             rows.extend(_rows_for(path.name, est, truth, rec.phase, default, alone))
     return rows, skipped
 

@@ -73,20 +73,22 @@ def _open_text(path: str | os.PathLike) -> io.TextIOBase:
     return open(p, encoding="utf-8-sig", newline="")
 
 
-def read_recording(path: str | os.PathLike, *, sample_rate_hz: float | None = 2000.0
-                   ) -> Recording:
+def read_recording(path: str | os.PathLike, *, sample_rate_hz: float | None = 2000.0,
+                   uniform: bool = True) -> Recording:
     """Read and validate a recording CSV (``.csv`` or ``.csv.gz``).
 
     ``sample_rate_hz`` is the rate the recording must have (within 1 %); ``None``
-    accepts any uniform rate.
+    accepts any uniform rate. ``uniform=False`` checks only that time increases: lost rows
+    and jittered timestamps are then :func:`sample_grid`'s to measure.
     """
+    rate = sample_rate_hz if uniform else _NOT_UNIFORM
     try:
         with _open_text(path) as fh:
-            rec = _parse_clean(fh, sample_rate_hz=sample_rate_hz)
+            rec = _parse_clean(fh, sample_rate_hz=rate)
         if rec is not None:
             return rec
         with _open_text(path) as fh:
-            return parse_recording(fh, sample_rate_hz=sample_rate_hz)
+            return parse_recording(fh, sample_rate_hz=rate)
     except FileNotFoundError:
         raise RecordingError(f"no such file: {os.fspath(path)!r}") from None
     except (UnicodeDecodeError, gzip.BadGzipFile, EOFError) as exc:
@@ -240,13 +242,19 @@ def _labels(raw: np.ndarray) -> np.ndarray:
     return labels[inverse.reshape(-1)]
 
 
+#: ``sample_rate_hz`` of a read that checks only that time increases.
+_NOT_UNIFORM = -1.0
+
+
 def _check_time(t: np.ndarray, sample_rate_hz: float | None) -> None:
     dt = np.diff(t)
     bad = np.flatnonzero(dt <= 0.0)
     if bad.size:
         i = int(bad[0]) + 1
-        raise RecordingError(f"time does not increase ({t[i - 1]!r} then {t[i]!r})",
-                             row=i + 2, column="t_s")
+        raise RecordingError(f"time does not increase ({float(t[i - 1]):.9g} s then "
+                             f"{float(t[i]):.9g} s)", row=i + 2, column="t_s")
+    if sample_rate_hz == _NOT_UNIFORM:
+        return
     nominal = 1.0 / sample_rate_hz if sample_rate_hz else float(np.median(dt))
     if sample_rate_hz:
         measured = float(np.median(dt))
@@ -258,8 +266,122 @@ def _check_time(t: np.ndarray, sample_rate_hz: float | None) -> None:
     if off.size:
         i = int(off[0]) + 1
         raise RecordingError(
-            f"sample interval {dt[i - 1]!r} s differs from the nominal {nominal:g} s "
-            f"(a gap or an uneven rate)", row=i + 2, column="t_s")
+            f"sample interval {float(dt[i - 1]):.6g} s differs from the nominal {nominal:g} s "
+            f"(a gap or an uneven rate; talus estimate accepts lost rows and jitter)",
+            row=i + 2, column="t_s")
+
+
+#: A timestamp may stray this share of the sample period from its slot on the sample grid
+#: (a quarter: 125 us at 2 kHz, twelve standard deviations of a real-time loop's 10 us).
+JITTER_FRACTION = 0.25
+#: The longest run of lost rows :func:`fill_gaps` predicts across.
+MAX_GAP_S = 0.25
+
+
+@dataclass
+class SampleGrid:
+    """Where each row of a recording sits on its sample grid.
+
+    ``slots[k]``: row k's sample number from the first (a lost row leaves a slot empty);
+    ``dt_s``: the period measured by a straight line through the timestamps;
+    ``max_jitter_s``: the largest distance of a timestamp from its slot; ``gaps``:
+    ``(row, missing)`` for each row that follows lost rows (row counted from 0).
+    """
+
+    slots: np.ndarray
+    dt_s: float
+    max_jitter_s: float
+    jitter_tolerance_s: float
+    gaps: list[tuple[int, int]]
+
+    @property
+    def missing(self) -> int:
+        return int(sum(m for _, m in self.gaps))
+
+
+def sample_grid(t_s: np.ndarray, sample_rate_hz: float | None = None,
+                jitter_s: float | None = None) -> SampleGrid:
+    """Put each timestamp on the sample grid: lost rows are gaps, small deviations jitter.
+
+    The period is the median interval, refined by a straight line through the timestamps
+    (a clock a little off its nominal rate is no error); with ``sample_rate_hz`` it must be
+    within 1 % of that rate. A timestamp farther than ``jitter_s`` (default
+    :data:`JITTER_FRACTION` of the period) from its slot, or two rows in one slot, is refused
+    with the row and the figures measured.
+    """
+    t = np.asarray(t_s, dtype=float)
+    if t.size < 2:
+        raise RecordingError(f"a recording needs at least 2 samples, found {t.size}")
+    dt = np.diff(t)
+    first = float(np.median(dt))
+    if not first > 0.0:
+        raise RecordingError("time does not increase", column="t_s")
+    rel = t - t[0]
+    # each interval counts the periods it spans (robust to a period a little off: the
+    # slots accumulate the intervals' own counts, not the time over a guessed period)
+    step = np.rint(dt / first).astype(np.int64)
+    dup = np.flatnonzero(step < 1)
+    if dup.size:
+        i = int(dup[0]) + 1
+        raise RecordingError(f"two rows in one sample period ({float(t[i - 1]):.9g} s and "
+                             f"{float(t[i]):.9g} s at {1.0 / first:.6g} Hz)", row=i + 2,
+                             column="t_s")
+    slots = np.concatenate(([0], np.cumsum(step)))
+    # the period and the offset by least squares over the slots
+    a = np.vstack([slots.astype(float), np.ones(t.size)]).T
+    (period, offset), *_ = np.linalg.lstsq(a, rel, rcond=None)
+    period, offset = float(period), float(offset)
+    if sample_rate_hz:
+        if abs(period * sample_rate_hz - 1.0) > 0.01:
+            raise RecordingError(f"sample rate is {1.0 / period:.6g} Hz, expected "
+                                 f"{sample_rate_hz:g} Hz", column="t_s")
+    tol = JITTER_FRACTION * period if jitter_s is None else float(jitter_s)
+    dev = rel - offset - slots * period
+    worst = int(np.argmax(np.abs(dev)))
+    max_jitter = float(abs(dev[worst]))
+    if max_jitter > tol:
+        raise RecordingError(
+            f"timestamp {float(t[worst]):.9g} s is {max_jitter * 1e6:.0f} us from its sample "
+            f"slot (tolerance {tol * 1e6:.0f} us at {1.0 / period:.6g} Hz): the rate is "
+            f"uneven beyond jitter", row=worst + 2, column="t_s")
+    after = np.flatnonzero(step > 1)
+    gaps = [(int(i) + 1, int(step[i]) - 1) for i in after]
+    return SampleGrid(slots, period, max_jitter, tol, gaps)
+
+
+def fill_gaps(rec: Recording, grid: SampleGrid, max_gap_s: float = MAX_GAP_S
+              ) -> tuple[Recording, np.ndarray]:
+    """The recording on its full grid, lost rows filled by straight lines between their
+    neighbours (the estimators then predict across them sample by sample, as live), and the
+    filled recording's index of each original row. A gap longer than ``max_gap_s`` is
+    refused: across it a straight line would be invented data."""
+    if not grid.gaps:
+        return rec, np.arange(len(rec))
+    longest = max(grid.gaps, key=lambda g: g[1])
+    if longest[1] * grid.dt_s > max_gap_s:
+        row = longest[0]
+        raise RecordingError(
+            f"{longest[1]} rows ({longest[1] * grid.dt_s:.3g} s) are missing before "
+            f"{float(rec.t_s[row]):.9g} s, more than the {max_gap_s:g} s Talus predicts "
+            f"across; split the recording there", row=row + 2, column="t_s")
+    slots = grid.slots - grid.slots[0]
+    full = np.arange(int(slots[-1]) + 1)
+
+    def fill(x):
+        return None if x is None else np.interp(full, slots, np.asarray(x, dtype=float))
+
+    phase = None
+    if rec.phase is not None:
+        # a lost row belongs to the phase of the row before it
+        idx = np.searchsorted(slots, full, side="right") - 1
+        phase = np.asarray(rec.phase, dtype=object)[idx]
+    filled = Recording(
+        t_s=fill(rec.t_s),
+        theta_rad=fill(rec.theta_rad), theta_dot_rad_s=fill(rec.theta_dot_rad_s),
+        tau_robot_nm=fill(rec.tau_robot_nm), theta_ref_rad=fill(rec.theta_ref_rad),
+        tau_ext_nm=fill(rec.tau_ext_nm), phase=phase,
+        extra={k: fill(v) for k, v in rec.extra.items()})
+    return filled, slots
 
 
 def recording_columns(rec: Recording) -> dict[str, np.ndarray]:

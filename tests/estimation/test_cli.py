@@ -57,8 +57,9 @@ def test_estimate_writes_columns_and_json(files, columns, capsys, name, std):
     assert code == 0
     header, data = _read_csv(out)
     expected = ["t_s", "tau_ankle_nm", "tau_passive_nm", "tau_active_nm"]
-    bands = ["tau_ankle_lo_nm", "tau_ankle_hi_nm", "held", "tau_passive_lo_nm",
-             "tau_passive_hi_nm", "tau_active_lo_nm", "tau_active_hi_nm"]
+    bands = ["tau_ankle_lo_nm", "tau_ankle_hi_nm", "held", "tau_ankle_min_nm",
+             "tau_ankle_max_nm", "tau_passive_lo_nm", "tau_passive_hi_nm", "tau_active_lo_nm",
+             "tau_active_hi_nm"]
     assert header == expected + (["tau_ankle_std_nm"] if std else []) + bands
     assert data.shape[0] == N
     col = {h: data[:, i] for i, h in enumerate(header)}
@@ -66,6 +67,9 @@ def test_estimate_writes_columns_and_json(files, columns, capsys, name, std):
     assert np.all(col["tau_ankle_lo_nm"] <= col["tau_ankle_nm"] + 1e-9)
     assert np.all(col["tau_ankle_nm"] <= col["tau_ankle_hi_nm"] + 1e-9)
     assert set(np.unique(col["held"])) <= {0.0, 1.0}
+    # the interval inside the proven band
+    assert np.all(col["tau_ankle_min_nm"] <= col["tau_ankle_lo_nm"] + 1e-9)
+    assert np.all(col["tau_ankle_hi_nm"] <= col["tau_ankle_max_nm"] + 1e-9)
     for part in ("passive", "active"):
         assert np.all(col[f"tau_{part}_lo_nm"] <= col[f"tau_{part}_nm"] + 1e-9)
         assert np.all(col[f"tau_{part}_nm"] <= col[f"tau_{part}_hi_nm"] + 1e-9)

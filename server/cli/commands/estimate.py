@@ -30,6 +30,10 @@ def register(sub) -> None:
                         "torque known only to the band friction allows), the proven band "
                         "tau_ankle_min_nm, tau_ankle_max_nm and the split's "
                         "bands tau_passive_lo_nm ... tau_active_hi_nm")
+    p.add_argument("--jitter-us", type=float, default=None, metavar="US",
+                   help="how far a timestamp may stray from its sample slot (default a "
+                        "quarter of the sample period: 125 us at 2 kHz); lost rows are "
+                        "predicted across and marked in a lost_before column")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="override an estimator parameter (repeatable), e.g. k_i=0.85")
     p.add_argument("--sample-rate-hz", type=float, default=2000.0,
@@ -81,15 +85,24 @@ def run(args: argparse.Namespace) -> int:
     from estimation.intervals import coverage, stiffness_se_nm_per_rad
     from estimation.metrics import phase_groups, summarize
     from estimation.model import passive_active_bands
-    from sessions.recording_csv import read_recording, write_csv_atomic
+    from sessions.recording_csv import fill_gaps, read_recording, sample_grid, write_csv_atomic
 
     rate = args.sample_rate_hz
     if not (math.isfinite(rate) and rate >= 0.0):
         raise ParameterError(f"--sample-rate-hz must be >= 0, got {rate!r}")
     params = _common_params(args)
     profile = _common.read_profile(args.profile)
-    rec = read_recording(args.recording, sample_rate_hz=rate or None)
-    dt_s = 1.0 / rate if rate else rec.dt_s
+    if args.jitter_us is not None and not (math.isfinite(args.jitter_us)
+                                           and args.jitter_us > 0.0):
+        raise ParameterError(f"--jitter-us must be > 0, got {args.jitter_us!r}")
+    # lost rows and jittered timestamps: the estimators run on the full sample grid (lost
+    # rows filled between their neighbours, predicted across as live) and the output keeps
+    # one row per input row
+    given = read_recording(args.recording, sample_rate_hz=rate or None, uniform=False)
+    grid = sample_grid(given.t_s, rate or None,
+                       None if args.jitter_us is None else args.jitter_us * 1e-6)
+    rec, kept = fill_gaps(given, grid)
+    dt_s = 1.0 / rate if rate else grid.dt_s
     for flag, on in (("--track-impedance", args.track_impedance),
                      ("--track-estimator", args.track_estimator)):
         if on and rec.phase is None:
@@ -116,6 +129,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         out = estimate_batch(args.estimator, profile, rec.theta_rad, rec.theta_dot_rad_s,
                              rec.tau_robot_nm, dt_s, params)
+    if grid.gaps:
+        out = out.take(kept)
+        rec = given
+        n = len(rec)
     online = _online_intervals(args, out, rec, dt_s)
     tau_ankle = out.tau_ankle_nm + 0.0   # no "-0" in the CSV
     k_split, se_split = profile.stiffness_nm_per_rad, stiffness_se_nm_per_rad(profile)
@@ -144,6 +161,11 @@ def run(args: argparse.Namespace) -> int:
         columns["tau_ankle_max_nm"] = np.maximum(out.tau_ankle_max_nm, out.tau_ankle_hi_nm) + 0.0
     columns.update({k: bands[k] + 0.0 for k in ("tau_passive_lo_nm", "tau_passive_hi_nm",
                                                  "tau_active_lo_nm", "tau_active_hi_nm")})
+    if grid.gaps:
+        lost = np.zeros(n, dtype=np.int64)
+        for row, missing in grid.gaps:
+            lost[row] = missing
+        columns["lost_before"] = lost
     if tracked is not None:
         columns["stiffness_nm_per_rad"] = tracked["stiffness_nm_per_rad"]
         columns["stiffness_se_nm_per_rad"] = tracked["stiffness_se_nm_per_rad"]
@@ -176,7 +198,7 @@ def run(args: argparse.Namespace) -> int:
         report = {"estimator": args.estimator, "params": est.params,
                   "recording": os.fspath(args.recording), "profile": os.fspath(args.profile),
                   "output": os.fspath(args.output), "columns": list(columns),
-                  "sample_rate_hz": 1.0 / dt_s, **summary}
+                  "sample_rate_hz": 1.0 / dt_s, "timing": _timing(grid), **summary}
         if tracked is not None:
             report["tracked_impedance"] = tracked["phase_records"]
         if retunes is not None:
@@ -184,6 +206,15 @@ def run(args: argparse.Namespace) -> int:
         report.update(online)
         print(json.dumps(_clean(report), indent=1, allow_nan=False))
     return 0
+
+
+def _timing(grid) -> dict:
+    """The recording's sample grid as the summary reports it."""
+    longest = max((m for _, m in grid.gaps), default=0)
+    return {"lost_rows": grid.missing, "gaps": len(grid.gaps),
+            "longest_gap_s": longest * grid.dt_s, "max_jitter_us": grid.max_jitter_s * 1e6,
+            "jitter_tolerance_us": grid.jitter_tolerance_s * 1e6,
+            "measured_rate_hz": 1.0 / grid.dt_s}
 
 
 def _online_intervals(args: argparse.Namespace, out, rec, dt_s: float) -> dict:
