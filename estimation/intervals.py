@@ -43,7 +43,8 @@ Bar-Shalom, 1988), from the anchor ``y_m`` each model set at its last event:
   correction fades as the estimator, which saw the same data, catches up);
 - A  a constant ankle torque ``y_A`` (a passive ankle: ``-K theta`` is constant while theta is);
 - B  a constant friction ``y_B + (c - c0)`` (the ankle follows the robot's pull);
-- T  the torque rate the joint stopped with, carried on: ``y_T + r t``.
+- T  the torque rate the joint stopped with, carried on: ``y_T + r t``;
+- R  the estimator's own value, uncorrected: ``tau_hat`` (E's correction may be wrong).
 
 A model's prediction has the variance ``P_m + q_m (t + 0.25 (c - c0)^2) + (tau_s^2 / 3)(1 -
 e^(-t / band_s))`` (its posterior at the anchor, a random walk in time and in the robot's
@@ -52,10 +53,12 @@ events (its innovations' excess over the predicted variance, per unit of that gr
 starting from ``q_prior`` worth ``prior_events`` events). The weights are the models'
 Student-t (``nu`` degrees of freedom: an event now and then is a slip the model missed)
 likelihoods of each event, multiplied in, and nothing else: no model is a fixed prior. Before
-each event the weights relax toward the estimator's (the prior ``1 - 3 weight_floor`` on E)
-as ``1 - e^(-t / switch_s)`` of the time since the last one: what the subject did a minute
-ago says little now. Each model is then fused with the event by its own Kalman gain. The point
-is the mixture of the models' predictions, each projected into the band, projected again.
+each event the weights relax toward the estimator's (E and R share all but the floor of the
+others) as ``1 - e^(-t / switch_s)`` of the time since the last one; ``switch_s = 0``, the
+default, restarts them at every event: on an independent simulator's recordings any memory
+of older holds made some runs worse than the estimator alone. Each model is then fused with the event by its own Kalman gain. The point
+is the mixture of the models' predictions (weighed by their weight above the floor: the floor
+lets a model come back, it adds nothing), each projected into the band, projected again.
 
 **The 95 % interval while held** is the mixture's posterior: the point ``+-`` the Student-t
 quantile times the square root of the mixture's variance times a calibration scale, and
@@ -73,10 +76,11 @@ estimator's error, the same for every estimator: the direct inversion of eq. 3.6
 tau_fric - tau_robot``, low-passed over ``lp_s`` beside the estimate; the residual variance
 ``v`` is a running mean of their squared difference over ``resid_s`` while moving, less the
 inversion's own noise (the velocity's measured noise through ``I / dt``, low-passed), and
-with the friction's uncertainty while slipping and the estimator's transient after a hold
-(its error starts at up to the band and decays over ``release_s``)::
+with the friction's and the gravity torque's uncertainty (the residual cannot see them: both
+sides use the profile's) and the estimator's transient after a hold (its error starts at the
+held point's variance ``v_rel`` and decays over ``release_s``)::
 
-    sigma^2 = v + ((tau_s - tau_c)/2)^2 + se_c^2 + (se_v theta_d)^2 + (half e^(-t/release_s))^2
+    sigma^2 = v + ((tau_s - tau_c)/2)^2 + se_c^2 + (se_v theta_d)^2 + se_G^2 + v_rel e^(-2t/release_s)
     interval = point +- z sigma
 
 :class:`IntervalTracker` keeps the state between frames; the compiled loop :func:`interval_run`
@@ -643,7 +647,11 @@ def _run(theta_a, theta_dot_a, tau_robot_a, tau_hat_a, c, s, o_tau, o_lo, o_hi, 
             # the estimator's transient after a hold starts at what the held point was
             # uncertain by and decays as the estimator catches up; the inversion's own noise
             # (the velocity's through I / dt, low-passed) is not the estimator's error
-            vm = max(resid - own_k * vnoise, 0.25 * resid) + fr2 + sv * sv + rel_v * rel_f2
+            # (the gravity torque's uncertainty too: the residual against the inversion
+            # cannot see it, both use the profile's gravity)
+            sg = c[P_SE_G_REL] * tau_g
+            vm = (max(resid - own_k * vnoise, 0.25 * resid) + fr2 + sv * sv + sg * sg
+                  + rel_v * rel_f2)
             w = z * math.sqrt(vm)
             lo = y - w
             hi = y + w

@@ -129,6 +129,11 @@ def run(args: argparse.Namespace) -> int:
     else:
         out = estimate_batch(args.estimator, profile, rec.theta_rad, rec.theta_dot_rad_s,
                              rec.tau_robot_nm, dt_s, params)
+    # does the robot still fit its profile? Where it does not, the intervals widen by what
+    # the check measured (the estimator itself keeps the profile)
+    checked = _profile_check(profile, rec, dt_s)
+    if not checked.ok and "tau_ankle_raw_nm" in out.extra and not args.track_estimator:
+        out = _widen(out, profile, checked, rec, dt_s)
     if grid.gaps:
         out = out.take(kept)
         rec = given
@@ -198,7 +203,8 @@ def run(args: argparse.Namespace) -> int:
         report = {"estimator": args.estimator, "params": est.params,
                   "recording": os.fspath(args.recording), "profile": os.fspath(args.profile),
                   "output": os.fspath(args.output), "columns": list(columns),
-                  "sample_rate_hz": 1.0 / dt_s, "timing": _timing(grid), **summary}
+                  "sample_rate_hz": 1.0 / dt_s, "timing": _timing(grid),
+                  "profile_check": checked.to_dict(), **summary}
         if tracked is not None:
             report["tracked_impedance"] = tracked["phase_records"]
         if retunes is not None:
@@ -206,6 +212,31 @@ def run(args: argparse.Namespace) -> int:
         report.update(online)
         print(json.dumps(_clean(report), indent=1, allow_nan=False))
     return 0
+
+
+def _profile_check(profile, rec, dt_s: float):
+    """The profile check of the recording (:mod:`estimation.profile_check`): where the ankle
+    torque is known, a load cell or the passive phases' ``-K theta``."""
+    from estimation.profile_check import check, known_torque
+    known = known_torque(len(rec), rec.theta_rad, rec.phase, rec.tau_ext_nm,
+                         profile.stiffness_nm_per_rad)
+    result = check(profile, rec.theta_rad, rec.theta_dot_rad_s, rec.tau_robot_nm, known, dt_s)
+    if not result.ok:
+        print(f"talus estimate: profile check: {result.summary()}", file=sys.stderr)
+    return result
+
+
+def _widen(out, profile, checked, rec, dt_s: float):
+    """The intervals again, from the profile widened by what the check measured."""
+    from estimation.intervals import intervals_batch
+    from estimation.profile_check import widened
+    iv = intervals_batch(widened(profile, checked), rec.theta_rad, rec.theta_dot_rad_s,
+                         rec.tau_robot_nm, out.extra["tau_ankle_raw_nm"], dt_s)
+    out.tau_ankle_nm, out.tau_ankle_lo_nm, out.tau_ankle_hi_nm = (
+        iv.tau_ankle_nm, iv.tau_ankle_lo_nm, iv.tau_ankle_hi_nm)
+    out.held, out.tau_ankle_min_nm, out.tau_ankle_max_nm = (
+        iv.held, iv.tau_ankle_min_nm, iv.tau_ankle_max_nm)
+    return out
 
 
 def _timing(grid) -> dict:
