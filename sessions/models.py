@@ -241,3 +241,20 @@ class IdentificationJob(Base):
     started_at: Mapped[datetime | None] = mapped_column(nullable=True)
     updated_at: Mapped[datetime] = mapped_column(default=utcnow)
     finished_at: Mapped[datetime | None] = mapped_column(nullable=True)
+
+
+class RobotCheckVersion(Base):
+    """One daily robot check of one robot: its friction each way and its gravity torque,
+    with their uncertainties and the difference from the check before
+    (:mod:`estimation.identify.robot_check`)."""
+
+    __tablename__ = "robot_checks"
+    __table_args__ = (sa.UniqueConstraint("robot_id", "version",
+                                          name="uq_robot_checks_robot_version"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    robot_id: Mapped[str] = mapped_column(sa.ForeignKey("robots.id"), index=True)
+    version: Mapped[int] = mapped_column(sa.Integer)
+    result: Mapped[dict[str, Any]] = mapped_column(sa.JSON)
+    source: Mapped[str] = mapped_column(sa.String(32))
+    created_by: Mapped[int | None] = mapped_column(sa.ForeignKey("users.id"), nullable=True)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)

@@ -32,16 +32,19 @@ _direction = numba.njit(cache=True)(_direction_py)
 
 
 @numba.njit(cache=True)
-def _friction_truth(v, stuck, f_other, ts, tc, tv, vs):
-    """Same numbers as :func:`estimation.sim.friction.friction_truth`."""
+def _friction_truth(v, stuck, f_other, ts, tc, tv, vs, asym=0.0):
+    """Same numbers as :func:`estimation.sim.friction.friction_truth` (``asym``: static and
+    Coulomb friction that share stronger in dorsiflexion, weaker in plantarflexion)."""
     if stuck:
-        return min(max(f_other, -ts), ts)
-    return _slip(v, _direction(v, f_other), ts, tc, tv, vs) + tv * v
+        return min(max(f_other, -ts * (1.0 - asym)), ts * (1.0 + asym))
+    d = _direction(v, f_other)
+    k = 1.0 + asym * d
+    return _slip(v, d, ts * k, tc * k, tv, vs) + tv * v
 
 (P_I, P_B, P_MGL, P_TS, P_TC, P_TV, P_VS, P_K, P_TMAX, P_STOPS, P_THMAX, P_THMIN, P_KSTOP,
  P_BSTOP, P_Q, P_DT, P_NSUB, P_F_B0, P_F_B1, P_F_B2, P_F_A1, P_F_A2, P_KH, P_BH, P_ALPHA,
- P_SD, P_SP, P_RK, P_RB, P_BANK, P_FRIC, P_SUBJECT) = range(32)
-N_PARAMS = 32
+ P_SD, P_SP, P_RK, P_RB, P_BANK, P_FRIC, P_SUBJECT, P_ASYM) = range(33)
+N_PARAMS = 33
 
 (S_THETA, S_W, S_STUCK, S_PREV, S_Z1, S_Z2, S_ACT, S_RING, S_INIT) = range(9)
 N_STATE = 9
@@ -84,6 +87,8 @@ def run_block(p, state, hist, kv, bv, ref, pert, active, ff, tgt, tgt_d, mnoise,
     ring = int(state[S_RING])
     fric_on = p[P_FRIC] != 0.0
     ts, tc, tv, vs = p[P_TS], p[P_TC], p[P_TV], p[P_VS]
+    asym = p[P_ASYM]
+    ts_up, ts_dn = ts * (1.0 + asym), ts * (1.0 - asym)
     for k in range(n):
         # 1. sensors
         th_m = theta
@@ -131,7 +136,7 @@ def run_block(p, state, hist, kv, bv, ref, pert, active, ff, tgt, tgt_d, mnoise,
         f_other = tau_r + ext + stop - grav - p[P_B] * w
         fr = 0.0
         if fric_on:
-            fr = _friction_truth(w, stuck, f_other, ts, tc, tv, vs)
+            fr = _friction_truth(w, stuck, f_other, ts, tc, tv, vs, asym)
         out[k, O_THETA] = theta
         out[k, O_W] = w
         out[k, O_THETA_M] = th_m
@@ -152,17 +157,18 @@ def run_block(p, state, hist, kv, bv, ref, pert, active, ff, tgt, tgt_d, mnoise,
             fx = u0 - keff * theta - p[P_MGL] * math.cos(theta) + _stop_torque(theta, w, p)
             if fric_on:
                 if stuck:
-                    if abs(fx) <= ts:
+                    if -ts_dn <= fx <= ts_up:
                         continue
                     stuck = False
                     direction = 1.0 if fx > 0.0 else -1.0
-                    fc = direction * ts
+                    fc = ts_up if fx > 0.0 else -ts_dn
                     w_new = (w + h / inertia * (fx - fc)) / (1.0 + h * bsum / inertia)
                 else:
                     direction = _direction(w, fx)
-                    fc = _slip(w, direction, ts, tc, tv, vs)
+                    kd = 1.0 + asym * direction
+                    fc = _slip(w, direction, ts * kd, tc * kd, tv, vs)
                     w_new = (w + h / inertia * (fx - fc)) / (1.0 + h * bsum / inertia)
-                    if w_new * direction <= 0.0 and abs(fx) <= ts:
+                    if w_new * direction <= 0.0 and -ts_dn <= fx <= ts_up:
                         w_new = 0.0
                         stuck = True
             else:

@@ -66,6 +66,9 @@ class PlantParams:
     friction: FrictionParams = THESIS_FRICTION
     #: Velocity of the Stribeck drop from static to Coulomb friction (plant only).
     stribeck_velocity_rad_s: float = 0.02
+    #: Static and Coulomb friction this share stronger in dorsiflexion and weaker in
+    #: plantarflexion (plant only: a wear the thesis's one-way ramp cannot see).
+    friction_asymmetry: float = 0.0
     #: Mock-up spring stiffness (0: no spring); for a subject the ankle replaces it.
     spring_stiffness_nm_per_rad: float = 0.0
     max_torque_nm: float = MAX_TORQUE_NM

@@ -12,6 +12,8 @@ name                       set-up     phases                                    
 =========================  =========  ============================================  ==========
 friction-ramp              actuator   open loop tau = 10 N m/s * t, 1.6 s            eq. 3.8, fig. 7
 friction-check             mockup*    10 deg 0.25 Hz sine, K_v 90, B_v 5, 12 s      fig. 8
+robot-check                mockup*    ramps both ways from near each stop, then a   eq. 3.8
+                                      0.05 Hz gravity sweep (the daily robot check)
 identification             ankle      hold 0 rad, K_v 5, B_v 0, +/-7.7 N m random    sec. 3.4.1
                                       torque (4th-order 100 Hz band), 60 s
 mockup-identification      mockup     the same on the mock-up                        sec. 4.1
@@ -133,6 +135,40 @@ def _identification(setup: str) -> Protocol:
                       Perturbation("random", amplitude_nm=7.7, bandwidth_hz=100.0, order=4)),))
 
 
+#: The daily robot check's ramps (eq. 3.8 and its mirror, half the thesis's slope: the joint
+#: must cross the range slower than on the bare actuator): torque slope, the park angles
+#: they start from (a few degrees inside the stops, so the joint crosses the whole range).
+ROBOT_CHECK_RAMP_NM_PER_S = 5.0
+ROBOT_CHECK_PARK_RAD = (-0.70, 0.35)
+ROBOT_CHECK_RAMP_S = 1.5
+#: Its gravity sweep: a slow sine over most of the range (quasi-static: the inertial torque
+#: stays below 2 mN m).
+ROBOT_CHECK_SWEEP = Reference("sine", 0.5, 0.05, -0.17)
+
+
+def _robot_check() -> Protocol:
+    """The daily robot check: the robot alone, before the patient is strapped in (the bare
+    foot-plate): a friction ramp each way from a park angle near each stop, then a slow
+    gravity sweep over the range."""
+    lo, hi = ROBOT_CHECK_PARK_RAD
+    m = ROBOT_CHECK_RAMP_NM_PER_S
+    return Protocol(
+        "robot-check", "mockup",
+        (Phase("park-low", 1.5, 90.0, 5.0, Reference("constant", offset_rad=lo), "passive"),
+         Phase("ramp-up", ROBOT_CHECK_RAMP_S, 0.0, 0.0, _HOLD, "passive",
+               Perturbation("ramp", slope_nm_per_s=m), controller=False),
+         Phase("park-high", 1.5, 90.0, 5.0, Reference("constant", offset_rad=hi), "passive"),
+         Phase("ramp-down", ROBOT_CHECK_RAMP_S, 0.0, 0.0, _HOLD, "passive",
+               Perturbation("ramp", slope_nm_per_s=-m), controller=False),
+         # (until 10 s, where the sweep's sine passes its offset: no jump of the reference)
+         Phase("park-mid", 10.0 - 3 * 1.5 - 2 * ROBOT_CHECK_RAMP_S + 1.5, 90.0, 5.0,
+               Reference("constant", offset_rad=-0.17), "passive"),
+         Phase("sweep", 40.0, 90.0, 5.0, ROBOT_CHECK_SWEEP, "passive")),
+        "daily robot check (no foot): friction ramps both ways (eq. 3.8 and its mirror) "
+        "from near each stop, then a 0.05 Hz gravity sweep over most of the range",
+        spring_stiffness_nm_per_rad=0.0)
+
+
 def _builtin() -> dict[str, Protocol]:
     p: dict[str, Protocol] = {}
     p["friction-ramp"] = Protocol(
@@ -144,6 +180,7 @@ def _builtin() -> dict[str, Protocol]:
         "friction-check", "mockup", _sine_phases([("1", 12.0, 90.0, 5.0, "passive")]),
         "friction check (fig. 8): 10 deg 0.25 Hz sine, K_v 90, B_v 5, foot-plate only",
         spring_stiffness_nm_per_rad=0.0)
+    p["robot-check"] = _robot_check()
     p["identification"] = _identification("ankle")
     p["mockup-identification"] = _identification("mockup")
     p["identification-friction"] = Protocol(

@@ -41,6 +41,7 @@ def kernel_params(pl: PlantParams, sj: SubjectParams | None, dt_s: float) -> np.
     p[K.P_FRIC] = 1.0 if pl.has_friction else 0.0
     p[K.P_TS], p[K.P_TC], p[K.P_TV] = f.static_nm, f.coulomb_nm, f.viscous_nm_s_per_rad
     p[K.P_VS] = pl.stribeck_velocity_rad_s
+    p[K.P_ASYM] = pl.friction_asymmetry
     p[K.P_K] = sj.stiffness_nm_per_rad if sj else pl.spring_stiffness_nm_per_rad
     p[K.P_TMAX] = pl.max_torque_nm
     p[K.P_STOPS] = 1.0 if pl.hard_stops else 0.0

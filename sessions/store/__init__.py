@@ -27,7 +27,8 @@ missing record :class:`NotFound`, a conflicting one :class:`Conflict`.
 - :mod:`~sessions.store.metrics`: the per-phase and per-session metrics;
 - :mod:`~sessions.store.recovery`: sessions left live by a dead recorder;
 - :mod:`~sessions.store.handover`: what a worker taking over a robot reads;
-- :mod:`~sessions.store.jobs`: identification jobs (state, progress, result).
+- :mod:`~sessions.store.jobs`: identification jobs (state, progress, result);
+- :mod:`~sessions.store.robot_checks`: the daily robot checks, versioned per robot.
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ from sessions.store.lifecycle import WORKER_PARAMS, LifecycleMixin
 from sessions.store.metrics import LAG_WINDOW_SAMPLES, MetricsMixin
 from sessions.store.readings import ReadingsMixin
 from sessions.store.recovery import STALE_AFTER_S, RecoveryMixin
+from sessions.store.robot_checks import RobotChecksMixin
 from sessions.store.subjects import (
     BODY_MASS_KG,
     FOOT_LENGTH_M,
@@ -64,7 +66,7 @@ __all__ = [
 
 
 class Store(UsersMixin, TokensMixin, SubjectsMixin, LifecycleMixin, ReadingsMixin, MetricsMixin,
-            RecoveryMixin, HandoverMixin, JobsMixin):
+            RecoveryMixin, HandoverMixin, JobsMixin, RobotChecksMixin):
     """One database. Thread-safe: every call takes a pooled connection of its own."""
 
 

@@ -29,6 +29,9 @@ MATRIX = {
     ("GET", "/api/v1/robots/controllers"): ALL,
     ("GET", "/api/v1/robots/{robot_id}/controller"): ALL,
     ("POST", "/api/v1/robots/{robot_id}/command"): WRITE,
+    ("GET", "/api/v1/robots/{robot_id}/checks"): ALL,
+    ("POST", "/api/v1/robots/{robot_id}/checks"): WRITE,
+    ("POST", "/api/v1/robots/{robot_id}/checks/recording"): WRITE,
     ("GET", "/api/v1/audit"): ADMIN,
     ("GET", "/api/v1/users"): ADMIN,
     ("POST", "/api/v1/users"): ADMIN,
@@ -126,6 +129,8 @@ def _request(world, method, path, role):
         body = {"t_s": 1.0, "label": "look"}
     elif path.endswith("/command"):
         body = {"v": 1, "k_v_nm_per_rad": 10}     # no robot answers: 409
+    elif path.endswith("/checks") and method == "POST":
+        body = {"simulate": {"seed": 1}}
     return method, url, body
 
 

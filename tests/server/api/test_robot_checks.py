@@ -1,0 +1,102 @@
+"""The daily robot check over the API: run on the simulated robot or from an uploaded
+recording, stored as versions with the difference from the last, read by any role.
+
+The simulated robot's friction is known (the thesis's, or scaled, or stronger one way), so
+the check must recover it each way within 5 % and the foot-plate's gravity torque within
+0.1 N m."""
+
+from __future__ import annotations
+
+import gzip
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from estimation.identify.robot_check import gravity_of, simulate_robot_check
+from estimation.profile import MOCKUP_PROFILE
+from server.app import create_app
+from sessions.recording_csv import format_bytes
+
+
+def _within(result, static_true, coulomb_true, asym=0.0):
+    f = result["friction"]
+    for way, k in (("+", 1.0 + asym), ("-", 1.0 - asym)):
+        assert f[way]["static_nm"] == pytest.approx(static_true * k, rel=0.05)
+        assert f[way]["coulomb_nm"] == pytest.approx(coulomb_true * k, rel=0.05)
+    assert abs(result["gravity_torque_nm"] - gravity_of(MOCKUP_PROFILE)) < 0.1
+
+
+def test_checks_recover_the_robot_and_keep_its_history(client, auth):
+    robot = "robot-check-1"
+    fr = MOCKUP_PROFILE.friction
+    r = client.post(f"/api/v1/robots/{robot}/checks", json={"simulate": {"seed": 2}},
+                    headers=auth["therapist"])
+    assert r.status_code == 201, r.text
+    first = r.json()
+    assert first["version"] == 1 and first["source"] == "simulated"
+    assert first["result"]["difference"] == {}
+    _within(first["result"], fr.static_nm, fr.coulomb_nm)
+    # the grease has gone cold: friction 25 % up, and 20 % stronger in dorsiflexion
+    r = client.post(f"/api/v1/robots/{robot}/checks",
+                    json={"simulate": {"seed": 3, "friction_scale": 1.25,
+                                       "friction_asymmetry": 0.2}}, headers=auth["admin"])
+    assert r.status_code == 201, r.text
+    second = r.json()["result"]
+    _within(second, 1.25 * fr.static_nm, 1.25 * fr.coulomb_nm, asym=0.2)
+    d = second["difference"]
+    assert d["friction+.static_nm"] == pytest.approx(1.25 * 1.2 * fr.static_nm
+                                                      - first["result"]["friction"]["+"]
+                                                      ["static_nm"], abs=0.25)
+    # (plantarflexion: 1.25 x 0.8, back where it was)
+    assert abs(d["friction-.coulomb_nm"]) < 0.1 < d["friction+.coulomb_nm"]
+    # any role reads the history; a clinician may not run a check
+    r = client.get(f"/api/v1/robots/{robot}/checks", headers=auth["clinician"])
+    assert r.status_code == 200 and [c["version"] for c in r.json()] == [1, 2]
+    r = client.post(f"/api/v1/robots/{robot}/checks", json={"simulate": {}},
+                    headers=auth["clinician"])
+    assert r.status_code == 403
+
+
+@pytest.mark.parametrize("body", [{"simulate": {"friction_scale": 0}},
+                                  {"simulate": {"friction_asymmetry": 1.5}},
+                                  {"simulate": {"seed": -1}}, {"simulate": "yes"}, {}])
+def test_a_bad_request_is_refused_by_field(client, auth, body):
+    r = client.post("/api/v1/robots/robot-check-2/checks", json=body,
+                    headers=auth["therapist"])
+    assert r.status_code == 422, r.text
+    assert client.get("/api/v1/robots/robot-check-2/checks",
+                      headers=auth["therapist"]).json() == []
+
+
+@pytest.fixture(scope="module")
+def big_client(settings, store, users):
+    """The API with room for a recording upload (the robot check runs 56 s at 2 kHz)."""
+    app = create_app(settings.model_copy(update={"max_body_bytes": 32 * 1024 * 1024}),
+                     store=store, web=False)
+    with TestClient(app) as c:
+        yield c
+
+
+def test_a_recording_of_the_check_on_the_real_robot(big_client, auth):
+    res = simulate_robot_check(seed=4, friction_scale=0.8)
+    c = res.columns
+    cols = {k: c[k] for k in ("t_s", "theta_rad", "theta_dot_rad_s", "tau_robot_nm")}
+    cols["phase"] = np.asarray(c["phase"])
+    raw = gzip.compress(b"".join(format_bytes(cols)))
+    r = big_client.post("/api/v1/robots/robot-check-3/checks/recording",
+                        files={"file": ("check.csv.gz", raw, "application/gzip")},
+                        headers=auth["therapist"])
+    assert r.status_code == 201, r.text
+    body = r.json()
+    assert body["source"] == "recording"
+    fr = MOCKUP_PROFILE.friction
+    _within(body["result"], 0.8 * fr.static_nm, 0.8 * fr.coulomb_nm)
+    # a recording that is no robot check: no ramp phases
+    del cols["phase"]
+    r = big_client.post("/api/v1/robots/robot-check-3/checks/recording",
+                        files={"file": ("x.csv", b"".join(format_bytes(cols)), "text/csv")},
+                        headers=auth["therapist"])
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "file"
+    assert len(big_client.get("/api/v1/robots/robot-check-3/checks",
+                              headers=auth["therapist"]).json()) == 1
