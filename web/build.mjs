@@ -6,7 +6,7 @@ import { copyFileSync, mkdirSync } from "node:fs";
 const out = "static/vendor";
 mkdirSync(out, { recursive: true });
 await build({
-  entryPoints: ["src/login.js", "src/robots.js", "src/live.js", "src/sessions.js", "src/review.js",
+  entryPoints: ["src/login.js", "src/robots.js", "src/robot.js", "src/live.js", "src/sessions.js", "src/review.js",
     "src/subject.js", "src/subjects.js", "src/admin.js", "src/account.js"],
   bundle: true,
   format: "esm",

@@ -1,4 +1,5 @@
 """The dashboard's pages: ``/login``, ``/robots`` (the overview, where a login lands),
+``/robots/{robot_id}`` (a robot's checks),
 ``/live/{robot_id}``, ``/sessions[/{id}]``,
 ``/subjects[/{id}]``, and the cookie endpoints ``/web/session``, ``/web/token``,
 ``/web/logout``, ``/web/robots``.
@@ -42,7 +43,7 @@ class Page:
     stylesheets: tuple[str, ...] = ("vendor/uPlot.min.css", "talus.css")
 
 
-PAGES = {"robots": Page("Robots", "robots"),
+PAGES = {"robots": Page("Robots", "robots"), "robot": Page("Robot", "robot"),
          "live": Page("Live monitor", "live"), "sessions": Page("Sessions", "sessions"),
          "review": Page("Session review", "review"), "subjects": Page("Subjects", "subjects"),
          "subject": Page("Subject", "subject"), "account": Page("Account", "account")}
@@ -99,6 +100,11 @@ def router() -> APIRouter:
     @r.get("/robots")
     def robots_page(request: Request):
         return _serve_page(request, "robots")
+
+    @r.get("/robots/{robot_id}")
+    def robot_page(request: Request, robot_id: str):
+        """A robot's own page: its daily robot checks, and the button that runs one."""
+        return _serve_page(request, "robot")
 
     @r.get("/login")
     def login_page():

@@ -370,3 +370,43 @@ def test_admin_pages_pass_the_csp(browser_ctx):
         assert not csp, csp
     finally:
         strict.close()
+
+
+# ---- a robot's page: the daily robot check --------------------------------------------------
+
+def test_robot_page_runs_the_check_and_shows_its_history(browser_ctx):
+    """The admin runs the robot check from the robot's page (under the pages' CSP): the new
+    version appears with the friction both ways; a second check shows the change since the
+    first; a clinician sees the history but may not run one."""
+    base = browser_ctx["base"]
+    strict = browser_ctx["ctx"].browser.new_context()
+    strict.set_default_timeout(120_000)
+    try:
+        page = strict.new_page()
+        messages: list[str] = []
+        page.on("console", lambda m: messages.append(m.text))
+        login(page, base, next_path="/robots/robot-check-ui")
+        page.wait_for_selector("#run-check:not([disabled])")
+        assert page.locator("#check-history tbody tr").count() == 0
+        page.click("#run-check")
+        page.wait_for_selector("#check-history tbody tr[data-version='1']")
+        text = page.inner_text("#latest-friction")
+        assert "in dorsiflexion" in text and "in plantarflexion" in text
+        assert "first check" in page.inner_text("#latest-change")
+        page.click("#run-check")
+        page.wait_for_selector("#check-history tbody tr[data-version='2']")
+        assert "+.static_nm" in page.inner_text("#latest-change")
+        _shot(page, "robot-page")
+        assert not [m for m in messages if "Content Security Policy" in m]
+    finally:
+        strict.close()
+    other = browser_ctx["ctx"].browser.new_context(bypass_csp=True)
+    other.set_default_timeout(60_000)
+    try:
+        page = other.new_page()
+        login(page, base, username=NEW_USER, next_path="/robots/robot-check-ui")
+        page.wait_for_selector("#check-history tbody tr[data-version='2']")
+        assert page.locator("#run-check[disabled]").count() == 1
+        assert "Only a therapist or an administrator" in page.inner_text("#run-why")
+    finally:
+        other.close()
