@@ -52,7 +52,10 @@ def test_a_wrong_damping_is_corrected_and_the_estimate_improves(test2):
     wrong = dataclasses.replace(prof, inertia_kg_m2=1.5 * prof.inertia_kg_m2,
                                 damping_nm_s_per_rad=1.5 * prof.damping_nm_s_per_rad)
     args = (c["theta_rad"], c["theta_dot_rad_s"], c["tau_robot_nm"])
-    fixed = make_estimator("kalman", wrong).process(*args).tau_ankle_nm
+    # the estimator's own value: where the joint is held the default output is that value
+    # projected onto the friction band, the same whatever the damping, so the retune shows
+    # in the estimator itself
+    fixed = make_estimator("kalman", wrong).process(*args).extra["tau_ankle_raw_nm"]
     trk = tracked_estimate(make_estimator("kalman", wrong), *args, passive,
                            prior=prior_for(wrong))
     changes = trk["changes"]
@@ -60,8 +63,10 @@ def test_a_wrong_damping_is_corrected_and_the_estimate_improves(test2):
     assert all(ch["t_s"] < passive.sum() * 5e-4 for ch in changes)   # learnt while passive
     assert abs(changes[-1]["new_damping_nm_s_per_rad"] / prof.damping_nm_s_per_rad - 1) < 0.1
     assert all(ch["new_inertia_kg_m2"] == wrong.inertia_kg_m2 for ch in changes)  # I not tracked
-    tau = trk["output"].tau_ankle_nm
-    after = np.arange(tau.size) * 5e-4 >= changes[0]["t_s"] + 2.0
+    tau = trk["output"].extra["tau_ankle_raw_nm"]
+    # while the joint moves, where the damping's torque B theta_d is
+    moving = np.abs(c["theta_dot_rad_s"]) > prof.friction.stick_velocity_rad_s
+    after = (np.arange(tau.size) * 5e-4 >= changes[0]["t_s"] + 2.0) & moving
     truth = c["tau_ext_nm"]
 
     def rmse(x):
