@@ -695,6 +695,16 @@ def interval_run(theta, theta_dot, tau_robot, tau_hat, c, s, out_tau, out_lo, ou
 
 
 @njit(cache=True, error_model="numpy")
+def _run_block(theta, theta_dot, tau_robot, tau_hat, c, s, block):
+    """:func:`_run` with its outputs in the rows of ``block`` (``N_OUT + 2`` rows: the six
+    outputs, then the models' scratch)."""
+    n = theta.size
+    _run_c(theta, theta_dot, tau_robot, tau_hat, c, s, block[0, :n], block[1, :n],
+           block[2, :n], block[3, :n], block[4, :n], block[5, :n], block[N_OUT, :N_MOD],
+           block[N_OUT + 1, :N_MOD])
+
+
+@njit(cache=True, error_model="numpy")
 def interval_run_band(theta, theta_dot, tau_robot, tau_hat, c, s, out_tau, out_lo, out_hi,
                       out_held, out_min, out_max):
     """:func:`interval_run` with the proven band; state ``s`` updated in place."""
@@ -776,15 +786,19 @@ class IntervalTracker:
     def process_checked(self, theta, theta_dot, tau_robot, tau_hat) -> IntervalOutput:
         """:meth:`process` for inputs already checked: equal-length contiguous finite float64
         arrays (what :class:`estimation.base.Estimator` has in hand)."""
+        # one block for all six outputs and the models' scratch, one call with few
+        # arguments: at 20 samples a frame, allocations and the call's unboxing of each array
+        # cost more than the tracker itself
         n = theta.size
-        tau, lo, hi, held, mn, mx = (np.empty(n) for _ in range(N_OUT))
+        block = np.empty((N_OUT + 2, max(n, N_MOD)))
         if self.compiled:
-            interval_run_band(theta, theta_dot, tau_robot, tau_hat, self.c, self.s, tau, lo,
-                              hi, held, mn, mx)
+            _run_block(theta, theta_dot, tau_robot, tau_hat, self.c, self.s, block)
         else:
-            _run(theta, theta_dot, tau_robot, tau_hat, self.c, self.s, tau, lo, hi, held, mn,
-                 mx, np.empty(N_MOD), np.empty(N_MOD))
-        return IntervalOutput(tau, lo, hi, held != 0.0, mn, mx)
+            _run(theta, theta_dot, tau_robot, tau_hat, self.c, self.s,
+                 *(block[i, :n] for i in range(N_OUT)), block[N_OUT, :N_MOD],
+                 block[N_OUT + 1, :N_MOD])
+        return IntervalOutput(block[0, :n], block[1, :n], block[2, :n], block[3, :n] != 0.0,
+                              block[4, :n], block[5, :n])
 
 
 def intervals_batch(profile: Profile, theta_rad, theta_dot_rad_s, tau_robot_nm, tau_hat_nm,
