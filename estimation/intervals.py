@@ -83,8 +83,8 @@ held point's variance ``v_rel`` and decays over ``release_s``)::
     sigma^2 = v + ((tau_s - tau_c)/2)^2 + se_c^2 + (se_v theta_d)^2 + se_G^2 + v_rel e^(-2t/release_s)
     interval = point +- z sigma
 
-:class:`IntervalTracker` keeps the state between frames; the compiled loop :func:`interval_run`
-and the readable :func:`interval_step` run the same function (:func:`_run`, compiled or not),
+:class:`IntervalTracker` keeps the state between frames; the compiled loop
+:func:`interval_run_band` and the readable :func:`interval_step` run the same function (:func:`_run`, compiled or not),
 so a stream cut into frames equals one batch. The estimators run it on their own output
 (:mod:`estimation.base`).
 
@@ -437,7 +437,7 @@ def _run(theta_a, theta_dot_a, tau_robot_a, tau_hat_a, c, s, o_tau, o_lo, o_hi, 
     ``o_*`` arrays, the state ``s`` updated in place (``pred``, ``var``: scratch space for
     the models).
 
-    Plain floats and arrays only, so :func:`interval_run` compiles the very same code that
+    Plain floats and arrays only, so :func:`interval_run_band` compiles the very same code that
     :func:`interval_step` runs as Python.
     """
     dt = c[P_DT]
@@ -685,16 +685,6 @@ N_OUT = 6
 
 
 @njit(cache=True, error_model="numpy")
-def interval_run(theta, theta_dot, tau_robot, tau_hat, c, s, out_tau, out_lo, out_hi,
-                 out_held):
-    """The tracker over a frame (compiled), without the proven band (the live frame path
-    and its kind-5 records); state ``s`` updated in place."""
-    n = theta.size
-    _run_c(theta, theta_dot, tau_robot, tau_hat, c, s, out_tau, out_lo, out_hi, out_held,
-           np.empty(n), np.empty(n), np.empty(N_MOD), np.empty(N_MOD))
-
-
-@njit(cache=True, error_model="numpy")
 def _run_block(theta, theta_dot, tau_robot, tau_hat, c, s, block):
     """:func:`_run` with its outputs in the rows of ``block`` (``N_OUT + 2`` rows: the six
     outputs, then the models' scratch)."""
@@ -707,7 +697,8 @@ def _run_block(theta, theta_dot, tau_robot, tau_hat, c, s, block):
 @njit(cache=True, error_model="numpy")
 def interval_run_band(theta, theta_dot, tau_robot, tau_hat, c, s, out_tau, out_lo, out_hi,
                       out_held, out_min, out_max):
-    """:func:`interval_run` with the proven band; state ``s`` updated in place."""
+    """The tracker over a frame (compiled), the six outputs in their own arrays (the live
+    frame path writes them straight into its columns); state ``s`` updated in place."""
     _run_c(theta, theta_dot, tau_robot, tau_hat, c, s, out_tau, out_lo, out_hi, out_held,
            out_min, out_max, np.empty(N_MOD), np.empty(N_MOD))
 

@@ -1,11 +1,11 @@
 """Compressed sample chunks: at most one second of one robot's stream in one blob.
 
-A chunk holds ``n`` samples of every channel. Layout of codec ``"s2z"`` (version 2,
+A chunk holds ``n`` samples of every channel. Layout of codec ``"s3z"`` (version 3,
 byte-shuffled columns, zlib)::
 
     zlib( seq deltas    int64[n]   (seq[0] - seq0, then seq[i] - seq[i-1]; mostly 1)
         | t bit deltas  int64[n]   (t_s viewed as int64 bits, delta-encoded: exact)
-        | CHANNELS      float32[16][n] )
+        | CHANNELS      float32[18][n] )
 
 Every column is byte-shuffled (all first bytes, then all second bytes, ...) before
 compression, which groups the slowly changing sign/exponent bytes together. ``t_s``
@@ -13,12 +13,16 @@ and ``seq`` round-trip exactly; the signal channels are stored as float32
 (about 7 significant digits: 1e-7 rad at 1 rad, 2e-6 N m at 20 N m), and an
 absent channel is NaN (which compresses to almost nothing).
 
-Codec ``"s1z"`` (sessions recorded before the 95 % intervals) is the same with only the
-first nine channels (:data:`CHANNELS_V1`); it still reads, the interval channels NaN.
-The interval channels: ``tau_ankle_lo_nm, tau_ankle_hi_nm`` (the 95 % interval),
-``held`` (1 where the joint may be held by friction, 0 where it moves, NaN unknown) and
-the split's bands ``tau_passive_lo_nm, tau_passive_hi_nm, tau_active_lo_nm,
-tau_active_hi_nm``.
+Older codecs store a prefix of the same channels, and still read, the channels they do
+not hold NaN: ``"s1z"`` (sessions recorded before the 95 % intervals) the first nine
+(:data:`CHANNELS_V1`), ``"s2z"`` (recorded before the proven band) the first sixteen
+(:data:`CHANNELS_V2`). The interval channels: ``tau_ankle_lo_nm, tau_ankle_hi_nm`` (the
+95 % interval), ``held`` (1 where the joint may be held by friction, 0 where it moves, NaN
+unknown) and the split's bands ``tau_passive_lo_nm, tau_passive_hi_nm, tau_active_lo_nm,
+tau_active_hi_nm``. The band channels: ``tau_ankle_min_nm, tau_ankle_max_nm``, the proven
+band (while the joint is held, what the robot's data prove about the ankle torque, wider
+than the interval; while it moves, the interval itself), NaN where the worker gave none.
+They come last so that each older codec's channels stay a prefix of the newer one's.
 """
 
 from __future__ import annotations
@@ -33,18 +37,21 @@ from sessions.errors import StoreInputError
 #: Sample channels (the recording CSV contract) then the estimate channels.
 SAMPLE_CHANNELS = ("theta_rad", "theta_dot_rad_s", "tau_robot_nm", "theta_ref_rad",
                    "tau_ext_nm")
-#: The estimate channels of codec s1z, then the intervals (codec s2z).
+#: The estimate channels of codec s1z, then the intervals (codec s2z), then the proven
+#: band (codec s3z).
 ESTIMATE_CHANNELS_V1 = ("tau_ankle_nm", "tau_passive_nm", "tau_active_nm", "tau_ankle_std_nm")
 INTERVAL_CHANNELS = ("tau_ankle_lo_nm", "tau_ankle_hi_nm", "held", "tau_passive_lo_nm",
                      "tau_passive_hi_nm", "tau_active_lo_nm", "tau_active_hi_nm")
-ESTIMATE_CHANNELS = ESTIMATE_CHANNELS_V1 + INTERVAL_CHANNELS
+BAND_CHANNELS = ("tau_ankle_min_nm", "tau_ankle_max_nm")
+ESTIMATE_CHANNELS = ESTIMATE_CHANNELS_V1 + INTERVAL_CHANNELS + BAND_CHANNELS
 CHANNELS_V1 = SAMPLE_CHANNELS + ESTIMATE_CHANNELS_V1
+CHANNELS_V2 = CHANNELS_V1 + INTERVAL_CHANNELS
 CHANNELS = SAMPLE_CHANNELS + ESTIMATE_CHANNELS
 #: Keys the recorder accepts in ``samples`` (``t_s`` is required).
 SAMPLE_KEYS = ("t_s",) + SAMPLE_CHANNELS
-CODEC = "s2z"
-#: The channels each codec stores, in their order.
-CODEC_CHANNELS = {"s1z": CHANNELS_V1, "s2z": CHANNELS}
+CODEC = "s3z"
+#: The channels each codec stores, in their order (each a prefix of the next).
+CODEC_CHANNELS = {"s1z": CHANNELS_V1, "s2z": CHANNELS_V2, "s3z": CHANNELS}
 #: A chunk never holds more than this many samples (one second at 2 kHz).
 MAX_CHUNK_SAMPLES = 2000
 ZLIB_LEVEL = 6

@@ -4,7 +4,9 @@ Samples CSV columns, in this order: the recording contract ``t_s, theta_rad,
 theta_dot_rad_s, tau_robot_nm, theta_ref_rad, tau_ext_nm, phase`` (phase = mode
 name, empty outside phases), then ``tau_ankle_nm, tau_passive_nm, tau_active_nm,
 tau_ankle_std_nm``, the intervals ``tau_ankle_lo_nm, tau_ankle_hi_nm, held,
-tau_passive_lo_nm, tau_passive_hi_nm, tau_active_lo_nm, tau_active_hi_nm``
+tau_passive_lo_nm, tau_passive_hi_nm, tau_active_lo_nm, tau_active_hi_nm``, the proven
+band ``tau_ankle_min_nm, tau_ankle_max_nm`` (while the joint is held, what the robot's data
+prove; while it moves, the 95 % interval; empty for a session recorded before the band)
 (:data:`sessions.chunks.ESTIMATE_CHANNELS`; ``held`` 1 where the joint may be held by
 friction, 0 where it moves, a share in a decimated answer) and ``seq``. Numbers are
 written with 6 decimals (trailing zeros dropped: 1 us, 1 urad, 1 uN m, finer than the
@@ -255,7 +257,8 @@ PROGRESS_COLUMNS = ("session_id", "date", "started_at", "robot_id", "estimator",
                     "phase_index", "mode", "k_v_nm_per_rad", "b_v_nm_s_per_rad", "t_start_s",
                     "t_end_s", "n_samples", "rmse_nm", "e_percent", "lag_s", "peak_active_nm",
                     "mean_active_nm", "peak_passive_nm", "mean_passive_nm", "rom_rad",
-                    "observable_share", "coverage_95", "profile_version",
+                    "observable_share", "coverage_95", "mean_width_95_nm",
+                    "mean_width_proven_nm", "coverage_proven", "profile_version",
                     "stiffness_nm_per_rad", *EXPORT_FIELDS)
 
 
@@ -283,7 +286,8 @@ def progress_rows(sessions: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]
 
 def _metric_cells(m: Mapping[str, Any], phase: Mapping[str, Any] | None) -> dict[str, Any]:
     keys = ("n_samples", "rmse_nm", "e_percent", "lag_s", "peak_active_nm", "mean_active_nm",
-            "peak_passive_nm", "mean_passive_nm", "rom_rad", "observable_share", "coverage_95")
+            "peak_passive_nm", "mean_passive_nm", "rom_rad", "observable_share", "coverage_95",
+            "mean_width_95_nm", "mean_width_proven_nm", "coverage_proven")
     out = {k: m.get(k) for k in keys}
     dyn = m.get("dynamometry") or {}       # estimation.dynamometry, stored per phase
     out.update({k: dyn.get(k) for k in EXPORT_FIELDS})

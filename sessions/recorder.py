@@ -12,8 +12,9 @@
 ``tau_ankle_nm``, ``tau_passive_nm``, ``tau_active_nm``, ``tau_ankle_std_nm`` and the
 intervals ``tau_ankle_lo_nm``, ``tau_ankle_hi_nm``, ``held`` (1 held by friction, 0
 moving), ``tau_passive_lo_nm``, ``tau_passive_hi_nm``, ``tau_active_lo_nm``,
-``tau_active_hi_nm`` (:data:`sessions.chunks.ESTIMATE_CHANNELS`). A missing channel is
-stored as NaN; an unknown key is refused by name.
+``tau_active_hi_nm``, and the proven band ``tau_ankle_min_nm``, ``tau_ankle_max_nm``
+(:data:`sessions.chunks.ESTIMATE_CHANNELS`). A missing channel is stored as NaN; an unknown
+key is refused by name.
 
 ``append`` commits by itself once the buffer holds a second of data (2000 samples or
 1 s of sample time) or a second of wall time has passed since the last commit, so a

@@ -5,9 +5,10 @@ sample count, and each bucket yields two rows, the first at the bucket's first
 sample time and the second at its last. For every channel independently the two
 rows carry the bucket's minimum and maximum, in the order they occur, so a plot
 through the rows passes through every extreme. The interval channels are bands, not
-lines: both rows of a bucket carry the minimum of a lower edge (``*_lo_nm``) and the
-maximum of an upper edge (``*_hi_nm``), so the band drawn holds every sample's interval,
-and ``held`` becomes the share of the bucket's samples held by friction (0 to 1).
+lines: both rows of a bucket carry the minimum of a lower edge (``*_lo_nm``, and the proven
+band's ``tau_ankle_min_nm``) and the maximum of an upper edge (``*_hi_nm``,
+``tau_ankle_max_nm``), so the band drawn holds every sample's interval, and ``held``
+becomes the share of the bucket's samples held by friction (0 to 1).
 """
 
 from __future__ import annotations
@@ -22,8 +23,13 @@ from sessions import chunks
 from sessions.models import Chunk, Phase
 
 COLUMNS = ("seq", "t_s") + chunks.CHANNELS
-#: Band edges: decimated to the bucket's envelope (min of ``_lo``, max of ``_hi``).
-_ENVELOPE = tuple(c for c in chunks.INTERVAL_CHANNELS if c.endswith(("_lo_nm", "_hi_nm")))
+#: Band edges, decimated to the bucket's envelope: the minimum of a lower edge, the maximum
+#: of an upper one (the 95 % intervals' and the proven band's).
+_LOWER_EDGES = tuple(c for c in chunks.INTERVAL_CHANNELS if c.endswith("_lo_nm")) \
+    + ("tau_ankle_min_nm",)
+_UPPER_EDGES = tuple(c for c in chunks.INTERVAL_CHANNELS if c.endswith("_hi_nm")) \
+    + ("tau_ankle_max_nm",)
+_ENVELOPE = _LOWER_EDGES + _UPPER_EDGES
 #: Chunks decoded per batch when streaming (about a minute of data at 2 kHz).
 BATCH_CHUNKS = 60
 
@@ -169,7 +175,7 @@ def _decimate_fixed(data: dict[str, np.ndarray], size: int) -> dict[str, np.ndar
             with warnings.catch_warnings():   # an all-NaN bucket stays NaN
                 warnings.simplefilter("ignore", RuntimeWarning)
                 v = (np.nanmean(src, axis=1) if name == "held"
-                     else np.nanmin(src, axis=1) if name.endswith("_lo_nm")
+                     else np.nanmin(src, axis=1) if name in _LOWER_EDGES
                      else np.nanmax(src, axis=1))
             out[name] = np.repeat(v, 2)
             continue

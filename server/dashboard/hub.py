@@ -39,24 +39,27 @@ __all__ = ["E", "KEY_PREFIX", "LiveHub", "RATE_HZ", "RING_S", "RobotFeed", "S", 
            "decode_frame", "live_hub"]
 
 #: Column of each wire field in the rings' plain float rows (the wire's record order; the
-#: estimate rows are kind 5's floats then ``held`` as 0/1, NaN unknown).
+#: estimate rows are kind 6's floats, the proven band NaN where a frame has none, then
+#: ``held`` as 0/1, NaN unknown).
 S = {name: i for i, name in enumerate(wire.SAMPLE_DTYPE.names)}
-E = {name: i for i, name in enumerate(wire.ESTIMATE_V2_FIELDS + ("held",))}
-#: After a kind-5 frame, kind-2 frames of the same robot are ignored this long (s).
+E = {name: i for i, name in enumerate(wire.ESTIMATE_V3_FIELDS + ("held",))}
+#: After a kind-5 or kind-6 frame, kind-2 frames of the same robot are ignored this long (s).
 V2_HOLD_S = 2.0
 
 
 def decode_frame(payload: bytes, kind: int) -> tuple[int, np.ndarray]:
-    """``(first_seq, rows)`` of a frame of ``kind`` (1 samples, 2 or 5 estimates) as a plain
-    ``(count, n_fields)`` float array (columns :data:`S`, :data:`E`: a kind-2 frame gets
-    the interval ``tau -+ 1.96 std`` and ``held`` NaN); :mod:`server.live.wire` checks it
+    """``(first_seq, rows)`` of a frame of ``kind`` (1 samples, 2 estimates, 5 or 6
+    estimates with intervals: either of the two is taken for the other, as both come on
+    ``estimates2``) as a plain ``(count, n_fields)`` float array (columns :data:`S`,
+    :data:`E`: a kind-2 frame gets the interval ``tau -+ 1.96 std``, no proven band and
+    ``held`` NaN; a kind-5 frame no proven band); :mod:`server.live.wire` checks it
     (FrameError)."""
     if kind == 1:
         frame = wire.decode_samples(payload)
         rec = frame.records
         return frame.first_seq, rec.view("<f8").reshape(len(rec), len(rec.dtype.names))
-    if kind == wire.KIND_ESTIMATES_V2:
-        frame = wire.decode_estimates_v2(payload)
+    if kind in wire.INTERVAL_KINDS:
+        frame = wire.decode_interval_estimates(payload)
         rec = frame.records
         rows = np.empty((len(rec), len(E)))
         rows[:, :-1] = rec.view("<f8").reshape(len(rec), len(rec.dtype.names))[:, :-1]
@@ -257,7 +260,7 @@ class LiveHub:
                 if time.monotonic() >= f.v2_until:
                     f.add_estimates(decode_frame(payload, wire.KIND_ESTIMATES)[1])
             elif channel == "estimates2":
-                rows = decode_frame(payload, wire.KIND_ESTIMATES_V2)[1]
+                rows = decode_frame(payload, wire.KIND_ESTIMATES_V3)[1]
                 f.v2_until = time.monotonic() + V2_HOLD_S
                 f.add_estimates(rows)
             elif channel == "alerts":

@@ -4,7 +4,7 @@ The hub (:mod:`server.dashboard.hub`) subscribes once per process to every robot
 
     talus/robots/{robot_id}/samples     sample frames (kind 1), 2 kHz
     talus/robots/{robot_id}/estimates   estimate frames (kind 2), from the worker
-    talus/robots/{robot_id}/estimates2  estimate frames with intervals (kind 5)
+    talus/robots/{robot_id}/estimates2  estimate frames with intervals (kind 6, or 5)
     talus/robots/{robot_id}/alerts      JSON, safety alerts
     talus/robots/{robot_id}/status      JSON, the worker's and driver's state
     talus/robots/{robot_id}/alive       liveliness token
@@ -20,16 +20,19 @@ Frame sent to the browser (compact JSON, one per tick)::
      "s": {"t": [bucket starts], "theta": [a0, b0, a1, b1, ...], "theta_ref": [...],
            "tau_robot": [...]},
      "e": {"t": [...], "tau": [...], "lo": [...], "hi": [...], "pas": [...], "act": [...],
-           "plo": [...], "phi": [...], "alo": [...], "ahi": [...], "held": [...]},
+           "plo": [...], "phi": [...], "alo": [...], "ahi": [...], "held": [...],
+           "min": [...], "max": [...]},
      "st": {"alive": bool, "rate_hz": float, "gaps": int, "rejected": int, ...}}
 
 Each zig-zag pair ``a_i, b_i`` is drawn at ``t_i`` and ``t_i + w/2``. The bands are one
 value per bucket: ``lo`` the minimum of the 95 % interval's lower edge, ``hi`` the
-maximum of its upper edge (``plo/phi``, ``alo/ahi``: the passive and active parts'), and
+maximum of its upper edge (``plo/phi``, ``alo/ahi``: the passive and active parts'),
+``min/max`` the same of the proven band (what the robot's data prove while the joint is
+held; the interval while it moves; None where the worker sent none: kind 5 or kind 2), and
 ``held`` the share of the bucket's samples held by friction (0 to 1, None unknown). They
-come from the kind-5 frames; a robot whose worker sends only kind 2 gets
-``tau -+ 1.96 std`` and no held flag. Once a robot has sent kind 5 its kind-2 frames
-are ignored for :data:`V2_HOLD_S`, so the two never mix.
+come from the kind-6 frames (kind 5 from an older worker); a robot whose worker sends only
+kind 2 gets ``tau -+ 1.96 std`` and no held flag. Once a robot has sent kind 5 or 6 its
+kind-2 frames are ignored for :data:`V2_HOLD_S`, so the two never mix.
 Alerts go out as ``{"type": "alert", ...}`` as soon as they arrive; the client sends
 ``{"type": "phase", "name": "active-1"}`` when the therapist marks a phase so the
 per-phase RMS metrics follow it, ``{"type": "recording", "state": "start"}`` when a
@@ -82,12 +85,15 @@ _SAMPLE_COLS = [S["theta_rad"], S["theta_ref_rad"], S["tau_robot_nm"]]
 
 
 #: The estimate columns the browser gets, and their names in the frame.
-_ESTIMATE_NAMES = ("tau", "lo", "hi", "pas", "act", "plo", "phi", "alo", "ahi", "held")
+_ESTIMATE_NAMES = ("tau", "lo", "hi", "pas", "act", "plo", "phi", "alo", "ahi", "held",
+                   "min", "max")
 _ESTIMATE_COLS = [E[c] for c in ("tau_ankle_nm", "tau_ankle_lo_nm", "tau_ankle_hi_nm",
                                  "tau_passive_nm", "tau_active_nm", "tau_passive_lo_nm",
                                  "tau_passive_hi_nm", "tau_active_lo_nm", "tau_active_hi_nm",
-                                 "held")]
-_BAND_NAMES = ("lo", "hi", "plo", "phi", "alo", "ahi")
+                                 "held", "tau_ankle_min_nm", "tau_ankle_max_nm")]
+#: Band edges: one envelope value per bucket (the lower edges' minimum, the upper's maximum).
+_LOWER_EDGES = ("lo", "plo", "alo", "min")
+_BAND_NAMES = _LOWER_EDGES + ("hi", "phi", "ahi", "max")
 
 
 @dataclass
@@ -142,7 +148,7 @@ def build_frame(feed: RobotFeed, cur: _Cursor, first: bool = False) -> dict | No
         block = {"t": [round(v, 4) for v in starts.tolist()]}
         for j, name in enumerate(names):
             if key == "e" and name in _BAND_NAMES:     # one envelope value per bucket
-                pick = np.fmin if name in ("lo", "plo", "alo") else np.fmax
+                pick = np.fmin if name in _LOWER_EDGES else np.fmax
                 block[name] = rounded(pick(a[:, j], b[:, j]), 4)
             elif key == "e" and name == "held":         # the share of held samples
                 block[name] = rounded(bucket_mean(t, data[:, j], BUCKET_S, t_end), 3)

@@ -2,7 +2,7 @@
 
 A kind-1 frame used to cost the worker about 40 numpy and Python calls between its bytes
 and the two estimate payloads (decode, three column copies, the estimator's ``process``
-with its checks and output objects, the interval tracker's, the kind-2/kind-5 fill, the
+with its checks and output objects, the interval tracker's, the kind-2/kind-6 fill, the
 alert comparisons): ~77 us for a one-sample frame, where the numerics take ~3 us.
 A :class:`FramePath` does the same in five numba calls and no numpy call on the frame:
 
@@ -11,11 +11,12 @@ A :class:`FramePath` does the same in five numba calls and no numpy call on the 
    also holds every output row of the frame;
 2. the estimator's own kernel, the very function ``Estimator._run`` calls
    (``kernel(theta, theta_dot, tau_robot, c, *kernel_state, *outputs)``, state in place);
-3. its :class:`estimation.intervals.IntervalTracker`'s compiled loop
-   (:func:`estimation.intervals.interval_run`, state in place), as
+3. its :class:`estimation.intervals.IntervalTracker`'s compiled loop with the proven band
+   (:func:`estimation.intervals.interval_run_band`, state in place), as
    ``Estimator.process`` runs it;
-4. the kind-2 and kind-5 records straight into the payloads
-   (:func:`server.live.intervals_adapter.fill_payloads`: the split and its bands);
+4. the kind-2 and kind-6 records straight into the payloads
+   (:func:`server.live.intervals_adapter.fill_payloads`: the split and its bands, the
+   interval and the proven band);
 5. the extremes of the alert signals (:meth:`server.live.alerts.AlertChecker.quiet`), so
    a frame inside every limit walks no sample.
 
@@ -41,7 +42,7 @@ import numpy as np
 from numba import njit
 
 from estimation.base import Estimator
-from estimation.intervals import Z95, IntervalTracker, interval_run
+from estimation.intervals import Z95, IntervalTracker, interval_run_band
 from estimation.model import SAMPLE_TIME_S
 from server.live import fused as _fused
 from server.live import wire
@@ -55,7 +56,11 @@ _N_FIELDS = len(wire.SAMPLE_FIELDS)                           # float64 per samp
 _N_REQUIRED = len(wire.REQUIRED_SAMPLE_FIELDS)
 _HEAD_F8 = wire.HEADER_SIZE // 8                              # the header in float64 slots
 _V1_SIZE = wire.ESTIMATE_DTYPE.itemsize
-_V2_SIZE = wire.ESTIMATE_V2_DTYPE.itemsize
+_V3_SIZE = wire.ESTIMATE_V3_DTYPE.itemsize
+#: 8-byte words per kind-6 record (its float fields, then the flags).
+_V3_WORDS = _V3_SIZE // 8
+#: The tracker's outputs per sample: tau, lo, hi, held, min, max (one row each).
+TRACKER_ROWS = 6
 _SEQ_END = 2 ** 64
 #: Alert signals whose extremes :meth:`FramePath.frames` gives, in the order of its stats
 #: (three values each: max and min ignoring NaN, 1.0 if any NaN).
@@ -104,9 +109,9 @@ def _extremes(x, use_abs, stats, j):
 
 @njit(cache=True, nogil=True)
 def _alert_extremes(theta, tau_robot, v2, stats):
-    """The alert signals' extremes (:data:`STAT_CHANNELS`) of a frame and its kind-5
+    """The alert signals' extremes (:data:`STAT_CHANNELS`) of a frame and its kind-6
     payload ``v2`` (its ``tau_active_nm``)."""
-    m2 = np.frombuffer(v2, np.uint8).view(np.float64)[2:].reshape((theta.size, 12))
+    m2 = np.frombuffer(v2, np.uint8).view(np.float64)[2:].reshape((theta.size, _V3_WORDS))
     _extremes(theta, False, stats, 0)
     _extremes(tau_robot, True, stats, 3)
     _extremes(m2[:, 3], True, stats, 6)
@@ -175,13 +180,14 @@ class FramePath:
 
     A frame's columns are one array (:func:`_columns`): ``t, theta, theta_dot,
     tau_robot``, the estimator kernel's ``n_outputs`` outputs, the tracker's ``tau, lo,
-    hi, held``, then a NaN row for an estimator without std."""
+    hi, held, min, max`` (:data:`TRACKER_ROWS`), then a NaN row for an estimator without
+    std."""
 
     def __init__(self, est: Estimator, tau_index: int, std_index: int):
         self.est = est
         self.n_out = est.n_outputs
         self.tau_row = 4 + tau_index
-        self.n_rows = 4 + self.n_out + 4 + (std_index < 0)
+        self.n_rows = 4 + self.n_out + TRACKER_ROWS + (std_index < 0)
         self.std_row = 4 + std_index if std_index >= 0 else self.n_rows - 1
         self.nan_row = -1 if std_index >= 0 else self.n_rows - 1
         self.stats = np.empty(3 * len(STAT_CHANNELS))
@@ -194,14 +200,14 @@ class FramePath:
              bounds: np.ndarray) -> tuple[int, bytearray, bytearray]:
         """A well-formed kind-1 frame (:func:`_header` said ``(first_seq, count)``) from
         its first sample, in one call (:attr:`fused`, which must be there): ``(rc,
-        kind-2 payload, kind-5 payload)``, ``rc`` :data:`server.live.fused.QUIET` or
+        kind-2 payload, kind-6 payload)``, ``rc`` :data:`server.live.fused.QUIET` or
         ``WALK`` (the alerts, limits ``bounds``, must walk the frame), or ``BAD`` /
         ``REFUSED`` with every state unchanged. The same bytes as :meth:`scan` then
         :meth:`frames`."""
         v1 = bytearray(wire.HEADER_SIZE + count * _V1_SIZE)
-        v2 = bytearray(wire.HEADER_SIZE + count * _V2_SIZE)
+        v2 = bytearray(wire.HEADER_SIZE + count * _V3_SIZE)
         _HEAD.pack_into(v1, 0, wire.VERSION, wire.KIND_ESTIMATES, count, 0, first_seq)
-        _HEAD.pack_into(v2, 0, wire.VERSION, wire.KIND_ESTIMATES_V2, count, 0, first_seq)
+        _HEAD.pack_into(v2, 0, wire.VERSION, wire.KIND_ESTIMATES_V3, count, 0, first_seq)
         est = self.est
         iv = est.intervals
         rc = self.fused(payload, est.c, *est.kernel_state, iv.c, iv.s, k, k_se, Z95, v1, v2,
@@ -224,7 +230,7 @@ class FramePath:
 
     def frames(self, cols: np.ndarray, skip: int, first_seq: int, k: float, k_se: float
                ) -> tuple[bytes, bytes, np.ndarray, np.ndarray] | None:
-        """``(kind-2 payload, kind-5 payload, kind-5 records, alert stats)`` of a frame's
+        """``(kind-2 payload, kind-6 payload, kind-6 records, alert stats)`` of a frame's
         columns (:meth:`scan`) from sample ``skip`` on (``first_seq`` is that sample's
         seq), as :meth:`IntervalSource.frames` after ``Estimator.process``; None if the
         kernel refused a sample (state unchanged)."""
@@ -238,18 +244,19 @@ class FramePath:
         if est._kernel(theta, theta_dot, tau_robot, est.c, *est.kernel_state,
                        *rows[4:4 + self.n_out]) >= 0:
             return None
-        tau, lo, hi, held = rows[4 + self.n_out:8 + self.n_out]
-        interval_run(theta, theta_dot, tau_robot, rows[self.tau_row], iv.c, iv.s, tau, lo,
-                     hi, held)
+        tau, lo, hi, held, mn, mx = rows[4 + self.n_out:4 + self.n_out + TRACKER_ROWS]
+        interval_run_band(theta, theta_dot, tau_robot, rows[self.tau_row], iv.c, iv.s, tau,
+                          lo, hi, held, mn, mx)
         est.samples_seen += n
         v1 = bytearray(wire.HEADER_SIZE + n * _V1_SIZE)
-        v2 = bytearray(wire.HEADER_SIZE + n * _V2_SIZE)
+        v2 = bytearray(wire.HEADER_SIZE + n * _V3_SIZE)
         _HEAD.pack_into(v1, 0, wire.VERSION, wire.KIND_ESTIMATES, n, 0, first_seq)
-        _HEAD.pack_into(v2, 0, wire.VERSION, wire.KIND_ESTIMATES_V2, n, 0, first_seq)
-        fill_payloads(t, tau, rows[self.std_row], lo, hi, held, theta, k, k_se, Z95, v1, v2)
+        _HEAD.pack_into(v2, 0, wire.VERSION, wire.KIND_ESTIMATES_V3, n, 0, first_seq)
+        fill_payloads(t, tau, rows[self.std_row], lo, hi, held, mn, mx, theta, k, k_se, Z95,
+                      v1, v2)
         _alert_extremes(theta, tau_robot, v2, self.stats)
         p2 = bytes(v2)
-        return (bytes(v1), p2, np.frombuffer(p2, wire.ESTIMATE_V2_DTYPE,
+        return (bytes(v1), p2, np.frombuffer(p2, wire.ESTIMATE_V3_DTYPE,
                                              offset=wire.HEADER_SIZE), self.stats)
 
 

@@ -2,8 +2,8 @@
 
 Per sample frame: decode it as a numpy structured view (:func:`server.live.wire.decode_samples`),
 track its sequence (:mod:`server.live.sequence`), run the estimator once over the frame's
-columns, publish the estimate frames (kind 2 on ``estimates``, kind 5 with the 95 %
-intervals and the held flag on ``estimates2``, from
+columns, publish the estimate frames (kind 2 on ``estimates``, kind 6 with the 95 %
+intervals, the held flag and the proven band on ``estimates2``, from
 :func:`server.live.intervals_adapter.interval_fields`), check the alert limits, hand both
 to the store thread. The owning :class:`server.live.worker.Worker` gives the transport,
 the estimator factory, the defaults and the rate-limited log; this module does not import it.
@@ -293,7 +293,7 @@ class RobotPipeline:
                 online.on_idle_frame(t_last + self.record_offset_s)
             return True
         records = np.frombuffer(payload, wire.SAMPLE_DTYPE, count, wire.HEADER_SIZE)
-        estimates = np.frombuffer(v2, wire.ESTIMATE_V2_DTYPE, offset=wire.HEADER_SIZE)
+        estimates = np.frombuffer(v2, wire.ESTIMATE_V3_DTYPE, offset=wire.HEADER_SIZE)
         estimates.flags.writeable = False
         t_s = records["t_s"]
         theta = tau_robot = None
@@ -324,7 +324,7 @@ class RobotPipeline:
         return done
 
     def _frames(self, records, first_seq: int, t_s):
-        """The readable path: ``(theta, tau_robot, kind-2, kind-5, kind-5 records)``;
+        """The readable path: ``(theta, tau_robot, kind-2, kind-6, kind-6 records)``;
         the last is None if the estimator failed."""
         w = self.worker
         # Contiguous copies of the estimator's inputs, by name from the structured view.
@@ -340,7 +340,8 @@ class RobotPipeline:
             return theta, tau_robot, None, None, None
         if self.recal is not None and out.tau_ankle_lo_nm is not None:
             # with a load cell (tau_ext_nm; NaN without one: nothing learnt), the interval
-            # recalibrated online, only widened while held (estimation/conformal.py)
+            # recalibrated online, only widened while held (estimation/conformal.py); the
+            # proven band stays the tracker's, widened where the interval outgrew it
             try:
                 r = self.recal.process(out.tau_ankle_nm, out.tau_ankle_lo_nm,
                                        out.tau_ankle_hi_nm, out.held, records["tau_ext_nm"])
@@ -348,7 +349,7 @@ class RobotPipeline:
             except Exception as exc:   # noqa: BLE001 - an addition: never block estimates
                 w.rlog.warning((self.robot_id, "conformal"), "robot %s: recalibration "
                                "failed: %r", self.robot_id, exc)
-        # kind 2 as before: the estimator's own point; kind 5: the point in its interval
+        # kind 2 as before: the estimator's own point; kind 6: the point in its interval
         payload_v1, payload_v2, iv = self.intervals.frames(first_seq, t_s, out, theta,
                                                             theta_dot, tau_robot)
         return theta, tau_robot, payload_v1, payload_v2, iv

@@ -97,7 +97,7 @@ class CachedPublisher:
     follows the robot's. Congestion control BLOCK, as before (DROP lost estimates for
     plain subscribers on a busy machine even far below capacity).
 
-    ``when_matched=True`` (the kind-5 stream): ``put`` publishes only once a subscriber
+    ``when_matched=True`` (the kind-6 stream): ``put`` publishes only once a subscriber
     matches the key, then on until :data:`MATCH_HOLD_S` after the last one went. A plain
     publisher on the key that never puts tells (Zenoh's matching listener). Nothing is
     published (nor cached) before a first subscriber, so it sees a stream that starts then;

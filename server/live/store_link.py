@@ -361,12 +361,15 @@ class StoreLink:
         if not rows:
             return
         samples = np.concatenate([p[2] for p in rows])
-        estimates = np.concatenate([p[3] for p in rows])
+        # kind-5 records (no proven band) as kind 6's, so a mix of the two concatenates
+        estimates = np.concatenate([wire.upgrade_estimates(p[3])
+                                    if p[3].dtype == wire.ESTIMATE_V2_DTYPE else p[3]
+                                    for p in rows])
         seq = np.concatenate([np.arange(p[1], p[1] + len(p[2]), dtype=np.int64) for p in rows])
         robot.last_t_s = float(samples["t_s"][-1])
         est = {name: estimates[name] for name in estimates.dtype.names
                if name not in ("t_s", "flags")}
-        if "flags" in estimates.dtype.names:     # a kind-5 record: bit 0 is "held"
+        if "flags" in estimates.dtype.names:     # a kind-5 or 6 record: bit 0 is "held"
             est["held"] = wire.held_flags(estimates).astype(np.float64)
         live = robot.recorder.append(
             seq, {name: samples[name] for name in samples.dtype.names}, est)

@@ -5,7 +5,7 @@ Every binary frame is little-endian: a 16-byte header, then ``count`` fixed-size
     offset  size  field
     0       1     version    u8   = 1
     1       1     kind       u8   1 samples | 2 estimates | 3 raw actuator | 4 load-cell volts
-                                  | 5 estimates with intervals
+                                  | 5 estimates with intervals | 6 the same with the proven band
     2       2     count      u16  1..1000 records
     4       4     flags      u32  = 0 (reserved)
     8       8     first_seq  u64  sequence number of the first record; record i has first_seq + i
@@ -25,6 +25,17 @@ Record layouts (all ``<f8``; NaN where a channel is absent):
   tau_active_lo_nm, tau_active_hi_nm`` (the split's bands) and ``flags`` (``u64``, bit 0
   :data:`FLAG_HELD`: the joint may be held by friction). Kind 2 stays as it was on
   ``talus/robots/{id}/estimates``; the worker publishes both.
+- kind 6, estimates with intervals and the proven band (112 bytes), on the same key
+  ``talus/robots/{id}/estimates2``: kind 5's eleven float fields, then ``tau_ankle_min_nm,
+  tau_ankle_max_nm``, then kind 5's ``flags``. Two levels of honesty about the ankle
+  torque: the 95 % interval says where it lies with 95 % confidence; the *proven band* says
+  what the robot's data prove. While static friction holds the joint the torque can be
+  anything the friction can balance, so the data prove only a band (the friction band
+  widened by what the profile does not know), usually wider than the interval; while the
+  joint moves the two are the same. Always ``min <= lo <= point <= hi <= max`` (NaN where
+  the worker has no band). The worker publishes kind 6 where it published kind 5; every
+  reader still reads kind 5 (an older worker's frames), as kind 6 without a band
+  (:func:`decode_interval_estimates`: ``tau_ankle_min_nm``, ``tau_ankle_max_nm`` NaN).
 - kind 3, raw actuator (72 bytes): ``t_s, x_left_m, x_right_m, v_left_m_s, v_right_m_s,
   f_left_n, f_right_n, theta_ref_rad, tau_ext_nm``; converted to kind 1 with a
   :class:`RobotGeometry` by eq. 3.1-3.2::
@@ -67,8 +78,12 @@ KIND_ESTIMATES = 2
 KIND_RAW_ACTUATOR = 3
 KIND_LOAD_CELL_VOLTS = 4
 KIND_ESTIMATES_V2 = 5
-#: Bit 0 of a kind-5 record's ``flags``: the joint may be held by friction (the ankle
-#: torque is then only known within the interval). The other bits are 0; receivers ignore them.
+KIND_ESTIMATES_V3 = 6
+#: The estimate frames with intervals (kinds 5 and 6), both read on ``estimates2``.
+INTERVAL_KINDS = (KIND_ESTIMATES_V2, KIND_ESTIMATES_V3)
+#: Bit 0 of a kind-5 or kind-6 record's ``flags``: the joint may be held by friction (the
+#: ankle torque is then only known within the interval). The other bits are 0; receivers
+#: ignore them.
 FLAG_HELD = 1
 MAX_COUNT = 1000
 
@@ -89,6 +104,11 @@ LOAD_CELL_FIELDS = SAMPLE_FIELDS[:5] + ("load_cell_v",)
 ESTIMATE_V2_FIELDS = ESTIMATE_FIELDS + ("tau_ankle_lo_nm", "tau_ankle_hi_nm",
                                         "tau_passive_lo_nm", "tau_passive_hi_nm",
                                         "tau_active_lo_nm", "tau_active_hi_nm")
+#: The proven band of the ankle torque (module docstring, kind 6).
+BAND_FIELDS = ("tau_ankle_min_nm", "tau_ankle_max_nm")
+#: Kind 6's float fields: kind 5's, then the proven band (the record ends with ``u8 flags``
+#: as kind 5's, whose float fields keep their offsets).
+ESTIMATE_V3_FIELDS = ESTIMATE_V2_FIELDS + BAND_FIELDS
 
 
 def _record_dtype(fields: tuple[str, ...]) -> np.dtype:
@@ -101,6 +121,8 @@ RAW_ACTUATOR_DTYPE = _record_dtype(RAW_ACTUATOR_FIELDS)  # 72 bytes
 LOAD_CELL_DTYPE = _record_dtype(LOAD_CELL_FIELDS)      # 48 bytes
 ESTIMATE_V2_DTYPE = np.dtype([(name, "<f8") for name in ESTIMATE_V2_FIELDS]
                              + [("flags", "<u8")])    # 96 bytes
+ESTIMATE_V3_DTYPE = np.dtype([(name, "<f8") for name in ESTIMATE_V3_FIELDS]
+                             + [("flags", "<u8")])    # 112 bytes
 
 RECORD_DTYPES = {
     KIND_SAMPLES: SAMPLE_DTYPE,
@@ -108,6 +130,7 @@ RECORD_DTYPES = {
     KIND_RAW_ACTUATOR: RAW_ACTUATOR_DTYPE,
     KIND_LOAD_CELL_VOLTS: LOAD_CELL_DTYPE,
     KIND_ESTIMATES_V2: ESTIMATE_V2_DTYPE,
+    KIND_ESTIMATES_V3: ESTIMATE_V3_DTYPE,
 }
 _REQUIRED = {
     KIND_SAMPLES: 4,            # t_s, theta, theta_dot, tau_robot
@@ -115,6 +138,7 @@ _REQUIRED = {
     KIND_RAW_ACTUATOR: 7,       # t_s, X_L, X_R, V_L, V_R, F_L, F_R
     KIND_LOAD_CELL_VOLTS: 4,
     KIND_ESTIMATES_V2: 1,       # t_s
+    KIND_ESTIMATES_V3: 1,       # t_s
 }
 
 #: Rejection reasons (``FrameError.reason``), stable strings used as counter names.
@@ -413,15 +437,32 @@ def encode_estimates_v2(first_seq: int, t_s, tau_ankle_nm, tau_passive_nm, tau_a
                         tau_passive_lo_nm, tau_passive_hi_nm, tau_active_lo_nm,
                         tau_active_hi_nm, held) -> bytes:
     """A kind-5 frame from column arrays; ``held`` (bool per sample) sets :data:`FLAG_HELD`."""
-    t_s = np.atleast_1d(np.asarray(t_s, dtype=float))
-    records = np.empty(len(t_s), ESTIMATE_V2_DTYPE)
-    for name, column in zip(ESTIMATE_V2_FIELDS, (
-            t_s, tau_ankle_nm, tau_passive_nm, tau_active_nm, tau_ankle_std_nm,
-            tau_ankle_lo_nm, tau_ankle_hi_nm, tau_passive_lo_nm, tau_passive_hi_nm,
-            tau_active_lo_nm, tau_active_hi_nm), strict=True):
+    return _encode_intervals(KIND_ESTIMATES_V2, first_seq, (
+        t_s, tau_ankle_nm, tau_passive_nm, tau_active_nm, tau_ankle_std_nm, tau_ankle_lo_nm,
+        tau_ankle_hi_nm, tau_passive_lo_nm, tau_passive_hi_nm, tau_active_lo_nm,
+        tau_active_hi_nm), held)
+
+
+def encode_estimates_v3(first_seq: int, t_s, tau_ankle_nm, tau_passive_nm, tau_active_nm,
+                        tau_ankle_std_nm, tau_ankle_lo_nm, tau_ankle_hi_nm,
+                        tau_passive_lo_nm, tau_passive_hi_nm, tau_active_lo_nm,
+                        tau_active_hi_nm, tau_ankle_min_nm, tau_ankle_max_nm, held) -> bytes:
+    """A kind-6 frame from column arrays: kind 5's columns, then the proven band."""
+    return _encode_intervals(KIND_ESTIMATES_V3, first_seq, (
+        t_s, tau_ankle_nm, tau_passive_nm, tau_active_nm, tau_ankle_std_nm, tau_ankle_lo_nm,
+        tau_ankle_hi_nm, tau_passive_lo_nm, tau_passive_hi_nm, tau_active_lo_nm,
+        tau_active_hi_nm, tau_ankle_min_nm, tau_ankle_max_nm), held)
+
+
+def _encode_intervals(kind: int, first_seq: int, columns: tuple, held) -> bytes:
+    """A kind-5 or kind-6 frame: its float ``columns`` in field order, and the held flag."""
+    dtype = RECORD_DTYPES[kind]
+    t_s = np.atleast_1d(np.asarray(columns[0], dtype=float))
+    records = np.empty(len(t_s), dtype)
+    for name, column in zip(dtype.names[:-1], (t_s, *columns[1:]), strict=True):
         records[name] = column
     records["flags"] = np.where(np.asarray(held, dtype=bool), FLAG_HELD, 0)
-    return encode_records(KIND_ESTIMATES_V2, first_seq, records)
+    return encode_records(kind, first_seq, records)
 
 
 def decode_estimates_v2(payload) -> EstimateFrame:
@@ -430,8 +471,37 @@ def decode_estimates_v2(payload) -> EstimateFrame:
     return EstimateFrame(header.first_seq, _records(payload, header))
 
 
+def decode_estimates_v3(payload) -> EstimateFrame:
+    """A kind-6 frame; ``records`` is an :data:`ESTIMATE_V3_DTYPE` view of ``payload``."""
+    header = decode_header(payload, kinds=(KIND_ESTIMATES_V3,))
+    return EstimateFrame(header.first_seq, _records(payload, header))
+
+
+def decode_interval_estimates(payload) -> EstimateFrame:
+    """A frame of either kind on ``estimates2`` (5 or 6) as :data:`ESTIMATE_V3_DTYPE`
+    records: a kind-6 frame's are a view of ``payload``; a kind-5 frame (an older worker)
+    has no proven band, so its records get ``tau_ankle_min_nm``, ``tau_ankle_max_nm`` NaN
+    (:func:`upgrade_estimates`)."""
+    header = decode_header(payload, kinds=INTERVAL_KINDS)
+    records = _records(payload, header)
+    return EstimateFrame(header.first_seq, upgrade_estimates(records))
+
+
+def upgrade_estimates(records: np.ndarray) -> np.ndarray:
+    """Kind-5 records as kind-6 ones, the proven band NaN (unknown); kind-6 records as they
+    are."""
+    if records.dtype == ESTIMATE_V3_DTYPE:
+        return records
+    out = np.empty(len(records), ESTIMATE_V3_DTYPE)
+    for name in records.dtype.names:
+        out[name] = records[name]
+    for name in BAND_FIELDS:
+        out[name] = np.nan
+    return out
+
+
 def held_flags(records: np.ndarray) -> np.ndarray:
-    """Bit 0 of each kind-5 record's ``flags``, as bools."""
+    """Bit 0 of each kind-5 or kind-6 record's ``flags``, as bools."""
     return (records["flags"] & FLAG_HELD).astype(bool)
 
 

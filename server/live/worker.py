@@ -90,7 +90,7 @@ class ZenohTransport:
         prio = {"data": z.Priority.DATA, "high": z.Priority.INTERACTIVE_HIGH,
                 "low": z.Priority.DATA_LOW}[priority]
         if key.endswith(_CACHED_SUFFIXES):   # estimates: recoverable (server/live/reliable.py)
-            # kind 5 only while someone subscribes to it (its values go to the store anyway)
+            # kind 6 only while someone subscribes to it (its values go to the store anyway)
             return reliable.CachedPublisher(self.session, key, priority=prio,
                                             when_matched=key.endswith(_CACHED_SUFFIXES[1]))
         return self.session.declare_publisher(key, congestion_control=z.CongestionControl.BLOCK,

@@ -20,7 +20,8 @@ PLOT_POINTS = 3000
 #: (a share in [0, 1]) or held by friction, and notes written beside them.
 _SHARE_KEYS = (("observable_share", "the torque was observable"),
                ("held_fraction", "the joint was held by friction"),
-               ("coverage_95", "the 95 % interval held the load-cell torque"))
+               ("coverage_95", "the 95 % interval held the load-cell torque"),
+               ("coverage_proven", "the proven range held the load-cell torque"))
 
 
 def generator() -> str:
@@ -34,6 +35,23 @@ def _phase_label(p: Mapping[str, Any]) -> str:
     return f"Phase {int(p.get('index', 0)) + 1} ({p.get('mode', '')})"
 
 
+def _finite(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v))
+
+
+def width_note(row: Mapping[str, Any]) -> str | None:
+    """How wide the two levels were in a metrics row, in words (None without either): the
+    95 % interval, and the proven range (a session recorded before it has none)."""
+    w95, wp = row.get("mean_width_95_nm"), row.get("mean_width_proven_nm")
+    if not _finite(w95):
+        return None
+    text = f"the 95 % interval was {w95:.2f} N m wide on average"
+    if _finite(wp):
+        text += (f", the proven range {wp:.2f} N m (while the joint is held, what the "
+                 "robot's data prove; while it moves, the interval)")
+    return text + "."
+
+
 def observability_notes(phases: list[Mapping[str, Any]],
                         events: list[Mapping[str, Any]]) -> list[str]:
     """What the stored metrics and events say about how well the torque was seen."""
@@ -42,8 +60,11 @@ def observability_notes(phases: list[Mapping[str, Any]],
         row = p.get("metrics") or {}
         for key, what in _SHARE_KEYS:
             v = row.get(key)
-            if isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v):
+            if _finite(v):
                 notes.append(f"{_phase_label(p)}: {what} {100 * v:.0f} % of the time.")
+        width = width_note(row)
+        if width is not None:
+            notes.append(f"{_phase_label(p)}: {width}")
         extra = row.get("notes", row.get("note"))
         for n in [extra] if isinstance(extra, str) else (extra or []):
             notes.append(f"{_phase_label(p)}: {n}")

@@ -12,7 +12,9 @@ The bundle holds one ``Patient`` carrying only the pseudonymous subject code (an
   ``component``s its standard uncertainty (same unit) and its value in each phase;
 - one ``Observation`` "waveform summary" whose ``valueQuantity`` is the recorded
   duration and whose ``component``s summarise the signals (samples, angle range,
-  RMS and peak robot and ankle torque).
+  RMS and peak robot and ankle torque) and how sure the ankle torque was: the mean width
+  of its 95 % interval and of its proven range (while the joint is held by friction, what
+  the robot's data prove; while it moves, the interval), each where the session has it.
 
 Codes. LOINC has range-of-motion terms for named goniometric movements (for example
 41387-2, shoulder external rotation active range of motion), but we found no LOINC
@@ -145,6 +147,11 @@ _WAVEFORM_PARTS = (
     ("rms_ankle_nm", "ankle-torque-rms", "RMS ankle torque (estimate)", "N m", "N.m", 1.0),
     ("peak_ankle_nm", "ankle-torque-peak", "Peak ankle torque magnitude (estimate)", "N m",
      "N.m", 1.0),
+    ("mean_width_95_nm", "ankle-torque-interval-mean-width",
+     "Mean width of the ankle torque's 95 % interval", "N m", "N.m", 1.0),
+    ("mean_width_proven_nm", "ankle-torque-proven-range-mean-width",
+     "Mean width of the ankle torque's proven range (joint held: what the robot's data "
+     "prove)", "N m", "N.m", 1.0),
 )
 
 

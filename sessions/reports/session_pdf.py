@@ -13,12 +13,14 @@ input always gives the same bytes (the creation date is the session's). Input::
      "overall":  {the session's "all" row, same shape} | None,
      "series":   {"t_s": [...], "theta_rad", "theta_ref_rad", "tau_robot_nm", "tau_ankle_nm",
                   "tau_ankle_lo_nm", "tau_ankle_hi_nm" (or "tau_ankle_std_nm"),
+                  "tau_ankle_min_nm", "tau_ankle_max_nm" (the proven range),
                   "tau_passive_nm", "tau_active_nm"}   (decimated for plotting; any may be absent)
      "notes":    ["observability note", ...],
      "generator": "Talus 0.1.0"}
 
 Pages: (1) the session, its phases and the session's metrics; (2) the metrics per
-phase; (3) angle, robot and ankle torque with its 95 % band, the passive/active split;
+phase; (3) angle, robot and ankle torque with its 95 % band inside the proven range (lighter),
+the passive/active split;
 (4) the torque-angle curves, the work per repetition and the observability notes.
 """
 
@@ -37,6 +39,8 @@ from sessions.reports.catalogue import DEG, METRICS, value
 #: Phase columns per table on the per-phase page.
 PHASES_PER_TABLE = 5
 Z95 = 1.959964
+#: The proven range's legend, in the words of the dashboard's plots (web/src/bands.js).
+PROVEN_LABEL = "proven range (joint held: what the robot's data prove)"
 
 
 def _arr(series: Mapping[str, Any], key: str) -> np.ndarray | None:
@@ -95,9 +99,10 @@ def _shade_phases(ax, phases: Sequence[Mapping[str, Any]], t0: float, t_last: fl
                     fontsize=6.5, va="top", ha="left", color="#444444")
 
 
-def _legend(ax) -> None:
-    """The legend above the axes, right of the title, so it hides no data."""
-    ax.legend(fontsize=7, loc="lower right", bbox_to_anchor=(1.0, 1.0), ncols=3,
+def _legend(ax, ncols: int = 3) -> None:
+    """The legend above the axes, right of the title, so it hides no data (fewer columns
+    where a long entry would reach the title)."""
+    ax.legend(fontsize=7, loc="lower right", bbox_to_anchor=(1.0, 1.0), ncols=ncols,
               frameon=False, borderaxespad=0.2)
 
 
@@ -129,6 +134,12 @@ def _time_plots(report: Mapping[str, Any]):
     std = _arr(s, "tau_ankle_std_nm")
     if ank is not None and (lo is None or hi is None) and std is not None:
         lo, hi = ank - Z95 * std, ank + Z95 * std
+    mn, mx = _arr(s, "tau_ankle_min_nm"), _arr(s, "tau_ankle_max_nm")
+    if mn is not None and mx is not None:
+        # lighter than the interval: the wider statement of what the robot's data prove,
+        # not where the torque most likely is
+        ax2.fill_between(tr, mn, mx, color="#c0392b", alpha=0.07, lw=0,
+                         label=PROVEN_LABEL)
     if lo is not None and hi is not None:
         ax2.fill_between(tr, lo, hi, color="#c0392b", alpha=0.18, lw=0,
                          label="95 % interval")
@@ -138,7 +149,7 @@ def _time_plots(report: Mapping[str, Any]):
     if ank is not None:
         ax2.plot(tr, ank, color="#c0392b", lw=1.0, label="ankle (estimate)")
     ax2.set_ylabel("torque (N m)", fontsize=8)
-    _legend(ax2)
+    _legend(ax2, ncols=2 if mn is not None and mx is not None else 3)
 
     pas, act = _arr(s, "tau_passive_nm"), _arr(s, "tau_active_nm")
     if pas is not None:
@@ -318,9 +329,12 @@ def render_session_report(report: Mapping[str, Any]) -> bytes:
     else:
         pdf.figure(fig)
         pdf.paragraph("Shaded spans are the phases (label: number and mode). The band is the "
-                      "estimate's 95 % interval. The passive part is what the subject's "
-                      "identified passive stiffness predicts; the active part is the rest.",
-                      size=8, style="I")
+                      "estimate's 95 % interval; the lighter band around it, where the "
+                      "session has one, is the proven range: while the joint is held by "
+                      "friction, what the robot's data prove about the ankle torque (wider "
+                      "than the interval), while it moves the interval itself. The passive "
+                      "part is what the subject's identified passive stiffness predicts; the "
+                      "active part is the rest.", size=8, style="I")
 
     # -- page 4: torque-angle, repetitions, notes ------------------------------------
     pdf.add_page()

@@ -14,6 +14,17 @@ Beside them, how sure the estimate was (:func:`observability`):
   inside the 95 % interval ``[tau_ankle_lo_nm, tau_ankle_hi_nm]``; None without;
 - ``note``: when less than :data:`MIN_OBSERVABLE_SHARE` of a phase was observable, what
   to do about it (the therapist can raise K_v, or ask for larger movements).
+
+and how wide the two levels of honesty were (:func:`band_summary`):
+
+- ``mean_width_95_nm``: the 95 % interval's mean width ``hi - lo``;
+- ``mean_width_proven_nm``: the proven band's mean width ``max - min`` (what the robot's
+  data prove while the joint is held, the interval while it moves), None for a session
+  recorded before the band;
+- ``coverage_proven``: with a load cell, the share of samples whose measured torque lies
+  inside the proven band; None without.
+
+Each is over the samples that have it (both edges finite, and a load cell for coverage).
 """
 
 from __future__ import annotations
@@ -47,6 +58,22 @@ def observability(held: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     coverage = float(np.mean((y[ok] >= lo[ok]) & (y[ok] <= hi[ok]))) if ok.any() else None
     return {"observable_share": share, "coverage_95": coverage,
             "note": observability_note(share)}
+
+
+def band_summary(lo: np.ndarray, hi: np.ndarray, mn: np.ndarray | None,
+                 mx: np.ndarray | None, tau_ext: np.ndarray) -> dict[str, Any]:
+    """``mean_width_95_nm``, ``mean_width_proven_nm`` and ``coverage_proven`` of one phase
+    (module docstring); ``mn``, ``mx`` None (no band channel) read as no band."""
+    lo, hi, y = (np.asarray(a, dtype=float) for a in (lo, hi, tau_ext))
+    mn, mx = (np.full(lo.shape, np.nan) if a is None else np.asarray(a, dtype=float)
+              for a in (mn, mx))
+    ok95 = np.isfinite(lo) & np.isfinite(hi)
+    okp = np.isfinite(mn) & np.isfinite(mx)
+    okc = okp & np.isfinite(y)
+    return {"mean_width_95_nm": float(np.mean(hi[ok95] - lo[ok95])) if ok95.any() else None,
+            "mean_width_proven_nm": float(np.mean(mx[okp] - mn[okp])) if okp.any() else None,
+            "coverage_proven": float(np.mean((y[okc] >= mn[okc]) & (y[okc] <= mx[okc])))
+            if okc.any() else None}
 
 
 def observability_note(observable_share: float | None) -> str | None:
@@ -92,6 +119,11 @@ def _summary(data: Mapping[str, np.ndarray], idx: np.ndarray | None) -> dict[str
                 out["lag_window_s"] = LAG_WINDOW_SAMPLES * dt
     out.update(observability(a["held"], a["tau_ankle_lo_nm"], a["tau_ankle_hi_nm"],
                              a["tau_ext_nm"]))
+    band = [None if data.get(c) is None else np.asarray(data[c] if idx is None
+                                                        else data[c][idx], dtype=float)
+            for c in ("tau_ankle_min_nm", "tau_ankle_max_nm")]
+    out.update(band_summary(a["tau_ankle_lo_nm"], a["tau_ankle_hi_nm"], *band,
+                            a["tau_ext_nm"]))
     return out
 
 

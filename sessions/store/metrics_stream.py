@@ -11,7 +11,9 @@ running sums (:class:`Accumulator`), so memory stays under a few MB whatever the
 - peak |active|, |passive| (running maxima), their means, the range of motion (running
   min and max of theta);
 - ``observable_share`` from the held flag, ``coverage_95`` from the 95 % band
-  (:func:`sessions.store.metrics.observability`);
+  (:func:`sessions.store.metrics.observability`); the mean widths of the 95 % interval and
+  of the proven band and the proven band's coverage
+  (:func:`sessions.store.metrics.band_summary`), from running sums;
 - the dynamometry metrics (:class:`estimation.dynamometry.DynamometryAccumulator`, under
   ``"dynamometry"``): exact running peaks and means, and block means of 50 ms for the
   cycles, the passive stiffness and the torque-angle curve (under 10 MB an hour);
@@ -86,6 +88,12 @@ class Accumulator:
     held_n: int = 0
     cover_in: int = 0
     cover_n: int = 0
+    width95_sum: float = 0.0
+    width95_n: int = 0
+    widthp_sum: float = 0.0
+    widthp_n: int = 0
+    cover_p_in: int = 0
+    cover_p_n: int = 0
     _lag_parts: list = field(default_factory=list)
     _lag: dict | None = None
     _lag_due: bool = False
@@ -129,12 +137,31 @@ class Accumulator:
         okc = np.isfinite(lo) & np.isfinite(hi) & np.isfinite(ext)
         self.cover_in += int(((ext[okc] >= lo[okc]) & (ext[okc] <= hi[okc])).sum())
         self.cover_n += int(okc.sum())
+        self._add_band(lo, hi, b, ext)
         if self.lag_bounds is not None and self._lag is None:
             keep = (t >= self.lag_bounds[0]) & (t <= self.lag_bounds[1])
             if keep.any():                # as stored (float32): half the float64 copies
                 self._lag_parts.append((t[keep], b["tau_ankle_nm"][keep],
                                         b["tau_ext_nm"][keep]))
             self._lag_due = bool(t[-1] > self.lag_bounds[1])   # past the window: settle()
+
+    def _add_band(self, lo: np.ndarray, hi: np.ndarray, b: Mapping[str, np.ndarray],
+                  ext: np.ndarray) -> None:
+        """The sums of :func:`sessions.store.metrics.band_summary` (a batch without the
+        band's channels counts as one without a band)."""
+        ok95 = np.isfinite(lo) & np.isfinite(hi)
+        self.width95_sum += float(np.sum(hi[ok95] - lo[ok95]))
+        self.width95_n += int(ok95.sum())
+        if b.get("tau_ankle_min_nm") is None or b.get("tau_ankle_max_nm") is None:
+            return
+        mn = b["tau_ankle_min_nm"].astype(float)
+        mx = b["tau_ankle_max_nm"].astype(float)
+        okp = np.isfinite(mn) & np.isfinite(mx)
+        self.widthp_sum += float(np.sum(mx[okp] - mn[okp]))
+        self.widthp_n += int(okp.sum())
+        okc = okp & np.isfinite(ext)
+        self.cover_p_in += int(((ext[okc] >= mn[okc]) & (ext[okc] <= mx[okc])).sum())
+        self.cover_p_n += int(okc.sum())
 
     def settle(self) -> None:
         """Compute the lag once the pass has left its window, and drop the window's
@@ -192,6 +219,11 @@ class Accumulator:
         out.update({"observable_share": share,
                     "coverage_95": self.cover_in / self.cover_n if self.cover_n else None,
                     "note": note(share) if note is not None else None})
+        out.update({
+            "mean_width_95_nm": self.width95_sum / self.width95_n if self.width95_n else None,
+            "mean_width_proven_nm": self.widthp_sum / self.widthp_n if self.widthp_n
+            else None,
+            "coverage_proven": self.cover_p_in / self.cover_p_n if self.cover_p_n else None})
         return out
 
 

@@ -1,8 +1,9 @@
 """How sure the estimate is, in chromium against the real stack: the live and review plots
-draw the 95 % interval as a band and shade the spans where the joint is held by friction
-(the simulated robot's joint sticks at every turn, even at a tenth of the thesis's
-friction), with the legend in plain words, and the per-phase tables show the observable
-share. Screenshots go to test-artifacts/ (live-intervals.png, review-intervals.png).
+draw the 95 % interval as a band, the proven range lighter around it, and shade the spans
+where the joint is held by friction (the simulated robot's joint sticks at every turn, even
+at a tenth of the thesis's friction), with the legend in plain words, and the per-phase
+tables show the observable share. Screenshots go to test-artifacts/ (live-intervals.png,
+review-intervals.png).
 
 Waits are on page state with generous timeouts, never for a fixed time.
 """
@@ -29,6 +30,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.timeout(300)]
 
 WAIT_S = 60.0
 HELD_TEXT = "held by friction: the ankle torque is only known within the band"
+PROVEN_TEXT = "proven range (joint held: what the robot's data prove)"
 STATE: dict = {}
 
 
@@ -67,13 +69,15 @@ def _sample_time_passes(page, seconds: float) -> None:
 
 
 def _check_band_and_shade(page) -> None:
-    """The band has width, held spans are drawn on both torque plots, the legend says so."""
+    """The band has width, held spans are drawn on both torque plots, the legend says so
+    (the 95 % interval, the proven range around it, the held spans)."""
     _wait(page, "window.__talus.bandPoints > 20")
     _wait(page, "window.__talus.heldSpans >= 1")
     _wait(page, "window.__talus.heldDrawn.ankle >= 1 && window.__talus.heldDrawn.parts >= 1")
     legend = page.inner_text("#band-legend")
-    assert HELD_TEXT in legend and "95 % interval" in legend
+    assert HELD_TEXT in legend and "95 % interval" in legend and PROVEN_TEXT in legend
     assert page.is_visible("#band-legend .swatch.held")
+    assert page.is_visible("#band-legend .swatch.proven")
 
 
 def test_live_plot_draws_the_band_and_the_held_spans(browser_ctx):
@@ -153,6 +157,9 @@ def test_review_draws_the_stored_band_and_held_spans(browser_ctx):
     review.goto(f"{base}/sessions/{sid}")
     _wait(review, "window.__talus.loads >= 1")
     _check_band_and_shade(review)
+    # the stored proven range shows beyond the interval where the joint was held after a
+    # break-away measured the torque (a third of this session's samples)
+    _wait(review, "window.__talus.provenPoints > 20")
     cell = _wait(review, "(() => { const r = [...document.querySelectorAll('#metrics tbody tr')]"
                          ".find(r => r.children[0].textContent === 'passive');"
                          " return r && r.children[7].textContent; })()")

@@ -30,6 +30,12 @@ def _data(n, seed=3, lag_samples=7):
     d["held"] = (rng.random(n) < 0.3).astype(float)
     d["tau_ankle_lo_nm"] = d["tau_ankle_nm"] - 0.1
     d["tau_ankle_hi_nm"] = d["tau_ankle_nm"] + 0.1
+    # the proven band: wider while held, unknown on a stretch (a chunk recorded before it)
+    wide = np.where(d["held"] > 0.5, 0.4, 0.1)
+    d["tau_ankle_min_nm"] = d["tau_ankle_nm"] - wide
+    d["tau_ankle_max_nm"] = d["tau_ankle_nm"] + wide
+    d["tau_ankle_min_nm"][n // 5:n // 4] = np.nan
+    d["tau_ankle_max_nm"][n // 5:n // 4] = np.nan
     for c in ("tau_ext_nm", "theta_rad", "tau_active_nm", "held"):
         d[c][rng.random(n) < 0.02] = np.nan                   # gaps in some channels
     return d
@@ -61,6 +67,21 @@ def test_streamed_metrics_equal_the_whole_array_ones():
         _close(per[k], _summary(d, np.flatnonzero(where == k)))
     _close(total, _summary(d, None))
     assert per[0]["lag_s"] == pytest.approx(7 / 2000.0, abs=2e-4)   # the lag we built in
+    assert total["mean_width_proven_nm"] > total["mean_width_95_nm"] == pytest.approx(0.2)
+    assert total["coverage_proven"] >= total["coverage_95"]
+
+
+def test_streamed_metrics_without_the_band_channels():
+    """Batches without the band's channels (as an older caller hands them) give no band's
+    width or coverage, the same as the whole-array computation."""
+    d = _data(6000)
+    del d["tau_ankle_min_nm"], d["tau_ankle_max_nm"]
+    phases = [(0, "passive", 0.0, math.inf)]
+    per, total = ms.summarize_stream(_batches(d, 1000), phases, [0], True,
+                                     float(d["t_s"][0]), float(d["t_s"][-1]))
+    _close(total, _summary(d, None))
+    assert total["mean_width_proven_nm"] is None and total["coverage_proven"] is None
+    assert total["mean_width_95_nm"] == pytest.approx(0.2)
 
 
 def _close_dyn(a, b, path="dynamometry"):
@@ -117,7 +138,8 @@ def test_a_long_phase_takes_its_lag_from_the_middle_window_only():
     assert per[0]["lag_window_s"] == pytest.approx(10.0, abs=1e-3)
     assert per[0]["lag_s"] == pytest.approx(11 / 2000.0, abs=2e-4)
     assert per[0]["lag_s"] == pytest.approx(whole["lag_s"], abs=2e-4)
-    for k in ("rmse_nm", "e_percent", "rom_rad", "observable_share", "coverage_95"):
+    for k in ("rmse_nm", "e_percent", "rom_rad", "observable_share", "coverage_95",
+              "mean_width_95_nm", "mean_width_proven_nm", "coverage_proven"):
         assert per[0][k] == pytest.approx(whole[k], rel=1e-9), k
 
 

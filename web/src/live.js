@@ -9,6 +9,7 @@ import { RobotController } from "./controller.js";
 import { trackedText } from "./identification.js";
 import {
   ACTIVE_FILL, BAND_FILL, bandLegend, edge, heldShade, heldSpans, PASSIVE_FILL, pct,
+  PROVEN_FILL, provenPoints,
 } from "./bands.js";
 
 const WINDOW_S = 10;
@@ -152,13 +153,17 @@ plotsBox.append(signCaption());
 let spans = [];
 stats.heldDrawn = { ankle: 0, parts: 0 };
 stats.bandPoints = 0;
+stats.provenPoints = 0;
 const shade = (name) => heldShade(() => spans, (n) => { stats.heldDrawn[name] = n; });
 const plots = {
   angle: anglePlot,
   robot: mk("Robot torque", "N·m", [line("τ robot", COLORS.robot)]),
-  ankle: mk("Estimated ankle torque (95 % interval band)", "N·m", [line("τ ankle", COLORS.ankle),
-    edge("95 % low"), edge("95 % high")],
-  { bands: [{ series: [3, 2], fill: BAND_FILL }], plugins: [shade("ankle")] }),
+  // the proven range (series 4, 5) drawn lighter around the 95 % interval (2, 3)
+  ankle: mk("Estimated ankle torque (95 % interval band, proven range around it)", "N·m", [
+    line("τ ankle", COLORS.ankle), edge("95 % low"), edge("95 % high"), edge("proven low"),
+    edge("proven high")],
+  { bands: [{ series: [5, 4], fill: PROVEN_FILL }, { series: [3, 2], fill: BAND_FILL }],
+    plugins: [shade("ankle")] }),
   parts: mk("Passive and active parts (95 % bands)", "N·m", [line("passive", COLORS.passive),
     line("active", COLORS.active), edge("passive low"), edge("passive high"),
     edge("active low"), edge("active high")],
@@ -183,7 +188,7 @@ class Cols {
   get last() { const x = this.cols[0]; return x.length ? x[x.length - 1] : null; }
 }
 const sBuf = new Cols(4); // t, theta(deg), ref(deg), tau_robot
-const eBuf = new Cols(11); // t, tau, lo, hi, pas, act, plo, phi, alo, ahi, held
+const eBuf = new Cols(13); // t, tau, lo, hi, pas, act, plo, phi, alo, ahi, held, min, max
 let dirty = false;
 let newBuckets = []; // bucket starts first shown in the next draw (latency)
 let latest = {};
@@ -207,12 +212,15 @@ function onData(f) {
   if (f.e) {
     const { t, tau, lo, hi, pas, act } = f.e;
     const none = t.map(() => null);
-    const { plo = none, phi = none, alo = none, ahi = none, held = none } = f.e;
+    // an older worker (kind 5) or server sends no proven range: none is drawn
+    const {
+      plo = none, phi = none, alo = none, ahi = none, held = none, min = none, max = none,
+    } = f.e;
     for (let i = 0; i < t.length; i++) {
       for (const j of [0, 1]) {
         const k = 2 * i + j;
         eBuf.push([t[i] + j * w / 2, tau[k], lo[i], hi[i], pas[k], act[k], plo[i], phi[i],
-          alo[i], ahi[i], held[i]]);
+          alo[i], ahi[i], held[i], min[i], max[i]]);
       }
     }
     const k = tau.length - 1;
@@ -258,13 +266,14 @@ function draw() {
   if (!dirty) return;
   dirty = false;
   const [st, th, rf, tr] = sBuf.cols;
-  const [et, tau, lo, hi, pas, act, plo, phi, alo, ahi, held] = eBuf.cols;
+  const [et, tau, lo, hi, pas, act, plo, phi, alo, ahi, held, pmin, pmax] = eBuf.cols;
   spans = heldSpans(et, held);
   stats.heldSpans = spans.length;
   stats.bandPoints = lo.reduce((n, v, i) => n + (v != null && hi[i] != null && hi[i] > v), 0);
+  stats.provenPoints = provenPoints(lo, hi, pmin, pmax);
   plots.angle.setData([st, th, rf]);
   plots.robot.setData([st, tr]);
-  plots.ankle.setData([et, tau, lo, hi]);
+  plots.ankle.setData([et, tau, lo, hi, pmin, pmax]);
   plots.parts.setData([et, pas, act, plo, phi, alo, ahi]);
   setText("r-angle", fmt(latest.theta == null ? null : latest.theta * DEG, 1));
   setText("r-ref", fmt(latest.ref == null ? null : latest.ref * DEG, 1));

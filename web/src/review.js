@@ -8,6 +8,7 @@ import {
 } from "./common.js";
 import {
   ACTIVE_FILL, BAND_FILL, bandLegend, edge, heldShade, heldSpans, PASSIVE_FILL, pct,
+  PROVEN_FILL, provenPoints,
 } from "./bands.js";
 
 await chrome("sessions");
@@ -120,10 +121,14 @@ const shade = (name) => heldShade(() => spans, (n) => { stats.heldDrawn[name] = 
 const plots = [
   anglePlot,
   mk("Robot torque", "N·m", [line("τ robot", COLORS.robot)]),
-  mk("Estimated ankle torque (95 % interval band) and load cell", "N·m", [
-    line("τ ankle", COLORS.ankle), edge("95 % low"), edge("95 % high"),
-    line("τ load cell", "#555", { width: 1, dash: [2, 3] })],
-  { bands: [{ series: [3, 2], fill: BAND_FILL }], plugins: [shade("ankle")] }),
+  // the proven range (series 4, 5) drawn lighter around the 95 % interval (2, 3), under
+  // the load cell's line
+  mk("Estimated ankle torque (95 % interval band, proven range around it) and load cell",
+    "N·m", [line("τ ankle", COLORS.ankle), edge("95 % low"), edge("95 % high"),
+      edge("proven low"), edge("proven high"),
+      line("τ load cell", "#555", { width: 1, dash: [2, 3] })],
+    { bands: [{ series: [5, 4], fill: PROVEN_FILL }, { series: [3, 2], fill: BAND_FILL }],
+      plugins: [shade("ankle")] }),
   mk("Passive and active parts (95 % bands)", "N·m", [line("passive", COLORS.passive),
     line("active", COLORS.active), edge("passive low"), edge("passive high"),
     edge("active low"), edge("active high")],
@@ -210,13 +215,17 @@ function draw() {
     : tau.map((v, i) => (v == null || std[i] == null ? null : v - 1.96 * std[i]));
   const hi = stored ? c.tau_ankle_hi_nm
     : tau.map((v, i) => (v == null || std[i] == null ? null : v + 1.96 * std[i]));
+  // the stored proven range; a session recorded before it has none (all null): not drawn
+  const pmin = nul(c.tau_ankle_min_nm);
+  const pmax = nul(c.tau_ankle_max_nm);
   spans = heldSpans(t, nul(c.held));
   stats.heldSpans = spans.length;
   stats.bandPoints = lo.reduce((n, v, i) => n + (v != null && hi[i] != null && hi[i] > v), 0);
+  stats.provenPoints = provenPoints(lo, hi, pmin, pmax);
   const sets = [
     [t, deg(c.theta_rad), deg(c.theta_ref_rad)],
     [t, nul(c.tau_robot_nm)],
-    [t, tau, lo, hi, nul(c.tau_ext_nm)],
+    [t, tau, lo, hi, pmin, pmax, nul(c.tau_ext_nm)],
     [t, nul(c.tau_passive_nm), nul(c.tau_active_nm), nul(c.tau_passive_lo_nm),
       nul(c.tau_passive_hi_nm), nul(c.tau_active_lo_nm), nul(c.tau_active_hi_nm)],
   ];

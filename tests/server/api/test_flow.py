@@ -104,6 +104,9 @@ def test_session_lifecycle_and_review(client, auth, store, new_code):
     assert body["decimated"] and body["n"] <= 400
     assert max(body["columns"]["tau_ext_nm"]) == 40.0
     assert min(body["columns"]["theta_rad"]) == np.float32(smp["theta_rad"].min())
+    # recorded without intervals: the proven band's columns are there, empty
+    assert set(body["columns"]["tau_ankle_min_nm"]) == set(body["columns"]["tau_ankle_max_nm"]) \
+        == {None}
 
     prog = client.get(f"/api/v1/subjects/{sid}/progress", headers=c).json()
     rows = prog["rows"]

@@ -1,6 +1,7 @@
-"""``talus worker --conformal``: the kind-5 interval recalibrated online against the robot's
+"""``talus worker --conformal``: the kind-6 interval recalibrated online against the robot's
 load cell equals the offline recalibration (stream = batch); without a load cell it is
-the interval as it was."""
+the interval as it was. The proven band is the tracker's, widened where the recalibrated
+interval outgrew it (as ``talus estimate --conformal`` writes it)."""
 
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ def _kind5(profile, rec, conformal: bool):
                           wire.encode_records(wire.KIND_SAMPLES, i, rec[i:i + 40]))
     worker._q.put((3, None, None, 0.0))     # the stop item: run() drains the queue, returns
     worker.run()
-    return np.concatenate([wire.decode_estimates_v2(p).records
+    return np.concatenate([wire.decode_estimates_v3(p).records
                            for p in transport.sent["talus/robots/c1/estimates2"]])
 
 
@@ -63,3 +64,11 @@ def test_worker_recalibrates_against_the_load_cell(sim, load_cell):
         np.testing.assert_array_equal(got["tau_ankle_hi_nm"], base["tau_ankle_hi_nm"])
     assert (got["tau_ankle_lo_nm"] <= got["tau_ankle_nm"]).all()
     assert (got["tau_ankle_nm"] <= got["tau_ankle_hi_nm"]).all()
+    np.testing.assert_allclose(got["tau_ankle_min_nm"],
+                               np.minimum(out.tau_ankle_min_nm, ref.tau_ankle_lo_nm),
+                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(got["tau_ankle_max_nm"],
+                               np.maximum(out.tau_ankle_max_nm, ref.tau_ankle_hi_nm),
+                               rtol=1e-12, atol=1e-12)
+    assert (got["tau_ankle_min_nm"] <= got["tau_ankle_lo_nm"]).all()
+    assert (got["tau_ankle_hi_nm"] <= got["tau_ankle_max_nm"]).all()

@@ -1,6 +1,7 @@
 """The compiled per-frame path (server/live/frame_path.py) against the readable one: the same
-kind-2 and kind-5 bytes, alerts, counters and estimator state, frame after frame, for every
-estimator, through gaps, overlaps, restarts, rejected frames and alert crossings."""
+kind-2 and kind-6 bytes, alerts, counters and estimator state, frame after frame, for every
+estimator, through gaps, overlaps, restarts, rejected frames and alert crossings; and the
+proven band each path sends, the batch estimator's."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ import math
 import numpy as np
 import pytest
 
-from estimation.estimators import ESTIMATOR_NAMES, make_estimator
+from estimation.estimators import ESTIMATOR_NAMES, estimate_batch, make_estimator
+from estimation.intervals import intervals_batch
 from estimation.model import SAMPLE_TIME_S
 from estimation.profile import Profile
 from server.live import frame_path, fused, wire
@@ -106,6 +108,12 @@ def test_compiled_path_publishes_the_same_bytes_as_the_readable_one(estimator):
         key = f"talus/robots/fp1/{topic}"
         assert a.sent.get(key) == b.sent.get(key) == c.sent.get(key) == d.sent.get(key), topic
     assert len(a.sent["talus/robots/fp1/estimates2"]) > 150
+    # every interval frame is kind 6, its proven band around its interval
+    got = np.concatenate([wire.decode_estimates_v3(p).records
+                          for p in b.sent["talus/robots/fp1/estimates2"]])
+    assert np.isfinite(got["tau_ankle_min_nm"]).all()
+    assert np.all(got["tau_ankle_min_nm"] <= got["tau_ankle_lo_nm"])
+    assert np.all(got["tau_ankle_hi_nm"] <= got["tau_ankle_max_nm"])
     assert len(a.sent["talus/robots/fp1/alerts"]) >= 4       # crossings were walked
     assert ra.status(0.0)["rejected"] == rb.status(0.0)["rejected"] == {"non_finite": 1,
                                                                         "length": 1}
@@ -120,6 +128,32 @@ def test_compiled_path_publishes_the_same_bytes_as_the_readable_one(estimator):
     for x, y in zip(ra.estimator.kernel_state, rb.estimator.kernel_state, strict=True):
         np.testing.assert_array_equal(x, y)
     np.testing.assert_array_equal(ra.estimator.intervals.s, rb.estimator.intervals.s)
+
+
+@pytest.mark.parametrize("estimator", ESTIMATOR_NAMES)
+def test_every_path_sends_the_batch_estimators_proven_band(estimator):
+    """The one-call step, the five calls and the readable path, each over a stream in
+    frames: the band of ``estimate_batch`` over the whole recording (stream = batch)."""
+    rec = _records(3000)
+    payloads = [wire.encode_records(wire.KIND_SAMPLES, s, rec[s:s + 20])
+                for s in range(0, 3000, 20)]
+    args = (rec["theta_rad"], rec["theta_dot_rad_s"], rec["tau_robot_nm"])
+    profile = Profile.from_dict(DEFAULT_PROFILE)
+    ref = estimate_batch(estimator, profile, *args)
+    if ref.tau_ankle_min_nm is None:          # an estimator without intervals of its own
+        ref = intervals_batch(profile, *args, ref.tau_ankle_nm)
+    for how in ({"compiled": True}, {"compiled": True, "fused": False}, {"compiled": False}):
+        transport, _ = _run(estimator, payloads, active_limit=6.0, **how)
+        got = np.concatenate([wire.decode_estimates_v3(p).records
+                              for p in transport.sent["talus/robots/fp1/estimates2"]])
+        for name in wire.BAND_FIELDS:
+            np.testing.assert_allclose(got[name], getattr(ref, name), rtol=1e-12, atol=1e-12,
+                                       err_msg=f"{how} {name}")
+        np.testing.assert_array_equal(wire.held_flags(got), ref.held)
+    held = wire.held_flags(got)
+    assert held.any()
+    width = got["tau_ankle_max_nm"] - got["tau_ankle_min_nm"]
+    assert np.all(width[held] >= got["tau_ankle_hi_nm"][held] - got["tau_ankle_lo_nm"][held])
 
 
 @pytest.mark.parametrize("estimator", ESTIMATOR_NAMES)

@@ -170,7 +170,7 @@ def test_worker_splits_with_the_tracked_stiffness_when_asked():
         worker._q.put((3, None, None, 0.0))
         worker.run()
         sent = transport.sent["talus/robots/w6/estimates2"]
-        frames = [wire.decode_estimates_v2(p) for p in sent]
+        frames = [wire.decode_estimates_v3(p) for p in sent]
         out[split] = np.concatenate([f.records for f in frames[1:]])
     theta = rec["theta_rad"][40:]
     np.testing.assert_allclose(out[True]["tau_passive_nm"], -50.0 * theta, atol=1e-12)

@@ -87,7 +87,7 @@ def test_the_compiled_frame_path_uses_the_retuned_values():
         assert pipe.estimator.constants.damping_nm_s_per_rad == want
         assert pipe.estimator.c[2] == want == pipe.estimator.intervals.c[2]
         sent = transport.sent["talus/robots/w7/estimates2"]
-        out[case] = np.concatenate([wire.decode_estimates_v2(p).records for p in sent[1:]])
+        out[case] = np.concatenate([wire.decode_estimates_v3(p).records for p in sent[1:]])
     np.testing.assert_allclose(out["fast"]["tau_ankle_nm"], out["readable"]["tau_ankle_nm"],
                                rtol=0, atol=1e-12)
     assert not np.allclose(out["fast"]["tau_ankle_nm"], out["off"]["tau_ankle_nm"])

@@ -27,6 +27,8 @@ def test_header_and_record_sizes_match_the_contract():
     assert wire.ESTIMATE_DTYPE.itemsize == 40
     assert wire.RAW_ACTUATOR_DTYPE.itemsize == 72
     assert wire.LOAD_CELL_DTYPE.itemsize == 48
+    assert wire.ESTIMATE_V2_DTYPE.itemsize == 96
+    assert wire.ESTIMATE_V3_DTYPE.itemsize == 112
 
 
 def test_sample_frame_bytes_are_the_documented_layout():
@@ -120,7 +122,8 @@ def test_robot_id_rule():
 @settings(max_examples=400, deadline=None)
 @given(st.binary(max_size=200))
 def test_random_bytes_raise_only_frame_error(data):
-    for decode in (wire.decode_samples, wire.decode_estimates):
+    for decode in (wire.decode_samples, wire.decode_estimates,
+                   wire.decode_interval_estimates):
         try:
             decode(data)
         except FrameError as exc:

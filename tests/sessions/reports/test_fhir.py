@@ -79,6 +79,29 @@ def test_waveform_summary_components(bundle):
     assert comps["angle-max"]["code"] == "deg" and 8.0 < comps["angle-max"]["value"] < 10.0
     assert wave[0]["valueQuantity"] == {"value": 1200.0, "unit": "s", "system": UCUM,
                                         "code": "s"}
+    # metrics without intervals (a session recorded before them): no width is claimed
+    assert "ankle-torque-interval-mean-width" not in comps
+    assert "ankle-torque-proven-range-mean-width" not in comps
+
+
+def test_waveform_summary_carries_both_levels_mean_widths():
+    """The 95 % interval's and the proven range's mean widths (the stored overall row's),
+    as N m components; a session recorded before the band has only the interval's."""
+    rep = progress_report(2)
+    rep["sessions"][0]["overall"].update(mean_width_95_nm=0.8, mean_width_proven_nm=2.25)
+    rep["sessions"][1]["overall"].update(mean_width_95_nm=0.7, mean_width_proven_nm=None)
+    b = progress_bundle(rep["subject"], rep["sessions"])
+    Bundle.model_validate(json.loads(json.dumps(b)))
+    wave = [e["resource"] for e in b["entry"]
+            if e["resource"].get("code", {}).get("coding", [{}])[0].get("code")
+            == "waveform-summary"]
+    comps = [{c["code"]["coding"][0]["code"]: c["valueQuantity"] for c in w["component"]}
+             for w in wave]
+    assert comps[0]["ankle-torque-interval-mean-width"]["value"] == 0.8
+    assert comps[0]["ankle-torque-proven-range-mean-width"] == {
+        "value": 2.25, "unit": "N m", "system": UCUM, "code": "N.m"}
+    assert comps[1]["ankle-torque-interval-mean-width"]["value"] == 0.7
+    assert "ankle-torque-proven-range-mean-width" not in comps[1]
 
 
 def test_bundle_is_deterministic(bundle):
