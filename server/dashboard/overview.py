@@ -138,6 +138,11 @@ def tiles(hub, client, subjects: dict[str, dict], cursors: _Cursors, ids: list[s
             with feed.lock:
                 alerts = list(feed.alerts)
             tile["alerts"] = open_alerts(alerts)
+            # the worker's profile check: a robot that no longer fits its profile
+            pc = (feed.status or {}).get("profile_check")
+            if isinstance(pc, dict):
+                tile["profile"] = {"ok": bool(pc.get("ok")), "summary": str(pc.get("summary",
+                                                                                  ""))[:300]}
         if feed is not None:
             s = spark(feed, cur, first)
             if s is not None:

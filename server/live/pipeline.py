@@ -27,6 +27,7 @@ from server.live import wire
 from server.live.alerts import AlertChecker
 from server.live.controller_watch import for_pipeline as _controller_watch
 from server.live.intervals_adapter import IntervalSource
+from server.live.profile_watch import ProfileWatch
 from server.live.sequence import GAP, OVERLAP, RESTART, SequenceTracker
 from server.live.store_link import LiveSession
 
@@ -71,6 +72,9 @@ class RobotPipeline:
         self.alerts = AlertChecker(robot_id)
         self.controller = _controller_watch(self)     # controller state, phases (issue 14)
         self.online = _online_id.for_pipeline(self)   # tracked K, B (issue 12), or None
+        # does the robot still fit the session's profile? (friction, gravity)
+        self.profile_watch = ProfileWatch(robot_id, worker.dt_s, self._event,
+                                          widen=self._interval_profile)
         self.session: LiveSession | None = None
         self.record_offset_s = 0.0
         self.estimator = None
@@ -132,6 +136,7 @@ class RobotPipeline:
                                     session.kv_limit_nm_per_rad if session else None)
         if self.online is not None:
             self.online.set_session(session.id if session else None, profile)
+        self.profile_watch.set_session(session.id if session else None, profile)
         config = (name, tuple(sorted(params.items())), profile)
         if config == self._config:
             return
@@ -153,6 +158,20 @@ class RobotPipeline:
             self.recal = ConformalRecalibrator(w.dt_s)
         self._plain = (self.recal is None and not getattr(w, "online_id_split", False)
                        and not getattr(w, "online_id_estimator", False))
+
+    def _interval_profile(self, profile) -> None:
+        """The intervals use ``profile`` from the next sample on (the profile check's widened
+        one); the estimator keeps the session's. The trackers' constants change in place, so
+        the compiled frame paths see them, and keep the inertia and damping a retune set."""
+        from estimation.intervals import P_B, P_I, interval_constants
+        trackers = (getattr(self.estimator, "intervals", None),
+                    getattr(self.intervals, "tracker", None))
+        for tr in trackers:
+            if tr is None:
+                continue
+            c = interval_constants(profile, self.worker.dt_s)
+            c[P_I], c[P_B] = tr.c[P_I], tr.c[P_B]
+            tr.c[:] = c
 
     # -- the hot path ------------------------------------------------------------------------
     def handle(self, payload: bytes, now: float, publish: bool = True,
@@ -375,9 +394,13 @@ class RobotPipeline:
                 records["t_s"] += self.record_offset_s
             w.store_link.record(self.robot_id, self.session.id, records, estimates, first_seq)
         self.controller.on_frame(first_seq, t_s, self.record_offset_s)
+        state = self.controller.state_at(first_seq)
         if self.online is not None:
-            self.online.on_frame(t_s + self.record_offset_s, theta, tau_robot,
-                                 self.controller.state_at(first_seq))
+            self.online.on_frame(t_s + self.record_offset_s, theta, tau_robot, state)
+        self.profile_watch.on_frame(t_s + self.record_offset_s, theta,
+                                    records["theta_dot_rad_s"], tau_robot,
+                                    records["tau_ext_nm"],
+                                    state.mode if state is not None else None)
 
     def _note_outage(self, verdict, first_seq: int, t_s: float) -> None:
         """The first frame after the robot's token came back: unless the publisher restarted,
@@ -474,6 +497,7 @@ class RobotPipeline:
                 "alerts_active": self.alerts.active_kinds(),
                 "controller": self.controller.status(),
                 "identification": self.online.status() if self.online is not None else None,
+                "profile_check": self.profile_watch.status(),
                 "queue_depth": self.worker.queue_depth(), "worker_id": self.worker.worker_id,
                 "wall_time": round(time.time(), 3)}
 

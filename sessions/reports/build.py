@@ -76,6 +76,16 @@ def observability_notes(phases: list[Mapping[str, Any]],
             alerts[name] = alerts.get(name, 0) + 1
     for name, n in sorted(alerts.items()):
         notes.append(f"Safety alerts ({name}): {n} during the session.")
+    # the worker's profile check: the last word on whether the robot fitted its profile
+    checks = [e for e in events if e.get("kind") == "profile_check"]
+    if checks:
+        last = checks[-1].get("payload") or {}
+        if last.get("ok"):
+            notes.append("Profile check: the robot and subject fitted their profile.")
+        else:
+            summary = last.get("summary") or "the robot did not fit its profile"
+            notes.append(f"Profile check: {summary}; the intervals were widened by what it "
+                         f"measured.")
     interrupted = [e for e in events if e.get("kind") in ("interrupted", "interruption")]
     if interrupted:
         notes.append(f"The recording was interrupted {len(interrupted)} time(s).")

@@ -40,7 +40,7 @@ from sqlalchemy.orm import Session as OrmSession
 
 from estimation.metrics import rmse, summarize, time_lag_s
 from sessions import samples
-from sessions.models import Metric, Phase, Subject
+from sessions.models import Event, Metric, Phase, Subject
 from sessions.store.base import StoreBase
 
 #: Below this observable share a phase gets an actionable note.
@@ -175,6 +175,9 @@ class MetricsMixin(StoreBase):
                 new.append(Metric(session_id=session_id, phase_id=p.id, label=p.mode,
                                   values=per_phase[k]))
         if total is not None:
+            check = self._last_profile_check(session_id)
+            if check is not None:
+                total = {**total, "profile_check": check}
             new.append(Metric(session_id=session_id, phase_id=None, label="all",
                               values=total))
         with self.write() as s:
@@ -187,6 +190,19 @@ class MetricsMixin(StoreBase):
             sess.metrics_stale = False
             s.flush()
             return self._metrics(s, session_id)
+
+    def _last_profile_check(self, session_id: int) -> dict[str, Any] | None:
+        """The worker's last profile check of the session (its ``profile_check`` events:
+        estimation/profile_check.py), or None if it made none."""
+        with self.read() as s:
+            ev = s.scalars(sa.select(Event).where(Event.session_id == session_id,
+                                                  Event.kind == "profile_check")
+                           .order_by(Event.id.desc()).limit(1)).first()
+            if ev is None:
+                return None
+            p = dict(ev.payload or {})
+            return {"ok": bool(p.get("ok")), "findings": list(p.get("findings") or []),
+                    "summary": p.get("summary"), "t_s": ev.t_s}
 
     @staticmethod
     def _metrics(s: OrmSession, session_id: int) -> list[dict[str, Any]]:

@@ -410,3 +410,76 @@ def test_robot_page_runs_the_check_and_shows_its_history(browser_ctx):
         assert "Only a therapist or an administrator" in page.inner_text("#run-why")
     finally:
         other.close()
+
+
+# ---- the profile check: a robot that no longer fits its profile -----------------------------
+
+def test_profile_finding_on_the_live_page_the_tile_and_the_review(browser_ctx, ctx):
+    """A session whose profile has half the simulated robot's friction (the robot 'has
+    drifted' to twice its profile): the worker's profile check names the friction on the
+    live page, on the robot's overview tile, and as an event of the session."""
+    from server.cli.stack import sim_profile
+    base = browser_ctx["base"]
+    token = api_token(base)
+
+    def call(method: str, path: str, body=None):
+        req = urllib.request.Request(
+            base + "/api/v1" + path, method=method,
+            data=None if body is None else json.dumps(body).encode(),
+            headers={"Authorization": f"Bearer {token}", "Content-Type": "application/json"})
+        with urllib.request.urlopen(req) as r:
+            return json.load(r)
+
+    nominal = sim_profile()
+    f = nominal.friction
+    drifted = nominal.with_changes(friction={**f.to_dict(), "static_nm": f.static_nm / 2,
+                                             "coulomb_nm": f.coulomb_nm / 2})
+    subj = call("POST", "/subjects", {"code": "PC-01", "body_mass_kg": 70.0,
+                                      "foot_length_m": 0.26, "affected_side": "left"})
+    call("POST", f"/subjects/{subj['id']}/profiles", {"robot_id": "sim-1",
+                                                       "profile": drifted.to_dict()})
+    sid = call("POST", "/sessions", {"robot_id": "sim-1", "subject_id": subj["id"],
+                                     "estimator": "kalman"})["id"]
+    try:
+        page = ctx.new_page()
+        login(page, base, next_path="/live/sim-1")
+        expr = ("(() => { const p = document.getElementById('s-profile');"
+                " return p && !p.hidden && p.textContent.includes('above its profile'); })()")
+        _wait(page, expr, timeout_s=90.0)
+        assert "static friction" in page.inner_text("#s-profile")
+        assert page.get_attribute("#profile-robot-link", "href") == "/robots/sim-1"
+        _shot(page, "live-profile-check")
+        page.goto(base + "/robots")
+        _wait(page, "(window.__talus.robots['sim-1'] || {}).profile"
+                    " && window.__talus.robots['sim-1'].profile.includes('above its profile')")
+        assert "above its profile" in page.inner_text("[data-robot='sim-1'] .t-profile")
+        page.close()
+        events = call("GET", f"/sessions/{sid}")["events"]
+        found = [e for e in events if e["kind"] == "profile_check"]
+        assert found and found[0]["payload"]["findings"][0]["parameter"] == "friction.static_nm"
+        # a few seconds recorded after the finding, for the intervals below
+        _until(lambda: (call("GET", f"/sessions/{sid}").get("last_sample_t_s") or 0.0)
+               > found[0]["t_s"] + 4.0, what="samples after the finding")
+    finally:
+        call("POST", f"/sessions/{sid}/stop")
+    # the stopped session's metrics and its report carry the finding
+    detail = call("GET", f"/sessions/{sid}")
+    overall = next(m for m in detail["metrics"] if m["phase_id"] is None)
+    assert overall["profile_check"]["ok"] is False
+    assert overall["profile_check"]["findings"][0]["parameter"] == "friction.static_nm"
+    from sessions.reports.build import observability_notes
+    notes = observability_notes([], detail["events"])
+    assert any(n.startswith("Profile check: robot static friction") for n in notes)
+    # from the finding on, the live intervals' proven band held the friction measured
+    t_found = found[0]["t_s"]
+    req = urllib.request.Request(base + f"/api/v1/sessions/{sid}/samples?format=csv",
+                                 headers={"Authorization": f"Bearer {token}"})
+    with urllib.request.urlopen(req) as r:
+        rows = list(csv.DictReader(io.StringIO(r.read().decode())))
+    width = {"before": [], "after": []}
+    for row in rows:
+        if row.get("held") in ("1", "1.0", "True") and row["tau_ankle_min_nm"]:
+            w = float(row["tau_ankle_max_nm"]) - float(row["tau_ankle_min_nm"])
+            width["after" if float(row["t_s"]) > t_found + 0.1 else "before"].append(w)
+    assert width["before"] and width["after"]
+    assert np.median(width["after"]) > np.median(width["before"]) + f.static_nm

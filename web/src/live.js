@@ -97,7 +97,9 @@ app.append(
           el("div", {}, "Rejected", el("b", { id: "s-rejected" }, "—"))),
         el("p", { class: "muted", id: "s-worker", style: "margin:.6rem 0 0" }, ""),
         // the worker's online identification (issue 12): tracked K and B, 95 % bands
-        el("p", { class: "muted", id: "s-ident", style: "margin:.3rem 0 0" }, "")),
+        el("p", { class: "muted", id: "s-ident", style: "margin:.3rem 0 0" }, ""),
+        // does the robot still fit the session's profile? (the worker's profile check)
+        el("p", { class: "profile-check", id: "s-profile", hidden: "" }, "")),
       el("div", { class: "card", id: "view3d" }, el("div", { class: "row",
         style: "justify-content:space-between" }, el("h2", {}, "3D view"),
       el("button", { class: "ghost", id: "toggle-3d", onclick: () => toggle3d() }, "Hide"))),
@@ -323,6 +325,7 @@ function showState(st) {
       w.session_id}` : ""}${w.queue_depth ? ` · queue ${w.queue_depth}` : ""}`
     : "No status from the estimation worker.")) + notice);
   setText("s-ident", stale ? "" : trackedText(w.identification));
+  showProfileCheck(stale ? null : w.profile_check);
   // an alert raised before this page opened still shows (the worker lists active kinds)
   for (const kind of w.alerts_active || []) {
     if (!activeAlerts.has(kind)) {
@@ -612,3 +615,25 @@ renderRecording();
 loadChoices();
 connect();
 robotCtl.start();
+
+// The worker's profile check: hidden until it has looked; a finding in plain words, with a
+// link to the robot's page where the robot check is run.
+function showProfileCheck(pc) {
+  const p = document.getElementById("s-profile");
+  if (!p) return;
+  if (!pc) {
+    p.hidden = true;
+    return;
+  }
+  p.hidden = false;
+  p.classList.toggle("bad", !pc.ok);
+  const text = pc.ok ? "Profile check: the robot and subject fit their profile."
+    : `Profile check: ${pc.summary}.`;
+  if (p.dataset.text === text) return;
+  p.dataset.text = text;
+  p.replaceChildren(text);
+  if (!pc.ok && robotFromPath) {
+    p.append(" ", el("a", { href: `/robots/${encodeURIComponent(robotFromPath)}`,
+      id: "profile-robot-link" }, "Open the robot's page"));
+  }
+}

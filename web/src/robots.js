@@ -38,6 +38,8 @@ function tileFor(id) {
   const canvas = el("canvas", { class: "spark", width: 320, height: 70,
     "aria-label": `active torque of ${id}` });
   const alerts = el("ul", { class: "t-alerts" });
+  // the worker's profile check, when it has found the robot off its profile
+  const profile = el("p", { class: "t-profile bad", hidden: "" });
   const root = el("a", { class: "card tile", href: `/live/${encodeURIComponent(id)}`,
     "data-robot": id },
   el("div", { class: "row", style: "justify-content:space-between" },
@@ -47,8 +49,9 @@ function tileFor(id) {
     el("div", {}, "Mode", fields.mode),
     el("div", {}, "K_v (N·m/rad)", fields.kv),
     el("div", {}, "Active (N·m)", fields.act)),
-  canvas, alerts);
+  canvas, profile, alerts);
   t = { id, root, canvas, ctx: canvas.getContext("2d", { alpha: false }), fields, alerts,
+    profile,
     t: [], a: [], lo: [],
     hi: [], dirty: true, alertSig: "" };
   tiles.set(id, t);
@@ -97,6 +100,11 @@ function update(r) {
     }
     t.dirty = true;
   }
+  const off = r.profile && !r.profile.ok ? r.profile.summary : "";
+  if (t.profile.textContent !== off) {
+    t.profile.textContent = off;
+    t.profile.hidden = !off;
+  }
   const sig = JSON.stringify((r.alerts || []).map((a) => a.serial));
   if (sig !== t.alertSig) {
     t.alertSig = sig;
@@ -104,7 +112,7 @@ function update(r) {
       el("li", { class: "alert", "data-kind": a.kind }, `${a.kind}: ${a.message || ""}`)));
     t.root.classList.toggle("alerting", (r.alerts || []).length > 0);
   }
-  stats.robots[r.id] = { link: r.link, subject: r.subject, controller: c,
+  stats.robots[r.id] = { link: r.link, subject: r.subject, controller: c, profile: off,
     alerts: (r.alerts || []).map((a) => a.kind), points: t.t.length };
 }
 

@@ -1,0 +1,108 @@
+"""The profile check while a session runs: does the robot still fit its profile?
+
+The worker keeps, per robot and session, the samples where the ankle torque is known: the
+load cell's, or the passive phases' (the controller's mode says which; the profile's
+impedance gives ``-K theta`` there). Every :data:`CHECK_EVERY_S` of such samples it runs
+:func:`estimation.profile_check.check` over the last :data:`WINDOW_S` of them. When the
+findings change (a parameter named or cleared) the session gets a ``profile_check`` event
+with the result (the first check's too, found or not: the session's record says it was
+checked), the intervals are built from the profile widened by what it measured (or from the
+session's profile again once the robot fits it), and the robot's status JSON carries ``profile_check`` (``ok``, the
+findings, one plain line for the therapist): the live page and the overview tile show it.
+
+The check runs on the worker's thread but only every ten seconds of data and over a bounded
+window (a few tens of milliseconds); it never touches the estimate of the frame at hand.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import numpy as np
+
+from estimation.profile import Profile
+from estimation.profile_check import ProfileCheck, check, widened
+
+log = logging.getLogger("talus.worker")
+
+#: Seconds of known-torque samples between two checks.
+CHECK_EVERY_S = 10.0
+#: The check looks at the last this many seconds of known-torque samples.
+WINDOW_S = 240.0
+
+
+class ProfileWatch:
+    """The profile check of one robot's live session."""
+
+    def __init__(self, robot_id: str, dt_s: float, event, widen=None):
+        self.robot_id = robot_id
+        self.dt_s = dt_s
+        self._event = event
+        #: ``widen(profile)``: the intervals from now on use this profile (the session's,
+        #: widened by what the check measured, or the session's again once it fits)
+        self._widen = widen
+        self.session_id: int | None = None
+        self.profile: Profile | None = None
+        self.result: ProfileCheck | None = None
+        self._cap = int(round(WINDOW_S / dt_s))
+        self._buf = np.empty((5, 0))
+        self._since = 0
+
+    def set_session(self, session_id: int | None, profile: Profile | None) -> None:
+        """A new session (or profile) starts a new check."""
+        if session_id == self.session_id and profile == self.profile:
+            return
+        self.session_id, self.profile = session_id, profile
+        self.result = None
+        self._buf = np.empty((5, 0))
+        self._since = 0
+
+    def on_frame(self, t_s, theta, theta_dot, tau_robot, tau_ext, mode: str | None) -> None:
+        """One frame of samples (``tau_ext``: the load cell's, NaN where none) under the
+        controller's ``mode`` (None: unknown)."""
+        if self.session_id is None or self.profile is None or len(t_s) == 0:
+            return
+        known = np.asarray(tau_ext, dtype=float)
+        if mode == "passive":
+            known = np.where(np.isfinite(known), known,
+                             -self.profile.stiffness_nm_per_rad * np.asarray(theta))
+        if not np.isfinite(known).any():
+            return
+        block = np.vstack([t_s, theta, theta_dot, tau_robot, known])
+        self._buf = np.concatenate([self._buf, block], axis=1)[:, -self._cap:]
+        self._since += int(np.isfinite(known).sum())
+        if self._since * self.dt_s >= CHECK_EVERY_S:
+            self._since = 0
+            self._run()
+
+    def _run(self) -> None:
+        b = self._buf
+        try:
+            result = check(self.profile, b[1], b[2], b[3], b[4], self.dt_s)
+        except Exception as exc:          # a check must never stop the worker
+            log.warning("robot %s: profile check failed (%s)", self.robot_id, exc)
+            return
+        first = self.result is None
+        before = _named(self.result)
+        self.result = result
+        if first or _named(result) != before:
+            self._event("profile_check", float(b[0, -1]), {
+                "ok": result.ok, "summary": result.summary(),
+                "findings": [f.to_dict() for f in result.findings]})
+            if self._widen is not None and (not result.ok or not first):
+                self._widen(widened(self.profile, result))
+
+    def status(self) -> dict[str, Any] | None:
+        """The ``profile_check`` field of the robot's status JSON (None before the first)."""
+        r = self.result
+        if r is None:
+            return None
+        return {"ok": r.ok, "summary": r.summary(),
+                "findings": [f.to_dict() for f in r.findings]}
+
+
+def _named(result: ProfileCheck | None) -> frozenset:
+    if result is None:
+        return frozenset()
+    return frozenset((f.parameter, f.direction) for f in result.findings)
