@@ -56,9 +56,10 @@ likelihoods of each event, multiplied in, and nothing else: no model is a fixed 
 each event the weights relax toward the estimator's (E and R share all but the floor of the
 others) as ``1 - e^(-t / switch_s)`` of the time since the last one; ``switch_s = 0``, the
 default, restarts them at every event: on an independent simulator's recordings any memory
-of older holds made some runs worse than the estimator alone. Each model is then fused with the event by its own Kalman gain. The point
-is the mixture of the models' predictions (weighed by their weight above the floor: the floor
-lets a model come back, it adds nothing), each projected into the band, projected again.
+of older holds made some runs worse than the estimator alone. Each model is then fused
+with the event by its own Kalman gain. The point is the mixture of the models' predictions
+(weighed by their weight above the floor: the floor lets a model come back, it adds
+nothing), each projected into the band, projected again.
 
 **The 95 % interval while held** is the mixture's posterior: the point ``+-`` the Student-t
 quantile times the square root of the mixture's variance times a calibration scale, and
@@ -80,13 +81,14 @@ with the friction's and the gravity torque's uncertainty (the residual cannot se
 sides use the profile's) and the estimator's transient after a hold (its error starts at the
 held point's variance ``v_rel`` and decays over ``release_s``)::
 
-    sigma^2 = v + ((tau_s - tau_c)/2)^2 + se_c^2 + (se_v theta_d)^2 + se_G^2 + v_rel e^(-2t/release_s)
+    sigma^2 = v + ((tau_s - tau_c)/2)^2 + se_c^2 + (se_v theta_d)^2 + se_G^2
+              + v_rel e^(-2t/release_s)
     interval = point +- z sigma
 
 :class:`IntervalTracker` keeps the state between frames; the compiled loop
-:func:`interval_run_band` and the readable :func:`interval_step` run the same function (:func:`_run`, compiled or not),
-so a stream cut into frames equals one batch. The estimators run it on their own output
-(:mod:`estimation.base`).
+:func:`interval_run_band` and the readable :func:`interval_step` run the same function
+(:func:`_run`, compiled or not), so a stream cut into frames equals one batch. The
+estimators run it on their own output (:mod:`estimation.base`).
 
 Long because the docstring above is the whole model and the compiled step reads it line by
 line over one flat constant and state layout that :func:`interval_constants` fills; split,

@@ -35,8 +35,13 @@ from estimation.reproduce.identification import friction_aware_identification
 from estimation.reproduce.identification import section as friction_aware_section
 from estimation.reproduce.online_calibration import online_calibration
 from estimation.reproduce.online_calibration import section as online_calibration_section
-from estimation.reproduce.sweep import reference_section, reference_table, seed_sweep, summarise
-from estimation.reproduce.sweep import sweep_section
+from estimation.reproduce.sweep import (
+    reference_section,
+    reference_table,
+    seed_sweep,
+    summarise,
+    sweep_section,
+)
 from estimation.reproduce.thesis import THESIS_E, THESIS_TABLE3, THESIS_TEST1
 
 # --- formatting ------------------------------------------------------------------------------

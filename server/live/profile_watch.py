@@ -7,8 +7,9 @@ impedance gives ``-K theta`` there). Every :data:`CHECK_EVERY_S` of such samples
 findings change (a parameter named or cleared) the session gets a ``profile_check`` event
 with the result (the first check's too, found or not: the session's record says it was
 checked), the intervals are built from the profile widened by what it measured (or from the
-session's profile again once the robot fits it), and the robot's status JSON carries ``profile_check`` (``ok``, the
-findings, one plain line for the therapist): the live page and the overview tile show it.
+session's profile again once the robot fits it), and the robot's status JSON carries
+``profile_check`` (``ok``, the findings, one plain line for the therapist): the live page
+and the overview tile show it.
 
 The check runs on the worker's thread but only every ten seconds of data and over a bounded
 window (a few tens of milliseconds); it never touches the estimate of the frame at hand.

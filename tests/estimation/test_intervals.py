@@ -19,7 +19,6 @@ from estimation.intervals import (
 from estimation.model import gravity_torque_nm
 from estimation.sim import run_protocol
 
-
 #: Every output of the tracker: the point, the 95 % interval, the held flag, the proven band.
 FIELDS = ("tau_ankle_nm", "tau_ankle_lo_nm", "tau_ankle_hi_nm", "held", "tau_ankle_min_nm",
           "tau_ankle_max_nm")

@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import math
 
-from estimation.reproduce.sweep import reference_section, reference_table, seed_sweep, \
-    summarise, sweep_section
+from estimation.reproduce.sweep import (
+    reference_section,
+    reference_table,
+    seed_sweep,
+    summarise,
+    sweep_section,
+)
 from server.cli.main import main
 
 
