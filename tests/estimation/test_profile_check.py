@@ -124,3 +124,25 @@ def test_estimate_reports_the_check_and_widens(tmp_path, capsys):
     lo, hi = data[:, head.index("tau_ankle_lo_nm")], data[:, head.index("tau_ankle_hi_nm")]
     y = c["tau_ext_nm"]
     assert np.mean((y >= lo) & (y <= hi)) >= 0.90
+
+
+def test_friction_stronger_one_way_is_named_as_the_offset_and_covered():
+    """Friction 20 % stronger in dorsiflexion and 20 % weaker in plantarflexion (the plant;
+    the profile symmetric): over a session's few degrees that is a constant torque, named as
+    the gravity finding whose advice says either; the widened intervals cover the truth."""
+    from dataclasses import replace
+    for seed in range(5):
+        r0 = run_protocol("ankle-test3", seed=seed)
+        res = run_protocol("ankle-test3", seed=seed, subject=r0.subject,
+                           plant=replace(r0.plant, friction_asymmetry=0.2))
+        c, prof = res.columns, r0.profile
+        args = (c["theta_rad"], c["theta_dot_rad_s"], c["tau_robot_nm"])
+        result = check(prof, *args, known_torque(c["t_s"].size, c["theta_rad"], c["phase"],
+                                                 None, prof.stiffness_nm_per_rad))
+        assert [f.parameter for f in result.findings] == ["gravity.com_distance_m"]
+        assert "stronger one way" in result.findings[0].advice
+        raw = estimate_batch("kalman", prof, *args, intervals=False).tau_ankle_nm
+        iv = intervals_batch(widened(prof, result), *args, raw)
+        y = c["tau_ext_nm"]
+        inside = (y >= iv.tau_ankle_lo_nm) & (y <= iv.tau_ankle_hi_nm)
+        assert inside.mean() >= 0.90 and inside[iv.held].mean() >= 0.90
