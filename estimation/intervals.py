@@ -186,6 +186,12 @@ N_STATE = S_QN + N_MOD
 MOVING, HELD, PENDING = 0.0, 1.0, 2.0
 
 
+def stated_se(profile: Profile, key: str, value: float) -> float:
+    """The standard error the profile states for ``key`` (its JSON path, in
+    ``provenance.uncertainties``), else :data:`DEFAULT_RELATIVE_SE` of ``value``."""
+    return _se(profile, key, value)
+
+
 def _se(profile: Profile, key: str, value: float) -> float:
     unc = (profile.provenance or {}).get("uncertainties", {}) if profile.provenance else {}
     se = unc.get(key) if isinstance(unc, Mapping) else None

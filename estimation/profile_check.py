@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 from scipy.signal import lfilter
 
-from estimation.intervals import DEFAULT_RELATIVE_SE
+from estimation.intervals import stated_se as _stated_se
 from estimation.model import G_M_S2, SAMPLE_TIME_S, gravity_torque_nm
 from estimation.profile import Profile
 
@@ -106,15 +106,6 @@ def _finite(obj):
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     return obj
-
-
-def _stated_se(profile: Profile, key: str, value: float) -> float:
-    unc = (profile.provenance or {}).get("uncertainties", {}) if profile.provenance else {}
-    se = unc.get(key) if isinstance(unc, dict) else None
-    if isinstance(se, (int, float)) and not isinstance(se, bool) and math.isfinite(se) \
-            and se >= 0.0:
-        return float(se)
-    return DEFAULT_RELATIVE_SE * abs(value)
 
 
 def _ema(x: np.ndarray, tau_s: float, dt_s: float) -> np.ndarray:

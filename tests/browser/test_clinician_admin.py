@@ -247,12 +247,8 @@ def test_metrics_freeze_at_the_stored_values_after_stop(browser_ctx):
 
 # ---- review: report button, zoomed JSON export ---------------------------------------------
 
-def _recorded_session(base: str) -> int:
-    """The session the live tests recorded, or (run alone) a few seconds recorded now."""
-    if "sid" in STATE:
-        return STATE["sid"]
-    token = api_token(base)
-
+def _api(base: str, token: str):
+    """``call(method, path, body)``: one JSON request to the API as ``token``'s user."""
     def call(method: str, path: str, body=None):
         req = urllib.request.Request(
             base + "/api/v1" + path, method=method,
@@ -260,6 +256,15 @@ def _recorded_session(base: str) -> int:
             headers={"Authorization": f"Bearer {token}", "Content-Type": "application/json"})
         with urllib.request.urlopen(req) as r:
             return json.load(r)
+    return call
+
+
+def _recorded_session(base: str) -> int:
+    """The session the live tests recorded, or (run alone) a few seconds recorded now."""
+    if "sid" in STATE:
+        return STATE["sid"]
+    token = api_token(base)
+    call = _api(base, token)
 
     sid = call("POST", "/sessions", {"robot_id": "sim-1", "subject_id": 1,
                                      "estimator": "kalman"})["id"]
@@ -421,14 +426,7 @@ def test_profile_finding_on_the_live_page_the_tile_and_the_review(browser_ctx, c
     from server.cli.stack import sim_profile
     base = browser_ctx["base"]
     token = api_token(base)
-
-    def call(method: str, path: str, body=None):
-        req = urllib.request.Request(
-            base + "/api/v1" + path, method=method,
-            data=None if body is None else json.dumps(body).encode(),
-            headers={"Authorization": f"Bearer {token}", "Content-Type": "application/json"})
-        with urllib.request.urlopen(req) as r:
-            return json.load(r)
+    call = _api(base, token)
 
     nominal = sim_profile()
     f = nominal.friction
