@@ -24,8 +24,9 @@ the gravity torque the profile claims. The torque they must balance::
 A finding is raised where the observed value differs from the profile's by more than three
 standard errors *and* by more than the value's own stated uncertainty (the profile's
 ``provenance.uncertainties``, else :data:`estimation.intervals.DEFAULT_RELATIVE_SE` of the
-value). :func:`check` returns a :class:`ProfileCheck`; ``to_dict`` is the
-``profile_check`` object of ``talus estimate --json`` and of a session's metrics.
+value). The subject's impedance is the online tracker's to follow (:func:`with_impedance`
+judges what it tracked the same way). :func:`check` returns a :class:`ProfileCheck`;
+``to_dict`` is the ``profile_check`` object of ``talus estimate --json`` and of a session's metrics.
 :func:`widened` gives the profile whose uncertainties hold what the check measured, so that
 the intervals widen until the profile is fixed.
 """
@@ -283,6 +284,38 @@ def check(profile: Profile, theta_rad, theta_dot_rad_s, tau_robot_nm, known_nm,
                 f"or the friction is stronger one way than the other; run the robot check "
                 f"(its gravity sweep tells them apart)"))
     measured["findings"] = len(findings)
+    return ProfileCheck(not findings, findings, measured)
+
+
+#: The subject's impedance the online tracker follows, and what a finding says to do.
+IMPEDANCE = {"stiffness_nm_per_rad": ("stiffness", "N m/rad"),
+             "damping_nm_s_per_rad": ("damping", "N m s/rad")}
+
+
+def with_impedance(result: ProfileCheck, profile: Profile, tracked: dict[str, Any] | None
+                   ) -> ProfileCheck:
+    """``result`` with the tracked impedance judged too: ``tracked`` holds the online
+    tracker's values and standard errors (``stiffness_nm_per_rad``,
+    ``stiffness_se_nm_per_rad``, ...; :mod:`estimation.identify.online`), None without."""
+    if not tracked:
+        return result
+    findings = list(result.findings)
+    for key, (what, unit) in IMPEDANCE.items():
+        value = tracked.get(key)
+        se = tracked.get(key.replace("_nm", "_se_nm", 1))
+        prof = float(getattr(profile, key))
+        if not (isinstance(value, (int, float)) and isinstance(se, (int, float))) or se <= 0:
+            continue
+        diff = value - prof
+        stated = _stated_se(profile, key, prof)
+        if abs(diff) > Z_FINDING * se and abs(diff) > stated and prof > 0:
+            findings.append(Finding(
+                key, prof, float(value), float(se), None,
+                f"subject's {what} {abs(100 * diff / prof):.0f} % "
+                f"{'above' if diff > 0 else 'below'} the profile ({value:.3g} against "
+                f"{prof:.3g} {unit}): identify the subject again"))
+    measured = {**result.measured, "tracked_impedance": {
+        k: tracked.get(k) for k in IMPEDANCE}}
     return ProfileCheck(not findings, findings, measured)
 
 

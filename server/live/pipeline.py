@@ -73,8 +73,9 @@ class RobotPipeline:
         self.controller = _controller_watch(self)     # controller state, phases (issue 14)
         self.online = _online_id.for_pipeline(self)   # tracked K, B (issue 12), or None
         # does the robot still fit the session's profile? (friction, gravity)
-        self.profile_watch = ProfileWatch(robot_id, worker.dt_s, self._event,
-                                          widen=self._interval_profile)
+        self.profile_watch = ProfileWatch(
+            robot_id, worker.dt_s, self._event, widen=self._interval_profile,
+            impedance=lambda: self.online.status() if self.online is not None else None)
         self.session: LiveSession | None = None
         self.record_offset_s = 0.0
         self.estimator = None

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from estimation.profile import Profile
-from estimation.profile_check import ProfileCheck, check, widened
+from estimation.profile_check import ProfileCheck, check, widened, with_impedance
 
 log = logging.getLogger("talus.worker")
 
@@ -36,13 +36,15 @@ WINDOW_S = 240.0
 class ProfileWatch:
     """The profile check of one robot's live session."""
 
-    def __init__(self, robot_id: str, dt_s: float, event, widen=None):
+    def __init__(self, robot_id: str, dt_s: float, event, widen=None, impedance=None):
         self.robot_id = robot_id
         self.dt_s = dt_s
         self._event = event
         #: ``widen(profile)``: the intervals from now on use this profile (the session's,
         #: widened by what the check measured, or the session's again once it fits)
         self._widen = widen
+        #: ``impedance()``: the online tracker's values and standard errors (or None)
+        self._impedance = impedance
         self.session_id: int | None = None
         self.profile: Profile | None = None
         self.result: ProfileCheck | None = None
@@ -81,6 +83,8 @@ class ProfileWatch:
         b = self._buf
         try:
             result = check(self.profile, b[1], b[2], b[3], b[4], self.dt_s)
+            if self._impedance is not None:
+                result = with_impedance(result, self.profile, self._impedance())
         except Exception as exc:          # a check must never stop the worker
             log.warning("robot %s: profile check failed (%s)", self.robot_id, exc)
             return

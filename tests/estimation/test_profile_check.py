@@ -146,3 +146,18 @@ def test_friction_stronger_one_way_is_named_as_the_offset_and_covered():
         y = c["tau_ext_nm"]
         inside = (y >= iv.tau_ankle_lo_nm) & (y <= iv.tau_ankle_hi_nm)
         assert inside.mean() >= 0.90 and inside[iv.held].mean() >= 0.90
+
+
+def test_the_tracked_impedance_is_judged_too():
+    """The online tracker's stiffness 30 % above the profile's, 1 % standard error: a finding
+    naming stiffness_nm_per_rad; within its error, none."""
+    from estimation.profile_check import with_impedance
+    _, prof, _, result = _run("true", 0)
+    k = prof.stiffness_nm_per_rad
+    off = with_impedance(result, prof, {"stiffness_nm_per_rad": 1.3 * k,
+                                        "stiffness_se_nm_per_rad": 0.01 * k})
+    assert [f.parameter for f in off.findings] == ["stiffness_nm_per_rad"]
+    assert "stiffness 30 % above the profile" in off.findings[0].advice
+    near = with_impedance(result, prof, {"stiffness_nm_per_rad": 1.02 * k,
+                                         "stiffness_se_nm_per_rad": 0.05 * k})
+    assert near.ok and with_impedance(result, prof, None) is result

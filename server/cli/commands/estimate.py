@@ -148,6 +148,11 @@ def run(args: argparse.Namespace) -> int:
                                     passive_mask(rec.phase, n), profile, dt_s=dt_s)
         k_split = tracked["stiffness_nm_per_rad"]
         se_split = tracked["stiffness_se_nm_per_rad"]
+        # the impedance the tracker ended with, judged against the profile's
+        from estimation.profile_check import with_impedance
+        checked = with_impedance(checked, profile, {
+            "stiffness_nm_per_rad": float(k_split[-1]),
+            "stiffness_se_nm_per_rad": float(se_split[-1])})
     bands = passive_active_bands(tau_ankle, out.tau_ankle_lo_nm, out.tau_ankle_hi_nm,
                                  rec.theta_rad, k_split, se_split)
     passive, active = bands["tau_passive_nm"] + 0.0, bands["tau_active_nm"]
