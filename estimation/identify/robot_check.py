@@ -210,6 +210,13 @@ def default_robot_profile() -> Profile:
     return MOCKUP_PROFILE.with_changes(stiffness_nm_per_rad=0.0)
 
 
+#: The simulated robots the check is made for: friction this many times the thesis's (a
+#: weaker one never breaks the velocity line out of its transient within the ramp, a stronger
+#: one breaks away too late), and at most this much stronger one way.
+SIMULATED_FRICTION_SCALE = (0.75, 1.5)
+SIMULATED_ASYMMETRY = 0.25
+
+
 def simulate_robot_check(seed: int = 0, friction_scale: float = 1.0,
                          friction_asymmetry: float = 0.0):
     """The robot-check protocol on the simulated robot (a friction ``friction_scale`` times
@@ -220,11 +227,15 @@ def simulate_robot_check(seed: int = 0, friction_scale: float = 1.0,
     from estimation.sim import run_protocol
     from estimation.sim.protocols import load_protocol
     from estimation.sim.simulation import plant_for
-    if not (math.isfinite(friction_scale) and 0.0 < friction_scale <= 4.0):
-        raise IdentificationError(f"friction_scale must be in (0, 4], got {friction_scale!r}")
-    if not (math.isfinite(friction_asymmetry) and abs(friction_asymmetry) < 1.0):
-        raise IdentificationError(f"friction_asymmetry must be in (-1, 1), got "
-                                  f"{friction_asymmetry!r}")
+    lo, hi = SIMULATED_FRICTION_SCALE
+    if not (math.isfinite(friction_scale) and lo <= friction_scale <= hi):
+        raise IdentificationError(f"friction_scale must be in [{lo:g}, {hi:g}] (where the "
+                                  f"check's ramps break the joint and read its friction "
+                                  f"within 5 %), got {friction_scale!r}")
+    if not (math.isfinite(friction_asymmetry)
+            and abs(friction_asymmetry) <= SIMULATED_ASYMMETRY):
+        raise IdentificationError(f"friction_asymmetry must be within "
+                                  f"+/-{SIMULATED_ASYMMETRY:g}, got {friction_asymmetry!r}")
     proto = load_protocol("robot-check")
     plant = replace(plant_for(proto, None, proto.spring_stiffness_nm_per_rad)
                     .with_friction(True, friction_scale), friction_asymmetry=friction_asymmetry)

@@ -103,3 +103,39 @@ def section(r: dict[str, Any]) -> list[str]:
              "the thesis's ±7.7 N m run behind the full friction, naming the peak that would "
              "move it.\n")
     return L
+
+
+def bias_section(r: dict[str, Any]) -> list[str]:
+    """Sec. 3.4.1, fig. 10: the friction bias of an identification run."""
+    L: list[str] = []
+    add = L.append
+    add("## Friction bias of an identification run (sec. 3.4.1, fig. 10)\n")
+    add("The identification run (K_v 5, B_v 0, holding 0 rad, ±7.7 N m peak random torque "
+        "of 100 Hz band, 60 s) on the case-study ankle, analysed by ordinary means: "
+        "H = P_xy / P_xx (scipy `csd` / `welch`, 8192-sample segments) from the perturbation "
+        "to the measured angle, and least squares of 1/H = I s² + (B + B_v) s + (K + K_v) "
+        "over 0.5-6 Hz; the DC column reads |1/H| below 1 Hz minus K_v as sec. 3.4.1 does.\n")
+    body = [["truth / thesis", "0.04", "1.992", "29.78", "11.807 (thesis, DC reading)",
+             "0.81 (thesis)", "-"]]
+    for label, fit in r["friction_bias"].items():
+        body.append([label, f"{fit['inertia_kg_m2']:.4f}", f"{fit['damping_nm_s_per_rad']:.3f}",
+                     f"{fit['stiffness_nm_per_rad']:.2f}", f"{fit['dc_stiffness_nm_per_rad']:.2f}",
+                     f"{fit['coherence_mean_below_6hz']:.2f}", f"{fit['stuck_fraction']:.2f}"])
+    head = ["run", "I (kg m²)", "B (N m s/rad)", "K (N m/rad)", "K from DC (N m/rad)",
+            "mean coherence < 6 Hz", "fraction stuck"]
+    add("\n".join("| " + " | ".join(cells) + " |"
+                  for cells in [head, ["---"] * len(head), *body]))
+    add("\n![fig 10](fig10-identification-friction-bias.png)\n")
+    add("Without friction the fit recovers the plant within 1 %. Friction shows up first "
+        "as extra damping (Coulomb friction acts like a damper whose size grows as the "
+        "motion shrinks): a tenth of the thesis's friction already inflates B by about "
+        "two thirds. With the full friction the "
+        "perturbation of ±7.7 N m *peak* (about 1.7 N m RMS) mostly stays inside the "
+        "±3.88 N m static band: the joint sticks most of the time, the angle barely responds, "
+        "the apparent impedance is that of the stuck joint (far stiffer and more damped than "
+        "the ankle) and the coherence collapses. The thesis's coherence of 0.81 says its "
+        "joint did move, so either its perturbation was stronger than a ±7.7 N m peak suggests "
+        "or its friction was lower while the subject wore the robot; either way, an "
+        "identification on the real Anklebot is biased toward damping and stiffness by "
+        "friction, and the weaker the excitation, the worse.\n")
+    return L

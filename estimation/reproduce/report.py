@@ -31,13 +31,12 @@ from estimation.reproduce.experiments import (
     table3,
 )
 from estimation.reproduce.figures import plot_ankle, plot_fig18, plot_fig24, plot_friction_bias
-from estimation.reproduce.identification import friction_aware_identification
+from estimation.reproduce.identification import bias_section, friction_aware_identification
 from estimation.reproduce.identification import section as friction_aware_section
 from estimation.reproduce.online_calibration import online_calibration
 from estimation.reproduce.online_calibration import section as online_calibration_section
 from estimation.reproduce.sweep import (
     reference_section,
-    reference_table,
     seed_sweep,
     summarise,
     sweep_section,
@@ -370,40 +369,6 @@ def _limits(r: dict[str, Any]) -> list[str]:
     return L
 
 
-def _friction_bias(r: dict[str, Any]) -> list[str]:
-    """Sec. 3.4.1, fig. 10: the friction bias of an identification run."""
-    L: list[str] = []
-    add = L.append
-    add("## Friction bias of an identification run (sec. 3.4.1, fig. 10)\n")
-    add("The identification run (K_v 5, B_v 0, holding 0 rad, ±7.7 N m peak random torque "
-        "of 100 Hz band, 60 s) on the case-study ankle, analysed by ordinary means: "
-        "H = P_xy / P_xx (scipy `csd` / `welch`, 8192-sample segments) from the perturbation "
-        "to the measured angle, and least squares of 1/H = I s² + (B + B_v) s + (K + K_v) "
-        "over 0.5-6 Hz; the DC column reads |1/H| below 1 Hz minus K_v as sec. 3.4.1 does.\n")
-    body = [["truth / thesis", "0.04", "1.992", "29.78", "11.807 (thesis, DC reading)",
-             "0.81 (thesis)", "-"]]
-    for label, fit in r["friction_bias"].items():
-        body.append([label, f"{fit['inertia_kg_m2']:.4f}", f"{fit['damping_nm_s_per_rad']:.3f}",
-                     f"{fit['stiffness_nm_per_rad']:.2f}", f"{fit['dc_stiffness_nm_per_rad']:.2f}",
-                     f"{fit['coherence_mean_below_6hz']:.2f}", f"{fit['stuck_fraction']:.2f}"])
-    add(_table(["run", "I (kg m²)", "B (N m s/rad)", "K (N m/rad)", "K from DC (N m/rad)",
-                "mean coherence < 6 Hz", "fraction stuck"], body))
-    add("\n![fig 10](fig10-identification-friction-bias.png)\n")
-    add("Without friction the fit recovers the plant within 1 %. Friction shows up first "
-        "as extra damping (Coulomb friction acts like a damper whose size grows as the "
-        "motion shrinks): a tenth of the thesis's friction already inflates B by about "
-        "two thirds. With the full friction the "
-        "perturbation of ±7.7 N m *peak* (about 1.7 N m RMS) mostly stays inside the "
-        "±3.88 N m static band: the joint sticks most of the time, the angle barely responds, "
-        "the apparent impedance is that of the stuck joint (far stiffer and more damped than "
-        "the ankle) and the coherence collapses. The thesis's coherence of 0.81 says its "
-        "joint did move, so either its perturbation was stronger than a ±7.7 N m peak suggests "
-        "or its friction was lower while the subject wore the robot; either way, an "
-        "identification on the real Anklebot is biased toward damping and stiffness by "
-        "friction, and the weaker the excitation, the worse.\n")
-    return L
-
-
 def _left_out(r: dict[str, Any]) -> list[str]:
     """What the reproduction leaves out, and why."""
     L: list[str] = []
@@ -429,7 +394,7 @@ def _calibration(r: dict[str, Any]) -> list[str]:
 
 
 SECTIONS = (_setup, _friction_ramp, _chapter4_test1, _table3, _chapter5, _limits,
-            _calibration, reference_section, sweep_section, _friction_bias,
+            _calibration, reference_section, sweep_section, bias_section,
             friction_aware_section, _left_out)
 
 
@@ -442,9 +407,12 @@ def render(r: dict[str, Any]) -> str:
 
 def reproduce(out_dir: str | Path, seeds: list[int] | None = None,
               log: Callable[[str], Any] = print,
-              sweep_seeds: list[int] | None = None) -> dict[str, Any]:
+              sweep_seeds: list[int] | None = None,
+              reference: Callable[[], list[dict] | None] | None = None) -> dict[str, Any]:
     """Run everything, write README.md, results.json and the figures into ``out_dir``
-    (``sweep_seeds``: the noise seeds of the held-joint sweep, ten by default)."""
+    (``sweep_seeds``: the noise seeds of the held-joint sweep, ten by default;
+    ``reference``: the rows of the independent recordings' table, as
+    :func:`sessions.validation.reference_table` reads them, or None to leave it out)."""
     seeds = list(seeds) if seeds else [0, 1, 2, 3, 4]
     sweep_seeds = list(sweep_seeds) if sweep_seeds else list(range(10))
     out = Path(out_dir)
@@ -500,7 +468,7 @@ def reproduce(out_dir: str | Path, seeds: list[int] | None = None,
     log("NIS/NEES of the Kalman filters, intervals recalibrated against a load cell (ACI)")
     r["online_calibration"] = online_calibration(seeds[0])
     log("the held-joint logic on the independent simulator's recordings")
-    r["reference_recordings"] = reference_table()
+    r["reference_recordings"] = reference() if reference is not None else None
     log(f"the held-joint logic over {len(sweep_seeds)} noise seeds")
     r["seed_sweep"] = summarise(seed_sweep(sweep_seeds, log=log))
     (out / "results.json").write_text(json.dumps(_clean(r), indent=1) + "\n", encoding="utf-8")

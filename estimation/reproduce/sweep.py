@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable, Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -34,12 +33,6 @@ from estimation.sim import run_protocol
 SWEEP_PROTOCOLS = ("mockup-test1", "mockup-test2", "ankle-test1", "ankle-test2",
                    "ankle-test3", "ankle-test4")
 FRICTION_SCALES = (0.1, 0.5, 1.0)
-#: Where the independent simulator's recordings are kept in a checkout.
-REFERENCE_DIR = Path(__file__).resolve().parents[2] / "tests" / "data" / "reference" / \
-    "recordings"
-#: Those of them that carry their truth.
-REFERENCE_RECORDINGS = ("mockup-test2-thesis-friction", "ankle-active1-hold-thesis-friction",
-                        "ankle-active2-oppose-half-friction", "mockup-test2-light-friction")
 
 
 def _one(protocol: str, scale: float, seed: int, estimators: Sequence[str]) -> list[dict]:
@@ -112,19 +105,6 @@ def summarise(runs: list[dict]) -> list[dict]:
                 "proven_stuck_worst": _nan_stat([r["proven_stuck"] for r in rs], min),
                 "score_median": _nan_stat([r["score"] for r in rs], np.median)})
     return rows
-
-
-def reference_table(estimators: Sequence[str] = ESTIMATOR_NAMES) -> list[dict] | None:
-    """:func:`estimation.validate.validate` on the independent recordings (None where the
-    checkout has none)."""
-    paths = [REFERENCE_DIR / f"{n}.csv.gz" for n in REFERENCE_RECORDINGS]
-    if not all(p.is_file() for p in paths):
-        return None
-    from dataclasses import asdict
-
-    from estimation.validate import validate
-    rows, _ = validate(paths, estimators)
-    return [{k: v for k, v in asdict(r).items() if k != "extra"} for r in rows]
 
 
 def _f(v: float, spec: str = ".2f") -> str:

@@ -140,7 +140,7 @@ def _identification(setup: str) -> Protocol:
 #: they start from (a few degrees inside the stops, so the joint crosses the whole range).
 ROBOT_CHECK_RAMP_NM_PER_S = 5.0
 ROBOT_CHECK_PARK_RAD = (-0.70, 0.35)
-ROBOT_CHECK_RAMP_S = 1.5
+ROBOT_CHECK_RAMP_S = 2.2
 #: Its gravity sweep: a slow sine over most of the range (quasi-static: the inertial torque
 #: stays below 2 mN m).
 ROBOT_CHECK_SWEEP = Reference("sine", 0.5, 0.05, -0.17)

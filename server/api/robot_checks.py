@@ -1,30 +1,29 @@
 """The daily robot check of each robot: run it, read its history.
 
 ``POST /api/v1/robots/{robot_id}/checks`` runs the check (protocol ``robot-check``: friction
-ramps both ways and a gravity sweep, the robot alone, before the patient is strapped in):
-``{"simulate": {...}}`` on the simulated robot; ``POST .../checks/recording`` from an
-uploaded recording of the protocol run on the real robot. Either answers ``201`` with the
-new check version: the friction each way with its uncertainty, the gravity torque and the
-difference from the last check. ``GET .../checks`` is the robot's history, oldest first.
+ramps both ways and a gravity sweep, the robot alone, before the patient is strapped in) on
+the simulated robot, ``{"simulate": {...}}``, and answers ``201`` with the new check
+version: the friction each way with its uncertainty, the gravity torque and the difference
+from the last check. A real robot's recorded run of the protocol is checked and stored by
+``talus robot-check REC.csv --robot ID`` on the clinic's server. ``GET .../checks`` is the
+robot's history, oldest first.
 
 Running a check is for therapists and admins (``session:run``); reading the history for any
-role (``robots:read``: a robot's friction is no patient data). A recording that is not a
-robot check (no ramp that breaks away, no sweep) is a 422 naming ``file``.
+role (``robots:read``: a robot's friction is no patient data).
 """
 
 from __future__ import annotations
 
-import csv
-import io
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, File, UploadFile, status
+from fastapi import APIRouter, status
 from pydantic import Field
 
 from estimation.errors import TalusInputError
-from server.api.schemas import LOGIN_RESPONSES, In, Message, Out, RobotId
-from server.deps import RobotReader, SessionRunner, SettingsDep, StoreDep
+from estimation.identify.robot_check import SIMULATED_ASYMMETRY, SIMULATED_FRICTION_SCALE
+from server.api.schemas import LOGIN_RESPONSES, In, Message, Out, RobotId, body_int
+from server.deps import RobotReader, SessionRunner, StoreDep
 from sessions.errors import StoreInputError
 
 router = APIRouter(prefix="/robots", tags=["robots"], responses=LOGIN_RESPONSES)
@@ -34,9 +33,11 @@ class SimulatedRobot(In):
     """The simulated robot's state (for trying the check: a robot whose friction has
     drifted)."""
 
-    seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 0
-    friction_scale: Annotated[float, Field(gt=0.0, le=4.0)] = 1.0
-    friction_asymmetry: Annotated[float, Field(gt=-1.0, lt=1.0)] = 0.0
+    seed: body_int(ge=0, le=2**31 - 1) = 0   # (JSON: 116.0 is an integer too)
+    friction_scale: Annotated[float, Field(ge=SIMULATED_FRICTION_SCALE[0],
+                                           le=SIMULATED_FRICTION_SCALE[1])] = 1.0
+    friction_asymmetry: Annotated[float, Field(ge=-SIMULATED_ASYMMETRY,
+                                               le=SIMULATED_ASYMMETRY)] = 0.0
 
 
 class RobotCheckRun(In):
@@ -82,37 +83,6 @@ def run_check(robot_id: RobotId, body: RobotCheckRun, user: SessionRunner,
         raise StoreInputError(f"simulate: {exc}", field="simulate") from None
     result["robot"] = {"simulated": sim.model_dump()}
     return store.add_robot_check(robot_id, result, "simulated", by=user)
-
-
-@router.post("/{robot_id}/checks/recording", response_model=RobotCheckPublic,
-             status_code=status.HTTP_201_CREATED, responses={422: {"model": Message}})
-def check_from_recording(robot_id: RobotId, user: SessionRunner, store: StoreDep,
-                         settings: SettingsDep,
-                         file: Annotated[UploadFile, File(description="recording CSV of the "
-                                                                      "robot-check protocol")]
-                         ) -> dict[str, Any]:
-    """The robot check from a recording of the protocol on the real robot."""
-    from sessions.inflate import InflateError, OverLimit, check_limits, inflate, is_gzip
-    from sessions.recording_csv import parse_recording
-    raw = file.file.read()
-    try:
-        check_limits(raw, settings.max_inflated_bytes, settings.max_inflate_ratio)
-        text = inflate(raw, settings.max_inflated_bytes, settings.max_inflate_ratio) \
-            if is_gzip(raw) else raw
-        rec = parse_recording(io.StringIO(text.decode("utf-8")), sample_rate_hz=None)
-    except (OverLimit, InflateError, csv.Error, UnicodeDecodeError, EOFError, OSError) as exc:
-        raise StoreInputError(f"file: not a readable recording ({exc})", field="file") from None
-    except TalusInputError as exc:
-        raise StoreInputError(f"file: {exc}", field="file") from None
-    cols = {"t_s": rec.t_s, "theta_rad": rec.theta_rad,
-            "theta_dot_rad_s": rec.theta_dot_rad_s, "tau_robot_nm": rec.tau_robot_nm,
-            "phase": rec.phase}
-    try:
-        result = _analyse(cols)
-    except TalusInputError as exc:
-        raise StoreInputError(f"file: {exc}", field="file") from None
-    result["robot"] = {"recording": (file.filename or "upload.csv")[:200]}
-    return store.add_robot_check(robot_id, result, "recording", by=user)
 
 
 @router.get("/{robot_id}/checks", response_model=list[RobotCheckPublic])

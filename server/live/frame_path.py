@@ -42,7 +42,7 @@ import numpy as np
 from numba import njit
 
 from estimation.base import Estimator
-from estimation.intervals import Z95, IntervalTracker, interval_run_band
+from estimation.intervals import N_OUT, Z95, IntervalTracker, interval_run_band
 from estimation.model import SAMPLE_TIME_S
 from server.live import fused as _fused
 from server.live import wire
@@ -60,7 +60,7 @@ _V3_SIZE = wire.ESTIMATE_V3_DTYPE.itemsize
 #: 8-byte words per kind-6 record (its float fields, then the flags).
 _V3_WORDS = _V3_SIZE // 8
 #: The tracker's outputs per sample: tau, lo, hi, held, min, max (one row each).
-TRACKER_ROWS = 6
+TRACKER_ROWS = N_OUT
 _SEQ_END = 2 ** 64
 #: Alert signals whose extremes :meth:`FramePath.frames` gives, in the order of its stats
 #: (three values each: max and min ignoring NaN, 1.0 if any NaN).

@@ -100,8 +100,8 @@ def _digest() -> str:
 def source(kernel: str, n_state: int, n_out: int, tau_index: int, std_row: int, n_rows: int,
            nan_row: int, *, digest: str = "", cache: bool = True) -> str:
     """The generated module of one kernel and output layout (:class:`FramePath`'s rows)."""
+    from estimation.intervals import N_OUT as TRACKER_ROWS  # the tracker's outputs
     from server.live import wire
-    from server.live.frame_path import TRACKER_ROWS
     tracker = 4 + n_out                  # the tracker's tau, lo, hi, held, min, max rows
     return _TEMPLATE.format(
         digest=digest, kernel=kernel, cache=cache,

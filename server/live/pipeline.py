@@ -27,7 +27,7 @@ from server.live import wire
 from server.live.alerts import AlertChecker
 from server.live.controller_watch import for_pipeline as _controller_watch
 from server.live.intervals_adapter import IntervalSource
-from server.live.profile_watch import ProfileWatch
+from server.live.profile_watch import ProfileWatch, use_interval_profile
 from server.live.sequence import GAP, OVERLAP, RESTART, SequenceTracker
 from server.live.store_link import LiveSession
 
@@ -161,18 +161,10 @@ class RobotPipeline:
                        and not getattr(w, "online_id_estimator", False))
 
     def _interval_profile(self, profile) -> None:
-        """The intervals use ``profile`` from the next sample on (the profile check's widened
-        one); the estimator keeps the session's. The trackers' constants change in place, so
-        the compiled frame paths see them, and keep the inertia and damping a retune set."""
-        from estimation.intervals import P_B, P_I, interval_constants
-        trackers = (getattr(self.estimator, "intervals", None),
-                    getattr(self.intervals, "tracker", None))
-        for tr in trackers:
-            if tr is None:
-                continue
-            c = interval_constants(profile, self.worker.dt_s)
-            c[P_I], c[P_B] = tr.c[P_I], tr.c[P_B]
-            tr.c[:] = c
+        """The intervals use ``profile`` from the next sample on (the profile check's)."""
+        use_interval_profile((getattr(self.estimator, "intervals", None),
+                              getattr(self.intervals, "tracker", None)), profile,
+                             self.worker.dt_s)
 
     # -- the hot path ------------------------------------------------------------------------
     def handle(self, payload: bytes, now: float, publish: bool = True,

@@ -107,6 +107,19 @@ class ProfileWatch:
                 "findings": [f.to_dict() for f in r.findings]}
 
 
+def use_interval_profile(trackers, profile: Profile, dt_s: float) -> None:
+    """The interval trackers use ``profile`` from the next sample on (the profile check's
+    widened one; the estimator keeps the session's). Their constants change in place, so the
+    compiled frame paths see them, and keep the inertia and damping a retune set."""
+    from estimation.intervals import P_B, P_I, interval_constants
+    for tr in trackers:
+        if tr is None:
+            continue
+        c = interval_constants(profile, dt_s)
+        c[P_I], c[P_B] = tr.c[P_I], tr.c[P_B]
+        tr.c[:] = c
+
+
 def _named(result: ProfileCheck | None) -> frozenset:
     if result is None:
         return frozenset()

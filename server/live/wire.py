@@ -1,5 +1,10 @@
 """Talus wire protocol v1: the binary frames on Zenoh and the JSON messages beside them.
 
+Long because it is the whole byte-level contract in one place: every frame kind's layout,
+its encoder and its decoder, and the JSON messages, checked against each other by the
+tests; split, a reader of one kind would lose the header and the other kinds it shares
+fields and checks with.
+
 Every binary frame is little-endian: a 16-byte header, then ``count`` fixed-size records::
 
     offset  size  field

@@ -2,11 +2,7 @@
 
 from __future__ import annotations
 
-import math
-
 from estimation.reproduce.sweep import (
-    reference_section,
-    reference_table,
     seed_sweep,
     summarise,
     sweep_section,
@@ -30,17 +26,6 @@ def test_sweep_reports_median_and_worst_over_seeds():
     text = "\n".join(sweep_section({"seed_sweep": rows}))
     assert "| mockup-test2 | x1 | kalman | 1 |" in text
     assert "Worst ratio of any phase of any run" in text
-
-
-def test_reference_table_has_every_recording_with_truth(recordings_dir):
-    rows = reference_table(("kalman",))
-    assert rows is not None
-    assert {r["recording"] for r in rows} == {
-        "mockup-test2-thesis-friction.csv.gz", "ankle-active1-hold-thesis-friction.csv.gz",
-        "ankle-active2-oppose-half-friction.csv.gz", "mockup-test2-light-friction.csv.gz"}
-    assert all(r["ratio"] <= 1.05 for r in rows if math.isfinite(r["ratio"]))
-    assert "| ankle-active2-oppose-half-friction | kalman | 2 |" in "\n".join(
-        reference_section({"reference_recordings": rows}))
 
 
 def test_reproduce_refuses_an_empty_sweep(tmp_path, capsys):

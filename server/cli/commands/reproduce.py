@@ -37,6 +37,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.sweep_seeds < 1:
         raise TalusInputError(f"--sweep-seeds must be >= 1, got {args.sweep_seeds}")
+    from sessions.validation import reference_table
+
     reproduce(args.output, seeds, log=lambda msg: print(msg, file=sys.stderr),
-              sweep_seeds=list(range(args.sweep_seeds)))
+              sweep_seeds=list(range(args.sweep_seeds)), reference=reference_table)
     return 0

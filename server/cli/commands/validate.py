@@ -33,7 +33,7 @@ def register(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     from estimation.errors import TalusInputError
     from estimation.estimators import ESTIMATOR_NAMES
-    from estimation.validate import table, validate, write_outputs
+    from sessions.validation import table, validate, write_outputs
 
     names = args.estimator or list(ESTIMATOR_NAMES)
     for n in names:
@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         from dataclasses import asdict
 
-        from estimation.validate import _finite
+        from sessions.validation import _finite
         print(json.dumps([{k: _finite(v) for k, v in asdict(r).items() if k != "extra"}
                           for r in rows], indent=1, allow_nan=False))
     else:

@@ -31,7 +31,6 @@ MATRIX = {
     ("POST", "/api/v1/robots/{robot_id}/command"): WRITE,
     ("GET", "/api/v1/robots/{robot_id}/checks"): ALL,
     ("POST", "/api/v1/robots/{robot_id}/checks"): WRITE,
-    ("POST", "/api/v1/robots/{robot_id}/checks/recording"): WRITE,
     ("GET", "/api/v1/audit"): ADMIN,
     ("GET", "/api/v1/users"): ADMIN,
     ("POST", "/api/v1/users"): ADMIN,

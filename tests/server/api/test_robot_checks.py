@@ -8,14 +8,13 @@ the check must recover it each way within 5 % and the foot-plate's gravity torqu
 from __future__ import annotations
 
 import gzip
+import json
 
 import numpy as np
 import pytest
-from fastapi.testclient import TestClient
 
 from estimation.identify.robot_check import gravity_of, simulate_robot_check
 from estimation.profile import MOCKUP_PROFILE
-from server.app import create_app
 from sessions.recording_csv import format_bytes
 
 
@@ -59,7 +58,8 @@ def test_checks_recover_the_robot_and_keep_its_history(client, auth):
 
 
 @pytest.mark.parametrize("body", [{"simulate": {"friction_scale": 0}},
-                                  {"simulate": {"friction_asymmetry": 1.5}},
+                                  {"simulate": {"friction_scale": 0.5}},
+                                  {"simulate": {"friction_asymmetry": 0.3}},
                                   {"simulate": {"seed": -1}}, {"simulate": "yes"}, {}])
 def test_a_bad_request_is_refused_by_field(client, auth, body):
     r = client.post("/api/v1/robots/robot-check-2/checks", json=body,
@@ -69,34 +69,28 @@ def test_a_bad_request_is_refused_by_field(client, auth, body):
                       headers=auth["therapist"]).json() == []
 
 
-@pytest.fixture(scope="module")
-def big_client(settings, store, users):
-    """The API with room for a recording upload (the robot check runs 56 s at 2 kHz)."""
-    app = create_app(settings.model_copy(update={"max_body_bytes": 32 * 1024 * 1024}),
-                     store=store, web=False)
-    with TestClient(app) as c:
-        yield c
-
-
-def test_a_recording_of_the_check_on_the_real_robot(big_client, auth):
+def test_a_recording_of_the_check_on_the_real_robot(tmp_path, capsys):
+    """A real robot's run of the protocol, checked and stored by ``talus robot-check``; the
+    API lists it beside the simulated ones."""
+    from server.cli.main import main
+    from sessions.store import open_store
     res = simulate_robot_check(seed=4, friction_scale=0.8)
     c = res.columns
     cols = {k: c[k] for k in ("t_s", "theta_rad", "theta_dot_rad_s", "tau_robot_nm")}
     cols["phase"] = np.asarray(c["phase"])
-    raw = gzip.compress(b"".join(format_bytes(cols)))
-    r = big_client.post("/api/v1/robots/robot-check-3/checks/recording",
-                        files={"file": ("check.csv.gz", raw, "application/gzip")},
-                        headers=auth["therapist"])
-    assert r.status_code == 201, r.text
-    body = r.json()
-    assert body["source"] == "recording"
+    rec = tmp_path / "check.csv.gz"
+    rec.write_bytes(gzip.compress(b"".join(format_bytes(cols))))
+    data = tmp_path / "data"
+    assert main(["robot-check", str(rec), "--robot", "robot-check-3", "--data-dir", str(data),
+                 "--json"]) == 0
+    out = capsys.readouterr()
+    assert "stored version 1 of robot robot-check-3" in out.err
     fr = MOCKUP_PROFILE.friction
-    _within(body["result"], 0.8 * fr.static_nm, 0.8 * fr.coulomb_nm)
-    # a recording that is no robot check: no ramp phases
+    _within(json.loads(out.out), 0.8 * fr.static_nm, 0.8 * fr.coulomb_nm)
+    assert open_store(data).list_robot_checks("robot-check-3")[0]["source"] == "recording"
+    # a recording that is no robot check: no phase column, refused in words
     del cols["phase"]
-    r = big_client.post("/api/v1/robots/robot-check-3/checks/recording",
-                        files={"file": ("x.csv", b"".join(format_bytes(cols)), "text/csv")},
-                        headers=auth["therapist"])
-    assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "file"
-    assert len(big_client.get("/api/v1/robots/robot-check-3/checks",
-                              headers=auth["therapist"]).json()) == 1
+    bad = tmp_path / "x.csv"
+    bad.write_bytes(b"".join(format_bytes(cols)))
+    assert main(["robot-check", str(bad)]) == 2
+    assert "needs the recording's phase column" in capsys.readouterr().err

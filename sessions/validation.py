@@ -1,5 +1,6 @@
 """Validation against a measured or known torque: how the default output and the estimator
-alone do on recordings that carry their truth.
+alone do on recordings that carry their truth (``talus validate``, and the reproduction
+report's table of the independent recordings).
 
 A recording validates when it holds the ankle torque from somewhere other than the robot:
 
@@ -329,3 +330,22 @@ def table(rows: Sequence[Row]) -> str:
                      f"{f(r.coverage_held, '5.3f')} {f(pc, '6.3f')} "
                      f"{f(r.mean_width_nm, '6.2f')} {f(r.interval_score, '6.2f')}")
     return "\n".join(lines)
+
+
+#: Where the independent simulator's recordings are kept in a checkout.
+REFERENCE_DIR = Path(__file__).resolve().parents[1] / "tests" / "data" / "reference" / \
+    "recordings"
+#: Those of them that carry their truth.
+REFERENCE_RECORDINGS = ("mockup-test2-thesis-friction", "ankle-active1-hold-thesis-friction",
+                        "ankle-active2-oppose-half-friction", "mockup-test2-light-friction")
+
+
+def reference_table(estimators: Sequence[str] | None = None) -> list[dict] | None:
+    """:func:`validate` on the independent recordings, as the reproduction report's rows
+    (None where the checkout has none)."""
+    from estimation.estimators import ESTIMATOR_NAMES
+    paths = [REFERENCE_DIR / f"{n}.csv.gz" for n in REFERENCE_RECORDINGS]
+    if not all(p.is_file() for p in paths):
+        return None
+    rows, _ = validate(paths, estimators or ESTIMATOR_NAMES)
+    return [{k: v for k, v in asdict(r).items() if k != "extra"} for r in rows]

@@ -1,4 +1,4 @@
-"""``talus validate`` and estimation.validate on recordings from an independent simulator.
+"""``talus validate`` and sessions.validation on recordings from an independent simulator.
 
 The reference recordings (tests/data/reference/recordings, with their true profiles and
 noiseless truth) come from a simulator that is not Talus's, with a Stribeck friction no
@@ -16,10 +16,11 @@ import pytest
 
 from estimation.errors import TalusInputError
 from estimation.estimators import ESTIMATOR_NAMES
+from estimation.reproduce.sweep import reference_section
 from estimation.sim import run_protocol
-from estimation.validate import read_truth, validate
 from server.cli.main import main
 from sessions.recording_csv import write_csv_atomic
+from sessions.validation import read_truth, reference_table, validate
 
 WITH_TRUTH = ("mockup-test2-thesis-friction", "ankle-active1-hold-thesis-friction",
               "ankle-active2-oppose-half-friction", "mockup-test2-light-friction")
@@ -105,3 +106,14 @@ def test_bad_inputs_are_named(tmp_path, capsys):
         (tmp_path / "s.truth.csv").write_text("t_s,tau_ankle_true_nm\n0,1\n")
         read_truth(tmp_path / "s.truth.csv", 5)
     assert main(["validate", str(tmp_path / "r.truth.csv"), "--estimator", "ekf"]) == 2
+
+
+def test_reference_table_has_every_recording_with_truth(recordings_dir):
+    rows = reference_table(("kalman",))
+    assert rows is not None
+    assert {r["recording"] for r in rows} == {
+        "mockup-test2-thesis-friction.csv.gz", "ankle-active1-hold-thesis-friction.csv.gz",
+        "ankle-active2-oppose-half-friction.csv.gz", "mockup-test2-light-friction.csv.gz"}
+    assert all(r["ratio"] <= 1.05 for r in rows if math.isfinite(r["ratio"]))
+    assert "| ankle-active2-oppose-half-friction | kalman | 2 |" in "\n".join(
+        reference_section({"reference_recordings": rows}))
