@@ -333,6 +333,11 @@ def _judge(findings: list[Finding], path: str, profile_value: float, observed: f
             f"profile ({observed:.2f} against {profile_value:.2f} N m): run the robot check"))
 
 
+#: A constant torque the check measured moves the band by itself, and widens it by this share
+#: of itself (the measurement's own spread over the session).
+SHIFT_MARGIN = 0.25
+
+
 def widened(profile: Profile, result: ProfileCheck) -> Profile:
     """The profile the intervals use while the check says the robot does not fit it: the
     friction band as wide as the friction measured (never narrower than the profile's), and
@@ -343,6 +348,7 @@ def widened(profile: Profile, result: ProfileCheck) -> Profile:
         return profile
     f = profile.friction
     static, coulomb = f.static_nm, f.coulomb_nm
+    com = profile.gravity.com_distance_m
     unc = dict((profile.provenance or {}).get("uncertainties", {}) or {})
     for fd in result.findings:
         diff = abs(fd.observed - fd.profile)
@@ -352,9 +358,15 @@ def widened(profile: Profile, result: ProfileCheck) -> Profile:
         elif fd.parameter == "friction.coulomb_nm":
             coulomb = max(coulomb, fd.observed)
         elif fd.parameter == "gravity.com_distance_m":
+            # a constant torque shifts the band: as a gravity error or as a friction stronger
+            # one way, the band the data allow is the same, [c + o - tau_s, c + o + tau_s]
+            com = fd.observed
             off = abs(result.measured.get("offset_nm", {}).get("value") or 0.0)
-            static += off
-            coulomb += off
+            static += SHIFT_MARGIN * off
+            coulomb += SHIFT_MARGIN * off
+            base = float(unc.get(fd.parameter, _stated_se(profile, fd.parameter, fd.profile)))
+            unc[fd.parameter] = max(base, 2.0 * fd.se)
+            continue
         base = float(unc.get(fd.parameter, _stated_se(profile, fd.parameter, fd.profile)))
         unc[fd.parameter] = max(base, diff + fd.se)
     coulomb = min(coulomb, static)
@@ -362,4 +374,4 @@ def widened(profile: Profile, result: ProfileCheck) -> Profile:
     prov["uncertainties"] = unc
     return profile.with_changes(
         friction={**f.to_dict(), "static_nm": static, "coulomb_nm": coulomb},
-        provenance=prov)
+        gravity={**profile.gravity.to_dict(), "com_distance_m": com}, provenance=prov)

@@ -81,8 +81,11 @@ def test_a_finding_says_what_and_how_much():
     _, prof, _, result = _run("gravity", 0)
     g = result.findings[0]
     assert g.observed == pytest.approx(0.1093, abs=0.01)        # eq. 3.16's, recovered
-    # the widened profile's band holds either explanation of the offset
-    assert widened(prof, result).friction.static_nm > prof.friction.static_nm + 0.5
+    # the intervals' profile: the band moved by the constant torque (either explanation of
+    # it gives the same band) and a little wider
+    wide = widened(prof, result)
+    assert wide.gravity.com_distance_m == pytest.approx(g.observed)
+    assert prof.friction.static_nm < wide.friction.static_nm < prof.friction.static_nm + 0.5
 
 
 def test_the_independent_recordings_fit_their_profiles(recordings_dir):
@@ -126,13 +129,14 @@ def test_estimate_reports_the_check_and_widens(tmp_path, capsys):
     assert np.mean((y >= lo) & (y <= hi)) >= 0.90
 
 
-def test_friction_stronger_one_way_is_named_as_the_offset_and_covered():
+@pytest.mark.parametrize("scale", [1.0, 0.5])
+def test_friction_stronger_one_way_is_named_as_the_offset_and_covered(scale):
     """Friction 20 % stronger in dorsiflexion and 20 % weaker in plantarflexion (the plant;
     the profile symmetric): over a session's few degrees that is a constant torque, named as
     the gravity finding whose advice says either; the widened intervals cover the truth."""
     from dataclasses import replace
     for seed in range(5):
-        r0 = run_protocol("ankle-test3", seed=seed)
+        r0 = run_protocol("ankle-test3", seed=seed, friction_scale=scale)
         res = run_protocol("ankle-test3", seed=seed, subject=r0.subject,
                            plant=replace(r0.plant, friction_asymmetry=0.2))
         c, prof = res.columns, r0.profile
