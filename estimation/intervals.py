@@ -46,11 +46,12 @@ Bar-Shalom, 1988), from the anchor ``y_m`` each model set at its last event:
 - T  the torque rate the joint stopped with, carried on: ``y_T + r t``;
 - R  the estimator's own value, uncorrected: ``tau_hat`` (E's correction may be wrong).
 
-A model's prediction has the variance ``P_m + q_m (t + 0.25 (c - c0)^2) + (tau_s^2 / 3)(1 -
-e^(-t / band_s))`` (its posterior at the anchor, a random walk in time and in the robot's
-pull, and at most the band's own uniform variance); ``q_m`` is learned from this session's
-events (its innovations' excess over the predicted variance, per unit of that growth,
-starting from ``q_prior`` worth ``prior_events`` events). The weights are the models'
+A model's prediction has the variance ``min(P_m + max(q_m, q_floor) (t + 0.25 (c - c0)^2),
+tau_s^2 / 3 + start_sd^2)`` (its posterior at the anchor, a random walk in time and in the
+robot's pull, and never more than the band's own uniform variance); ``q_m`` is learned from
+this session's events (its innovations' excess over the predicted variance, per unit of that
+growth, starting from ``q_prior`` worth ``prior_events`` events), and never below
+``q_floor`` where no event has tested it. The weights are the models'
 Student-t (``nu`` degrees of freedom: an event now and then is a slip the model missed)
 likelihoods of each event, multiplied in, and nothing else: no model is a fixed prior. Before
 each event the weights relax toward the estimator's (E and R share all but the floor of the
@@ -137,7 +138,6 @@ INTERVAL_PARAMS: dict[str, tuple[float, str, str]] = {
     "calibration_s": (1.0, "s", "time over which what the events proved of the held "
                       "interval fades back to the model's own variance"),
     "estimator_fade_s": (2.0, "s", "decay of an event's correction to model E"),
-    "band_s": (1.0, "s", "time over which a model's variance grows to the band's own"),
     "q_prior": (1.0, "(N m)^2/s", "prior random-walk rate of a held model"),
     "q_floor": (1.0, "(N m)^2/s", "least random-walk rate of a held model: what no event "
                 "has tested drifts at least this fast"),
@@ -157,10 +157,10 @@ INTERVAL_PARAMS: dict[str, tuple[float, str, str]] = {
 # constant layout
 (P_DT, P_I, P_B, P_M, P_L, P_TS, P_TC, P_TV, P_DELTA, P_SE_S, P_SE_C, P_SE_V, P_SE_G_REL,
  P_Z, P_NU, P_TQ, P_HOLD_A, P_MIN_REST, P_CONFIRM, P_CONFIRM_F, P_CF_A, P_CS_A, P_CREEP,
- P_EC_A, P_VAR_EVT, P_WFLOOR, P_SWITCH, P_FADE, P_BAND_S, P_Q0, P_N0, P_VAR_START,
- P_MAX_SLOPE, P_LP_A, P_RES_A, P_RES0, P_RELEASE, P_NOISE_A, P_CLP_A, P_OFFSET_S, P_ACC_K,
- P_LP_GAIN, P_Q_FLOOR, P_CALIB_S, P_FADE_K, P_CAL_K, P_OFF_K, P_REL_K2) = range(48)
-N_CONST = 48
+ P_EC_A, P_VAR_EVT, P_WFLOOR, P_SWITCH, P_Q0, P_N0, P_VAR_START, P_MAX_SLOPE, P_LP_A,
+ P_RES_A, P_RES0, P_NOISE_A, P_CLP_A, P_ACC_K, P_LP_GAIN, P_Q_FLOOR, P_FADE_K, P_CAL_K,
+ P_OFF_K, P_REL_K2) = range(43)
+N_CONST = 43
 
 #: Models of the torque through a hold: E the estimator's course, A a constant ankle
 #: torque, B a constant friction (the torque follows the robot's pull), T the torque rate
@@ -266,11 +266,8 @@ def interval_constants(profile: Profile, dt_s: float = SAMPLE_TIME_S,
     c[P_VAR_EVT] = p["event_sd"] ** 2
     c[P_WFLOOR] = min(p["weight_floor"], 0.2)
     c[P_SWITCH] = p["switch_s"]
-    c[P_FADE] = p["estimator_fade_s"]
-    c[P_BAND_S] = p["band_s"]
     c[P_Q0] = p["q_prior"]
     c[P_Q_FLOOR] = p["q_floor"]
-    c[P_CALIB_S] = p["calibration_s"]
 
     def decay(tau_s: float) -> float:
         # one sample's factor of e^(-t / tau_s) (0: gone at once): the decays are kept as
@@ -287,10 +284,8 @@ def interval_constants(profile: Profile, dt_s: float = SAMPLE_TIME_S,
     c[P_LP_A] = alpha(p["lp_s"])
     c[P_RES_A] = alpha(p["resid_s"])
     c[P_RES0] = p["resid_prior_nm2"]
-    c[P_RELEASE] = p["release_s"]
     c[P_NOISE_A] = alpha(p["noise_s"])
     c[P_CLP_A] = alpha(p["centre_s"])
-    c[P_OFFSET_S] = p["offset_s"]
     c[P_ACC_K] = p["acc_widen"]
     # variance gain of the lp_s low-pass on white noise: a / (2 - a)
     c[P_LP_GAIN] = c[P_LP_A] / (2.0 - c[P_LP_A])

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 from scipy.signal import lfilter
 
+from estimation.errors import ProfileError
 from estimation.intervals import stated_se as _stated_se
 from estimation.model import G_M_S2, SAMPLE_TIME_S, gravity_torque_nm
 from estimation.profile import Profile
@@ -340,12 +341,24 @@ SHIFT_MARGIN = 0.25
 
 def widened(profile: Profile, result: ProfileCheck) -> Profile:
     """The profile the intervals use while the check says the robot does not fit it: the
-    friction band as wide as the friction measured (never narrower than the profile's), and
-    as wide again as a constant torque the profile misses (a gravity error or a friction
-    stronger one way: the band must hold either), with uncertainties at least the measured
-    differences. The estimator itself keeps the profile."""
+    friction band as wide as the friction measured (never narrower than the profile's); a
+    constant torque the profile misses moves the band by itself (a gravity error and a
+    friction stronger one way allow the same band) and widens it by :data:`SHIFT_MARGIN` of
+    itself; the uncertainties at least the measured differences. Where the move cannot be
+    written as a plausible centre of mass (a profile far from the robot: a light foot-plate
+    and a large torque), the band is widened by the whole torque instead. The estimator
+    itself keeps the profile."""
     if result.ok:
         return profile
+    try:
+        return _widened(profile, result, shift=True)
+    except ProfileError:
+        return _widened(profile, result, shift=False)
+
+
+def _widened(profile: Profile, result: ProfileCheck, *, shift: bool) -> Profile:
+    """:func:`widened`, the constant torque as a move of the band (``shift``) or as its
+    widening; raises :class:`ProfileError` where the profile cannot hold the move."""
     f = profile.friction
     static, coulomb = f.static_nm, f.coulomb_nm
     com = profile.gravity.com_distance_m
@@ -360,10 +373,12 @@ def widened(profile: Profile, result: ProfileCheck) -> Profile:
         elif fd.parameter == "gravity.com_distance_m":
             # a constant torque shifts the band: as a gravity error or as a friction stronger
             # one way, the band the data allow is the same, [c + o - tau_s, c + o + tau_s]
-            com = fd.observed
             off = abs(result.measured.get("offset_nm", {}).get("value") or 0.0)
-            static += SHIFT_MARGIN * off
-            coulomb += SHIFT_MARGIN * off
+            share = SHIFT_MARGIN if shift else 1.0
+            static += share * off
+            coulomb += share * off
+            if shift:
+                com = fd.observed
             base = float(unc.get(fd.parameter, _stated_se(profile, fd.parameter, fd.profile)))
             unc[fd.parameter] = max(base, 2.0 * fd.se)
             continue

@@ -26,7 +26,7 @@ import json
 import math
 import os
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -68,7 +68,10 @@ class Row:
     mean_width_nm: float
     interval_score: float
     held_share: float
-    extra: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        """JSON-ready: NaN (no such rows) as None."""
+        return {k: _finite(v) for k, v in asdict(self).items()}
 
 
 def _sibling(path: Path, suffix: str) -> Path | None:
@@ -264,7 +267,7 @@ def write_outputs(rows: Sequence[Row], skipped: Sequence[str], out_dir: str | os
     """``validation.csv``, ``validation.json`` and ``validation.png`` in ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    names = [f for f in Row.__dataclass_fields__ if f != "extra"]
+    names = list(Row.__dataclass_fields__)
     csv_path = out / "validation.csv"
     with open(csv_path, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
@@ -274,7 +277,7 @@ def write_outputs(rows: Sequence[Row], skipped: Sequence[str], out_dir: str | os
                         else (f"{v:.6g}" if isinstance(v, float) else v) for k in names])
     json_path = out / "validation.json"
     json_path.write_text(json.dumps({
-        "rows": [{k: _finite(v) for k, v in asdict(r).items() if k != "extra"} for r in rows],
+        "rows": [r.to_dict() for r in rows],
         "skipped": list(skipped)}, indent=1, allow_nan=False), encoding="utf-8")
     png_path = out / "validation.png"
     figure(rows, png_path)
@@ -348,4 +351,4 @@ def reference_table(estimators: Sequence[str] | None = None) -> list[dict] | Non
     if not all(p.is_file() for p in paths):
         return None
     rows, _ = validate(paths, estimators or ESTIMATOR_NAMES)
-    return [{k: v for k, v in asdict(r).items() if k != "extra"} for r in rows]
+    return [r.to_dict() for r in rows]

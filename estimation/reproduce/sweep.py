@@ -27,12 +27,12 @@ import numpy as np
 
 from estimation.estimators import ESTIMATOR_NAMES, estimate_batch
 from estimation.intervals import winkler_score
+from estimation.reproduce.calibration import FRICTION_SCALES
 from estimation.sim import run_protocol
 
 #: The protocols of the sweep: the thesis's validation tests (chapters 4 and 5).
 SWEEP_PROTOCOLS = ("mockup-test1", "mockup-test2", "ankle-test1", "ankle-test2",
                    "ankle-test3", "ankle-test4")
-FRICTION_SCALES = (0.1, 0.5, 1.0)
 
 
 def _one(protocol: str, scale: float, seed: int, estimators: Sequence[str]) -> list[dict]:

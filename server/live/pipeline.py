@@ -387,13 +387,17 @@ class RobotPipeline:
                 records["t_s"] += self.record_offset_s
             w.store_link.record(self.robot_id, self.session.id, records, estimates, first_seq)
         self.controller.on_frame(first_seq, t_s, self.record_offset_s)
+        watching = self.profile_watch.session_id is not None
+        if self.online is None and not watching:
+            return
         state = self.controller.state_at(first_seq)
         if self.online is not None:
             self.online.on_frame(t_s + self.record_offset_s, theta, tau_robot, state)
-        self.profile_watch.on_frame(t_s + self.record_offset_s, theta,
-                                    records["theta_dot_rad_s"], tau_robot,
-                                    records["tau_ext_nm"],
-                                    state.mode if state is not None else None)
+        if watching:
+            self.profile_watch.on_frame(t_s + self.record_offset_s, theta,
+                                        records["theta_dot_rad_s"], tau_robot,
+                                        records["tau_ext_nm"],
+                                        state.mode if state is not None else None)
 
     def _note_outage(self, verdict, first_seq: int, t_s: float) -> None:
         """The first frame after the robot's token came back: unless the publisher restarted,

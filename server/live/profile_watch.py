@@ -49,7 +49,12 @@ class ProfileWatch:
         self.profile: Profile | None = None
         self.result: ProfileCheck | None = None
         self._cap = int(round(WINDOW_S / dt_s))
-        self._buf = np.empty((5, 0))
+        # a ring of the last WINDOW_S of known-torque samples (t, theta, theta_dot,
+        # tau_robot, known), allocated when a session first gives one: a frame writes its
+        # few columns in place, only the check every CHECK_EVERY_S reads the whole window
+        self._ring: np.ndarray | None = None
+        self._write = 0
+        self._filled = 0
         self._since = 0
 
     def set_session(self, session_id: int | None, profile: Profile | None) -> None:
@@ -58,8 +63,7 @@ class ProfileWatch:
             return
         self.session_id, self.profile = session_id, profile
         self.result = None
-        self._buf = np.empty((5, 0))
-        self._since = 0
+        self._write = self._filled = self._since = 0
 
     def on_frame(self, t_s, theta, theta_dot, tau_robot, tau_ext, mode: str | None) -> None:
         """One frame of samples (``tau_ext``: the load cell's, NaN where none) under the
@@ -72,15 +76,37 @@ class ProfileWatch:
                              -self.profile.stiffness_nm_per_rad * np.asarray(theta))
         if not np.isfinite(known).any():
             return
-        block = np.vstack([t_s, theta, theta_dot, tau_robot, known])
-        self._buf = np.concatenate([self._buf, block], axis=1)[:, -self._cap:]
+        self._append((t_s, theta, theta_dot, tau_robot, known))
         self._since += int(np.isfinite(known).sum())
         if self._since * self.dt_s >= CHECK_EVERY_S:
             self._since = 0
             self._run()
 
+    def _append(self, columns) -> None:
+        if self._ring is None:
+            self._ring = np.empty((5, self._cap))
+        n = len(columns[0])
+        if n > self._cap:
+            columns, n = [np.asarray(c)[-self._cap:] for c in columns], self._cap
+        i = self._write
+        first = min(n, self._cap - i)                # up to the ring's end, then from 0
+        for row, col in enumerate(columns):
+            self._ring[row, i:i + first] = col[:first]
+            self._ring[row, :n - first] = col[first:]
+        self._write = (i + n) % self._cap
+        self._filled = min(self._filled + n, self._cap)
+
+    def window(self) -> np.ndarray:
+        """The samples kept, oldest first (5 rows: t, theta, theta_dot, tau_robot, known)."""
+        if self._ring is None or self._filled == 0:
+            return np.empty((5, 0))
+        if self._filled < self._cap:
+            return self._ring[:, :self._filled]
+        return np.concatenate([self._ring[:, self._write:], self._ring[:, :self._write]],
+                              axis=1)
+
     def _run(self) -> None:
-        b = self._buf
+        b = self.window()
         try:
             result = check(self.profile, b[1], b[2], b[3], b[4], self.dt_s)
             if self._impedance is not None:
@@ -96,7 +122,10 @@ class ProfileWatch:
                 "ok": result.ok, "summary": result.summary(),
                 "findings": [f.to_dict() for f in result.findings]})
             if self._widen is not None and (not result.ok or not first):
-                self._widen(widened(self.profile, result))
+                try:
+                    self._widen(widened(self.profile, result))
+                except Exception as exc:      # the intervals keep what they had
+                    log.warning("robot %s: intervals not widened (%s)", self.robot_id, exc)
 
     def status(self) -> dict[str, Any] | None:
         """The ``profile_check`` field of the robot's status JSON (None before the first)."""

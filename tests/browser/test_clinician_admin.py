@@ -446,6 +446,8 @@ def test_profile_finding_on_the_live_page_the_tile_and_the_review(browser_ctx, c
         _wait(page, expr, timeout_s=90.0)
         assert "static friction" in page.inner_text("#s-profile")
         assert page.get_attribute("#profile-robot-link", "href") == "/robots/sim-1"
+        # and, finding or not, the robot's page is one click from its live page
+        assert page.get_attribute("#robot-page-link", "href") == "/robots/sim-1"
         _shot(page, "live-profile-check")
         page.goto(base + "/robots")
         _wait(page, "(window.__talus.robots['sim-1'] || {}).profile"

@@ -165,3 +165,20 @@ def test_the_tracked_impedance_is_judged_too():
     near = with_impedance(result, prof, {"stiffness_nm_per_rad": 1.02 * k,
                                          "stiffness_se_nm_per_rad": 0.05 * k})
     assert near.ok and with_impedance(result, prof, None) is result
+
+
+def test_a_torque_no_centre_of_mass_can_explain_widens_the_band_instead():
+    """A light foot-plate's profile against a robot with a large constant torque (the
+    worker's default profile on a subject's robot): the move would need a centre of mass
+    beyond the plausible; the band is widened by the whole torque, and the profile holds."""
+    from estimation.profile import MOCKUP_PROFILE
+    from estimation.profile_check import Finding, ProfileCheck
+    prof = MOCKUP_PROFILE
+    g = prof.gravity
+    off = 1.5                                              # N m: 0.56 m more at 0.272 kg
+    far = ProfileCheck(False, [Finding("gravity.com_distance_m", g.com_distance_m,
+                                       g.com_distance_m + off / (g.mass_kg * 9.81), 0.01,
+                                       None, "")], {"offset_nm": {"value": off, "se": 0.01}})
+    wide = widened(prof, far)
+    assert wide.gravity.com_distance_m == g.com_distance_m
+    assert wide.friction.static_nm == pytest.approx(prof.friction.static_nm + off)

@@ -99,7 +99,11 @@ app.append(
         // the worker's online identification (issue 12): tracked K and B, 95 % bands
         el("p", { class: "muted", id: "s-ident", style: "margin:.3rem 0 0" }, ""),
         // does the robot still fit the session's profile? (the worker's profile check)
-        el("p", { class: "profile-check", id: "s-profile", hidden: "" }, "")),
+        el("p", { class: "profile-check", id: "s-profile", hidden: "" }, ""),
+        // the robot's own page: its daily robot checks, and the button that runs one
+        robotFromPath ? el("p", { class: "muted", style: "margin:.3rem 0 0" },
+          el("a", { href: `/robots/${encodeURIComponent(robotFromPath)}`, id: "robot-page-link" },
+            "Robot checks (friction, gravity)")) : null),
       el("div", { class: "card", id: "view3d" }, el("div", { class: "row",
         style: "justify-content:space-between" }, el("h2", {}, "3D view"),
       el("button", { class: "ghost", id: "toggle-3d", onclick: () => toggle3d() }, "Hide"))),

@@ -167,8 +167,11 @@ def run(args: argparse.Namespace) -> int:
     if out.tau_ankle_min_nm is not None:
         # the proven band (what the data prove while held, the interval while moving),
         # never narrower than the interval a load cell or the NIS may have widened
-        columns["tau_ankle_min_nm"] = np.minimum(out.tau_ankle_min_nm, out.tau_ankle_lo_nm) + 0.0
-        columns["tau_ankle_max_nm"] = np.maximum(out.tau_ankle_max_nm, out.tau_ankle_hi_nm) + 0.0
+        from server.live.intervals_adapter import outer_band
+        mn, mx = outer_band(out.tau_ankle_min_nm, out.tau_ankle_lo_nm, out.tau_ankle_hi_nm,
+                            out.tau_ankle_max_nm)
+        columns["tau_ankle_min_nm"] = mn + 0.0
+        columns["tau_ankle_max_nm"] = mx + 0.0
     columns.update({k: bands[k] + 0.0 for k in ("tau_passive_lo_nm", "tau_passive_hi_nm",
                                                  "tau_active_lo_nm", "tau_active_hi_nm")})
     if grid.gaps:

@@ -52,11 +52,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"talus validate: wrote {', '.join(str(p) for p in paths.values())}",
               file=sys.stderr)
     if args.json:
-        from dataclasses import asdict
-
-        from sessions.validation import _finite
-        print(json.dumps([{k: _finite(v) for k, v in asdict(r).items() if k != "extra"}
-                          for r in rows], indent=1, allow_nan=False))
+        print(json.dumps([r.to_dict() for r in rows], indent=1, allow_nan=False))
     else:
         print(table(rows))
     return 0

@@ -60,3 +60,19 @@ def test_the_watch_names_a_drifted_robot_once(case):
     # a new session starts over
     watch.set_session(4, prof)
     assert watch.status() is None
+
+
+def test_the_window_keeps_the_last_samples_in_order():
+    """The ring the watch keeps: the newest WINDOW_S of samples, oldest first, across its
+    wrap and across frames larger than it."""
+    watch = ProfileWatch("r1", 1.0, lambda *a: None)
+    watch._cap = 7                      # a small ring (WINDOW_S of 7 samples at 1 Hz)
+    watch.set_session(1, None)
+    assert watch.window().shape == (5, 0)
+    t = np.arange(20.0)
+    for a, b in ((0, 3), (3, 8), (8, 9), (9, 20)):
+        cols = tuple(t[a:b] + k for k in range(5))
+        watch._append(cols)
+        kept = t[max(0, b - 7):b]
+        np.testing.assert_array_equal(watch.window()[0], kept)
+        np.testing.assert_array_equal(watch.window()[4], kept + 4)
