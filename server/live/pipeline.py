@@ -74,7 +74,9 @@ class RobotPipeline:
         self.online = _online_id.for_pipeline(self)   # tracked K, B (issue 12), or None
         # does the robot still fit the session's profile? (friction, gravity)
         self.profile_watch = ProfileWatch(
-            robot_id, worker.dt_s, self._event, widen=self._interval_profile,
+            robot_id, worker.dt_s, self._event, widen=lambda profile: use_interval_profile(
+                (getattr(self.estimator, "intervals", None),
+                 getattr(self.intervals, "tracker", None)), profile, worker.dt_s),
             impedance=lambda: self.online.status() if self.online is not None else None)
         self.session: LiveSession | None = None
         self.record_offset_s = 0.0
@@ -159,12 +161,6 @@ class RobotPipeline:
             self.recal = ConformalRecalibrator(w.dt_s)
         self._plain = (self.recal is None and not getattr(w, "online_id_split", False)
                        and not getattr(w, "online_id_estimator", False))
-
-    def _interval_profile(self, profile) -> None:
-        """The intervals use ``profile`` from the next sample on (the profile check's)."""
-        use_interval_profile((getattr(self.estimator, "intervals", None),
-                              getattr(self.intervals, "tracker", None)), profile,
-                             self.worker.dt_s)
 
     # -- the hot path ------------------------------------------------------------------------
     def handle(self, payload: bytes, now: float, publish: bool = True,
