@@ -390,3 +390,42 @@ def _widened(profile: Profile, result: ProfileCheck, *, shift: bool) -> Profile:
     return profile.with_changes(
         friction={**f.to_dict(), "static_nm": static, "coulomb_nm": coulomb},
         gravity={**profile.gravity.to_dict(), "com_distance_m": com}, provenance=prov)
+
+
+def observed(profile: Profile, result: ProfileCheck) -> Profile:
+    """The profile with what the check observed in place of what it names: the static and
+    Coulomb friction (the Coulomb level scaled with the static one where only that was
+    judged), the centre of mass a constant torque implies; the uncertainties those values'
+    standard errors (at least the profile's own). The estimator may run on it
+    (``talus estimate --use-observed``, off by default: docs/identification.md says where it
+    helps and where not). The profile itself where the check found nothing, or where the
+    observed values make no valid profile."""
+    if result.ok:
+        return profile
+    f = profile.friction
+    static, coulomb = f.static_nm, f.coulomb_nm
+    com = profile.gravity.com_distance_m
+    unc = dict((profile.provenance or {}).get("uncertainties", {}) or {})
+    names = {fd.parameter: fd for fd in result.findings}
+    if "friction.static_nm" in names:
+        fd = names["friction.static_nm"]
+        static = fd.observed
+        if "friction.coulomb_nm" not in names and fd.profile > 0:
+            coulomb = coulomb * fd.observed / fd.profile
+    if "friction.coulomb_nm" in names:
+        coulomb = names["friction.coulomb_nm"].observed
+    if "gravity.com_distance_m" in names:
+        com = names["gravity.com_distance_m"].observed
+    for fd in result.findings:
+        if fd.parameter in ("friction.static_nm", "friction.coulomb_nm",
+                            "gravity.com_distance_m"):
+            base = float(unc.get(fd.parameter, _stated_se(profile, fd.parameter, fd.profile)))
+            unc[fd.parameter] = max(base, 2.0 * fd.se)
+    prov = dict(profile.provenance or {})
+    prov["uncertainties"] = unc
+    try:
+        return profile.with_changes(
+            friction={**f.to_dict(), "static_nm": static, "coulomb_nm": min(coulomb, static)},
+            gravity={**profile.gravity.to_dict(), "com_distance_m": com}, provenance=prov)
+    except ProfileError:
+        return profile

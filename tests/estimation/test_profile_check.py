@@ -182,3 +182,38 @@ def test_a_torque_no_centre_of_mass_can_explain_widens_the_band_instead():
     wide = widened(prof, far)
     assert wide.gravity.com_distance_m == g.com_distance_m
     assert wide.friction.static_nm == pytest.approx(prof.friction.static_nm + off)
+
+
+def test_the_estimator_on_the_observed_friction_comes_closer_to_the_truth(tmp_path, capsys):
+    """``talus estimate --use-observed``: friction 25 % above the profile; the estimator run
+    again on the friction the check observed is closer to the truth than on the profile
+    (Kalman filter, ankle test 3: 1.33-1.38 N m RMS against 0.98-1.07 over three seeds) and
+    within 10 % of the estimate on the true profile; the values it ran on are reported."""
+    from estimation.profile_check import observed
+    seed = 1
+    c, prof, args, result = _run("friction", seed)
+    true_prof = run_protocol("ankle-test3", seed=seed, friction_scale=1.25).profile
+    true_static = true_prof.friction.static_nm
+    po = observed(prof, result)
+    assert po.friction.static_nm == pytest.approx(true_static, rel=0.10)
+    assert observed(prof, _run("true", seed)[3]) is prof
+    cols = {k: c[k] for k in ("t_s", "theta_rad", "theta_dot_rad_s", "tau_robot_nm")}
+    cols["phase"] = np.asarray(c["phase"])
+    rec, pj = tmp_path / "r.csv", tmp_path / "p.json"
+    write_csv_atomic(rec, cols)
+    pj.write_text(prof.to_json())
+    rms = {}
+    for flag in ([], ["--use-observed"]):
+        out = tmp_path / f"o{len(flag)}.csv"
+        assert main(["estimate", str(rec), "--profile", str(pj), "-o", str(out), "--json",
+                     *flag]) == 0
+        report = json.loads(capsys.readouterr().out)
+        lines = out.read_text().splitlines()
+        col = lines[0].split(",").index("tau_ankle_nm")
+        est = np.array([float(line.split(",")[col]) for line in lines[1:]])
+        rms[bool(flag)] = float(np.sqrt(np.mean((est - c["tau_ext_nm"]) ** 2)))
+        assert ("profile_used" in report) == bool(flag)
+    assert report["profile_used"]["friction.static_nm"] == pytest.approx(po.friction.static_nm)
+    assert rms[True] < 0.85 * rms[False], rms
+    on_true = estimate_batch("kalman", true_prof, *args).tau_ankle_nm
+    assert rms[True] < 1.10 * float(np.sqrt(np.mean((on_true - c["tau_ext_nm"]) ** 2)))

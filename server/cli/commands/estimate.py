@@ -50,6 +50,12 @@ def register(sub) -> None:
                         "confident (se < 5 %% of the value, >= 1 s of moving passive rows); "
                         "each change in the --json output under estimator_retunes; off by "
                         "default (docs/identification.md)")
+    p.add_argument("--use-observed", action="store_true",
+                   help="where the profile check finds the robot off its profile, run the "
+                        "estimator again on the friction and gravity it observed (their "
+                        "standard errors in the intervals) instead of only widening the "
+                        "intervals; off by default: it helped the Kalman filter with "
+                        "friction off but not with gravity off (docs/identification.md)")
     p.add_argument("--conformal", action="store_true",
                    help="recalibrate the 95 %% interval online against the recording's load "
                         "cell (tau_ext_nm, or load_cell_v by eq. 4.1-4.2) by adaptive "
@@ -132,7 +138,14 @@ def run(args: argparse.Namespace) -> int:
     # does the robot still fit its profile? Where it does not, the intervals widen by what
     # the check measured (the estimator itself keeps the profile)
     checked = _profile_check(profile, rec, dt_s)
-    if not checked.ok and "tau_ankle_raw_nm" in out.extra and not args.track_estimator:
+    used = None
+    if args.use_observed and not checked.ok and not args.track_estimator:
+        from estimation.profile_check import observed
+        used = observed(profile, checked)
+        est = make_estimator(args.estimator, used, dt_s, params)
+        out = estimate_batch(args.estimator, used, rec.theta_rad, rec.theta_dot_rad_s,
+                             rec.tau_robot_nm, dt_s, params)
+    elif not checked.ok and "tau_ankle_raw_nm" in out.extra and not args.track_estimator:
         out = _widen(out, profile, checked, rec, dt_s)
     if grid.gaps:
         out = out.take(kept)
@@ -217,6 +230,12 @@ def run(args: argparse.Namespace) -> int:
             report["tracked_impedance"] = tracked["phase_records"]
         if retunes is not None:
             report["estimator_retunes"] = retunes
+        if used is not None:
+            # the values the estimator ran on instead of the profile's
+            report["profile_used"] = {
+                "friction.static_nm": used.friction.static_nm,
+                "friction.coulomb_nm": used.friction.coulomb_nm,
+                "gravity.com_distance_m": used.gravity.com_distance_m}
         report.update(online)
         print(json.dumps(_clean(report), indent=1, allow_nan=False))
     return 0
