@@ -311,6 +311,27 @@ class Estimator:
         return {"old_inertia_kg_m2": old_i, "new_inertia_kg_m2": new_i,
                 "old_damping_nm_s_per_rad": old_b, "new_damping_nm_s_per_rad": new_b}
 
+    def retune_plant(self, profile: Profile) -> dict[str, float] | None:
+        """Use ``profile``'s friction levels and centre of mass from the next sample on,
+        keeping the state: the profile check's observed values, where the robot no longer
+        fits its profile (``talus worker --online-id-estimator``). The kernels' constants
+        change in place, as in :meth:`retune`; the interval tracker keeps its own (the
+        profile check widens those). Returns the old and new values, or None if unchanged."""
+        new = {"com_distance_m": float(profile.gravity.com_distance_m),
+               "static_nm": float(profile.friction.static_nm),
+               "coulomb_nm": float(profile.friction.coulomb_nm)}
+        old = {k: float(getattr(self.constants, k)) for k in new}
+        if new == old:
+            return None
+        self.constants = self.constants._replace(**new)
+        for k, v in new.items():
+            self.c[MODEL_FIELDS.index(k)] = v
+        m = self.model          # (I, B, M, l, tau_s, tau_c, tau_v, delta)
+        self.model = (*m[:3], new["com_distance_m"], new["static_nm"], new["coulomb_nm"],
+                      *m[6:])
+        return {**{f"old_{k}": v for k, v in old.items()},
+                **{f"new_{k}": v for k, v in new.items()}}
+
     def _set_model(self, inertia: float, damping: float) -> None:
         self.constants = self.constants._replace(inertia_kg_m2=inertia,
                                                  damping_nm_s_per_rad=damping)

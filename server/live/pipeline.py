@@ -23,11 +23,10 @@ import numpy as np
 from server.live import frame_path as _frame_path
 from server.live import fused as _fused
 from server.live import online_id as _online_id
-from server.live import wire
+from server.live import profile_watch, wire
 from server.live.alerts import AlertChecker
 from server.live.controller_watch import for_pipeline as _controller_watch
 from server.live.intervals_adapter import IntervalSource
-from server.live.profile_watch import ProfileWatch, use_interval_profile
 from server.live.sequence import GAP, OVERLAP, RESTART, SequenceTracker
 from server.live.store_link import LiveSession
 
@@ -73,11 +72,7 @@ class RobotPipeline:
         self.controller = _controller_watch(self)     # controller state, phases (issue 14)
         self.online = _online_id.for_pipeline(self)   # tracked K, B (issue 12), or None
         # does the robot still fit the session's profile? (friction, gravity)
-        self.profile_watch = ProfileWatch(
-            robot_id, worker.dt_s, self._event, widen=lambda profile: use_interval_profile(
-                (getattr(self.estimator, "intervals", None),
-                 getattr(self.intervals, "tracker", None)), profile, worker.dt_s),
-            impedance=lambda: self.online.status() if self.online is not None else None)
+        self.profile_watch = profile_watch.for_pipeline(self)
         self.session: LiveSession | None = None
         self.record_offset_s = 0.0
         self.estimator = None

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from estimation.profile import Profile
-from estimation.profile_check import ProfileCheck, check, widened, with_impedance
+from estimation.profile_check import ProfileCheck, check, observed, widened, with_impedance
 
 log = logging.getLogger("talus.worker")
 
@@ -36,7 +36,8 @@ WINDOW_S = 240.0
 class ProfileWatch:
     """The profile check of one robot's live session."""
 
-    def __init__(self, robot_id: str, dt_s: float, event, widen=None, impedance=None):
+    def __init__(self, robot_id: str, dt_s: float, event, widen=None, impedance=None,
+                 retune=None):
         self.robot_id = robot_id
         self.dt_s = dt_s
         self._event = event
@@ -45,6 +46,11 @@ class ProfileWatch:
         self._widen = widen
         #: ``impedance()``: the online tracker's values and standard errors (or None)
         self._impedance = impedance
+        #: ``retune(profile)``: the estimator runs on the observed friction and gravity
+        #: from now on (``--online-id-estimator``; None: the estimator keeps the profile)
+        self._retune = retune
+        #: whether a finding changed the intervals or the estimator in this session
+        self._moved = False
         self.session_id: int | None = None
         self.profile: Profile | None = None
         self.result: ProfileCheck | None = None
@@ -62,6 +68,16 @@ class ProfileWatch:
         if session_id == self.session_id and profile == self.profile:
             return
         self.session_id, self.profile = session_id, profile
+        if self._moved and profile is not None:
+            # what the last session's findings changed, back to this session's profile (the
+            # estimator may be kept across sessions of the same profile)
+            for back in (self._widen, self._retune):
+                if back is not None:
+                    try:
+                        back(profile)
+                    except Exception as exc:
+                        log.warning("robot %s: profile not restored (%s)", self.robot_id, exc)
+        self._moved = False
         self.result = None
         self._write = self._filled = self._since = 0
 
@@ -122,10 +138,21 @@ class ProfileWatch:
                 "ok": result.ok, "summary": result.summary(),
                 "findings": [f.to_dict() for f in result.findings]})
             if self._widen is not None and (not result.ok or not first):
+                self._moved = True
                 try:
                     self._widen(widened(self.profile, result))
                 except Exception as exc:      # the intervals keep what they had
                     log.warning("robot %s: intervals not widened (%s)", self.robot_id, exc)
+            if self._retune is not None and (not result.ok or not first):
+                self._moved = True
+                try:
+                    changed = self._retune(observed(self.profile, result))
+                except Exception as exc:      # the estimator keeps what it had
+                    log.warning("robot %s: estimator not retuned (%s)", self.robot_id, exc)
+                else:
+                    if changed:
+                        self._event("estimator_retune", float(b[0, -1]),
+                                    {"source": "profile_check", **changed})
 
     def status(self) -> dict[str, Any] | None:
         """The ``profile_check`` field of the robot's status JSON (None before the first)."""
@@ -134,6 +161,25 @@ class ProfileWatch:
             return None
         return {"ok": r.ok, "summary": r.summary(),
                 "findings": [f.to_dict() for f in r.findings]}
+
+
+def for_pipeline(pipe) -> ProfileWatch:
+    """The watch of a worker's robot pipeline: findings widen the live intervals (the
+    estimator's tracker and the split's), and with ``--online-id-estimator`` also move the
+    estimator onto the observed friction and gravity."""
+    dt_s = pipe.worker.dt_s
+    retune = None
+    if getattr(pipe.worker, "online_id_estimator", False):
+        def retune(profile: Profile):
+            est = pipe.estimator
+            return est.retune_plant(profile) if est is not None else None
+    return ProfileWatch(
+        pipe.robot_id, dt_s, pipe._event,
+        widen=lambda profile: use_interval_profile(
+            (getattr(pipe.estimator, "intervals", None),
+             getattr(pipe.intervals, "tracker", None)), profile, dt_s),
+        impedance=lambda: pipe.online.status() if pipe.online is not None else None,
+        retune=retune)
 
 
 def use_interval_profile(trackers, profile: Profile, dt_s: float) -> None:

@@ -50,8 +50,10 @@ def register(sub) -> None:
     p.add_argument("--online-id-estimator", action=argparse.BooleanOptionalAction,
                    default=False,
                    help="retune each robot's estimator with the tracked I and B when the fit "
-                        "is confident (se < 5 %%, >= 1 s of moving passive rows), an "
-                        "estimator_retune event each time (default off: no gain from the "
+                        "is confident (se < 5 %%, >= 1 s of moving passive rows), and "
+                        "with the friction and gravity the profile check observed where "
+                        "the robot no longer fits its profile; an estimator_retune event "
+                        "each time (default off: no gain from the "
                         "true profile on the simulator's ankle tests, "
                         "docs/identification.md)")
     p.add_argument("--conformal", action=argparse.BooleanOptionalAction, default=False,

@@ -76,3 +76,27 @@ def test_the_window_keeps_the_last_samples_in_order():
         kept = t[max(0, b - 7):b]
         np.testing.assert_array_equal(watch.window()[0], kept)
         np.testing.assert_array_equal(watch.window()[4], kept + 4)
+
+
+def test_with_online_id_estimator_the_estimator_moves_to_the_observed_friction():
+    """``--online-id-estimator``: a finding also moves the estimator onto the friction the
+    check observed (its kernels' constants in place, an ``estimator_retune`` event); the next
+    session starts from its profile again, estimator and intervals alike."""
+    from estimation.estimators import make_estimator
+    res = run_protocol("ankle-test3", seed=5, friction_scale=1.25)
+    prof = _friction_times(res.profile, 1.0 / 1.25)
+    est = make_estimator("kalman", prof)
+    events, widened_to = [], []
+    watch = ProfileWatch("r1", 5e-4, lambda kind, t, p: events.append((kind, t, p)),
+                         widen=widened_to.append, retune=est.retune_plant)
+    watch.set_session(3, prof)
+    _feed(watch, res.columns)
+    retunes = [p for kind, _, p in events if kind == "estimator_retune"]
+    assert len(retunes) == 1 and retunes[0]["source"] == "profile_check"
+    true_static = res.profile.friction.static_nm
+    assert est.constants.static_nm == pytest.approx(true_static, rel=0.10)
+    assert est.c[list(est.constants._fields).index("static_nm")] == est.constants.static_nm
+    assert retunes[0]["old_static_nm"] == prof.friction.static_nm
+    watch.set_session(4, prof)
+    assert est.constants.static_nm == prof.friction.static_nm
+    assert widened_to[-1] == prof
