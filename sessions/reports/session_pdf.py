@@ -86,17 +86,76 @@ def phase_span(p: Mapping[str, Any], t0: float, t_last: float | None
     return a - t0, None if b is None else max(b, a) - t0
 
 
-def _shade_phases(ax, phases: Sequence[Mapping[str, Any]], t0: float, t_last: float | None,
-                  labels: bool) -> None:
+def _shade_phases(ax, phases: Sequence[Mapping[str, Any]], t0: float, t_last: float | None
+                  ) -> None:
     for p in phases:
         a, b = phase_span(p, t0, t_last)
         if b is None:
             continue
         ax.axvspan(a, b, color=_pdf.MODE_COLOURS.get(p.get("mode"), "#eeeeee"), lw=0,
                    zorder=0)
-        if labels:
-            ax.text(a, 0.98, " " + _phase_name(p), transform=ax.get_xaxis_transform(),
-                    fontsize=6.5, va="top", ha="left", color="#444444")
+
+
+def _phase_labels(fig, report: Mapping[str, Any]) -> list[tuple[float, str]]:
+    """Where each phase starts on the signals figure (a share of its width) and its label:
+    the labels are the page's own text above the figure, not pixels in it, so that short
+    phases side by side can be set in rows that never overlap (:func:`_figure_with_phases`)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    FigureCanvasAgg(fig)
+    fig.canvas.draw()                  # the constrained layout places the axes
+    ax = fig.axes[0]
+    to_fig = ax.transData + fig.transFigure.inverted()
+    x_lo, x_hi = ax.get_xlim()
+    t0, t_last = _t0(report), _t_last(report)
+    out = []
+    for p in report.get("phases") or []:
+        a, b = phase_span(p, t0, t_last)
+        if b is None:
+            continue
+        x = min(max(a, x_lo), x_hi)
+        out.append((float(to_fig.transform((x, 0.0))[0]), _phase_name(p)))
+    return out
+
+
+#: The phase labels' type size (pt), the gap kept between two in a row (mm), a row's height.
+LABEL_PT, LABEL_GAP_MM, LABEL_ROW_MM = 6.5, 1.0, 3.0
+
+
+def _strip_layout(pdf: ReportPDF, labels: list[tuple[float, str]], width: float
+                  ) -> list[tuple[float, int, float, str]]:
+    """``(x, row, w, text)`` of each label over a figure ``width`` mm wide: at its phase's
+    start, in the first row where it clears the label before it, so none overlaps another."""
+    out, ends = [], []                 # each row's right edge so far (mm)
+    for frac, text in sorted(labels):
+        w = pdf.get_string_width(text) + 0.5
+        x = min(pdf.l_margin + frac * width, pdf.l_margin + width - w)
+        row = next((r for r, end in enumerate(ends) if x >= end + LABEL_GAP_MM), len(ends))
+        if row == len(ends):
+            ends.append(0.0)
+        ends[row] = x + w
+        out.append((x, row, w, text))
+    return out
+
+
+def _figure_with_phases(pdf: ReportPDF, fig, labels: list[tuple[float, str]]) -> None:
+    """The figure under its phase labels, set in rows; the figure a little narrower for each
+    row, so that labels, figure and caption stay on one page."""
+    pdf.set_font(_pdf.FONT, "", LABEL_PT)
+    width = pdf.w - pdf.l_margin - pdf.r_margin
+    wi, hi = fig.get_size_inches()
+    rows = 1 + max((r for _, r, _, _ in _strip_layout(pdf, labels, width)), default=-1)
+    height = width * hi / wi
+    width *= max(0.5, (height - rows * LABEL_ROW_MM) / height)
+    layout = _strip_layout(pdf, labels, width)
+    top = pdf.get_y()
+    pdf.set_text_color(68, 68, 68)
+    for x, row, w, text in layout:
+        pdf.set_xy(x, top + row * LABEL_ROW_MM)
+        pdf.cell(w, LABEL_ROW_MM, text)
+    pdf.set_text_color(0, 0, 0)
+    pdf.set_xy(pdf.l_margin, top + (1 + max((r for _, r, _, _ in layout), default=-1))
+               * LABEL_ROW_MM)
+    pdf.figure(fig, width_mm=width)
 
 
 def _legend(ax, ncols: int = 3) -> None:
@@ -117,8 +176,8 @@ def _time_plots(report: Mapping[str, Any]):
     fig, axes = new_figure(7.2, 8.8, 3, 1, sharex=True)
     ax1, ax2, ax3 = axes[:, 0]
     t_last = _t_last(report)
-    for k, ax in enumerate((ax1, ax2, ax3)):
-        _shade_phases(ax, phases, t0, t_last, labels=k == 0)
+    for ax in (ax1, ax2, ax3):
+        _shade_phases(ax, phases, t0, t_last)
 
     th = _arr(s, "theta_rad")
     ref = _arr(s, "theta_ref_rad")
@@ -327,8 +386,8 @@ def render_session_report(report: Mapping[str, Any]) -> bytes:
     if fig is None:
         pdf.paragraph("No samples were recorded in this session.")
     else:
-        pdf.figure(fig)
-        pdf.paragraph("Shaded spans are the phases (label: number and mode). The band is the "
+        _figure_with_phases(pdf, fig, _phase_labels(fig, report))
+        pdf.paragraph("Shaded spans are the phases (above them: number and mode). The band is the "
                       "estimate's 95 % interval; the lighter band around it, where the "
                       "session has one, is the proven range: while the joint is held by "
                       "friction, what the robot's data prove about the ankle torque (wider "

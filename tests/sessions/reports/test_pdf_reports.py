@@ -129,3 +129,43 @@ def test_progress_report_of_a_subject_without_sessions(tmp_path):
                                   "sessions": []})
     assert len(pages_png(pdf, tmp_path)) == 2
     assert "no session yet" in text_of(pdf, tmp_path, 1)
+
+
+def _word_boxes(pdf: bytes, tmp_path: Path, page: int) -> list[tuple[str, float, float, float,
+                                                                     float]]:
+    """The words of a page with their boxes (pt), from ``pdftotext -bbox``."""
+    src = tmp_path / "boxes.pdf"
+    src.write_bytes(pdf)
+    out = subprocess.run(["pdftotext", "-bbox", "-f", str(page), "-l", str(page), str(src),
+                          "-"], check=True, capture_output=True, text=True, timeout=120).stdout
+    pat = re.compile(r'<word xMin="([\d.]+)" yMin="([\d.]+)" xMax="([\d.]+)" '
+                     r'yMax="([\d.]+)">([^<]*)</word>')
+    return [(m[5], float(m[1]), float(m[2]), float(m[3]), float(m[4]))
+            for m in pat.finditer(out)]
+
+
+def test_the_phase_labels_of_the_signals_page_never_overlap(tmp_path):
+    """Twelve phases, some half a second long in a 48 s session: every label is the page's
+    own text, the caption stays on the page, and no two words of the page overlap (0.3 pt
+    allowed for the fonts' side bearings)."""
+    report = session_report()
+    modes = ("passive", "active-1", "active-2", "active-3")
+    spans = [(0.0, 6.0), (6.0, 6.5), (6.5, 7.0), (7.0, 7.4), (7.4, 16.0), (16.0, 16.5),
+             (16.5, 17.0), (17.0, 30.0), (30.0, 30.3), (30.3, 30.6), (30.6, 31.0),
+             (31.0, 48.0)]
+    report["phases"] = [dict(report["phases"][0], index=k, mode=modes[k % 4], t_start_s=a,
+                             t_end_s=b) for k, (a, b) in enumerate(spans)]
+    pdf = render_session_report(report)
+    pages = [_word_boxes(pdf, tmp_path, page) for page in range(3, 7)]
+    words = next(w for w in pages if "Signals" in [x[0] for x in w])
+    texts = [w[0] for w in words]
+    for k in range(len(spans)):
+        assert f"{k + 1}" in texts or f"{k}" in texts, (k, texts)
+    assert sum(t in modes for t in texts) >= len(spans)
+    assert "rest." in texts              # labels, figure and caption on one page
+    tol = 0.3
+    for i, (ta, ax0, ay0, ax1, ay1) in enumerate(words):
+        for tb, bx0, by0, bx1, by1 in words[i + 1:]:
+            overlap_x = min(ax1, bx1) - max(ax0, bx0)
+            overlap_y = min(ay1, by1) - max(ay0, by0)
+            assert not (overlap_x > tol and overlap_y > tol), (ta, tb)
