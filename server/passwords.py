@@ -4,7 +4,17 @@ A new password must:
 
 - have at least :data:`MIN_CHARS` (8) and at most 256 characters (no other composition
   rule: spaces and any Unicode are allowed);
-- not consist of whitespace only (``"        "``), and not be the username (in any case);
+- not consist of whitespace only (``"        "``), and not contain the username (in any
+  case: ``therapist-17`` is refused to ``therapist-1``; a username of fewer than
+  :data:`MIN_NAME_IN_PASSWORD` characters only when the password is that name);
+- be hard to guess by a strength estimate: zxcvbn's score (Wheeler, "zxcvbn: Low-Budget
+  Password Strength Estimation", USENIX Security 2016) of at least :data:`MIN_SCORE` (3:
+  "safely unguessable: moderate protection from offline slow-hash scenario", about 10**8
+  guesses), with the username and the product's own words as known inputs. Repeats,
+  sequences and keyboard walks (``aaaaaaaa``, ``abcdefgh``, ``qwertyui``) and a dictionary
+  word with a digit (``talus123``) score 0 to 2. zxcvbn's cost grows with the length
+  (about 1 s of CPU for 256 characters), so it rates the first :data:`SCORED_CHARS`
+  characters only: a strong prefix is a strong password;
 - not be in a list of common and breached passwords: the 30,000 most frequent passwords
   of leaked password sets that the ``zxcvbn`` package ships (``zxcvbn.frequency_lists``,
   Dropbox's zxcvbn, "passwords": from the Xato, RockYou and similar corpora), compared
@@ -24,6 +34,14 @@ from typing import Any
 
 MIN_CHARS = 8
 MAX_CHARS = 256
+#: zxcvbn's score a new password needs (0..4)
+MIN_SCORE = 3
+#: the characters zxcvbn rates (its own default limit; its cost grows with the length)
+SCORED_CHARS = 72
+#: a shorter username is refused only as the whole password, not inside one
+MIN_NAME_IN_PASSWORD = 3
+#: words a guesser targeting this service tries first
+PRODUCT_WORDS = ("talus", "ankle", "robot", "rehab", "admin", "therapist", "clinician")
 
 
 class PasswordPolicyError(ValueError):
@@ -47,12 +65,28 @@ def check_password(password: str, username: str | None = None) -> str:
         raise PasswordPolicyError(f"the password must have at most {MAX_CHARS} characters")
     if not password.strip():
         raise PasswordPolicyError("the password must not be only spaces")
-    if username and password.casefold() == username.casefold():
-        raise PasswordPolicyError("the password must not be the username")
+    if username and (password.casefold() == username.casefold()
+                     or (len(username) >= MIN_NAME_IN_PASSWORD
+                         and username.casefold() in password.casefold())):
+        raise PasswordPolicyError("the password must not be or contain the username")
     if password.lower() in common_passwords():
         raise PasswordPolicyError("this password is in a list of common or breached "
                                   "passwords: choose another")
+    score = strength(password, username)
+    if score < MIN_SCORE:
+        raise PasswordPolicyError(f"the password is too easy to guess (strength {score} of 4, "
+                                  f"at least {MIN_SCORE} needed): use a longer phrase of "
+                                  "unrelated words")
     return password
+
+
+def strength(password: str, username: str | None = None) -> int:
+    """zxcvbn's score (0..4) of the first :data:`SCORED_CHARS` characters, the username
+    and :data:`PRODUCT_WORDS` counted as words a guesser knows."""
+    from zxcvbn import zxcvbn
+    known = [*PRODUCT_WORDS, *([username] if username else [])]
+    return int(zxcvbn(password[:SCORED_CHARS], user_inputs=known,
+                      max_length=SCORED_CHARS)["score"])
 
 
 @lru_cache(maxsize=1)
@@ -60,5 +94,6 @@ def schema_constraints() -> dict[str, Any]:
     """JSON Schema of the rules a schema can state: some non-space character; the rest
     (not the username, not listed) in the description."""
     return {"pattern": r"\S",
-            "description": "NIST SP 800-63B: 8 to 256 characters, not only spaces, not the "
-                           "username, not a common or breached password (server.passwords)"}
+            "description": "NIST SP 800-63B: 8 to 256 characters, not only spaces, not "
+                           "containing the username, not a common or breached password, "
+                           "zxcvbn strength score at least 3 of 4 (server.passwords)"}

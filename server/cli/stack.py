@@ -58,18 +58,25 @@ def _say(msg: str) -> None:
 
 
 def _admin_password() -> str:
-    from server.security import MIN_PASSWORD_CHARS
+    """The first admin's password, held to the policy of :mod:`server.passwords` like any
+    other account's (a weak demo password is refused, not kept)."""
+    from server.passwords import PasswordPolicyError, check_password
     pw = os.environ.get("TALUS_ADMIN_PASSWORD")
     if pw:
-        return pw
+        try:
+            return check_password(pw, "admin")
+        except PasswordPolicyError as exc:
+            raise SystemExit(f"talus serve: TALUS_ADMIN_PASSWORD: {exc}") from None
     if not sys.stdin.isatty():
         raise SystemExit("talus serve: first start: set TALUS_ADMIN_PASSWORD (no terminal to "
                          "ask for the admin password)")
     while True:
-        pw = getpass.getpass(f"New password for user 'admin' (at least {MIN_PASSWORD_CHARS} "
-                             "characters): ")
-        if len(pw) < MIN_PASSWORD_CHARS:
-            print("too short")
+        pw = getpass.getpass("New password for user 'admin' (a long phrase of unrelated "
+                             "words): ")
+        try:
+            check_password(pw, "admin")
+        except PasswordPolicyError as exc:
+            print(exc)
             continue
         if getpass.getpass("Again: ") == pw:
             return pw

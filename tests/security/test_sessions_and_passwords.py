@@ -76,7 +76,7 @@ def test_creating_a_user_with_a_breached_password_is_a_422(client, auth):
     r = client.post("/api/v1/users", json={"username": "newbie", "password": "password123",
                                            "role": "clinician"}, headers=auth["admin"])
     assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "password"
-    r = client.post("/api/v1/users", json={"username": "newbie", "password": "newbie-pass",
+    r = client.post("/api/v1/users", json={"username": "newbie", "password": "granite orbit ledger",
                                            "role": "clinician"}, headers=auth["admin"])
     assert r.status_code == 201
     r = client.post("/api/v1/users", json={"username": "newbie2", "password": " " * 8,

@@ -86,7 +86,7 @@ def world(store, users, new_code):
     seq, smp, est = synthetic_stream(4000)
     with store.recorder(sess["id"]) as rec:
         rec.append(seq, smp, est)
-    victim = store.create_user(new_code("victim"), security.hash_password("password-123"),
+    victim = store.create_user(new_code("victim"), security.hash_password("granite orbit"),
                                "clinician")
     job = store.create_identification_job(subject["id"], "robot-authz", kind="impedance",
                                           method="auto", kv_nm_per_rad=5, bv_nm_s_per_rad=0,
@@ -104,7 +104,7 @@ def _request(world, method, path, role):
     url = path.format(**ids)
     body = None
     if (method, path) == ("POST", "/api/v1/users"):
-        body = {"username": new_code("u"), "password": "password-123", "role": "clinician"}
+        body = {"username": new_code("u"), "password": "granite orbit", "role": "clinician"}
     elif (method, path) == ("POST", "/api/v1/auth/logout"):
         body = {"token": "not-a-token"}   # revokes nothing (tests/security/test_tokens.py)
     elif (method, path) == ("POST", "/api/v1/auth/password"):
@@ -224,7 +224,7 @@ def test_refused_writes_change_nothing(client, auth, world, store, new_code):
 
 
 def test_disabled_account_token_stops_working(client, settings, store, auth, new_code):
-    u = store.create_user(new_code("gone"), security.hash_password("password-123"), "clinician")
+    u = store.create_user(new_code("gone"), security.hash_password("granite orbit"), "clinician")
     headers = {"Authorization": "Bearer " + security.create_token(settings, u["id"], "clinician")}
     assert client.get("/api/v1/subjects", headers=headers).status_code == 200
     assert client.post(f"/api/v1/users/{u['id']}/disable", headers=auth["admin"]).status_code == 200

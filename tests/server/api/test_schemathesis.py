@@ -26,8 +26,8 @@ MAX_EXAMPLES = 12
 @pytest.fixture(scope="module")
 def fuzz_env(settings):
     with temporary_store(recover=False) as store:
-        admin = store.create_user("fuzz-admin", security.hash_password("password-123"), "admin")
-        ther = store.create_user("fuzz-ther", security.hash_password("password-123"),
+        admin = store.create_user("fuzz-admin", security.hash_password("granite orbit"), "admin")
+        ther = store.create_user("fuzz-ther", security.hash_password("granite orbit"),
                                  "therapist")
         subject = store.create_subject(EXAMPLE_SUBJECT)
         store.add_profile(subject["id"], "r1", EXAMPLE_PROFILE)

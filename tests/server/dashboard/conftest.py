@@ -20,7 +20,7 @@ def web(tmp_path):
 
     settings = load_settings(secret_key=secrets.token_urlsafe(48), data_dir=tmp_path)
     store = open_store(data_dir=tmp_path)
-    user = store.create_user("thera", security.hash_password("password-123"), "therapist")
+    user = store.create_user("thera", security.hash_password("granite orbit"), "therapist")
     app = create_app(settings, store=store)
     if not hasattr(app.state, "talus_web_settings"):
         include_web(app, settings)
