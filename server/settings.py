@@ -45,6 +45,10 @@ class Settings(BaseSettings):
     max_upload_bytes: int = Field(64 * 1024 * 1024, gt=0)
     login_user_threshold: int = Field(5, ge=1)
     login_ip_threshold: int = Field(50, ge=1)
+    #: failures of one account over every address before it is slowed (but from an
+    #: address it logged in from within ``login_known_address_days``: server.throttle)
+    login_account_threshold: int = Field(20, ge=1)
+    login_known_address_days: float = Field(30.0, gt=0)
     login_base_delay_s: float = Field(1.0, gt=0)
     login_max_delay_s: float = Field(300.0, gt=0)
     jwt_algorithm: str = "HS256"

@@ -2,11 +2,11 @@
 
 Both live in the store so that several stateless API processes share them.
 
-Backoff: each failed login counts against ``user:NAME`` and ``ip:ADDR``. From the
+Backoff: each failed login counts against keys (:mod:`server.throttle` names them). From the
 ``threshold``-th failure of a key on, the key is locked for
 ``base_s * 2**(count - threshold)`` seconds (at most ``max_s``); a login on a
 locked key is refused at once, without checking the password, and a success
-clears the user's key, as does an hour without failures. Nobody sleeps: the caller
+clears the pair's key, as does an hour without failures. Nobody sleeps: the caller
 answers 429 with Retry-After.
 """
 
@@ -92,5 +92,18 @@ def failed(s: Session, keys: list[tuple[str, BackoffPolicy]]) -> None:
             row.locked_until = now + timedelta(seconds=delay)
 
 
-def succeeded(s: Session, keys: list[str]) -> None:
+def state(s: Session, keys: list[str]) -> dict[str, dict[str, Any]]:
+    """The rows of ``keys`` that exist: ``{key: {count, last_at, locked_until}}``."""
+    return {r.key: {"count": r.count, "last_at": r.last_at, "locked_until": r.locked_until}
+            for r in s.scalars(sa.select(LoginFailure).where(LoginFailure.key.in_(keys)))}
+
+
+def succeeded(s: Session, keys: list[str], known: str | None = None) -> None:
+    """Clear ``keys``; ``known`` (a row that never locks) records when the success was."""
     s.execute(sa.delete(LoginFailure).where(LoginFailure.key.in_(keys)))
+    if known is not None:
+        row = s.get(LoginFailure, known, with_for_update=True)
+        if row is None:
+            s.add(LoginFailure(key=known, count=0, last_at=utcnow()))
+        else:
+            row.last_at = utcnow()

@@ -47,9 +47,10 @@ def login(request: Request, form: Annotated[OAuth2PasswordRequestForm, Depends()
           store: StoreDep, settings: SettingsDep) -> Token:
     """Exchange a username and password for a bearer token.
 
-    Repeated failures slow that username from that address, and many failures slow the
-    address (:mod:`server.throttle`); a slowed login is answered 429 with Retry-After,
-    unchecked. The same user from another address is not affected."""
+    Repeated failures slow that username from that address and, over every address, the
+    account (but from an address it logged in from before); many failures from one
+    address make its usernames slow after one failure (:mod:`server.throttle`). A slowed
+    login is answered 429 with Retry-After, unchecked."""
     ip = request.client.host if request.client else "unknown"
     # A name no account can have (a control character, a NUL that PostgreSQL refuses in
     # text) is a failed login like any other: throttled and audited under its escaped
@@ -57,7 +58,7 @@ def login(request: Request, form: Annotated[OAuth2PasswordRequestForm, Depends()
     valid = NAME.fullmatch(form.username) is not None
     username = form.username if valid else ascii(form.username)[1:-1]
     name = username[:64]
-    wait = throttle.refused_for_s(store, username, ip)
+    wait = throttle.refused_for_s(store, settings, username, ip)
     if wait:
         store.audit(None, "login-refused", f"user:{name}", {"ip": ip, "retry_after_s": wait})
         raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS,
@@ -101,17 +102,27 @@ def logout(body: Logout, user: AnyUser, store: StoreDep, settings: SettingsDep) 
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
-@router.post("/auth/password", response_model=Token, tags=["auth"], responses=AUTH_ERRORS)
+@router.post("/auth/password", response_model=Token, tags=["auth"],
+             responses={**AUTH_ERRORS, 429: {"model": Message}})
 def change_password(body: PasswordChange, user: AnyUser, store: StoreDep,
                     settings: SettingsDep) -> Token:
     """Change your password (the current one is checked; the new one must pass the
     policy of :mod:`server.passwords`). Every older token is revoked; the answer is a
-    new token."""
+    new token. Wrong current passwords are throttled like logins (429 with Retry-After,
+    unchecked), so a token cannot be used to guess the password."""
+    wait = throttle.password_refused_for_s(store, user.id)
+    if wait:
+        store.audit(user, "password-refused", f"user:{user.id}", {"retry_after_s": wait})
+        raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS,
+                            detail=f"too many wrong passwords: retry in {int(wait)} s",
+                            headers={"Retry-After": str(int(wait))})
     found = store.user_credentials(user.username)
     if found is None or not security.verify_password(found[1], body.current_password):
+        throttle.password_failed(store, settings, user.id)
         store.audit(user, "password-refused", f"user:{user.id}")
         raise HTTPException(status.HTTP_403_FORBIDDEN,
                             detail="the current password is wrong: nothing was changed")
+    throttle.password_succeeded(store, user.id)
     try:
         check_password(body.new_password, user.username)
     except PasswordPolicyError as exc:

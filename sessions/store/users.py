@@ -116,6 +116,10 @@ class UsersMixin(StoreBase):
         with self.write() as s:
             audit.failed(s, keys)
 
-    def login_succeeded(self, keys: list[str]) -> None:
+    def login_state(self, keys: list[str]) -> dict[str, dict]:
+        with self.read() as s:
+            return audit.state(s, keys)
+
+    def login_succeeded(self, keys: list[str], known: str | None = None) -> None:
         with self.write() as s:
-            audit.succeeded(s, keys)
+            audit.succeeded(s, keys, known)

@@ -1,6 +1,6 @@
-"""Findings 2 and 3: the login throttle slows a guesser per (user, address) and per
-address, never locks the real user out of a clean address, and believes a forwarded
-address only from a configured proxy."""
+"""The login throttle slows a guesser per (user, address) and per address, never locks
+the real user out of a clean address, and believes a forwarded address only from a
+configured proxy."""
 
 from __future__ import annotations
 
@@ -40,13 +40,17 @@ def test_a_guesser_does_not_lock_the_admin_out(users, store):
     assert refused and refused[0]["detail"]["ip"] == "203.0.113.9"   # 429s are audited
 
 
-def test_rotating_usernames_hits_the_address_budget(store, users):
-    app = build_app(store, make_settings(login_user_threshold=1000, login_ip_threshold=20))
+def test_rotating_usernames_spends_the_address_budget_without_locking_the_address(store,
+                                                                                   users):
+    app = build_app(store, make_settings(login_user_threshold=1000, login_ip_threshold=20,
+                                         login_base_delay_s=120))
     c = _client(app, "198.51.100.7")
     codes = [_login(c, f"user{i}", "wrong-guess-x").status_code for i in range(20)]
     assert codes == [401] * 20
+    # spent: a name is slowed from there after its first failure, not the whole address
+    assert _login(c, "user-new", "wrong-guess-x").status_code == 401
     assert _login(c, "user-new", "wrong-guess-x").status_code == 429
-    assert _login(c, "therapist-1", PASSWORD).status_code == 429     # the whole address
+    assert _login(c, "therapist-1", PASSWORD).status_code == 200     # a NAT's other user
     assert _login(_client(app, "198.51.100.8"), "therapist-1", PASSWORD).status_code == 200
 
 
