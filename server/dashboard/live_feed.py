@@ -39,6 +39,12 @@ per-phase RMS metrics follow it, ``{"type": "recording", "state": "start"}`` whe
 recording starts (the phase list starts afresh: a phase highlighted before Start is then
 the recording's first, shown once) and ``{"type": "recording", "state": "stop"}``
 when it stops (the running figures stop: the page shows the stored ones).
+
+The socket's user is checked again every :data:`RECHECK_S` seconds and before every
+message is acted on: an account disabled, logged out (its tokens revoked), given another
+role or whose token expired closes the socket (code 1008) at once, wherever that
+happened (any API process: the check reads the store), so no stream outlives the right
+to see it and no phase is marked after it.
 """
 
 from __future__ import annotations
@@ -51,8 +57,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from fastapi import APIRouter, WebSocket
+from starlette.concurrency import run_in_threadpool
 
-from server.dashboard.cookie_auth import ws_guard
+from server.dashboard.cookie_auth import cookie_user, ws_guard
 from server.dashboard.hub import (
     KEY_PREFIX,
     RATE_HZ,
@@ -78,6 +85,11 @@ __all__ = ["BUCKET_S", "E", "KEY_PREFIX", "RATE_HZ", "RING_S", "S", "V2_HOLD_S",
 
 BUCKET_S = 0.010       # decimation interval (about one pixel column of a 10 s plot)
 TICK_S = 0.020         # 50 frames per second to each browser
+#: how often an open socket's user is checked again (a store read; a message is acted on
+#: only after its own check)
+RECHECK_S = 0.5
+#: the close reason a browser gets when its user may no longer stream
+ENDED = "the session ended or the account changed: log in again"
 
 
 #: The sample columns the browser plots, in the frame's order (theta, theta_ref, tau_robot).
@@ -169,12 +181,14 @@ def new_alerts(feed: RobotFeed, cur: _Cursor) -> list[dict]:
 
 
 async def stream(websocket, hub: LiveHub, robot_id: str, may_mark: bool = True,
-                 on_refused=None) -> None:
+                 on_refused=None, recheck=None) -> None:
     """Serve one accepted WebSocket until the browser goes away.
 
     ``may_mark``: whether this user's role may mark phases (``session:run``); a phase
     message from anyone else is dropped, answered ``{"type": "error", ...}``, and
-    reported to ``on_refused(message)`` (the audit log)."""
+    reported to ``on_refused(message)`` (the audit log). ``recheck``: an async callable
+    that is False once the user may no longer stream (then the socket is closed with
+    code 1008); awaited every :data:`RECHECK_S` and before each message is acted on."""
     feed = hub.feed(robot_id)
     cur = _Cursor()
     await websocket.send_text(json.dumps({"type": "hello", "robot_id": robot_id,
@@ -183,7 +197,11 @@ async def stream(websocket, hub: LiveHub, robot_id: str, may_mark: bool = True,
     with feed.lock:
         cur.alert_serial = feed.alerts[-1]["serial"] if feed.alerts else 0
 
-    async def reader() -> None:
+    async def allowed() -> bool:
+        return recheck is None or bool(await recheck())
+
+    async def reader() -> bool:
+        """Until the browser goes away (None) or its user may no longer stream (False)."""
         while True:
             msg = await websocket.receive_text()
             try:
@@ -191,7 +209,9 @@ async def stream(websocket, hub: LiveHub, robot_id: str, may_mark: bool = True,
             except ValueError:
                 continue
             if isinstance(data, dict) and data.get("type") in ("phase", "recording"):
-                if not may_mark:  # roles hold on every message (issue 15)
+                if not await allowed():
+                    return False
+                if not may_mark:  # roles hold on every message
                     if on_refused is not None:
                         on_refused(data)
                     await websocket.send_text(json.dumps({
@@ -207,8 +227,12 @@ async def stream(websocket, hub: LiveHub, robot_id: str, may_mark: bool = True,
     read_task = asyncio.create_task(reader())
     first = True
     try:
-        next_t = time.monotonic()
+        next_t = next_check = time.monotonic()
         while not read_task.done():
+            if recheck is not None and time.monotonic() >= next_check:
+                next_check = time.monotonic() + RECHECK_S
+                if not await allowed():
+                    break
             for alert in new_alerts(feed, cur):
                 await websocket.send_text(json.dumps({"type": "alert", **alert}))
             frame = build_frame(feed, cur, first=first)
@@ -220,6 +244,9 @@ async def stream(websocket, hub: LiveHub, robot_id: str, may_mark: bool = True,
             if delay < -1.0:
                 next_t = time.monotonic()
             await asyncio.sleep(max(0.0, delay))
+        ended = not read_task.done() or read_task.exception() is None
+        if ended:   # the user may no longer stream (a gone browser raises in the reader)
+            await websocket.close(code=1008, reason=ENDED)
     finally:
         read_task.cancel()
 
@@ -266,12 +293,18 @@ def router() -> APIRouter:
                             {"message": str(message.get("type"))[:16],
                              "role": user.get("role")})
 
+        role = user.get("role")
+
+        async def recheck() -> bool:
+            """The cookie's token still valid, the account enabled, its role unchanged."""
+            now = await run_in_threadpool(cookie_user, websocket)
+            return now is not None and now.get("role") == role
+
         hub = live_hub(app)
         try:
             await websocket.accept()
-            await stream(websocket, hub, robot_id,
-                         may_mark=user.get("role") in POLICY["session:run"],
-                         on_refused=refused)
+            await stream(websocket, hub, robot_id, may_mark=role in POLICY["session:run"],
+                         on_refused=refused, recheck=recheck)
         except Exception:  # noqa: BLE001 - a browser going away ends its stream only
             pass
         finally:
