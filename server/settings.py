@@ -49,6 +49,16 @@ class Settings(BaseSettings):
     #: address it logged in from within ``login_known_address_days``: server.throttle)
     login_account_threshold: int = Field(20, ge=1)
     login_known_address_days: float = Field(30.0, gt=0)
+    #: slow clients (server.timeouts): request headers complete within this long of their
+    #: first byte; each part of a body within ``body_idle_timeout_s`` of the previous
+    #: one, the whole body within ``body_timeout_s``; an idle keep-alive connection
+    #: closed after ``keep_alive_timeout_s``; at most ``max_connections`` connections
+    #: (more are answered 503)
+    header_timeout_s: float = Field(10.0, gt=0)
+    body_idle_timeout_s: float = Field(10.0, gt=0)
+    body_timeout_s: float = Field(300.0, gt=0)
+    keep_alive_timeout_s: float = Field(5.0, gt=0)
+    max_connections: int = Field(1000, ge=1)
     login_base_delay_s: float = Field(1.0, gt=0)
     login_max_delay_s: float = Field(300.0, gt=0)
     jwt_algorithm: str = "HS256"

@@ -327,8 +327,11 @@ def run(args) -> int:
     from uvicorn.config import WS_PROTOCOLS
     ws = "websockets-sansio" if "websockets-sansio" in WS_PROTOCOLS else "websockets"
     # proxy headers only from --forwarded-allow-ips, in the app (server/app.py), issue 15
+    # slow clients: header and body deadlines, a connection cap (server.timeouts)
+    from server.timeouts import uvicorn_options
     server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning",
-                                           ws=ws, lifespan="on", proxy_headers=False))
+                                           ws=ws, lifespan="on", proxy_headers=False,
+                                           **uvicorn_options(settings)))
     shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
     robot = ("robots" if _robot_count(args) > 1 else f"live/{SIM_ROBOT}") if simulate \
         else "robots"

@@ -117,8 +117,10 @@ def run(args) -> int:
     # uvicorn would believe X-Forwarded-For from 127.0.0.1 by default: never; the app
     # reads proxy headers only from --forwarded-allow-ips (server/app.py)
     watch = _start_watch(args, store)
+    # slow clients: header and body deadlines, a connection cap (server.timeouts)
+    from server.timeouts import uvicorn_options
     uvicorn.run(app, host=args.host, port=args.port, log_level="info", proxy_headers=False,
-                forwarded_allow_ips="")
+                forwarded_allow_ips="", **uvicorn_options(settings))
     if watch is not None:
         watch[0].stop()
         watch[1].close()
