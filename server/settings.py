@@ -93,8 +93,9 @@ def secret_path(data_dir: str | os.PathLike) -> Path:
 
 def init_secret(data_dir: str | os.PathLike) -> Path:
     """Write a new random secret to ``DATA_DIR/secret.key`` (0600) if there is none."""
+    from sessions.db import private_dir
+    private_dir(data_dir)               # a folder Talus creates is mode 0700
     path = secret_path(data_dir)
-    path.parent.mkdir(parents=True, exist_ok=True)
     if path.exists():
         return path
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)

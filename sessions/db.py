@@ -5,6 +5,11 @@ process kill and a power cut), foreign keys on and a busy timeout; write
 transactions start with ``BEGIN IMMEDIATE`` so two writers queue on the lock
 instead of failing when one upgrades a read. PostgreSQL takes an advisory lock
 while it migrates, so two processes opening a fresh store do not race.
+
+The SQLite file holds password hashes, subjects and the audit log: it is created mode
+0600 (SQLite gives its ``-wal`` and ``-shm`` files the database file's mode) and a
+store folder Talus creates is mode 0700, whatever the umask; a store file found readable
+by others is made 0600 when opened.
 """
 
 from __future__ import annotations
@@ -38,13 +43,47 @@ def database_url(data_dir: str | os.PathLike | None = None,
     if not data_dir:
         raise StoreError("no store given: pass --data-dir DIR (or set TALUS_DATA_DIR), "
                          "or a database URL (TALUS_DATABASE_URL)")
-    path = Path(data_dir).expanduser()
-    path.mkdir(parents=True, exist_ok=True)
+    path = private_dir(data_dir)
     return f"sqlite:///{(path / DB_FILENAME).resolve()}"
+
+
+#: the modes of the store's folder (when Talus creates it) and of its files
+DIR_MODE, FILE_MODE = 0o700, 0o600
+
+
+def private_dir(data_dir: str | os.PathLike) -> Path:
+    """``data_dir``, created mode 0700 if it does not exist (its parents as usual)."""
+    path = Path(data_dir).expanduser()
+    if not path.exists():
+        path.mkdir(parents=True, exist_ok=True)
+        path.chmod(DIR_MODE)            # mkdir's mode is masked by the umask; this is not
+    return path
+
+
+def private_sqlite_file(url: str) -> None:
+    """Create the SQLite file of ``url`` mode 0600 (before SQLite creates it with the
+    umask's mode), or tighten an existing one (and its -wal/-shm files) to 0600."""
+    database = sa.engine.make_url(url).database
+    if not database or database == ":memory:" or database.startswith("file:"):
+        return
+    path = Path(database)
+    try:
+        os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, FILE_MODE))
+    except FileExistsError:
+        pass
+    except OSError:
+        return                          # a missing folder: SQLite's own error says so
+    for p in (path, Path(f"{path}-wal"), Path(f"{path}-shm")):
+        try:
+            if p.stat().st_mode & 0o077:
+                p.chmod(FILE_MODE)
+        except OSError:
+            continue
 
 
 def make_engine(url: str) -> sa.Engine:
     if url.startswith("sqlite"):
+        private_sqlite_file(url)
         engine = sa.create_engine(url, connect_args={"timeout": 30, "check_same_thread": False})
 
         @sa.event.listens_for(engine, "connect")

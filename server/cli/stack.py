@@ -279,7 +279,8 @@ def run(args) -> int:
     port = int(getattr(args, "port", None) or 8000)
     data_dir = Path(getattr(args, "data_dir", None) or os.environ.get("TALUS_DATA_DIR")
                     or "data").expanduser().resolve()
-    data_dir.mkdir(parents=True, exist_ok=True)
+    from sessions.db import private_dir
+    private_dir(data_dir)               # mode 0700: it holds the store and the secret
     _secret(data_dir, simulate)
     try:
         settings = load_settings(data_dir=data_dir,

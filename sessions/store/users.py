@@ -81,12 +81,24 @@ class UsersMixin(StoreBase):
         if role not in ROLES:
             raise StoreInputError(f"role must be one of {ROLES}, got {role!r}", field="role")
         with self.write() as s:
+            if role != "admin":
+                self._lock_admins(s)
             u = row(s, User, user_id, "user", lock=True)
             if u.role == "admin" and role != "admin":
                 self._keep_an_admin(s, user_id)
             was, u.role = u.role, role
             audit.record(s, by, "role", f"user:{user_id}", {"role": role, "was": was})
             return _user(u)
+
+    @staticmethod
+    def _lock_admins(s) -> None:
+        """Lock the enabled admins' rows (in id order, so two such transactions queue
+        instead of deadlocking) before an admin may lose the role or be disabled. Without
+        it, on PostgreSQL, two admins demoting each other at once each counted the other
+        as the remaining admin, and both commits left none; with it the second waits, sees
+        the first's commit, and is refused. (SQLite's writers are serialised already.)"""
+        s.execute(sa.select(User.id).where(User.role == "admin", User.disabled.is_(False))
+                  .order_by(User.id).with_for_update())
 
     @staticmethod
     def _keep_an_admin(s, user_id: int) -> None:
@@ -97,7 +109,9 @@ class UsersMixin(StoreBase):
 
     def set_user_disabled(self, user_id: int, disabled: bool, by: Any = None) -> dict[str, Any]:
         with self.write() as s:
-            u = row(s, User, user_id, "user")
+            if disabled:
+                self._lock_admins(s)
+            u = row(s, User, user_id, "user", lock=True)
             if disabled and u.role == "admin" and not u.disabled:
                 self._keep_an_admin(s, user_id)
             u.disabled = disabled
