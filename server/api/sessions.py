@@ -99,10 +99,11 @@ def mark_phase(session_id: SessionId, body: PhaseMark, user: SessionRunner,
 
 
 @router.post("/{session_id}/marks", status_code=status.HTTP_201_CREATED,
-             responses=NOT_FOUND)
+             responses={**NOT_FOUND, **CONFLICT})
 def add_mark(session_id: SessionId, body: MarkCreate, user: SessionRunner,
              store: StoreDep) -> dict:
-    """A therapist's mark (or note, or alert) at sample time ``t_s``."""
+    """A therapist's mark (or note, or alert) at sample time ``t_s``; 409 once the session
+    is completed (a completed session is read-only)."""
     e = store.add_event(session_id, body.kind, body.t_s, {"label": body.label}, by=user)
     store.audit(user, "create", f"session:{session_id}",
                 {"event": e["id"], "kind": body.kind, "t_s": e["t_s"]})

@@ -237,11 +237,18 @@ class LifecycleMixin(StoreBase):
 
     def add_event(self, session_id: int, kind: str, t_s: float | None = None,
                   payload: Mapping[str, Any] | None = None, by: Any = None) -> dict[str, Any]:
-        """A mark, an alert, ... (``kind`` like ``mark`` or ``alert``; ``payload`` JSON)."""
+        """A mark, an alert, ... (``kind`` like ``mark`` or ``alert``; ``payload`` JSON).
+
+        A completed session is read-only (:class:`Conflict`): what was recorded, marked and
+        alerted is the record a clinician reads and exports; nothing joins it later (a late
+        alert of a worker that has not yet seen the stop is refused too)."""
         check_match(MODE_RE, kind, "kind")
         t_s = check_number(t_s, "t_s")
         with self.write() as s:
-            self._session_row(s, session_id)
+            sess = self._session_row(s, session_id, lock=True)
+            if sess.status == "completed":
+                raise Conflict(f"session {session_id} is completed and read-only: no new "
+                               f"{kind} can be added")
             e = Event(session_id=session_id, kind=kind, t_s=t_s, payload=json_safe(payload or {}),
                       created_by=getattr(by, "id", None))
             s.add(e)
@@ -263,7 +270,8 @@ class LifecycleMixin(StoreBase):
         with self.write() as s:
             sess = self._session_row(s, session_id, lock=True)
             if sess.status == "completed":
-                raise Conflict(f"session {session_id} is completed")
+                raise Conflict(f"session {session_id} is completed and read-only: no new "
+                               "phase can be marked")
             if t_s is None:
                 t_s = sess.last_sample_t_s if sess.last_sample_t_s is not None else 0.0
             prev = s.scalar(sa.select(Phase).where(Phase.session_id == session_id)
