@@ -59,6 +59,11 @@ class Settings(BaseSettings):
     body_timeout_s: float = Field(300.0, gt=0)
     keep_alive_timeout_s: float = Field(5.0, gt=0)
     max_connections: int = Field(1000, ge=1)
+    #: report PDFs rendered at once per process (more: 429), and PDFs of completed
+    #: sessions kept (server.report_cache)
+    report_workers: int = Field(2, ge=1)
+    report_cache_entries: int = Field(32, ge=0)
+    report_retry_after_s: float = Field(5.0, gt=0)
     login_base_delay_s: float = Field(1.0, gt=0)
     login_max_delay_s: float = Field(300.0, gt=0)
     jwt_algorithm: str = "HS256"
