@@ -112,7 +112,8 @@ class IdentifyJobs:
             profile, recording, fit_quality = identification.identify_upload(
                 raw, p["filename"], p["kind"], p["kv_nm_per_rad"], p["bv_nm_s_per_rad"], base,
                 method=p["method"], max_inflated_bytes=self.settings.max_inflated_bytes,
-                max_inflate_ratio=self.settings.max_inflate_ratio, progress=progress)
+                max_inflate_ratio=self.settings.max_inflate_ratio,
+                max_rows=self.settings.identify_max_rows, progress=progress)
             progress(0.9, "storing the profile")
             out = store.add_profile(p["subject_id"], p["robot_id"], profile,
                                     source=f"identification:{p['kind']}", recording=recording,

@@ -61,6 +61,9 @@ class Settings(BaseSettings):
     max_connections: int = Field(1000, ge=1)
     #: report PDFs rendered at once per process (more: 429), and PDFs of completed
     #: sessions kept (server.report_cache)
+    #: sample rows an identification upload may have (its job's memory is bounded by
+    #: them, not by what the upload inflates to: sessions.identification)
+    identify_max_rows: int = Field(2_000_000, ge=2)
     report_workers: int = Field(2, ge=1)
     report_cache_entries: int = Field(32, ge=0)
     report_retry_after_s: float = Field(5.0, gt=0)

@@ -5,15 +5,14 @@ from __future__ import annotations
 
 import csv
 import hashlib
-import io
 from collections.abc import Callable, Mapping
 from typing import Any
 
 from estimation.errors import TalusInputError
 from estimation.profile import Profile
 from sessions.errors import StoreInputError
-from sessions.inflate import InflateError, inflate, is_gzip
-from sessions.recording_csv import parse_recording
+from sessions.inflate import InflateError, open_text
+from sessions.recording_csv import read_recording_stream
 from sessions.store import json_safe
 
 #: ``method`` of an impedance upload: ``auto`` is the friction-aware fit when the base
@@ -54,6 +53,7 @@ def identify_upload(raw: bytes, filename: str, kind: str, kv_nm_per_rad: float,
                     method: str = "auto",
                     max_inflated_bytes: int = 512 * 1024 * 1024,
                     max_inflate_ratio: float = 100.0,
+                    max_rows: int | None = None,
                     progress: Callable[[float, str], None] | None = None
                     ) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
     """(profile JSON, recording provenance, fit quality) of one upload, or StoreInputError.
@@ -66,9 +66,13 @@ def identify_upload(raw: bytes, filename: str, kind: str, kv_nm_per_rad: float,
     (:func:`friction_warnings`). A friction-aware ``method`` without a base profile
     holding friction is a StoreInputError on ``method``.
 
-    A gzipped upload is inflated in chunks under ``max_inflated_bytes`` and
-    ``max_inflate_ratio`` (:func:`sessions.inflate.inflate`); an over-long CSV field is a
-    StoreInputError too (the csv module's ``field larger than field limit``).
+    A gzipped upload is inflated as it is read, in chunks, under ``max_inflated_bytes`` and
+    ``max_inflate_ratio`` (:func:`sessions.inflate.open_text`), and its rows are parsed
+    into float64 arrays as they come (:func:`sessions.recording_csv.read_recording_stream`),
+    at most ``max_rows`` of them: the job's memory is bounded by the rows it may read, not
+    by what the file inflates to (a file well under both inflate limits once made a job
+    take 1.7 GB). An over-long CSV field is a StoreInputError too (the csv module's
+    ``field larger than field limit``).
 
     ``progress(fraction, stage)``, if given, hears the stages: decoding the upload (0.05),
     fitting (0.3, once the recording is read) and fitted (0.85)."""
@@ -94,8 +98,9 @@ def identify_upload(raw: bytes, filename: str, kind: str, kv_nm_per_rad: float,
               "bytes": len(raw)}
     report(0.05, "decoding the recording")
     try:
-        text = inflate(raw, max_inflated_bytes, max_inflate_ratio) if is_gzip(raw) else raw
-        rec = parse_recording(io.StringIO(text.decode("utf-8")), sample_rate_hz=None)
+        rec = read_recording_stream(
+            lambda: open_text(raw, max_inflated_bytes, max_inflate_ratio),
+            sample_rate_hz=None, max_rows=max_rows)
     except InflateError as exc:
         raise StoreInputError(f"file: {exc}", field="file") from None
     except csv.Error as exc:

@@ -10,7 +10,9 @@ limit, having held at most the limit plus one chunk:
 (the ratio is checked once the output passes ``RATIO_FLOOR_BYTES``, so small
 uploads, which compress a lot relative to gzip's fixed overhead, are not refused).
 Multi-member gzip files (``cat a.gz b.gz``) are read member by member under the same
-limits. Errors are :class:`InflateError` (a ``ValueError``) naming the limit
+limits. :func:`open_text` reads an upload (gzip or not) as a text stream that inflates
+one chunk at a time as it is read, so a reader holds no more than it keeps. Errors are
+:class:`InflateError` (a ``ValueError``) naming the limit
 (:class:`OverLimit` for a limit). :func:`check_limits` runs the same limits over the file
 holding one chunk at a time and refuses only an :class:`OverLimit` (the identify route's
 check before it queues the job).
@@ -18,6 +20,7 @@ check before it queues the job).
 
 from __future__ import annotations
 
+import io
 import zlib
 from collections.abc import Iterator
 
@@ -92,3 +95,33 @@ def check_limits(raw: bytes, max_bytes: int, max_ratio: float) -> None:
         raise
     except InflateError:
         return
+
+
+class _ChunkReader(io.RawIOBase):
+    """A raw binary stream over an iterator of byte chunks (no chunk copied twice)."""
+
+    def __init__(self, chunks: Iterator[bytes]):
+        self._chunks = chunks
+        self._chunk = memoryview(b"")
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, b) -> int:
+        while not self._chunk:
+            try:
+                self._chunk = memoryview(next(self._chunks))
+            except StopIteration:
+                return 0
+        n = min(len(b), len(self._chunk))
+        b[:n] = self._chunk[:n]
+        self._chunk = self._chunk[n:]
+        return n
+
+
+def open_text(raw: bytes, max_bytes: int, max_ratio: float) -> io.TextIOWrapper:
+    """``raw`` (gzip, inflated as it is read under the limits, or plain) as UTF-8 text
+    with untranslated newlines (what the csv module wants)."""
+    binary = (io.BufferedReader(_ChunkReader(_inflated_chunks(raw, max_bytes, max_ratio)))
+              if is_gzip(raw) else io.BytesIO(raw))
+    return io.TextIOWrapper(binary, encoding="utf-8-sig", newline="")

@@ -26,7 +26,8 @@ import math
 import os
 import tempfile
 import warnings
-from collections.abc import Iterable, Mapping
+from array import array
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -95,9 +96,35 @@ def read_recording(path: str | os.PathLike, *, sample_rate_hz: float | None = 20
         raise RecordingError(f"not a readable CSV file: {exc}") from None
 
 
-def parse_recording(lines: Iterable[str], *, sample_rate_hz: float | None = 2000.0
-                    ) -> Recording:
-    """Parse a recording from an iterable of CSV lines (see :func:`read_recording`)."""
+def read_recording_stream(open_text: Callable[[], io.TextIOBase], *, max_rows: int | None = None,
+                          sample_rate_hz: float | None = 2000.0) -> Recording:
+    """:func:`read_recording` of the stream ``open_text()`` opens (again if the fast path
+    declines): float64 arrays, never the whole text; past ``max_rows`` rows an error."""
+    with open_text() as fh:
+        rec = _parse_clean(fh, sample_rate_hz=sample_rate_hz, max_rows=max_rows)
+    if rec is not None:
+        return rec
+    with open_text() as fh:
+        return parse_recording(_bounded_lines(fh), sample_rate_hz=sample_rate_hz,
+                               max_rows=max_rows)
+
+
+def _bounded_lines(fh: io.TextIOBase) -> Iterable[str]:
+    """The lines of ``fh``, none longer than :data:`MAX_LINE_CHARS` (else RecordingError)."""
+    for row_no, line in enumerate(iter(lambda: fh.readline(MAX_LINE_CHARS + 1), ""), 1):
+        if len(line) > MAX_LINE_CHARS:
+            raise RecordingError(f"a line is over {MAX_LINE_CHARS} characters", row=row_no)
+        yield line
+
+
+def _too_many(n: int, max_rows: int | None) -> None:
+    if max_rows is not None and n > max_rows:
+        raise RecordingError(f"the recording has more than {max_rows} sample rows (limit)")
+
+
+def parse_recording(lines: Iterable[str], *, sample_rate_hz: float | None = 2000.0,
+                    max_rows: int | None = None) -> Recording:
+    """Parse CSV lines (see :func:`read_recording`), at most ``max_rows`` rows."""
     reader = csv.reader(lines)
     try:
         header = [h.strip() for h in next(reader)]
@@ -112,7 +139,7 @@ def parse_recording(lines: Iterable[str], *, sample_rate_hz: float | None = 2000
         raise RecordingError(f"duplicate columns {sorted(dupes)}", row=1)
     index = {name: i for i, name in enumerate(header)}
     numeric = [c for c in header if c != "phase"]
-    values: dict[str, list[float]] = {c: [] for c in numeric}
+    values: dict[str, array] = {c: array("d") for c in numeric}
     phase: list[str] = []
     has_phase = "phase" in index
     width = len(header)
@@ -121,6 +148,7 @@ def parse_recording(lines: Iterable[str], *, sample_rate_hz: float | None = 2000
             continue  # blank line
         if len(row) != width:
             raise RecordingError(f"expected {width} fields, found {len(row)}", row=row_no)
+        _too_many(len(values["t_s"]) + 1, max_rows)
         for name in numeric:
             cell = row[index[name]].strip()
             if cell == "" or cell.lower() == "nan":
@@ -142,7 +170,8 @@ def parse_recording(lines: Iterable[str], *, sample_rate_hz: float | None = 2000
     n = len(values["t_s"])
     if n < 2:
         raise RecordingError(f"a recording needs at least 2 samples, found {n}")
-    arrays = {name: np.asarray(v, dtype=float) for name, v in values.items()}
+    arrays = {name: np.frombuffer(values.pop(name), dtype=np.float64).copy()
+              for name in list(values)}
     _check_time(arrays["t_s"], sample_rate_hz)
     extra = {c: arrays[c] for c in numeric if c not in REQUIRED + OPTIONAL_NUMERIC}
     if has_phase:
@@ -159,9 +188,12 @@ def parse_recording(lines: Iterable[str], *, sample_rate_hz: float | None = 2000
 
 #: Characters read per chunk by the fast path.
 _CHUNK_CHARS = 1 << 22
+#: The longest line a recording may have (over twice the csv module's field limit).
+MAX_LINE_CHARS = 1 << 18
 
 
-def _parse_clean(fh: io.TextIOBase, *, sample_rate_hz: float | None) -> Recording | None:
+def _parse_clean(fh: io.TextIOBase, *, sample_rate_hz: float | None,
+                 max_rows: int | None = None) -> Recording | None:
     """The fast path: a Recording for a clean file, ``None`` to use the strict parser.
 
     Field counts: the two ``loadtxt`` passes together use every column, so a line
@@ -170,7 +202,7 @@ def _parse_clean(fh: io.TextIOBase, *, sample_rate_hz: float | None) -> Recordin
     raise here (naming the row as the strict parser would); every other problem
     returns ``None`` so that the strict parser reports it.
     """
-    header_line = fh.readline()
+    header_line = fh.readline(MAX_LINE_CHARS)
     if not header_line or '"' in header_line or not header_line.isascii():
         return None
     header = [h.strip() for h in header_line.rstrip("\r\n").split(",")]
@@ -187,7 +219,9 @@ def _parse_clean(fh: io.TextIOBase, *, sample_rate_hz: float | None) -> Recordin
         if not chunk:
             break
         if not chunk.endswith("\n"):
-            chunk += fh.readline()
+            chunk += fh.readline(MAX_LINE_CHARS)
+            if not chunk.endswith("\n") and fh.read(1):
+                return None                     # a line too long: the strict parser says
         if "\r" in chunk:
             chunk = chunk.replace("\r\n", "\n")
         if '"' in chunk or "\r" in chunk or not chunk.isascii():
@@ -209,6 +243,7 @@ def _parse_clean(fh: io.TextIOBase, *, sample_rate_hz: float | None) -> Recordin
             return None
         for j, col in enumerate(columns):
             col.append(np.ascontiguousarray(block[:, j]))
+        _too_many(sum(c.size for c in columns[0]), max_rows)
     if not columns[0] or sum(c.size for c in columns[0]) < 2:
         return None
     arrays = {name: np.concatenate(col) for name, col in zip(numeric, columns, strict=True)}
