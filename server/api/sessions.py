@@ -144,7 +144,8 @@ def get_samples(session_id: SessionId, user: PatientReader, store: StoreDep,
     (``t1 < t0`` is an empty interval: no rows).
 
     ``max_points`` decimates: each bucket keeps every channel's min and max, so spikes
-    survive. JSON without ``max_points`` is limited to 200000 rows."""
+    survive. JSON holds at most 200000 rows: without ``max_points`` a longer range is a
+    422, and a ``max_points`` above that decimates to 200000 (``decimated`` says so)."""
     info = store.session_info(session_id)
     store.audit(user, "export", f"session:{session_id}",
                 {"subject_id": info["subject_id"], "format": format, "t0": t0, "t1": t1,
@@ -155,7 +156,9 @@ def get_samples(session_id: SessionId, user: PatientReader, store: StoreDep,
             headers={"Content-Disposition":
                      f'attachment; filename="session-{session_id}.csv"'})
     if max_points is not None:
-        data = store.decimated_samples(session_id, max_points, t0, t1)
+        # every max_points the schema allows is served: JSON's row limit caps it
+        points = min(max_points, MAX_JSON_ROWS) if format == "json" else max_points
+        data = store.decimated_samples(session_id, points, t0, t1)
         decimated = bool(data.pop("decimated"))
     else:
         data = store.read_samples(session_id, t0, t1)

@@ -191,7 +191,9 @@ def progress(subject_id: SubjectId, user: PatientReader, store: StoreDep,
         from sessions.reports import build, fhir
         data = build.progress_data(store, subject_id)
         store.audit(user, "export", f"subject:{subject_id}", {"progress": format})
-        return Response(json.dumps(fhir.progress_bundle(data["subject"], data["sessions"])),
+        from sessions.store import json_safe
+        bundle = json_safe(fhir.progress_bundle(data["subject"], data["sessions"]))
+        return Response(json.dumps(bundle, allow_nan=False),
                         media_type="application/fhir+json", headers={
                             "Content-Disposition":
                             f'attachment; filename="subject-{subject_id}-progress.fhir.json"'})
@@ -202,6 +204,11 @@ def progress(subject_id: SubjectId, user: PatientReader, store: StoreDep,
                         headers={"Content-Disposition":
                                  f'attachment; filename="subject-{subject_id}-progress.csv"'})
     from fastapi.responses import JSONResponse
-    return JSONResponse({"subject_id": subject_id, "columns": list(exports.PROGRESS_COLUMNS),
-                         "rows": [{k: r.get(k) for k in exports.PROGRESS_COLUMNS}
-                                  for r in rows]})
+
+    from sessions.store import json_safe
+    # a metric that is not a number (NaN, inf: a phase too short or too still to
+    # measure) is null, as in the CSV's empty cell; JSON has no NaN (it was a 500)
+    return JSONResponse(json_safe({"subject_id": subject_id,
+                                   "columns": list(exports.PROGRESS_COLUMNS),
+                                   "rows": [{k: r.get(k) for k in exports.PROGRESS_COLUMNS}
+                                            for r in rows]}))
