@@ -92,8 +92,10 @@ def strength(password: str, username: str | None = None) -> int:
 @lru_cache(maxsize=1)
 def schema_constraints() -> dict[str, Any]:
     """JSON Schema of the rules a schema can state: some non-space character; the rest
-    (not the username, not listed) in the description."""
-    return {"pattern": r"\S",
+    (not the username, not listed, strong enough) in the description, and ``format:
+    password`` (OpenAPI's own name for a secret string), which a schema-driven fuzzer can be
+    given a generator of acceptable passwords for."""
+    return {"pattern": r"\S", "format": "password",
             "description": "NIST SP 800-63B: 8 to 256 characters, not only spaces, not "
                            "containing the username, not a common or breached password, "
                            "zxcvbn strength score at least 3 of 4 (server.passwords)"}
