@@ -12,7 +12,8 @@ match what the document says (issue 15, finding 12).
   ``ValidationErrors`` schema (a list of ``{loc, msg, type}``), which is what
   :func:`server.app._validation_error` and the store's input errors answer.
 - **Every status a route can return is documented**: 401 and 403 on every route behind
-  the login, 422 where there is input, 429 on the login.
+  the login, 422 where there is input, 408 where there is a body (one that comes too
+  slowly, :mod:`server.timeouts`), 429 on the login.
 """
 
 from __future__ import annotations
@@ -112,6 +113,10 @@ def openapi(app: FastAPI) -> dict[str, Any]:
                                    ("403", "the role may not do this")):
                     responses.setdefault(code, {"description": text,
                                                 "content": {"application/json": {"schema": msg}}})
+            if "requestBody" in op:             # server.timeouts: a trickled body
+                responses.setdefault("408", {
+                    "description": "the request body came too slowly (nothing was done)",
+                    "content": {"application/json": {"schema": msg}}})
             responses["422"] = {"description": "invalid input: each problem with `loc` "
                                                "naming the field",
                                 "content": {"application/json": {"schema": ref}}}

@@ -98,3 +98,10 @@ def test_a_trickled_body_is_answered_408(server):
         answer = s.recv(65536)
         assert answer.startswith(b"HTTP/1.1 408"), answer[:200]
         assert time.monotonic() - t0 < BODY_IDLE_S + SLACK_S
+
+
+def test_the_408_is_documented_where_there_is_a_body(app):
+    paths = app.openapi()["paths"]
+    assert "408" in paths["/api/v1/subjects"]["post"]["responses"]
+    assert "408" in paths["/api/v1/auth/token"]["post"]["responses"]
+    assert "408" not in paths["/api/v1/subjects"]["get"]["responses"]
