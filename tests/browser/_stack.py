@@ -116,7 +116,7 @@ def bench_app():
     with tempfile.TemporaryDirectory() as data_dir:
         settings = load_settings(secret_key=secrets.token_urlsafe(48), data_dir=data_dir)
         store = open_store(data_dir=data_dir)
-        user = store.create_user("bench", security.hash_password("bench-password"), "therapist")
+        user = store.create_user("bench", security.hash_password("granite orbit"), "therapist")
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         zsession = zenoh_config.open_session("router", listen=[endpoint])
         app = create_app(settings, store=store)
