@@ -316,6 +316,13 @@ class PhaseMark(In):
     t_s: SampleTime = optional(description="start (sample time); default: now")
 
 
+class AmendmentCreate(In):
+    """An amendment to a completed session: what is corrected or added, and where."""
+    text: Annotated[str, Field(min_length=1, max_length=2000, pattern=r"\S",
+                               description="the amendment (what is corrected or added)")]
+    t_s: SampleTime = optional(description="the sample time it is about, if any")
+
+
 class MarkCreate(In):
     t_s: SampleTime = optional()
     label: Annotated[str, Field(max_length=200)] = ""

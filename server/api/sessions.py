@@ -18,6 +18,8 @@ from pydantic import BeforeValidator
 from server.api.schemas import (
     LOGIN_RESPONSES,
     NOT_FOUND,
+    AmendmentCreate,
+    EventPublic,
     MarkCreate,
     Message,
     PhaseMark,
@@ -108,6 +110,16 @@ def add_mark(session_id: SessionId, body: MarkCreate, user: SessionRunner,
     store.audit(user, "create", f"session:{session_id}",
                 {"event": e["id"], "kind": body.kind, "t_s": e["t_s"]})
     return {**e, "created_at": e["created_at"].isoformat()}
+
+
+@router.post("/{session_id}/amendments", response_model=EventPublic,
+             status_code=status.HTTP_201_CREATED, responses={**NOT_FOUND, **CONFLICT})
+def add_amendment(session_id: SessionId, body: AmendmentCreate, user: SessionRunner,
+                  store: StoreDep) -> dict:
+    """Amend a completed session: a separate record (kind ``amendment``, its author and
+    time, in the audit log as ``amend``) beside the session's own, which is not changed.
+    409 for a session that is not completed (it takes marks)."""
+    return store.add_amendment(session_id, body.text, body.t_s, by=user)
 
 
 @router.post("/{session_id}/identification/accept", response_model=ProfilePublic,

@@ -255,6 +255,27 @@ class LifecycleMixin(StoreBase):
             s.flush()
             return _event(e)
 
+    def add_amendment(self, session_id: int, text: str, t_s: float | None = None,
+                      by: Any = None) -> dict[str, Any]:
+        """An amendment to a completed session, as a separate, audited record (an event of
+        kind ``amendment``: its text, author and time); the session's own record (samples,
+        phases, marks, alerts, metrics) stays as it was. Only a completed session takes
+        one (:class:`Conflict` otherwise: a running session takes marks)."""
+        t_s = check_number(t_s, "t_s")
+        if not isinstance(text, str) or not text.strip() or len(text) > 2000:
+            raise StoreInputError("text: 1 to 2000 characters, not only spaces", field="text")
+        with self.write() as s:
+            sess = self._session_row(s, session_id, lock=True)
+            if sess.status != "completed":
+                raise Conflict(f"session {session_id} is {sess.status}: amend a completed "
+                               "session only (a running one takes marks)")
+            e = Event(session_id=session_id, kind="amendment", t_s=t_s,
+                      payload={"text": text}, created_by=getattr(by, "id", None))
+            s.add(e)
+            s.flush()
+            audit.record(s, by, "amend", f"session:{session_id}", {"event": e.id, "t_s": t_s})
+            return _event(e)
+
     def add_phase(self, session_id: int, mode: str, t_s: float | None = None,
                   k_v: float | None = None, b_v: float | None = None,
                   by: Any = None) -> dict[str, Any]:

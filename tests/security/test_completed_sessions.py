@@ -1,5 +1,5 @@
 """A completed session is read-only: no new mark, alert or phase joins it (a clear 409),
-while a live session takes them."""
+while a live session takes them; an amendment is a separate, audited record."""
 
 from __future__ import annotations
 
@@ -29,3 +29,26 @@ def test_marks_and_alerts_stop_with_the_session(client, auth, store, session):
                     json={"mode": "active-1", "t_s": 3.0})
     assert r.status_code == 409 and "read-only" in r.json()["detail"]
     assert store.get_session(sid)["events"] == before                   # nothing joined
+
+
+def test_an_amendment_is_a_separate_audited_record(client, auth, store, session):
+    sid = session["id"]
+    url = f"/api/v1/sessions/{sid}/amendments"
+    body = {"text": "the second phase was active-2, not active-1", "t_s": 3.0}
+    r = client.post(url, json=body, headers=auth["therapist"])
+    assert r.status_code == 409 and "marks" in r.json()["detail"]      # live: use marks
+    client.post(f"/api/v1/sessions/{sid}/stop", headers=auth["therapist"])
+    before = store.get_session(sid)
+    assert client.post(url, json=body, headers=auth["clinician"]).status_code == 403
+    r = client.post(url, json=body, headers=auth["therapist"])
+    assert r.status_code == 201, r.text
+    amendment = r.json()
+    assert amendment["kind"] == "amendment" and amendment["payload"]["text"] == body["text"]
+    after = store.get_session(sid)
+    assert after["phases"] == before["phases"] and after["metrics"] == before["metrics"]
+    new = [e for e in after["events"] if e not in before["events"]]
+    assert [e["id"] for e in new] == [amendment["id"]]                # nothing else changed
+    amend = [e for e in store.audit_entries(1000) if e["action"] == "amend"]
+    assert len(amend) == 1 and amend[0]["username"] == "therapist-1"
+    assert amend[0]["detail"]["event"] == amendment["id"]
+    assert client.post(url, json={"text": "   "}, headers=auth["therapist"]).status_code == 422

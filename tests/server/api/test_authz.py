@@ -58,6 +58,7 @@ MATRIX = {
     ("POST", X + "/resume"): WRITE,
     ("POST", X + "/phases"): WRITE,
     ("POST", X + "/marks"): WRITE,
+    ("POST", X + "/amendments"): WRITE,
     ("POST", X + "/identification/accept"): WRITE,
     ("GET", X + "/samples"): READ,
     ("GET", X + "/report"): READ,
@@ -126,6 +127,8 @@ def _request(world, method, path, role):
         body = {"mode": "passive", "k_v": 20.0, "t_s": 0.5}
     elif path.endswith("/marks"):
         body = {"t_s": 1.0, "label": "look"}
+    elif path.endswith("/amendments"):
+        body = {"t_s": 1.0, "text": "the second phase was active-2"}   # live: 409
     elif path.endswith("/command"):
         body = {"v": 1, "k_v_nm_per_rad": 10}     # no robot answers: 409
     elif path.endswith("/checks") and method == "POST":
