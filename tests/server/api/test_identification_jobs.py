@@ -236,7 +236,7 @@ def test_the_openapi_document_gives_the_202_the_429_and_the_job_route(app):
     doc = app.openapi()
     post = doc["paths"]["/api/v1/subjects/{subject_id}/profiles/identify"]["post"]
     job_ref = "#/components/schemas/IdentificationJobPublic"
-    assert set(post["responses"]) == {"202", "401", "403", "404", "422", "429"}
+    assert set(post["responses"]) == {"202", "401", "403", "404", "408", "422", "429"}
     accepted = post["responses"]["202"]
     assert accepted["content"]["application/json"]["schema"]["$ref"] == job_ref
     assert accepted["headers"]["Location"]["required"] is True
