@@ -18,22 +18,11 @@ from schemathesis import GenerationMode
 
 from server import security
 from server.app import create_app
+from tests.support import schemathesis_hooks  # noqa: F401 - new passwords' format
 from tests.support.store import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, synthetic_stream, temporary_store
 
 MAX_EXAMPLES = 12
 
-
-def _strong_passwords():
-    """Passwords the policy accepts (server.passwords: zxcvbn's score 3 or more), for the
-    schema's ``format: password``: 24 hex digits of a hash, whatever the example."""
-    import hashlib
-
-    from hypothesis import strategies as st
-    return st.integers(0, 2**63).map(
-        lambda n: "pw-" + hashlib.sha256(str(n).encode()).hexdigest()[:24])
-
-
-schemathesis.openapi.format("password", _strong_passwords())
 
 
 @pytest.fixture(scope="module")
