@@ -45,6 +45,28 @@ class Settings(BaseSettings):
     max_upload_bytes: int = Field(64 * 1024 * 1024, gt=0)
     login_user_threshold: int = Field(5, ge=1)
     login_ip_threshold: int = Field(50, ge=1)
+    #: failures of one account over every address before it is slowed (but from an
+    #: address it logged in from within ``login_known_address_days``: server.throttle)
+    login_account_threshold: int = Field(20, ge=1)
+    login_known_address_days: float = Field(30.0, gt=0)
+    #: slow clients (server.timeouts): request headers complete within this long of their
+    #: first byte; each part of a body within ``body_idle_timeout_s`` of the previous
+    #: one, the whole body within ``body_timeout_s``; an idle keep-alive connection
+    #: closed after ``keep_alive_timeout_s``; at most ``max_connections`` connections
+    #: (more are answered 503)
+    header_timeout_s: float = Field(10.0, gt=0)
+    body_idle_timeout_s: float = Field(10.0, gt=0)
+    body_timeout_s: float = Field(300.0, gt=0)
+    keep_alive_timeout_s: float = Field(5.0, gt=0)
+    max_connections: int = Field(1000, ge=1)
+    #: report PDFs rendered at once per process (more: 429), and PDFs of completed
+    #: sessions kept (server.report_cache)
+    #: sample rows an identification upload may have (its job's memory is bounded by
+    #: them, not by what the upload inflates to: sessions.identification)
+    identify_max_rows: int = Field(2_000_000, ge=2)
+    report_workers: int = Field(2, ge=1)
+    report_cache_entries: int = Field(32, ge=0)
+    report_retry_after_s: float = Field(5.0, gt=0)
     login_base_delay_s: float = Field(1.0, gt=0)
     login_max_delay_s: float = Field(300.0, gt=0)
     jwt_algorithm: str = "HS256"
@@ -79,8 +101,9 @@ def secret_path(data_dir: str | os.PathLike) -> Path:
 
 def init_secret(data_dir: str | os.PathLike) -> Path:
     """Write a new random secret to ``DATA_DIR/secret.key`` (0600) if there is none."""
+    from sessions.db import private_dir
+    private_dir(data_dir)               # a folder Talus creates is mode 0700
     path = secret_path(data_dir)
-    path.parent.mkdir(parents=True, exist_ok=True)
     if path.exists():
         return path
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)

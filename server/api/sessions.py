@@ -18,6 +18,8 @@ from pydantic import BeforeValidator
 from server.api.schemas import (
     LOGIN_RESPONSES,
     NOT_FOUND,
+    AmendmentCreate,
+    EventPublic,
     MarkCreate,
     Message,
     PhaseMark,
@@ -99,14 +101,25 @@ def mark_phase(session_id: SessionId, body: PhaseMark, user: SessionRunner,
 
 
 @router.post("/{session_id}/marks", status_code=status.HTTP_201_CREATED,
-             responses=NOT_FOUND)
+             responses={**NOT_FOUND, **CONFLICT})
 def add_mark(session_id: SessionId, body: MarkCreate, user: SessionRunner,
              store: StoreDep) -> dict:
-    """A therapist's mark (or note, or alert) at sample time ``t_s``."""
+    """A therapist's mark (or note, or alert) at sample time ``t_s``; 409 once the session
+    is completed (a completed session is read-only)."""
     e = store.add_event(session_id, body.kind, body.t_s, {"label": body.label}, by=user)
     store.audit(user, "create", f"session:{session_id}",
                 {"event": e["id"], "kind": body.kind, "t_s": e["t_s"]})
     return {**e, "created_at": e["created_at"].isoformat()}
+
+
+@router.post("/{session_id}/amendments", response_model=EventPublic,
+             status_code=status.HTTP_201_CREATED, responses={**NOT_FOUND, **CONFLICT})
+def add_amendment(session_id: SessionId, body: AmendmentCreate, user: SessionRunner,
+                  store: StoreDep) -> dict:
+    """Amend a completed session: a separate record (kind ``amendment``, its author and
+    time, in the audit log as ``amend``) beside the session's own, which is not changed.
+    409 for a session that is not completed (it takes marks)."""
+    return store.add_amendment(session_id, body.text, body.t_s, by=user)
 
 
 @router.post("/{session_id}/identification/accept", response_model=ProfilePublic,
@@ -143,7 +156,8 @@ def get_samples(session_id: SessionId, user: PatientReader, store: StoreDep,
     (``t1 < t0`` is an empty interval: no rows).
 
     ``max_points`` decimates: each bucket keeps every channel's min and max, so spikes
-    survive. JSON without ``max_points`` is limited to 200000 rows."""
+    survive. JSON holds at most 200000 rows: without ``max_points`` a longer range is a
+    422, and a ``max_points`` above that decimates to 200000 (``decimated`` says so)."""
     info = store.session_info(session_id)
     store.audit(user, "export", f"session:{session_id}",
                 {"subject_id": info["subject_id"], "format": format, "t0": t0, "t1": t1,
@@ -154,7 +168,9 @@ def get_samples(session_id: SessionId, user: PatientReader, store: StoreDep,
             headers={"Content-Disposition":
                      f'attachment; filename="session-{session_id}.csv"'})
     if max_points is not None:
-        data = store.decimated_samples(session_id, max_points, t0, t1)
+        # every max_points the schema allows is served: JSON's row limit caps it
+        points = min(max_points, MAX_JSON_ROWS) if format == "json" else max_points
+        data = store.decimated_samples(session_id, points, t0, t1)
         decimated = bool(data.pop("decimated"))
     else:
         data = store.read_samples(session_id, t0, t1)

@@ -58,18 +58,25 @@ def _say(msg: str) -> None:
 
 
 def _admin_password() -> str:
-    from server.security import MIN_PASSWORD_CHARS
+    """The first admin's password, held to the policy of :mod:`server.passwords` like any
+    other account's (a weak demo password is refused, not kept)."""
+    from server.passwords import PasswordPolicyError, check_password
     pw = os.environ.get("TALUS_ADMIN_PASSWORD")
     if pw:
-        return pw
+        try:
+            return check_password(pw, "admin")
+        except PasswordPolicyError as exc:
+            raise SystemExit(f"talus serve: TALUS_ADMIN_PASSWORD: {exc}") from None
     if not sys.stdin.isatty():
         raise SystemExit("talus serve: first start: set TALUS_ADMIN_PASSWORD (no terminal to "
                          "ask for the admin password)")
     while True:
-        pw = getpass.getpass(f"New password for user 'admin' (at least {MIN_PASSWORD_CHARS} "
-                             "characters): ")
-        if len(pw) < MIN_PASSWORD_CHARS:
-            print("too short")
+        pw = getpass.getpass("New password for user 'admin' (a long phrase of unrelated "
+                             "words): ")
+        try:
+            check_password(pw, "admin")
+        except PasswordPolicyError as exc:
+            print(exc)
             continue
         if getpass.getpass("Again: ") == pw:
             return pw
@@ -272,7 +279,8 @@ def run(args) -> int:
     port = int(getattr(args, "port", None) or 8000)
     data_dir = Path(getattr(args, "data_dir", None) or os.environ.get("TALUS_DATA_DIR")
                     or "data").expanduser().resolve()
-    data_dir.mkdir(parents=True, exist_ok=True)
+    from sessions.db import private_dir
+    private_dir(data_dir)               # mode 0700: it holds the store and the secret
     _secret(data_dir, simulate)
     try:
         settings = load_settings(data_dir=data_dir,
@@ -320,8 +328,11 @@ def run(args) -> int:
     from uvicorn.config import WS_PROTOCOLS
     ws = "websockets-sansio" if "websockets-sansio" in WS_PROTOCOLS else "websockets"
     # proxy headers only from --forwarded-allow-ips, in the app (server/app.py), issue 15
+    # slow clients: header and body deadlines, a connection cap (server.timeouts)
+    from server.timeouts import uvicorn_options
     server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning",
-                                           ws=ws, lifespan="on", proxy_headers=False))
+                                           ws=ws, lifespan="on", proxy_headers=False,
+                                           **uvicorn_options(settings)))
     shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
     robot = ("robots" if _robot_count(args) > 1 else f"live/{SIM_ROBOT}") if simulate \
         else "robots"

@@ -237,15 +237,43 @@ class LifecycleMixin(StoreBase):
 
     def add_event(self, session_id: int, kind: str, t_s: float | None = None,
                   payload: Mapping[str, Any] | None = None, by: Any = None) -> dict[str, Any]:
-        """A mark, an alert, ... (``kind`` like ``mark`` or ``alert``; ``payload`` JSON)."""
+        """A mark, an alert, ... (``kind`` like ``mark`` or ``alert``; ``payload`` JSON).
+
+        A completed session is read-only (:class:`Conflict`): what was recorded, marked and
+        alerted is the record a clinician reads and exports; nothing joins it later (a late
+        alert of a worker that has not yet seen the stop is refused too)."""
         check_match(MODE_RE, kind, "kind")
         t_s = check_number(t_s, "t_s")
         with self.write() as s:
-            self._session_row(s, session_id)
+            sess = self._session_row(s, session_id, lock=True)
+            if sess.status == "completed":
+                raise Conflict(f"session {session_id} is completed and read-only: no new "
+                               f"{kind} can be added")
             e = Event(session_id=session_id, kind=kind, t_s=t_s, payload=json_safe(payload or {}),
                       created_by=getattr(by, "id", None))
             s.add(e)
             s.flush()
+            return _event(e)
+
+    def add_amendment(self, session_id: int, text: str, t_s: float | None = None,
+                      by: Any = None) -> dict[str, Any]:
+        """An amendment to a completed session, as a separate, audited record (an event of
+        kind ``amendment``: its text, author and time); the session's own record (samples,
+        phases, marks, alerts, metrics) stays as it was. Only a completed session takes
+        one (:class:`Conflict` otherwise: a running session takes marks)."""
+        t_s = check_number(t_s, "t_s")
+        if not isinstance(text, str) or not text.strip() or len(text) > 2000:
+            raise StoreInputError("text: 1 to 2000 characters, not only spaces", field="text")
+        with self.write() as s:
+            sess = self._session_row(s, session_id, lock=True)
+            if sess.status != "completed":
+                raise Conflict(f"session {session_id} is {sess.status}: amend a completed "
+                               "session only (a running one takes marks)")
+            e = Event(session_id=session_id, kind="amendment", t_s=t_s,
+                      payload={"text": text}, created_by=getattr(by, "id", None))
+            s.add(e)
+            s.flush()
+            audit.record(s, by, "amend", f"session:{session_id}", {"event": e.id, "t_s": t_s})
             return _event(e)
 
     def add_phase(self, session_id: int, mode: str, t_s: float | None = None,
@@ -263,7 +291,8 @@ class LifecycleMixin(StoreBase):
         with self.write() as s:
             sess = self._session_row(s, session_id, lock=True)
             if sess.status == "completed":
-                raise Conflict(f"session {session_id} is completed")
+                raise Conflict(f"session {session_id} is completed and read-only: no new "
+                               "phase can be marked")
             if t_s is None:
                 t_s = sess.last_sample_t_s if sess.last_sample_t_s is not None else 0.0
             prev = s.scalar(sa.select(Phase).where(Phase.session_id == session_id)
