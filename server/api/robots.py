@@ -5,7 +5,8 @@ to the robot's Zenoh queryable and answers with the robot's acknowledged state:
 
 ======  ===================================================================================
 200     the robot took it: ``{"ok": true, ...controller state from seq}``
-409     the robot takes no commands (its state says so, or no robot answers for this id)
+409     the robot takes no commands (its state says so, or no robot answers for this id);
+        never for a stop because of a state message: a stop always goes to the robot
 422     refused, ``detail[0].loc`` naming the field: by the schema (K_v outside 0..150
         N m/rad, B_v outside 0..20 N m s/rad, an unknown mode, extra fields) or by the
         robot (the torque limit at its reference, an unknown protocol)
@@ -13,7 +14,7 @@ to the robot's Zenoh queryable and answers with the robot's acknowledged state:
 ======  ===================================================================================
 
 Therapists and admins only (``session:run``); every command, taken or not, is in the audit
-log with its outcome. ``GET /api/v1/robots/{robot_id}/controller`` and
+log (``command``: who, ``robot:{id}``, the command, the outcome and the robot's answer). ``GET /api/v1/robots/{robot_id}/controller`` and
 ``GET /api/v1/robots/controllers`` give the last state messages (any role).
 """
 
@@ -122,6 +123,7 @@ def command(robot_id: RobotId, body: RobotCommand, user: SessionRunner, store: S
         detail["ok"] = bool(outcome.answer.get("ok"))
         if outcome.answer.get("ok"):
             detail["seq"] = outcome.answer.get("seq")
+            detail["mode"] = outcome.answer.get("mode")
         else:
             detail["error"] = outcome.answer.get("error")
     store.audit(user, "command", f"robot:{robot_id}", detail)

@@ -8,10 +8,16 @@ for the answer. The outcome is one of :class:`CommandOutcome`'s ``status``:
 =============  ===========================================================================
 ``answered``   the robot answered (``answer``: its JSON, ``ok`` true or false)
 ``no_robot``   nobody takes commands for this robot: its last state says
-               ``accepts_commands: false``, or no queryable answered at all before the
-               timeout (Zenoh ends the query at once when no queryable matches)
+               ``accepts_commands: false`` (never for a stop), or no queryable answered
+               at all before the timeout (Zenoh ends the query at once when no
+               queryable matches)
 ``timeout``    a queryable exists but did not answer within the timeout
 =============  ===========================================================================
+
+A stop is always sent to the robot, whatever state was last heard: a state message is only
+as trustworthy as whoever published it, and a forged ``accepts_commands: false`` must not
+keep a therapist's stop from the robot. Other commands are not sent to a robot that says
+it takes none (the robot would refuse them anyway).
 
 The class is the small interface the REST API uses (``latest``, ``states``, ``command``), so
 API tests can put a fake in its place; the live tests use the real one.
@@ -75,9 +81,10 @@ class ControllerClient:
     def command(self, robot_id: str, payload: bytes) -> CommandOutcome:
         """Send ``payload`` (a command's JSON) and wait for the answer (module docstring)."""
         wire.check_robot_id(robot_id)
-        last = self.latest(robot_id)
-        if last is not None and not last.get("accepts_commands", False):
-            return CommandOutcome("no_robot")
+        if not wc.is_stop(payload):
+            last = self.latest(robot_id)
+            if last is not None and not last.get("accepts_commands", False):
+                return CommandOutcome("no_robot")
         t0 = time.monotonic()
         answer = None
         replies = self.session.get(wc.COMMAND_KEY.format(robot_id=robot_id), payload=payload,

@@ -270,12 +270,28 @@ def error_answer(field: str, message: str) -> bytes:
     return _dumps({"ok": False, "field": field, "error": message})
 
 
+def is_stop(payload) -> bool:
+    """Whether ``payload`` is the stop command ``{"v": 1, "stop": true}`` (nothing else in it).
+
+    Cheap and never raising, so a robot and the service can put a stop ahead of everything
+    else without the full check.
+    """
+    try:
+        obj = _loads(payload, CommandError)
+    except CommandError:
+        return False
+    return obj.get(FIELD_STOP) is True and obj.get(FIELD_V) == VERSION \
+        and not isinstance(obj.get(FIELD_V), bool) and set(obj) == {FIELD_V, FIELD_STOP}
+
+
 def answer_command(robot_id: str, payload, apply: Callable[[Command], ControllerState],
                    protocols: Iterable[str] | None = None) -> tuple[bytes, ControllerState | None]:
     """Parse ``payload``, run ``apply`` (the robot: returns the new state or raises
-    ControllerError), and return ``(answer, new state or None)``; never raises."""
+    ControllerError), and return ``(answer, new state or None)``; never raises.
+
+    A stop is taken first, before the other checks (the protocols the robot knows)."""
     try:
-        cmd = parse_command(payload, protocols)
+        cmd = Command("stop") if is_stop(payload) else parse_command(payload, protocols)
         state = apply(cmd)
         return ok_answer(robot_id, state, True), state
     except ControllerError as exc:
@@ -338,5 +354,5 @@ def _finite(value: Any, field: str, error: type[ControllerError], lo: float | No
 __all__ = ["ALL_CONTROLLER", "COMMAND_KEY", "COMMAND_TIMEOUT_S", "CONTROLLER_KEY", "MODES",
            "REPEAT_PERIOD_S", "STATE_FIELDS", "Command", "CommandError",
            "ControllerMessageError", "answer_command", "controller_message", "error_answer",
-           "ok_answer", "parse_answer", "parse_command", "parse_controller",
+           "is_stop", "ok_answer", "parse_answer", "parse_command", "parse_controller",
            "state_fields", "state_from_fields"]

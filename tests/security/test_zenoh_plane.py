@@ -1,0 +1,123 @@
+"""The command path on the Zenoh plane: a stop nobody can block, and every command audited.
+
+A real simulated controller answers on loopback Zenoh; a third session forges the robot's
+controller state (``accepts_commands: false``) at 50 Hz, as anyone on the network could
+before the router checked identities. The store is SQLite, or PostgreSQL with
+TALUS_TEST_DATABASE_URL.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from server.live import controller as wc
+from server.live.command_client import ControllerClient
+from server.live.robot_control import ControllerEndpoint, SimController
+from server.live.robot_sim import SimSource
+from server.live.zenoh_config import open_session
+from tests.server.live.conftest import free_port
+
+ROBOT = "stop-1"
+
+
+@pytest.fixture
+def robot(app):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    service = open_session("peer", listen=[ep])
+    robot_s = open_session("peer", connect=[ep])
+    forger = open_session("peer", connect=[ep])
+    ctl = SimController(SimSource("mockup-test2"))
+    ctl.prime()
+    endpoint = ControllerEndpoint(robot_s, ROBOT, ctl)
+    client = ControllerClient(service)
+    app.state.talus_controller_client = client
+    deadline = time.monotonic() + 10
+    while client.latest(ROBOT) is None and time.monotonic() < deadline:
+        endpoint.flush(force=True)
+        time.sleep(0.05)
+    assert client.latest(ROBOT) is not None, "no controller state reached the service"
+    yield {"ctl": ctl, "client": client, "forger": forger}
+    del app.state.talus_controller_client
+    client.close()
+    endpoint.close()
+    for s in (forger, robot_s, service):
+        s.close()
+
+
+def _forge(session, stop: threading.Event) -> None:
+    """``accepts_commands: false`` for the robot, 50 times a second."""
+    pub = session.declare_publisher(wc.CONTROLLER_KEY.format(robot_id=ROBOT))
+    state = {"seq": 0, "t_s": 0.0, "mode": "passive", "k_v_nm_per_rad": 0.0,
+             "b_v_nm_s_per_rad": 0.0, "protocol": None, "phase": "passive"}
+    while not stop.wait(0.02):
+        pub.put(wc.controller_message(ROBOT, state, False))
+    pub.undeclare()
+
+
+def _commands(store) -> list[dict]:
+    return [e for e in store.audit_entries(500) if e["action"] == "command"
+            and e["target"] == f"robot:{ROBOT}"]
+
+
+def test_forged_states_at_50_hz_cannot_make_a_stop_409(client, auth, store, robot):
+    stop = threading.Event()
+    forger = threading.Thread(target=_forge, args=(robot["forger"], stop), daemon=True)
+    forger.start()
+    try:
+        deadline = time.monotonic() + 5     # until the forgery has reached the service
+        while (robot["client"].latest(ROBOT) or {}).get("accepts_commands", True) \
+                and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert robot["client"].latest(ROBOT)["accepts_commands"] is False
+        codes, modes = [], []
+        for _ in range(20):
+            # a mode change first, so that each stop has something to stop
+            robot["ctl"].apply(wc.Command("set", mode="active-1"))
+            r = client.post(f"/api/v1/robots/{ROBOT}/command", headers=auth["therapist"],
+                            json={"v": 1, "stop": True})
+            codes.append(r.status_code)
+            modes.append(robot["ctl"].current().mode)
+            time.sleep(0.02)
+    finally:
+        stop.set()
+        forger.join(timeout=2)
+    assert codes == [200] * 20, codes
+    assert modes == ["idle"] * 20, modes
+
+
+def test_every_command_leaves_an_audit_row_with_the_robots_answer(client, auth, store, robot,
+                                                                 users):
+    before = len(_commands(store))
+    bodies = [{"v": 1, "mode": "active-1"}, {"v": 1, "k_v_nm_per_rad": 40},
+              {"v": 1, "protocol": "no-such-protocol"}, {"v": 1, "stop": True}]
+    codes = [client.post(f"/api/v1/robots/{ROBOT}/command", headers=auth["therapist"],
+                         json=b).status_code for b in bodies]
+    assert codes == [200, 200, 422, 200]
+    rows = _commands(store)[: len(_commands(store)) - before]
+    assert len(rows) == 4
+    by_command = {tuple(sorted(r["detail"]["command"])): r for r in rows}
+    stop_row = by_command[("stop", "v")]
+    assert stop_row["username"] == users["therapist"]["username"]
+    assert stop_row["detail"]["outcome"] == "answered" and stop_row["detail"]["ok"] is True
+    assert stop_row["detail"]["mode"] == "idle"
+    refused = by_command[("protocol", "v")]
+    assert refused["detail"]["ok"] is False and "protocol" in refused["detail"]["error"]
+
+
+def test_a_stop_is_taken_first_by_the_robot_even_with_an_unknown_protocol_list():
+    """The robot's side takes a stop before its other checks (the protocols it knows)."""
+    taken = []
+
+    def apply(cmd):
+        taken.append(cmd.kind)
+        from estimation.sim.controller import ControllerState
+        return ControllerState(seq=7, t_s=0.0, mode="idle", kv_nm_per_rad=0.0,
+                               bv_nm_s_per_rad=0.0, protocol=None, phase="idle")
+    answer, state = wc.answer_command(ROBOT, b'{"v":1,"stop":true}', apply, protocols=[])
+    assert taken == ["stop"] and wc.parse_answer(answer)["ok"] is True and state.seq == 7
+    assert wc.is_stop(b'{"v":1,"stop":true}')
+    assert not wc.is_stop(b'{"v":1,"stop":true,"mode":"idle"}')
+    assert not wc.is_stop(b"not json") and not wc.is_stop(b'{"v":true,"stop":true}')
