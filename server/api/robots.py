@@ -14,7 +14,8 @@ to the robot's Zenoh queryable and answers with the robot's acknowledged state:
 ======  ===================================================================================
 
 Therapists and admins only (``session:run``); every command, taken or not, is in the audit
-log (``command``: who, ``robot:{id}``, the command, the outcome and the robot's answer). ``GET /api/v1/robots/{robot_id}/controller`` and
+log (``command``: who, ``robot:{id}``, the command, the outcome and the robot's answer).
+``GET /api/v1/robots/{robot_id}/controller`` and
 ``GET /api/v1/robots/controllers`` give the last state messages (any role).
 """
 
