@@ -17,7 +17,7 @@ from estimation.errors import TalusInputError
 #: Subcommand modules under server.cli.commands, in the order ``--help`` lists them.
 COMMANDS = (
     "serve", "simulate", "reproduce", "estimate", "identify", "tune", "bench",
-    "validate", "robot_check", "worker", "robot_sim", "robot_bridge", "router", "user",
+    "validate", "robot_check", "worker", "robot_sim", "robot_bridge", "router", "pki", "user",
 )
 
 
