@@ -23,6 +23,12 @@ leaves by (``egress``). A *writer* may send puts, deletes, liveliness tokens, qu
 *server* may send a queryable and replies; queries reach it. A *querier* may send
 queries; replies reach it. Each key ``K`` is granted as ``K/**``, which includes ``K``
 itself and the advanced publisher's ``K/@adv/...`` keys.
+
+What reaches a writer or a server (subscriptions, queries) is granted on ``talus/**``: a
+subscription ``talus/robots/*/controller`` is wider than robot-1's own keys, and a client
+sends only what a subscriber it knows of matches, so robot-1 must hear of it. That tells
+robot-1 what others listen to, never what they publish; a query reaches only the
+queryables a robot could declare, its own.
 """
 
 from __future__ import annotations
@@ -51,12 +57,12 @@ def _keys(robot: str, topics: Iterable[str]) -> list[str]:
     return [f"talus/robots/{robot}/{t}/**" for t in topics]
 
 
-def _pair(rules: list, rid: str, keys: list[str], ingress: list[str], egress: list[str]
-          ) -> list[str]:
+def _pair(rules: list, rid: str, keys: list[str], ingress: list[str], egress: list[str],
+          egress_keys: list[str] | None = None) -> list[str]:
     rules.append({"id": f"{rid}-in", "permission": "allow", "flows": ["ingress"],
                   "messages": ingress, "key_exprs": keys})
     rules.append({"id": f"{rid}-out", "permission": "allow", "flows": ["egress"],
-                  "messages": egress, "key_exprs": keys})
+                  "messages": egress, "key_exprs": egress_keys or keys})
     return [f"{rid}-in", f"{rid}-out"]
 
 
@@ -67,9 +73,10 @@ def access_control(idents: Iterable[Identity]) -> dict:
     subjects: list[dict] = []
     policies: list[dict] = []
     reads = _keys("*", READS) + ["talus/workers/**"]
+    heard = ["talus/**"]
     shared = {
         "worker": (_pair(rules, "worker-writes", _keys("*", WORKER_WRITES)
-                         + ["talus/workers/**"], WRITER_IN, WRITER_OUT)
+                         + ["talus/workers/**"], WRITER_IN, WRITER_OUT, heard)
                    + _pair(rules, "worker-reads", reads, READER_IN, READER_OUT)),
         "api": (_pair(rules, "api-reads", reads, READER_IN, READER_OUT)
                 + _pair(rules, "api-commands", _keys("*", ["command"]), QUERIER_IN,
@@ -83,9 +90,10 @@ def access_control(idents: Iterable[Identity]) -> dict:
     robots = sorted({i.name for i in idents if i.kind in ("robot", "bridge")})
     for rid in robots:
         tag = f"robot-{rid}"
-        own = (_pair(rules, f"{tag}-writes", _keys(rid, ROBOT_OWN), WRITER_IN, WRITER_OUT)
+        own = (_pair(rules, f"{tag}-writes", _keys(rid, ROBOT_OWN), WRITER_IN, WRITER_OUT,
+                     heard)
                + _pair(rules, f"{tag}-serves", _keys(rid, ["command"]), SERVER_IN,
-                       SERVER_OUT))
+                       SERVER_OUT, heard))
         cns = sorted(i.cn for i in idents if i.kind in ("robot", "bridge") and i.name == rid)
         subjects.append({"id": tag, "cert_common_names": cns})
         policies.append({"id": tag, "rules": own, "subjects": [tag]})
