@@ -8,9 +8,15 @@ every test against them; ``SOURCE.md`` there says what each recording is.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
+
+# The suites start Zenoh components with plain tcp on loopback: a lab bench, allowed only
+# on loopback and only with this switch (server.live.zenoh_config). The tests of the
+# switch itself clear it; talus serve and its children use mutual TLS regardless.
+os.environ.setdefault("TALUS_ZENOH_INSECURE_LAB_BENCH", "1")
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / "tests" / "data" / "reference"

@@ -12,6 +12,13 @@ a live session ``interrupted`` when no worker estimates its robot for 2 s. Every
 listens on 127.0.0.1 unless ``--host`` says otherwise; the viser servers always stay on
 127.0.0.1 behind the login.
 
+The Zenoh plane has identities on its own: the first start makes a private CA and the
+router's, the worker's and each simulated robot's certificate in ``DATA/pki``
+(:mod:`server.live.pki`); the router listens on ``tls/127.0.0.1:PORT`` with mutual TLS and
+the access control generated from them (:mod:`server.live.acl`), and the children join
+it as clients with their own certificates. The API's session is the router itself.
+``--zenoh-insecure-lab-bench`` runs plain tcp on loopback instead (a lab bench).
+
 First start: the admin password comes from ``TALUS_ADMIN_PASSWORD`` or is asked for
 (getpass, twice); the user is ``admin``, who has every permission (users, audit, patient
 data, sessions). With ``--simulate`` a demo subject and its profile on the simulated
@@ -224,13 +231,19 @@ class SimRobot(threading.Thread):
 
 
 def _children(args, zenoh_endpoint: str, data_dir: Path, protocol: str,
-              friction_scale: float = FRICTION_SCALE) -> list:
-    """``talus worker`` and ``talus robot-sim`` connected to our router (to supervise)."""
+              friction_scale: float = FRICTION_SCALE, plane: dict | None = None) -> list:
+    """``talus worker`` and ``talus robot-sim`` connected to our router (to supervise),
+    each with its own identity's config (``plane``: :func:`_plane`), or plain on a lab
+    bench."""
     import json
 
     from server.cli.supervisor import Child
 
-    zen = ["--zenoh-mode", "client", "--zenoh-connect", zenoh_endpoint]
+    def zen(config=None) -> list[str]:
+        if plane is None:
+            return ["--zenoh-mode", "client", "--zenoh-connect", zenoh_endpoint,
+                    "--zenoh-insecure-lab-bench"]
+        return ["--zenoh-mode", "client", "--zenoh-config", str(config)]
     exe = [sys.executable, "-m", "server.cli"]
     env = {k: v for k, v in os.environ.items() if not k.startswith("TALUS_ZENOH_")}
     store_opts = (["--database-url", args.database_url] if getattr(args, "database_url", None)
@@ -243,7 +256,8 @@ def _children(args, zenoh_endpoint: str, data_dir: Path, protocol: str,
             path = data_dir / "sim-profile.json"
             path.write_text(json.dumps(sim_profile(protocol, friction_scale).to_dict()))
             extra = ["--profile", str(path), "--estimator", ESTIMATOR]
-        procs.append(Child("worker", [*exe, "worker", *store_opts, *extra, *zen], env))
+        procs.append(Child("worker", [*exe, "worker", *store_opts, *extra,
+                                      *zen(plane and plane["worker"])], env))
     else:
         _say("talus worker is not installed: no live estimates")
     if getattr(args, "simulate", False) and _has_command("robot_sim"):
@@ -252,8 +266,22 @@ def _children(args, zenoh_endpoint: str, data_dir: Path, protocol: str,
             procs.append(Child("robot-sim" if i == 0 else f"robot-sim {robot_id}",
                                [*exe, "robot-sim", "--robot-id", robot_id, "--protocol",
                                 protocol, "--loop", "--friction-scale", repr(friction_scale),
-                                *subject, *zen], env))
+                                *subject, *zen(plane and plane["robots"][robot_id])],
+                               env))
     return procs
+
+
+def _plane(data_dir: Path, robots: list, port: int) -> dict:
+    """The stack's Zenoh plane with identities (server.live.zenoh_tls.local_plane): the
+    CA in DATA/pki, the configs in DATA/zenoh."""
+    from server.live import zenoh_tls
+    first = not (data_dir / "pki" / "ca.pem").exists()
+    plane = zenoh_tls.local_plane(data_dir / "pki", [r[0] for r in robots], port,
+                                  data_dir / "zenoh")
+    if first:
+        _say(f"made a private CA and the identities of the router, the worker and "
+             f"{', '.join(r[0] for r in robots) or 'no robot'} in {data_dir / 'pki'}")
+    return plane
 
 
 def run(args) -> int:
@@ -290,8 +318,16 @@ def run(args) -> int:
                     _robot_count(args) if simulate else 1)
 
     zport = free_port()
-    endpoint = f"tcp/127.0.0.1:{zport}"
-    session = zenoh_config.open_session("router", listen=[endpoint])
+    plane = None
+    if getattr(args, "zenoh_insecure_lab_bench", None):
+        endpoint = f"tcp/127.0.0.1:{zport}"
+        session = zenoh_config.open_session("router", listen=[endpoint], lab_bench=True)
+        _say("plain Zenoh (--zenoh-insecure-lab-bench): any local process can command the "
+             "robots; a lab bench only, never with a patient")
+    else:
+        plane = _plane(data_dir, sim_robots(_robot_count(args)) if simulate else [], zport)
+        endpoint = plane["endpoint"]
+        session = zenoh_config.open_session("router", config_file=str(plane["router"]))
     hub = LiveHub(session).start()
     app = create_app(settings, store=store)
     if not hasattr(app.state, "talus_web_settings"):
@@ -308,7 +344,8 @@ def run(args) -> int:
     def child_event(name: str, text: str) -> None:
         if simulate:
             hub.notify(SIM_ROBOT, f"{name} {text}")
-    supervisor = Supervisor(_children(args, endpoint, data_dir, protocol, friction_scale),
+    supervisor = Supervisor(_children(args, endpoint, data_dir, protocol, friction_scale,
+                                      plane),
                             on_event=child_event, say=_say).start()
     membership = Membership().attach(session)
     watch = EstimationWatch(store, membership, on_notice=notice).attach(session).start()
@@ -325,7 +362,8 @@ def run(args) -> int:
     shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
     robot = ("robots" if _robot_count(args) > 1 else f"live/{SIM_ROBOT}") if simulate \
         else "robots"
-    _say(f"data in {data_dir}; Zenoh router on {endpoint}")
+    _say(f"data in {data_dir}; Zenoh router on {endpoint}" + (
+        f" (mutual TLS, CA and identities in {data_dir / 'pki'})" if plane else ""))
     _say(f"open http://{shown}:{port}/{robot}  (Ctrl-C stops)")
 
     def _term(*_):

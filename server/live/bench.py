@@ -19,7 +19,9 @@
 - **long** (``--long``): 10 minutes of one robot, 1.2 M samples, recorded to a store. It
   checks that every sample is published, estimated, received and stored once.
 
-Run on a quiet machine; this 2-core VM is shared, so the figures are indicative.
+Run on a quiet machine; this 2-core VM is shared, so the figures are indicative. The
+benchmark is a lab bench: its processes speak plain Zenoh on loopback
+(``TALUS_ZENOH_INSECURE_LAB_BENCH=1`` for itself and its children), never with patients.
 """
 
 from __future__ import annotations
@@ -336,6 +338,8 @@ def bench_long(seconds: float, spf: int) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from server.live.zenoh_config import LAB_BENCH_ENV
+    os.environ[LAB_BENCH_ENV] = "1"     # loopback only (the module docstring)
     p = argparse.ArgumentParser(prog="python -m server.live.bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seconds", type=float, default=10.0, help="latency run length (10 s)")

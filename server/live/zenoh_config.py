@@ -21,6 +21,13 @@ control) that the options then override. On top of Zenoh's defaults we set:
 The embedded default (peer mode with no endpoints) is a rendezvous on
 ``tcp/127.0.0.1:7447``: the first process listens there, and later ones connect to it and
 learn about each other by gossip. Everything stays on loopback.
+
+Only authenticated Zenoh by default (:func:`check_authenticated`): every endpoint
+``tls/`` with ``enable_mtls`` and a CA, in client mode (or a router with its access
+control on), as the configs of :mod:`server.live.zenoh_tls` are. Anything else (plain
+tcp, peers) is a lab bench: refused unless ``--zenoh-insecure-lab-bench``
+(``TALUS_ZENOH_INSECURE_LAB_BENCH=1``) says so, and even then only on loopback. Anyone who
+reaches a plain Zenoh router can publish samples for, and command, any robot.
 """
 
 from __future__ import annotations
@@ -31,6 +38,15 @@ import logging
 import os
 import socket
 from collections.abc import Sequence
+
+#: Set to 1 to allow plain Zenoh on loopback (a lab bench; never with patients).
+LAB_BENCH_ENV = "TALUS_ZENOH_INSECURE_LAB_BENCH"
+LAB_BENCH_OPTION = "--zenoh-insecure-lab-bench"
+
+
+class InsecureZenohError(ValueError):
+    """A Zenoh config without mutual TLS where that is not allowed."""
+
 
 #: The embedded default's rendezvous endpoint (loopback only).
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -48,8 +64,11 @@ def add_config_file_option(parser: argparse.ArgumentParser) -> None:
 
 
 def build_config(mode: str = "peer", connect: Sequence[str] = (), listen: Sequence[str] = (),
-                 *, config_file: str | None = None, retry: dict | None = None):
-    """A ``zenoh.Config`` for ``mode`` with the given endpoints (see the module docstring)."""
+                 *, config_file: str | None = None, retry: dict | None = None,
+                 lab_bench: bool | None = None):
+    """A ``zenoh.Config`` for ``mode`` with the given endpoints (see the module docstring);
+    InsecureZenohError unless it is authenticated or a loopback lab bench (``lab_bench``,
+    None: from ``TALUS_ZENOH_INSECURE_LAB_BENCH``)."""
     import zenoh
 
     if mode not in MODES:
@@ -69,7 +88,67 @@ def build_config(mode: str = "peer", connect: Sequence[str] = (), listen: Sequen
     config.insert_json5("connect/retry", json.dumps(retry or RETRY))
     config.insert_json5("connect/timeout_ms", json.dumps({m: -1 for m in MODES}))
     config.insert_json5("connect/exit_on_failure", json.dumps({m: False for m in MODES}))
+    check_authenticated(config, lab_bench_from_env() if lab_bench is None else lab_bench)
     return config
+
+
+def lab_bench_from_env() -> bool:
+    return os.environ.get(LAB_BENCH_ENV, "").strip().lower() in ("1", "true", "yes")
+
+
+def _get(config, key: str):
+    raw = config.get_json(key)
+    return json.loads(raw) if isinstance(raw, str) else raw
+
+
+def _endpoints(config, key: str, mode: str) -> list[str]:
+    got = _get(config, key) or []
+    if isinstance(got, dict):
+        got = got.get(mode, [])
+    return [str(e) for e in got]
+
+
+def _loopback(endpoint: str) -> bool:
+    import ipaddress
+    hp = _host_port(endpoint)
+    if hp is None:
+        return False
+    host = hp[0]
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_authenticated(config, lab_bench: bool = False) -> None:
+    """Refuse ``config`` (InsecureZenohError) unless it is mutual TLS in client mode, or a
+    router with access control, or (``lab_bench``) plain Zenoh on loopback only."""
+    mode = _get(config, "mode") or "peer"
+    endpoints = _endpoints(config, "connect/endpoints", mode) + \
+        _endpoints(config, "listen/endpoints", mode)
+    tls = _get(config, "transport/link/tls") or {}
+    problems = []
+    if not (tls.get("enable_mtls") is True and tls.get("root_ca_certificate")):
+        problems.append("no mutual TLS (transport/link/tls enable_mtls and a CA)")
+    plain = [e for e in endpoints if not e.startswith("tls/")]
+    if plain:
+        problems.append("endpoints that are not tls/: " + ", ".join(plain))
+    if mode == "peer":
+        problems.append("peer mode (peers talk directly, past the router's access control)")
+    if mode == "router" and (_get(config, "access_control/enabled") is not True):
+        problems.append("a router without access control")
+    if not problems:
+        return
+    outside = [e for e in endpoints if not _loopback(e)]
+    if not lab_bench or outside:
+        why = "; ".join(problems)
+        where = (f" and not on loopback ({', '.join(outside)})" if lab_bench else "")
+        raise InsecureZenohError(
+            f"unauthenticated Zenoh refused: {why}{where}. Use a config made with talus pki "
+            f"(mutual TLS, client mode; docs/deployment.md), or, on a lab bench with no "
+            f"patient, on loopback only, {LAB_BENCH_OPTION} ({LAB_BENCH_ENV}=1)")
 
 
 def _host_port(endpoint: str) -> tuple[str, int] | None:
@@ -131,19 +210,21 @@ def endpoints_from_args(args: argparse.Namespace) -> tuple[str, list[str], list[
 
 
 def open_session(mode: str = "peer", connect: Sequence[str] = (), listen: Sequence[str] = (),
-                 *, config_file: str | None = None):
+                 *, config_file: str | None = None, lab_bench: bool | None = None):
     """Open a Zenoh session; peer mode without endpoints uses the loopback rendezvous."""
     import zenoh
 
     if mode == "peer" and not connect and not listen and not config_file:
         try:
-            return zenoh.open(build_config(mode, listen=[DEFAULT_ENDPOINT]))
+            return zenoh.open(build_config(mode, listen=[DEFAULT_ENDPOINT],
+                                           lab_bench=lab_bench))
         except zenoh.ZError:  # someone already holds the rendezvous: join it
             return zenoh.open(build_config(mode, connect=[DEFAULT_ENDPOINT],
-                                           listen=["tcp/127.0.0.1:0"]))
+                                           listen=["tcp/127.0.0.1:0"], lab_bench=lab_bench))
     if mode == "router" and not listen and not config_file:
         listen = [DEFAULT_ENDPOINT]
-    return zenoh.open(build_config(mode, connect, listen, config_file=config_file))
+    return zenoh.open(build_config(mode, connect, listen, config_file=config_file,
+                                   lab_bench=lab_bench))
 
 
 def open_from_args(args: argparse.Namespace):
@@ -155,7 +236,8 @@ def open_from_args(args: argparse.Namespace):
     mode, connect, listen = endpoints_from_args(args)
     try:
         return open_session(mode, connect, listen,
-                            config_file=getattr(args, "zenoh_config", None))
+                            config_file=getattr(args, "zenoh_config", None),
+                            lab_bench=getattr(args, "zenoh_insecure_lab_bench", None) or None)
     except (ValueError, zenoh.ZError) as exc:
         raise TalusInputError(f"cannot open the Zenoh session ({describe(args)}): "
                               f"{str(exc).split(' at /')[0]}") from None
@@ -168,6 +250,8 @@ def describe(args: argparse.Namespace) -> str:
         parts.append("connect=" + ",".join(connect))
     if listen:
         parts.append("listen=" + ",".join(listen))
-    if not connect and not listen:
+    if getattr(args, "zenoh_config", None):
+        parts.append(f"config={args.zenoh_config}")
+    elif not connect and not listen:
         parts.append(f"rendezvous={DEFAULT_ENDPOINT}")
     return " ".join(parts)

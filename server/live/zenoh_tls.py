@@ -62,3 +62,28 @@ def write(path: str | os.PathLike, config: dict) -> Path:
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(json.dumps(config, indent=2) + "\n")
     return p
+
+
+def local_plane(folder: str | os.PathLike, robots: Sequence[str], port: int,
+                configs: str | os.PathLike) -> dict:
+    """One machine's plane (``talus serve``): the CA in ``folder`` (made once), a router,
+    a worker and each robot in ``robots`` issued (kept once issued), and their configs
+    written afresh to ``configs`` for a router on ``tls/127.0.0.1:port``, since the port
+    changes at each start and the rules follow the identities.
+
+    Returns ``{"endpoint", "router", "worker", "robots": {id: path}}`` (config paths).
+    """
+    d = pki.init(folder)
+    router = pki.issue(d, "router")
+    worker = pki.issue(d, "worker")
+    robot_ids = {rid: pki.issue(d, "robot", rid) for rid in robots}
+    endpoint = f"tls/127.0.0.1:{int(port)}"
+    out = Path(configs)
+    out.mkdir(parents=True, exist_ok=True)
+    os.chmod(out, 0o700)
+    return {"endpoint": endpoint,
+            "router": write(out / "router.json5", router_config(d, [endpoint], router)),
+            "worker": write(out / "worker.json5", client_config(d, worker, [endpoint])),
+            "robots": {rid: write(out / f"robot-{rid}.json5",
+                                  client_config(d, ident, [endpoint]))
+                       for rid, ident in robot_ids.items()}}

@@ -121,3 +121,71 @@ def test_a_stop_is_taken_first_by_the_robot_even_with_an_unknown_protocol_list()
     assert wc.is_stop(b'{"v":1,"stop":true}')
     assert not wc.is_stop(b'{"v":1,"stop":true,"mode":"idle"}')
     assert not wc.is_stop(b"not json") and not wc.is_stop(b'{"v":true,"stop":true}')
+
+
+# --- plain Zenoh only on a lab bench, on loopback ------------------------------------------
+
+@pytest.fixture
+def no_lab_bench(monkeypatch):
+    from server.live.zenoh_config import LAB_BENCH_ENV
+    monkeypatch.delenv(LAB_BENCH_ENV, raising=False)
+
+
+@pytest.mark.parametrize("mode, connect, listen", [
+    ("router", [], ["tcp/127.0.0.1:7447"]),
+    ("client", ["tcp/127.0.0.1:7447"], []),
+    ("peer", [], []),
+    ("router", [], []),                         # Zenoh's default: tcp/[::]:7447
+])
+def test_plain_zenoh_is_refused_without_the_lab_bench_option(no_lab_bench, mode, connect,
+                                                             listen):
+    from server.live.zenoh_config import InsecureZenohError, build_config
+    with pytest.raises(InsecureZenohError, match="insecure-lab-bench"):
+        build_config(mode, connect, listen)
+
+
+@pytest.mark.parametrize("mode, connect, listen", [
+    ("router", [], ["tcp/0.0.0.0:7447"]),
+    ("client", ["tcp/10.0.0.5:7447"], []),
+    ("router", [], []),
+])
+def test_plain_zenoh_off_loopback_is_refused_even_on_a_lab_bench(mode, connect, listen):
+    from server.live.zenoh_config import InsecureZenohError, build_config
+    with pytest.raises(InsecureZenohError, match="not on loopback"):
+        build_config(mode, connect, listen, lab_bench=True)
+
+
+def test_the_lab_bench_option_allows_plain_zenoh_on_loopback(no_lab_bench):
+    from server.cli.main import build_parser
+    from server.live.zenoh_config import build_config, open_from_args
+    build_config("client", ["tcp/127.0.0.1:7447"], [], lab_bench=True)
+    args = build_parser().parse_args(["worker", "--zenoh-mode", "router", "--zenoh-listen",
+                                      f"tcp/127.0.0.1:{free_port()}",
+                                      "--zenoh-insecure-lab-bench"])
+    open_from_args(args).close()
+    from estimation.errors import TalusInputError
+    args = build_parser().parse_args(["worker", "--zenoh-mode", "router", "--zenoh-listen",
+                                      f"tcp/127.0.0.1:{free_port()}"])
+    with pytest.raises(TalusInputError, match="unauthenticated Zenoh refused"):
+        open_from_args(args)
+
+
+def test_a_router_with_mutual_tls_needs_its_access_control(no_lab_bench, tmp_path):
+    import json
+
+    from server.live import pki, zenoh_tls
+    from server.live.zenoh_config import InsecureZenohError, build_config
+    pki.init(tmp_path)
+    ident = pki.issue(tmp_path, "router")
+    config = zenoh_tls.router_config(tmp_path, ["tls/127.0.0.1:7447"], ident)
+    good = zenoh_tls.write(tmp_path / "router.json5", config)
+    build_config("router", config_file=str(good))
+    bad = zenoh_tls.write(tmp_path / "open.json5", {**config, "access_control":
+                                                    {"enabled": False}})
+    with pytest.raises(InsecureZenohError, match="without access control"):
+        build_config("router", config_file=str(bad))
+    client = zenoh_tls.client_config(tmp_path, ident, ["tls/localhost:7447"])
+    path = zenoh_tls.write(tmp_path / "peer.json5", {**client, "mode": "peer"})
+    with pytest.raises(InsecureZenohError, match="peer mode"):
+        build_config("peer", config_file=str(path))
+    assert json.loads(path.read_text())["mode"] == "peer"

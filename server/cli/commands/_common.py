@@ -44,6 +44,10 @@ def add_zenoh_options(parser: argparse.ArgumentParser) -> None:
                         help="endpoint to connect to, repeatable (env TALUS_ZENOH_CONNECT)")
     parser.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT",
                         help="endpoint to listen on, repeatable (env TALUS_ZENOH_LISTEN)")
+    parser.add_argument("--zenoh-insecure-lab-bench", action="store_true", default=None,
+                        help="allow plain, unauthenticated Zenoh on loopback only: a lab "
+                             "bench with no patient (env TALUS_ZENOH_INSECURE_LAB_BENCH=1); "
+                             "otherwise mutual TLS with talus pki is required")
     parser.set_defaults(_zenoh_env_connect=env_list("TALUS_ZENOH_CONNECT"),
                         _zenoh_env_listen=env_list("TALUS_ZENOH_LISTEN"))
 

@@ -47,6 +47,8 @@ def register(sub) -> None:
                    help="the simulated robot's friction as a fraction of the thesis's "
                         "(default 0.1; 1 is the thesis's static 3.88 N m)")
     _common.add_zenoh_options(p)
+    from server.live.zenoh_config import add_config_file_option
+    add_config_file_option(p)
     p.set_defaults(func=run)
 
 
@@ -88,6 +90,11 @@ def run(args) -> int:
             return 2
         return int(stack.run(args) or 0)
 
+    # the live hub and the command client open their sessions from the environment
+    if args.zenoh_config:
+        os.environ["TALUS_ZENOH_CONFIG"] = args.zenoh_config
+    if args.zenoh_insecure_lab_bench:
+        os.environ["TALUS_ZENOH_INSECURE_LAB_BENCH"] = "1"
     if args.init_secret:
         if not args.data_dir:
             print("talus serve: --init-secret needs --data-dir", file=sys.stderr)
