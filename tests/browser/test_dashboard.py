@@ -14,6 +14,7 @@ import csv
 import io
 import re
 import time
+from pathlib import Path
 
 import pytest
 
@@ -158,9 +159,10 @@ def test_recording_and_phases_are_stored(browser_ctx):
     STATE["sid"] = sid
 
 
-def _zenoh_endpoint() -> str:
+def _worker_zenoh_config() -> str:
+    """The stack's worker's Zenoh config: only a worker's identity may publish alerts."""
     log = (ARTIFACTS / "stack.log").read_text()
-    return re.search(r"Zenoh router on (tcp/127\.0\.0\.1:\d+)", log).group(1)
+    return str(Path(re.search(r"data in (\S+);", log).group(1)) / "zenoh" / "worker.json5")
 
 
 def test_safety_alert_banner(browser_ctx):
@@ -172,7 +174,7 @@ def test_safety_alert_banner(browser_ctx):
     # (a loaded machine may already have raised a "stalled" alert: acknowledge it first)
     if page.locator("#alert-banner").is_visible():
         page.click("#alert-ack")
-    session = zenoh_config.open_session("client", connect=[_zenoh_endpoint()])
+    session = zenoh_config.open_session("client", config_file=_worker_zenoh_config())
     try:
         key = wire.key(wire.ALERTS_KEY, "sim-1")
 
