@@ -118,7 +118,7 @@ def bench_app():
         store = open_store(data_dir=data_dir)
         user = store.create_user("bench", security.hash_password("bench-password"), "therapist")
         endpoint = f"tcp/127.0.0.1:{free_port()}"
-        zsession = zenoh_config.open_session("router", listen=[endpoint])
+        zsession = zenoh_config.open_session("router", listen=[endpoint], lab_bench=True)
         app = create_app(settings, store=store)
         if not hasattr(app.state, "talus_web_settings"):
             include_web(app, settings)

@@ -28,7 +28,7 @@ import numpy as np
 def _publisher(endpoint: str, robot_id: str, stop: threading.Event) -> None:
     from server.live import wire, zenoh_config
 
-    session = zenoh_config.open_session("client", connect=[endpoint])
+    session = zenoh_config.open_session("client", connect=[endpoint], lab_bench=True)
     pub_s = session.declare_publisher(wire.key(wire.SAMPLES_KEY, robot_id))
     pub_e = session.declare_publisher(wire.key(wire.ESTIMATES_KEY, robot_id))
     token = session.liveliness().declare_token(wire.key(wire.ALIVE_KEY, robot_id))

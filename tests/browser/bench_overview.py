@@ -27,7 +27,7 @@ def _publisher(endpoint: str, robot_ids: list[str], stop: threading.Event, late:
     from server.live import controller as wc
     from server.live import wire, zenoh_config
 
-    session = zenoh_config.open_session("client", connect=[endpoint])
+    session = zenoh_config.open_session("client", connect=[endpoint], lab_bench=True)
     pubs = {rid: (session.declare_publisher(wire.key(wire.SAMPLES_KEY, rid)),
                   session.declare_publisher(wire.key(wire.ESTIMATES_KEY, rid)),
                   session.declare_publisher(wc.CONTROLLER_KEY.format(robot_id=rid)),
