@@ -328,8 +328,11 @@ def run(args) -> int:
         plane = _plane(data_dir, sim_robots(_robot_count(args)) if simulate else [], zport)
         endpoint = plane["endpoint"]
         session = zenoh_config.open_session("router", config_file=str(plane["router"]))
-    hub = LiveHub(session).start()
+    from server.live.roster import Roster
+    roster = Roster(store, data_dir / "pki" if plane else None)
+    hub = LiveHub(session, admit=roster).start()
     app = create_app(settings, store=store)
+    app.state.talus_robot_roster = roster
     if not hasattr(app.state, "talus_web_settings"):
         include_web(app, settings)
     app.state.talus_live_hub = hub

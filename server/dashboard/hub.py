@@ -181,8 +181,15 @@ class RobotFeed:
 class LiveHub:
     """One Zenoh subscription set per process, fanned out to every browser."""
 
-    def __init__(self, zenoh_session=None):
+    #: Seconds between two sweeps of the feeds of robots no longer admitted.
+    PRUNE_S = 10.0
+
+    def __init__(self, zenoh_session=None, admit=None):
         self.session = zenoh_session
+        #: The robots Zenoh messages may make a feed for (``robot_id in admit``; a
+        #: :class:`server.live.roster.Roster`), None: any. A made-up robot id costs nothing.
+        self.admit = admit
+        self._pruned_at = time.monotonic()
         self.feeds: dict[str, RobotFeed] = {}
         self._lock = threading.Lock()
         self._subs: list = []
@@ -239,6 +246,27 @@ class LiveHub:
             if f is not None and not self.known(robot_id):
                 del self.feeds[robot_id]
 
+    def prune(self) -> list[str]:
+        """Free the feeds of robots no longer admitted (the roster forgot them)."""
+        self._pruned_at = time.monotonic()
+        if self.admit is None:
+            return []
+        refresh = getattr(self.admit, "refresh", None)
+        if refresh is not None:
+            refresh()
+        with self._lock:
+            gone = [rid for rid in self.feeds if rid not in self.admit]
+            for rid in gone:
+                del self.feeds[rid]
+        return gone
+
+    def _admitted(self, robot_id: str) -> bool:
+        if self.admit is None:
+            return True
+        if time.monotonic() - self._pruned_at > self.PRUNE_S:
+            self.prune()
+        return robot_id in self.feeds or robot_id in self.admit
+
     def robots(self) -> list[dict]:
         return [{"robot_id": rid, **{k: v for k, v in f.state().items()
                                       if k in ("alive", "rate_hz")}}
@@ -278,7 +306,7 @@ class LiveHub:
 
     def _on(self, channel: str, sample) -> None:
         rid = self._robot_of(sample)
-        if rid is not None:
+        if rid is not None and self._admitted(rid):
             self.ingest(rid, channel, sample.payload.to_bytes())
 
     def _on_samples(self, sample) -> None:
@@ -298,7 +326,7 @@ class LiveHub:
 
     def _on_alive(self, sample) -> None:
         rid = self._robot_of(sample)
-        if rid is None:
+        if rid is None or not self._admitted(rid):
             return
         import zenoh
         self.feed(rid).alive = sample.kind == zenoh.SampleKind.PUT
@@ -316,7 +344,8 @@ def live_hub(app: FastAPI):
     with _hub_lock:
         hub = getattr(app.state, "talus_live_hub", None)
         if hub is None:
-            hub = LiveHub(_open_zenoh(app.state.talus_web_settings)).start()
+            hub = LiveHub(_open_zenoh(app.state.talus_web_settings),
+                          admit=getattr(app.state, "talus_robot_roster", None)).start()
             app.state.talus_live_hub = hub
         return hub
 

@@ -45,8 +45,11 @@ class CommandOutcome:
 class ControllerClient:
     """See the module docstring."""
 
-    def __init__(self, session, *, timeout_s: float = wc.COMMAND_TIMEOUT_S):
+    def __init__(self, session, *, timeout_s: float = wc.COMMAND_TIMEOUT_S, admit=None):
         self.session = session
+        #: Robots whose state messages are kept (``robot_id in admit``, a
+        #: :class:`server.live.roster.Roster`); None: any.
+        self.admit = admit
         self.timeout_s = float(timeout_s)
         self._lock = threading.Lock()
         self._states: dict[str, tuple[float, dict[str, Any]]] = {}
@@ -59,6 +62,9 @@ class ControllerClient:
             rid = wire.robot_id_from_key(str(sample.key_expr))
             fields = wc.parse_controller(sample.payload.to_bytes(), robot_id=rid)
         except (wire.FrameError, wc.ControllerMessageError):
+            self.rejected += 1
+            return
+        if self.admit is not None and rid not in self._states and rid not in self.admit:
             self.rejected += 1
             return
         self.ingest(rid, fields)
@@ -132,7 +138,8 @@ def client_for_app(app) -> ControllerClient:
             if session is None:
                 session = getattr(app.state, "talus_zenoh_session", None) or _open_from_env()
                 app.state.talus_zenoh_session = session
-            client = ControllerClient(session)
+            client = ControllerClient(session,
+                                      admit=getattr(app.state, "talus_robot_roster", None))
             app.state.talus_controller_client = client
         return client
 

@@ -189,3 +189,71 @@ def test_a_router_with_mutual_tls_needs_its_access_control(no_lab_bench, tmp_pat
     with pytest.raises(InsecureZenohError, match="peer mode"):
         build_config("peer", config_file=str(path))
     assert json.loads(path.read_text())["mode"] == "peer"
+
+
+# --- nothing unauthenticated costs memory ---------------------------------------------------
+
+def _wait(pred, timeout_s: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return pred()
+
+
+@pytest.fixture
+def pair():
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    service = open_session("peer", listen=[ep])
+    outsider = open_session("peer", connect=[ep])
+    yield service, outsider
+    outsider.close()
+    service.close()
+
+
+def test_status_for_made_up_robots_makes_no_state_in_the_api(store, pair, tmp_path):
+    import json
+    import tracemalloc
+
+    from server.dashboard.hub import LiveHub
+    from server.live import pki
+    from server.live.roster import Roster
+
+    service, outsider = pair
+    store.ensure_robot("known-1", "a registered robot")
+    pki.init(tmp_path)
+    pki.issue(tmp_path, "robot", "vouched-1")
+    roster = Roster(store, tmp_path, refresh_s=0.5)
+    hub = LiveHub(service, admit=roster).start()
+    client = ControllerClient(service, admit=roster)
+    status = json.dumps({"v": 1, "worker": "w", "state": "ok"}).encode()
+    try:
+        tracemalloc.start()
+        before = tracemalloc.get_traced_memory()[0]
+        for i in range(100):
+            outsider.put(f"talus/robots/made-up-{i}/status", status)
+            outsider.put(wc.CONTROLLER_KEY.format(robot_id=f"made-up-{i}"),
+                         wc.controller_message(f"made-up-{i}", {
+                             "seq": 0, "t_s": 0.0, "mode": "passive", "k_v_nm_per_rad": 0.0,
+                             "b_v_nm_s_per_rad": 0.0, "protocol": None, "phase": "p"}, True))
+        assert _wait(lambda: roster.refused >= 100), roster.refused
+        for rid in ("known-1", "vouched-1"):
+            assert _wait(lambda r=rid: (outsider.put(f"talus/robots/{r}/status", status)
+                                        or hub.known(r)))
+        grown_mb = (tracemalloc.get_traced_memory()[0] - before) / 1e6
+        tracemalloc.stop()
+        assert set(hub.feeds) == {"known-1", "vouched-1"}
+        assert set(client.states()) <= {"known-1", "vouched-1"}
+        # two feeds (2 x 30 s rings, about 8 MB each), not 102
+        assert grown_mb < 40, grown_mb
+        # freed: an identity gone from the CA folder loses its feed at the next sweep
+        index = tmp_path / pki.INDEX
+        index.write_text(json.dumps([r for r in json.loads(index.read_text())
+                                     if r["name"] != "vouched-1"]))
+        time.sleep(0.6)
+        assert "vouched-1" in hub.prune()
+        assert set(hub.feeds) == {"known-1"}
+    finally:
+        client.close()
+        hub.stop()

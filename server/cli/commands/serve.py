@@ -120,6 +120,8 @@ def run(args) -> int:
         return 2
     _first_admin(store)
     app = create_app(settings, store=store)
+    from server.live.roster import Roster
+    app.state.talus_robot_roster = Roster(store)   # per-robot state for known robots only
     print(f"talus serve: http://{args.host}:{args.port}/ (API docs at /docs)", file=sys.stderr)
     # uvicorn would believe X-Forwarded-For from 127.0.0.1 by default: never; the app
     # reads proxy headers only from --forwarded-allow-ips (server/app.py)
