@@ -13,6 +13,9 @@ router: peers that meet by gossip talk to each other directly, past any router.
   and ``talus/workers/**`` (its liveliness, its status and its hand-over messages);
 - ``api:*`` *reads* the same as the workers and *queries* ``talus/robots/*/command``; it
   is the only identity that may;
+- ``router:*`` (another router joined to this one) passes everything under
+  ``talus/**`` both ways: routers are the plane itself, and each applies these rules to
+  its own clients;
 - any other certificate, or none, gets nothing (without a certificate of this CA the
   TLS handshake itself fails).
 
@@ -82,7 +85,9 @@ def access_control(idents: Iterable[Identity]) -> dict:
                 + _pair(rules, "api-commands", _keys("*", ["command"]), QUERIER_IN,
                         QUERIER_OUT)),
     }
-    for kind in ("worker", "api"):
+    every = sorted(set(WRITER_IN + WRITER_OUT + READER_IN + READER_OUT))
+    shared["router"] = _pair(rules, "router-links", ["talus/**"], every, every)
+    for kind in ("worker", "api", "router"):
         cns = sorted(i.cn for i in idents if i.kind == kind)
         if cns:
             subjects.append({"id": f"{kind}s", "cert_common_names": cns})

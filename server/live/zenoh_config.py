@@ -201,12 +201,22 @@ def peer_listeners(connect: Sequence[str] = ()) -> list[str]:
 
 def endpoints_from_args(args: argparse.Namespace) -> tuple[str, list[str], list[str]]:
     """(mode, connect, listen) from ``_common.add_zenoh_options``'s options and env."""
-    mode = getattr(args, "zenoh_mode", None) or "peer"
+    # with a config file and no --zenoh-mode the file's mode holds (client, in Talus's)
+    mode = getattr(args, "zenoh_mode", None) or \
+        (_file_mode(args.zenoh_config) if getattr(args, "zenoh_config", None) else "peer")
     connect = args.zenoh_connect if getattr(args, "zenoh_connect", None) else \
         list(getattr(args, "_zenoh_env_connect", []) or [])
     listen = args.zenoh_listen if getattr(args, "zenoh_listen", None) else \
         list(getattr(args, "_zenoh_env_listen", []) or [])
     return mode, list(connect), list(listen)
+
+
+def _file_mode(path: str) -> str:
+    import zenoh
+    try:
+        return _get(zenoh.Config.from_file(path), "mode") or "peer"
+    except (zenoh.ZError, ValueError, OSError):
+        return "peer"     # the open that follows says what is wrong with the file
 
 
 def open_session(mode: str = "peer", connect: Sequence[str] = (), listen: Sequence[str] = (),

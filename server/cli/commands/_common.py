@@ -38,8 +38,9 @@ def add_zenoh_options(parser: argparse.ArgumentParser) -> None:
         return [e.strip() for e in raw.split(",") if e.strip()]
 
     parser.add_argument("--zenoh-mode", choices=("peer", "client", "router"),
-                        default=os.environ.get("TALUS_ZENOH_MODE", "peer"),
-                        help="Zenoh session mode (env TALUS_ZENOH_MODE; default peer)")
+                        default=os.environ.get("TALUS_ZENOH_MODE") or None,
+                        help="Zenoh session mode (env TALUS_ZENOH_MODE; default: the "
+                             "--zenoh-config file's, else peer)")
     parser.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT",
                         help="endpoint to connect to, repeatable (env TALUS_ZENOH_CONNECT)")
     parser.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT",

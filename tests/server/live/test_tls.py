@@ -1,7 +1,8 @@
-"""The TLS + access-control configuration of docs/deployment.md, as printed there, works.
+"""docs/deployment.md's clinic set-up, as printed there, works.
 
-The CA and certificates come from the openssl commands in that document. The router and
-client JSON5 files are the document's own blocks, with paths and port replaced.
+Its ``sh`` block (``talus pki`` making the CA, the identities, the router's config with the
+generated rules and each client's config) runs with the paths, the router's name and the
+port replaced; the router and the clients then load the files it wrote.
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ from __future__ import annotations
 import re
 import shutil
 import subprocess
+import sys
 import threading
 
 import pytest
@@ -20,71 +22,54 @@ pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs o
 DOC = ROOT / "docs" / "deployment.md"
 
 
-def _blocks() -> dict[str, str]:
-    text = DOC.read_text()
-    out = {}
-    for body in re.findall(r"```json5\n(.*?)```", text, re.S):
-        m = re.match(r"// talus: (\S+)\n", body)
-        if m:
-            out[m.group(1)] = body[m.end():]
-    shell = re.search(r"```sh\n(.*?)```", text, re.S).group(1)
-    out["certs.sh"] = shell
-    return out
+def _run_the_docs_commands(tmp_path, port: int) -> None:
+    shell = re.search(r"```sh\n(.*?)```", DOC.read_text(), re.S).group(1)
+    shell = (shell.replace("/etc/talus", str(tmp_path)).replace("zenoh.clinic.lan", "localhost")
+             .replace(":7447", f":{port}").replace("tls/0.0.0.0:", "tls/127.0.0.1:"))
+    prelude = f'talus() {{ "{sys.executable}" -m server.cli "$@"; }}\n'
+    done = subprocess.run(["bash", "-ec", prelude + shell], cwd=ROOT, capture_output=True,
+                          text=True)
+    assert done.returncode == 0, done.stderr
 
 
-def _configs(tmp_path, port: int) -> dict[str, str]:
-    blocks = _blocks()
-    subprocess.run(["bash", "-ec", blocks["certs.sh"]], cwd=tmp_path, check=True,
-                   capture_output=True)
-    paths = {}
-    for name, body in blocks.items():
-        if not name.endswith(".json5"):
-            continue
-        body = body.replace("/etc/talus/tls", str(tmp_path)).replace(":7447", f":{port}")
-        body = body.replace("tls/0.0.0.0:", "tls/127.0.0.1:")
-        path = tmp_path / name
-        path.write_text(body)
-        paths[name] = str(path)
-    robot = open(paths["robot-1.json5"]).read()
-    for who in ("worker",):
-        path = tmp_path / f"{who}.json5"
-        path.write_text(robot.replace("robot-1.pem", f"{who}.pem")
-                        .replace("robot-1.key", f"{who}.key"))
-        paths[f"{who}.json5"] = str(path)
-    return paths
-
-
-def test_tls_router_with_access_control(tmp_path):
+def test_the_documented_clinic_set_up(tmp_path):
     import zenoh
 
     from server.live.zenoh_config import build_config
     port = free_port()
-    paths = _configs(tmp_path, port)
-    router = zenoh.open(build_config("router", config_file=paths["router.json5"]))
-    worker = zenoh.open(build_config("client", config_file=paths["worker.json5"]))
-    robot = zenoh.open(build_config("client", config_file=paths["robot-1.json5"]))
+    _run_the_docs_commands(tmp_path, port)
+    keys = sorted(p.name for p in (tmp_path / "pki").glob("*.key"))
+    assert keys == ["api-api.key", "ca.key", "robot-robot-1.key", "robot-robot-2.key",
+                    "router-router.key", "worker-worker.key"]
+    assert all((tmp_path / "pki" / k).stat().st_mode & 0o777 == 0o600 for k in keys)
+    router = zenoh.open(build_config("router", config_file=str(tmp_path / "router.json5"),
+                                     lab_bench=False))
+    sessions = {who: zenoh.open(build_config(
+        "client", config_file=str(tmp_path / f"{who}.json5"), lab_bench=False))
+        for who in ("worker", "robot-1", "robot-2")}
     try:
-        got: list[str] = []
+        got: list[tuple[str, bytes]] = []
         cond = threading.Condition()
 
         def on(sample):
             with cond:
-                got.append(str(sample.key_expr))
+                got.append((str(sample.key_expr), sample.payload.to_bytes()))
                 cond.notify_all()
-        worker.declare_subscriber("talus/robots/**", on)
+        sessions["worker"].declare_subscriber("talus/robots/*/samples", on)
+        robot = sessions["robot-1"]
         # Publish until the subscription has reached the router (no fixed sleep).
         with cond:
             for _ in range(100):
-                robot.put("talus/robots/robot-2/samples", b"spoofed")      # denied
+                sessions["robot-2"].put("talus/robots/robot-1/samples", b"spoofed")  # denied
                 robot.put("talus/robots/robot-1/estimates", b"forged")     # denied
                 robot.put("talus/robots/robot-1/samples", b"ok")           # allowed
                 if cond.wait_for(lambda: got, timeout=0.1):
                     break
-            robot.put("talus/robots/robot-2/samples", b"spoofed")
+            sessions["robot-2"].put("talus/robots/robot-1/samples", b"spoofed")
             robot.put("talus/robots/robot-1/samples", b"ok")
             cond.wait_for(lambda: len(got) >= 2, timeout=5)
-        assert got and set(got) == {"talus/robots/robot-1/samples"}
+        assert got and set(got) == {("talus/robots/robot-1/samples", b"ok")}
     finally:
-        robot.close()
-        worker.close()
+        for s in sessions.values():
+            s.close()
         router.close()
