@@ -24,10 +24,13 @@ leaves by (``egress``). A *writer* may send puts, deletes, liveliness tokens, qu
 (the advanced publisher's cache) and replies; subscriptions and queries reach it. A
 *reader* may send subscriptions and queries; data, tokens and replies reach it. A
 *server* may send a queryable and replies; queries reach it. A *querier* may send
-queries; replies reach it. Each key ``K`` is granted as ``K/**``, which includes ``K``
-itself and the advanced publisher's ``K/@adv/...`` keys.
+queries; replies reach it. Each key ``K`` is granted as ``K/**`` (``K`` itself and below)
+and ``K/@adv/**``: the advanced publisher's liveliness token and cache queryable live on
+``K/@adv/pub/...``, and a chunk that starts with ``@`` is matched by no wildcard, only by
+itself.
 
-What reaches a writer or a server (subscriptions, queries) is granted on ``talus/**``: a
+What reaches a writer or a server (subscriptions, queries) is granted on ``talus/**``
+(and ``talus/**/@adv/**``): a
 subscription ``talus/robots/*/controller`` is wider than robot-1's own keys, and a client
 sends only what a subscriber it knows of matches, so robot-1 must hear of it. That tells
 robot-1 what others listen to, never what they publish; a query reaches only the
@@ -57,7 +60,8 @@ QUERIER_OUT = ["reply", "declare_queryable"]
 
 
 def _keys(robot: str, topics: Iterable[str]) -> list[str]:
-    return [f"talus/robots/{robot}/{t}/**" for t in topics]
+    return [k for t in topics for k in (f"talus/robots/{robot}/{t}/**",
+                                        f"talus/robots/{robot}/{t}/@adv/**")]
 
 
 def _pair(rules: list, rid: str, keys: list[str], ingress: list[str], egress: list[str],
@@ -75,18 +79,19 @@ def access_control(idents: Iterable[Identity]) -> dict:
     rules: list[dict] = []
     subjects: list[dict] = []
     policies: list[dict] = []
-    reads = _keys("*", READS) + ["talus/workers/**"]
-    heard = ["talus/**"]
+    workers = ["talus/workers/**", "talus/workers/**/@adv/**"]
+    reads = _keys("*", READS) + workers
+    heard = ["talus/**", "talus/**/@adv/**"]
     shared = {
         "worker": (_pair(rules, "worker-writes", _keys("*", WORKER_WRITES)
-                         + ["talus/workers/**"], WRITER_IN, WRITER_OUT, heard)
+                         + workers, WRITER_IN, WRITER_OUT, heard)
                    + _pair(rules, "worker-reads", reads, READER_IN, READER_OUT)),
         "api": (_pair(rules, "api-reads", reads, READER_IN, READER_OUT)
                 + _pair(rules, "api-commands", _keys("*", ["command"]), QUERIER_IN,
                         QUERIER_OUT)),
     }
     every = sorted(set(WRITER_IN + WRITER_OUT + READER_IN + READER_OUT))
-    shared["router"] = _pair(rules, "router-links", ["talus/**"], every, every)
+    shared["router"] = _pair(rules, "router-links", heard, every, every)
     for kind in ("worker", "api", "router"):
         cns = sorted(i.cn for i in idents if i.kind == kind)
         if cns:

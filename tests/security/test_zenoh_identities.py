@@ -169,3 +169,30 @@ def test_a_client_without_a_certificate_cannot_connect(plane, how):
                           json.dumps(str(plane["dir"] / "ca.pem")))
     with pytest.raises(zenoh.ZError):
         zenoh.open(conf).close()
+
+
+def test_a_workers_advanced_subscriber_recovers_a_robots_cache_through_the_rules(plane):
+    """History (a late subscriber) comes from the robot's own cache: the queries and
+    replies of the advanced publisher and subscriber pass the generated rules."""
+    from server.live.reliable import advanced_publisher, advanced_subscriber
+    pub = advanced_publisher(plane["robot-1"], "talus/robots/robot-1/samples", cache_s=1.0,
+                             samples_per_frame=20)
+    got: list[bytes] = []
+    cond = threading.Condition()
+
+    def on(sample):
+        with cond:
+            got.append(sample.payload.to_bytes())
+            cond.notify_all()
+    sub = None
+    try:
+        for i in range(10):
+            pub.put(f"frame-{i}".encode())
+        sub = advanced_subscriber(plane["worker"], "talus/robots/*/samples", on)
+        with cond:
+            assert cond.wait_for(lambda: len(got) >= 10, timeout=10), got
+        assert got[:10] == [f"frame-{i}".encode() for i in range(10)]
+    finally:
+        if sub is not None:
+            sub.undeclare()
+        pub.undeclare()
