@@ -359,9 +359,14 @@ def _open_zenoh(settings: Any):
     def env_list(name: str) -> list[str]:
         return [e.strip() for e in os.environ.get(name, "").split(",") if e.strip()]
 
-    return zenoh_config.open_session(os.environ.get("TALUS_ZENOH_MODE", "peer"),
-                                     env_list("TALUS_ZENOH_CONNECT"),
-                                     env_list("TALUS_ZENOH_LISTEN"),
-                                     config_file=os.environ.get("TALUS_ZENOH_CONFIG"))
+    try:
+        return zenoh_config.open_session(os.environ.get("TALUS_ZENOH_MODE", "peer"),
+                                         env_list("TALUS_ZENOH_CONNECT"),
+                                         env_list("TALUS_ZENOH_LISTEN"),
+                                         config_file=os.environ.get("TALUS_ZENOH_CONFIG"))
+    except zenoh_config.InsecureZenohError as exc:
+        # no live feed rather than an unauthenticated one (docs/deployment.md, section 3)
+        log.error("no live feed: %s", exc)
+        return None
 
 

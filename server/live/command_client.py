@@ -25,6 +25,7 @@ API tests can put a fake in its place; the live tests use the real one.
 
 from __future__ import annotations
 
+import logging
 import os
 import threading
 import time
@@ -87,6 +88,8 @@ class ControllerClient:
     def command(self, robot_id: str, payload: bytes) -> CommandOutcome:
         """Send ``payload`` (a command's JSON) and wait for the answer (module docstring)."""
         wire.check_robot_id(robot_id)
+        if self.session is None:        # no authenticated Zenoh session: no robot reached
+            return CommandOutcome("no_robot")
         if not wc.is_stop(payload):
             last = self.latest(robot_id)
             if last is not None and not last.get("accepts_commands", False):
@@ -150,7 +153,12 @@ def _open_from_env():
     def env_list(name: str) -> list[str]:
         return [e.strip() for e in os.environ.get(name, "").split(",") if e.strip()]
 
-    return zenoh_config.open_session(os.environ.get("TALUS_ZENOH_MODE", "peer"),
-                                     env_list("TALUS_ZENOH_CONNECT"),
-                                     env_list("TALUS_ZENOH_LISTEN"),
-                                     config_file=os.environ.get("TALUS_ZENOH_CONFIG"))
+    try:
+        return zenoh_config.open_session(os.environ.get("TALUS_ZENOH_MODE", "peer"),
+                                         env_list("TALUS_ZENOH_CONNECT"),
+                                         env_list("TALUS_ZENOH_LISTEN"),
+                                         config_file=os.environ.get("TALUS_ZENOH_CONFIG"))
+    except zenoh_config.InsecureZenohError as exc:
+        # no commands rather than unauthenticated ones (docs/deployment.md, section 3)
+        logging.getLogger("talus.commands").error("no robot commands: %s", exc)
+        return None

@@ -257,3 +257,15 @@ def test_status_for_made_up_robots_makes_no_state_in_the_api(store, pair, tmp_pa
     finally:
         client.close()
         hub.stop()
+
+
+def test_an_api_without_authenticated_zenoh_answers_409_and_audits(client, auth, store, app,
+                                                                   no_lab_bench):
+    """No TLS config and no lab bench: the API opens no plain session; a command is a 409
+    (no robot reached), not a 500, and still audited."""
+    r = client.post("/api/v1/robots/nowhere-1/command", headers=auth["therapist"],
+                    json={"v": 1, "stop": True})
+    assert r.status_code == 409, r.text
+    assert app.state.talus_controller_client.session is None
+    rows = [e for e in store.audit_entries(50) if e["target"] == "robot:nowhere-1"]
+    assert len(rows) == 1 and rows[0]["detail"]["outcome"] == "no_robot"
