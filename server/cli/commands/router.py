@@ -1,4 +1,8 @@
-"""``talus router``: a Zenoh router in this process, for components on other machines."""
+"""``talus router``: a Zenoh router in this process, for components on other machines.
+
+Its config comes from ``talus pki router-config`` (mutual TLS and the access control
+generated from the identities); plain tcp needs ``--zenoh-insecure-lab-bench`` and
+loopback (docs/deployment.md, section 3)."""
 
 from __future__ import annotations
 
@@ -10,7 +14,7 @@ from server.cli.commands import _common
 def register(sub) -> None:
     p = _common.add_parser(
         sub, "router", "run a Zenoh router that robots, workers and servers join",
-        "talus router --listen tcp/127.0.0.1:7447")
+        "talus router --zenoh-config router.json5   (talus pki router-config ... -o router.json5)")
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help="endpoint to listen on, repeatable (default tcp/127.0.0.1:7447); "
                         "same as --zenoh-listen")
@@ -29,8 +33,13 @@ def run(args: argparse.Namespace) -> int:
     _, connect, listen = zenoh_config.endpoints_from_args(args)
     listen = (args.listen or []) + (args.zenoh_listen or []) or listen
     stop = _runtime.stop_event()
-    session = zenoh_config.open_session("router", connect, listen,
-                                        config_file=args.zenoh_config)
+    from estimation.errors import TalusInputError
+    try:
+        session = zenoh_config.open_session(
+            "router", connect, listen, config_file=args.zenoh_config,
+            lab_bench=getattr(args, "zenoh_insecure_lab_bench", None) or None)
+    except zenoh_config.InsecureZenohError as exc:
+        raise TalusInputError(str(exc)) from None
     try:
         where = ",".join(listen) or zenoh_config.DEFAULT_ENDPOINT
         _runtime.ready(f"talus router: listening on {where} (zid {session.zid()}; "
