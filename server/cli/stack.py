@@ -256,6 +256,9 @@ def _children(args, zenoh_endpoint: str, data_dir: Path, protocol: str,
             path = data_dir / "sim-profile.json"
             path.write_text(json.dumps(sim_profile(protocol, friction_scale).to_dict()))
             extra = ["--profile", str(path), "--estimator", ESTIMATOR]
+        # state only for the robots the store knows or an identity vouches for
+        extra += ["--known-robots-only"] + (["--identities", str(data_dir / "pki")]
+                                            if plane is not None else [])
         procs.append(Child("worker", [*exe, "worker", *store_opts, *extra,
                                       *zen(plane and plane["worker"])], env))
     else:

@@ -206,9 +206,11 @@ class Intake:
         key = str(sample.key_expr)
         if key == WAKE_KEY:
             return
+        w = self.worker
+        if w.admit is not None and not w.admits_key(key):
+            return
         payload = sample.payload.to_bytes()
         self.frames += 1
-        w = self.worker
         sharing = w.sharing
         if sharing is not None and not sharing.owns_key(key):
             ours: list = []
@@ -243,7 +245,7 @@ class Intake:
         tag = self.tag
         for sample in batch:
             key = str(sample.key_expr)
-            if key == WAKE_KEY:
+            if key == WAKE_KEY or (w.admit is not None and not w.admits_key(key)):
                 continue
             payload = sample.payload.to_bytes()
             self.frames += 1

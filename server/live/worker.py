@@ -131,8 +131,14 @@ class Worker:
                  max_robots: int = MAX_ROBOTS, worker_id: str | None = None,
                  membership: Membership | None = None, online_id: bool = True,
                  online_id_active: bool = False, online_id_split: bool = False,
-                 online_id_estimator: bool = False, conformal: bool = False):
+                 online_id_estimator: bool = False, conformal: bool = False,
+                 admit=None):
         self.transport = transport
+        #: Robots this worker keeps state for (``robot_id in admit``, a
+        #: :class:`server.live.roster.Roster`; ``--known-robots-only``); None: any.
+        self.admit = admit
+        self._admitted_keys: set[str] = set()
+        self.rejected_unknown = 0
         #: Recalibrate the intervals online against a load cell (``--conformal``).
         self.conformal = bool(conformal)
         #: Track K and B per robot (server/live/online_id.py; ``--no-online-id``).
@@ -175,7 +181,26 @@ class Worker:
         self._pub_status = None
 
     # -- inputs (any thread) -----------------------------------------------------------------
+    def admits_key(self, key: str) -> bool:
+        """Whether a message on ``key`` may make or reach per-robot state (``admit``)."""
+        if self.admit is None or key in self._admitted_keys:
+            return True
+        try:
+            robot_id = wire.robot_id_from_key(key)
+        except wire.FrameError:
+            return True             # refused by name further on
+        if robot_id in self.admit:
+            self._admitted_keys.add(key)
+            return True
+        self.rejected_unknown += 1
+        self.rejected_total += 1
+        self.rlog.warning("unknown_robot", "robot %s ignored: neither the store nor an "
+                          "identity knows it", robot_id)
+        return False
+
     def on_samples(self, key: str, payload: bytes) -> None:
+        if not self.admits_key(key):
+            return
         if self.sharing is None:
             self._q.put((_SAMPLES, key, payload, time.monotonic()))
         else:   # ours: queued; another worker's: kept in a ring for a handover
@@ -183,6 +208,8 @@ class Worker:
                                     lambda t: self._q.put((_SAMPLES, key, payload, t)))
 
     def on_alive(self, key: str, alive: bool) -> None:
+        if not self.admits_key(key):
+            return
         if self.sharing is None:
             self._q.put((_ALIVE, key, alive, time.monotonic()))
         else:
@@ -191,6 +218,8 @@ class Worker:
 
     def on_controller(self, key: str, payload: bytes) -> None:
         """A robot's controller state (issue 14): for the robot's owner only."""
+        if not self.admits_key(key):
+            return
         sharing = self.sharing
         if sharing is not None:
             rid = sharing.robot_of(key)

@@ -59,6 +59,11 @@ def register(sub) -> None:
                         "cell (tau_ext_nm) by adaptive conformal inference, only widening "
                         "it while held; robots without one are unchanged (default off; "
                         "docs/design.md)")
+    p.add_argument("--known-robots-only", action="store_true",
+                   help="keep state only for robots the store knows or --identities vouch "
+                        "for: a made-up robot id costs nothing (talus serve sets it)")
+    p.add_argument("--identities", default=None, metavar="DIR",
+                   help="a talus pki folder whose robot identities are known robots")
     _common.add_data_dir(p)
     _common.add_live_options(p)
     from server.live._runtime import add_cpu_option
@@ -101,6 +106,12 @@ def run(args: argparse.Namespace) -> int:
         raise TalusInputError(str(exc)) from None
     if args.stall_ms <= 0 or args.status_period <= 0 or args.poll <= 0:
         raise TalusInputError("--stall-ms, --status-period and --poll must be > 0")
+    admit = None
+    if args.known_robots_only:
+        if store is None and not args.identities:
+            raise TalusInputError("--known-robots-only needs a store or --identities")
+        from server.live.roster import Roster
+        admit = Roster(store, args.identities)
     stop, session = _runtime.start(args)
     log.info("zenoh %s; estimator %s; store %s", zenoh_config.describe(args), args.estimator,
              "on" if store is not None else "off")
@@ -112,6 +123,7 @@ def run(args: argparse.Namespace) -> int:
             online_id=args.online_id, online_id_active=args.online_id_active,
             online_id_split=args.online_id_split,
             online_id_estimator=args.online_id_estimator, conformal=args.conformal,
+            admit=admit,
             ready=lambda: _runtime.ready(f"talus worker: ready ({zenoh_config.describe(args)})"))
         log.info("stopped: %d robots, %d frames rejected", len(worker.robots),
                  worker.rejected_total)
