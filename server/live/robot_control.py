@@ -111,12 +111,16 @@ class ControllerEndpoint:
         try:
             payload = query.payload.to_bytes() if query.payload is not None else b""
             if wc.is_stop(payload):     # a stop first: taken and answered before anything else
-                state = self.controller.apply(wc.Command("stop"))
-                query.reply(query.key_expr, wc.ok_answer(self.robot_id, state, True))
-                self.commands += 1
-                log.info("robot %s: stop taken from seq %d", self.robot_id, state.seq)
-                self.flush(force=True)
-                return
+                try:
+                    state = self.controller.apply(wc.Command("stop"))
+                except Exception:   # noqa: BLE001 - answered by the full path below
+                    state = None
+                if state is not None:
+                    query.reply(query.key_expr, wc.ok_answer(self.robot_id, state, True))
+                    self.commands += 1
+                    log.info("robot %s: stop taken from seq %d", self.robot_id, state.seq)
+                    self.flush(force=True)
+                    return
             answer, state = wc.answer_command(self.robot_id, payload, self.controller.apply,
                                               self.controller.protocols)
             self.commands += 1
