@@ -154,7 +154,7 @@ def _open_from_env():
         return [e.strip() for e in os.environ.get(name, "").split(",") if e.strip()]
 
     try:
-        return zenoh_config.open_session(os.environ.get("TALUS_ZENOH_MODE", "peer"),
+        return zenoh_config.open_session(os.environ.get("TALUS_ZENOH_MODE") or None,
                                          env_list("TALUS_ZENOH_CONNECT"),
                                          env_list("TALUS_ZENOH_LISTEN"),
                                          config_file=os.environ.get("TALUS_ZENOH_CONFIG"))

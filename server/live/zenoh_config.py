@@ -219,10 +219,15 @@ def _file_mode(path: str) -> str:
         return "peer"     # the open that follows says what is wrong with the file
 
 
-def open_session(mode: str = "peer", connect: Sequence[str] = (), listen: Sequence[str] = (),
-                 *, config_file: str | None = None, lab_bench: bool | None = None):
-    """Open a Zenoh session; peer mode without endpoints uses the loopback rendezvous."""
+def open_session(mode: str | None = "peer", connect: Sequence[str] = (),
+                 listen: Sequence[str] = (), *, config_file: str | None = None,
+                 lab_bench: bool | None = None):
+    """Open a Zenoh session; peer mode without endpoints uses the loopback rendezvous.
+    ``mode`` None: the config file's (client in Talus's), else peer."""
     import zenoh
+
+    if mode is None:
+        mode = _file_mode(config_file) if config_file else "peer"
 
     if mode == "peer" and not connect and not listen and not config_file:
         try:

@@ -139,3 +139,76 @@ def test_a_client_without_credential_sees_nothing_and_cannot_stop_sim_1(stack):
     status, answer = _call(stack["base"], "/robots/sim-1/command", stack["token"],
                            {"v": 1, "stop": True})
     assert status == 200 and answer["ok"] is True and answer["mode"] == "idle", answer
+
+
+def test_a_clinic_api_joins_the_router_with_its_identity_and_commands_a_robot(tmp_path):
+    """``talus serve --zenoh-config api.json5`` (no --simulate, as docs/deployment.md runs
+    it) reaches a robot over the router's mutual TLS and rules: its controller state shows
+    in the API and a stop is answered ok with mode idle."""
+    import zenoh
+
+    from server.live import controller as wc
+    from server.live import pki, zenoh_tls
+    from server.live.robot_control import ControllerEndpoint, SimController
+    from server.live.robot_sim import SimSource
+    from server.live.zenoh_config import build_config
+
+    d = pki.init(tmp_path / "pki")
+    for kind, name in (("router", None), ("api", None), ("robot", "robot-1")):
+        pki.issue(d, kind, name)
+    zport = free_port()
+    ep = f"tls/127.0.0.1:{zport}"
+    router = zenoh.open(build_config("router", config_file=str(zenoh_tls.write(
+        tmp_path / "router.json5", zenoh_tls.router_config(d, [ep]))), lab_bench=False))
+    robot = zenoh.open(build_config("client", config_file=str(zenoh_tls.write(
+        tmp_path / "robot-1.json5", zenoh_tls.client_config(d, pki.find(d, "robot", "robot-1"),
+                                                            [ep]))), lab_bench=False))
+    api_conf = zenoh_tls.write(tmp_path / "api.json5",
+                               zenoh_tls.client_config(d, pki.find(d, "api"), [ep]))
+    data = tmp_path / "data"     # robot-1 is not in the store: --identities vouches for it
+    ctl = SimController(SimSource("mockup-test2"))
+    ctl.prime()
+    endpoint = ControllerEndpoint(robot, "robot-1", ctl)
+    port = free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("TALUS_ZENOH_")}
+    env.update(TALUS_ADMIN_PASSWORD=PASSWORD, TALUS_SECRET_KEY="k" * 48, PYTHONUNBUFFERED="1")
+    log = open(tmp_path / "serve.log", "w+")
+    proc = subprocess.Popen([sys.executable, "-m", "server.cli", "serve", "--port", str(port),
+                             "--data-dir", str(data), "--zenoh-config", str(api_conf),
+                             "--identities", str(d)],
+                            cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        token, status = None, 0
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None and status != 200:
+            endpoint.flush(force=True)
+            try:
+                if token is None:
+                    form = urllib.parse.urlencode({"username": "admin",
+                                                   "password": PASSWORD}).encode()
+                    with urllib.request.urlopen(base + "/api/v1/auth/token", form,
+                                                timeout=5) as r:
+                        token = json.load(r)["access_token"]
+                status, state = _call(base, "/robots/robot-1/controller", token)
+            except (urllib.error.URLError, OSError):
+                pass
+            time.sleep(0.3)
+        assert status == 200, (tmp_path / "serve.log").read_text()
+        assert state["accepts_commands"] is True
+        ctl.apply(wc.Command("set", mode="active-1"))
+        status, answer = _call(base, "/robots/robot-1/command", token, {"v": 1, "stop": True})
+        assert status == 200 and answer["mode"] == "idle", answer
+        assert ctl.current().mode == "idle"
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        log.close()
+        endpoint.close()
+        robot.close()
+        router.close()

@@ -46,6 +46,9 @@ def register(sub) -> None:
     p.add_argument("--simulate-friction-scale", type=float, default=0.1, metavar="X",
                    help="the simulated robot's friction as a fraction of the thesis's "
                         "(default 0.1; 1 is the thesis's static 3.88 N m)")
+    p.add_argument("--identities", default=None, metavar="DIR",
+                   help="a talus pki folder (or a folder with a copy of its identities.json): "
+                        "its robots are known robots besides the store's")
     _common.add_zenoh_options(p)
     from server.live.zenoh_config import add_config_file_option
     add_config_file_option(p)
@@ -121,7 +124,8 @@ def run(args) -> int:
     _first_admin(store)
     app = create_app(settings, store=store)
     from server.live.roster import Roster
-    app.state.talus_robot_roster = Roster(store)   # per-robot state for known robots only
+    # per-robot state only for the robots the store knows or an identity vouches for
+    app.state.talus_robot_roster = Roster(store, args.identities)
     print(f"talus serve: http://{args.host}:{args.port}/ (API docs at /docs)", file=sys.stderr)
     # uvicorn would believe X-Forwarded-For from 127.0.0.1 by default: never; the app
     # reads proxy headers only from --forwarded-allow-ips (server/app.py)
