@@ -8,10 +8,16 @@ for the answer. The outcome is one of :class:`CommandOutcome`'s ``status``:
 =============  ===========================================================================
 ``answered``   the robot answered (``answer``: its JSON, ``ok`` true or false)
 ``no_robot``   nobody takes commands for this robot: its last state says
-               ``accepts_commands: false``, or no queryable answered at all before the
-               timeout (Zenoh ends the query at once when no queryable matches)
+               ``accepts_commands: false`` (never for a stop), or no queryable answered
+               at all before the timeout (Zenoh ends the query at once when no
+               queryable matches)
 ``timeout``    a queryable exists but did not answer within the timeout
 =============  ===========================================================================
+
+A stop is always sent to the robot, whatever state was last heard: a state message is only
+as trustworthy as whoever published it, and a forged ``accepts_commands: false`` must not
+keep a therapist's stop from the robot. Other commands are not sent to a robot that says
+it takes none (the robot would refuse them anyway).
 
 The class is the small interface the REST API uses (``latest``, ``states``, ``command``), so
 API tests can put a fake in its place; the live tests use the real one.
@@ -19,6 +25,7 @@ API tests can put a fake in its place; the live tests use the real one.
 
 from __future__ import annotations
 
+import logging
 import os
 import threading
 import time
@@ -39,8 +46,11 @@ class CommandOutcome:
 class ControllerClient:
     """See the module docstring."""
 
-    def __init__(self, session, *, timeout_s: float = wc.COMMAND_TIMEOUT_S):
+    def __init__(self, session, *, timeout_s: float = wc.COMMAND_TIMEOUT_S, admit=None):
         self.session = session
+        #: Robots whose state messages are kept (``robot_id in admit``, a
+        #: :class:`server.live.roster.Roster`); None: any.
+        self.admit = admit
         self.timeout_s = float(timeout_s)
         self._lock = threading.Lock()
         self._states: dict[str, tuple[float, dict[str, Any]]] = {}
@@ -53,6 +63,9 @@ class ControllerClient:
             rid = wire.robot_id_from_key(str(sample.key_expr))
             fields = wc.parse_controller(sample.payload.to_bytes(), robot_id=rid)
         except (wire.FrameError, wc.ControllerMessageError):
+            self.rejected += 1
+            return
+        if self.admit is not None and rid not in self._states and rid not in self.admit:
             self.rejected += 1
             return
         self.ingest(rid, fields)
@@ -75,9 +88,12 @@ class ControllerClient:
     def command(self, robot_id: str, payload: bytes) -> CommandOutcome:
         """Send ``payload`` (a command's JSON) and wait for the answer (module docstring)."""
         wire.check_robot_id(robot_id)
-        last = self.latest(robot_id)
-        if last is not None and not last.get("accepts_commands", False):
+        if self.session is None:        # no authenticated Zenoh session: no robot reached
             return CommandOutcome("no_robot")
+        if not wc.is_stop(payload):
+            last = self.latest(robot_id)
+            if last is not None and not last.get("accepts_commands", False):
+                return CommandOutcome("no_robot")
         t0 = time.monotonic()
         answer = None
         replies = self.session.get(wc.COMMAND_KEY.format(robot_id=robot_id), payload=payload,
@@ -125,7 +141,8 @@ def client_for_app(app) -> ControllerClient:
             if session is None:
                 session = getattr(app.state, "talus_zenoh_session", None) or _open_from_env()
                 app.state.talus_zenoh_session = session
-            client = ControllerClient(session)
+            client = ControllerClient(session,
+                                      admit=getattr(app.state, "talus_robot_roster", None))
             app.state.talus_controller_client = client
         return client
 
@@ -136,7 +153,12 @@ def _open_from_env():
     def env_list(name: str) -> list[str]:
         return [e.strip() for e in os.environ.get(name, "").split(",") if e.strip()]
 
-    return zenoh_config.open_session(os.environ.get("TALUS_ZENOH_MODE", "peer"),
-                                     env_list("TALUS_ZENOH_CONNECT"),
-                                     env_list("TALUS_ZENOH_LISTEN"),
-                                     config_file=os.environ.get("TALUS_ZENOH_CONFIG"))
+    try:
+        return zenoh_config.open_session(os.environ.get("TALUS_ZENOH_MODE") or None,
+                                         env_list("TALUS_ZENOH_CONNECT"),
+                                         env_list("TALUS_ZENOH_LISTEN"),
+                                         config_file=os.environ.get("TALUS_ZENOH_CONFIG"))
+    except zenoh_config.InsecureZenohError as exc:
+        # no commands rather than unauthenticated ones (docs/deployment.md, section 3)
+        logging.getLogger("talus.commands").error("no robot commands: %s", exc)
+        return None

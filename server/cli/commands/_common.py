@@ -38,12 +38,17 @@ def add_zenoh_options(parser: argparse.ArgumentParser) -> None:
         return [e.strip() for e in raw.split(",") if e.strip()]
 
     parser.add_argument("--zenoh-mode", choices=("peer", "client", "router"),
-                        default=os.environ.get("TALUS_ZENOH_MODE", "peer"),
-                        help="Zenoh session mode (env TALUS_ZENOH_MODE; default peer)")
+                        default=os.environ.get("TALUS_ZENOH_MODE") or None,
+                        help="Zenoh session mode (env TALUS_ZENOH_MODE; default: the "
+                             "--zenoh-config file's, else peer)")
     parser.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT",
                         help="endpoint to connect to, repeatable (env TALUS_ZENOH_CONNECT)")
     parser.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT",
                         help="endpoint to listen on, repeatable (env TALUS_ZENOH_LISTEN)")
+    parser.add_argument("--zenoh-insecure-lab-bench", action="store_true", default=None,
+                        help="allow plain, unauthenticated Zenoh on loopback only: a lab "
+                             "bench with no patient (env TALUS_ZENOH_INSECURE_LAB_BENCH=1); "
+                             "otherwise mutual TLS with talus pki is required")
     parser.set_defaults(_zenoh_env_connect=env_list("TALUS_ZENOH_CONNECT"),
                         _zenoh_env_listen=env_list("TALUS_ZENOH_LISTEN"))
 
