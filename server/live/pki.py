@@ -22,19 +22,19 @@ The folder (``talus pki init --dir D``) holds ``ca.pem`` and ``ca.key`` (mode 06
 per identity ``KIND-NAME.pem`` / ``KIND-NAME.key`` (0600) and a line in
 ``identities.json``, from which the rules are generated. The folder is mode 0700.
 
-The keys are ECDSA P-256 made by the ``openssl`` command-line tool (OpenSSL 3), which the
-service image and every supported system carry; each certificate names ``localhost`` and
-``127.0.0.1`` plus the hosts given (``--host``), since Zenoh checks the router's name.
+The keys are ECDSA P-256 and the certificates X.509 v3, made with the ``cryptography``
+package (no command-line tool needed); each certificate names ``localhost`` and
+``127.0.0.1`` plus the hosts given (``--host``), since Zenoh checks the router's name. A key
+file is written mode 0600 from its first byte (never readable by others, not even briefly).
 """
 
 from __future__ import annotations
 
+import datetime as dt
+import ipaddress
 import json
 import os
 import re
-import shutil
-import subprocess
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -44,6 +44,7 @@ KINDS = ("robot", "bridge", "worker", "api", "router")
 #: Kinds whose NAME is a robot id.
 ROBOT_KINDS = ("robot", "bridge")
 DEFAULT_NAMES = {"worker": "worker", "api": "api", "router": "router"}
+CA_CN = "talus-ca"
 CA_DAYS = 3650
 CERT_DAYS = 825
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -70,17 +71,58 @@ def identity_cn(kind: str, name: str) -> str:
     return f"{kind}:{name}"
 
 
-def _openssl(*args: str, cwd: Path) -> None:
-    exe = shutil.which("openssl")
-    if exe is None:
-        raise PkiError("the openssl command is needed to make certificates (install openssl)")
-    done = subprocess.run([exe, *args], cwd=cwd, capture_output=True, text=True)
-    if done.returncode != 0:
-        raise PkiError(f"openssl {args[0]} failed: {done.stderr.strip()[-400:]}")
+def _write_key(path: Path, key) -> None:
+    """The private key as unencrypted PKCS #8 PEM, created mode 0600."""
+    from cryptography.hazmat.primitives import serialization
+    data = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                             serialization.NoEncryption())
+    path.unlink(missing_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
 
 
-def _private(path: Path) -> None:
-    os.chmod(path, 0o600)
+def _write_cert(path: Path, cert) -> None:
+    from cryptography.hazmat.primitives import serialization
+    path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    os.chmod(path, 0o644)
+
+
+def _certificate(subject_cn: str, public_key, issuer_cn: str, signing_key, days: int,
+                 *, ca: bool, san: list | None = None):
+    """An X.509 v3 certificate: a CA's (sign certificates only) or an identity's (a TLS
+    client and server alike: Zenoh's links are mutual)."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+    now = dt.datetime.now(dt.UTC)
+    b = (x509.CertificateBuilder()
+         .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, subject_cn)]))
+         .issuer_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, issuer_cn)]))
+         .public_key(public_key)
+         .serial_number(x509.random_serial_number())
+         .not_valid_before(now - dt.timedelta(minutes=5))     # clocks a little apart
+         .not_valid_after(now + dt.timedelta(days=days))
+         .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True)
+         .add_extension(x509.SubjectKeyIdentifier.from_public_key(public_key),
+                        critical=False))
+    if ca:
+        b = b.add_extension(x509.KeyUsage(
+            digital_signature=False, content_commitment=False, key_encipherment=False,
+            data_encipherment=False, key_agreement=False, key_cert_sign=True, crl_sign=True,
+            encipher_only=False, decipher_only=False), critical=True)
+    else:
+        b = (b.add_extension(x509.KeyUsage(
+                digital_signature=True, content_commitment=False, key_encipherment=True,
+                data_encipherment=False, key_agreement=False, key_cert_sign=False,
+                crl_sign=False, encipher_only=False, decipher_only=False), critical=True)
+             .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
+                                                   ExtendedKeyUsageOID.CLIENT_AUTH]),
+                            critical=False)
+             .add_extension(x509.SubjectAlternativeName(san or []), critical=False)
+             .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(
+                 signing_key.public_key()), critical=False))
+    return b.sign(signing_key, hashes.SHA256())
 
 
 def init(folder: str | os.PathLike) -> Path:
@@ -90,16 +132,11 @@ def init(folder: str | os.PathLike) -> Path:
     os.chmod(d, 0o700)
     if (d / "ca.pem").exists() and (d / "ca.key").exists():
         return d
-    old = os.umask(0o077)
-    try:
-        _openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256",
-                 "-nodes", "-keyout", "ca.key", "-out", "ca.pem", "-days", str(CA_DAYS),
-                 "-subj", "/CN=talus-ca", "-addext", "basicConstraints=critical,CA:TRUE",
-                 "-addext", "keyUsage=critical,keyCertSign,cRLSign", cwd=d)
-    finally:
-        os.umask(old)
-    _private(d / "ca.key")
-    os.chmod(d / "ca.pem", 0o644)
+    from cryptography.hazmat.primitives.asymmetric import ec
+    key = ec.generate_private_key(ec.SECP256R1())
+    _write_key(d / "ca.key", key)
+    _write_cert(d / "ca.pem", _certificate(CA_CN, key.public_key(), CA_CN, key, CA_DAYS,
+                                           ca=True))
     (d / INDEX).write_text("[]\n")
     return d
 
@@ -143,31 +180,25 @@ def issue(folder: str | os.PathLike, kind: str, name: str | None = None,
         if ident.kind == kind and ident.name == name and (d / ident.cert).exists():
             return ident
     base = f"{kind}-{name}"
-    san = ["DNS:localhost", "IP:127.0.0.1"]
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    san: list = [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]
     for h in hosts:
-        entry = f"IP:{h}" if re.fullmatch(r"[0-9.]+|[0-9a-fA-F:]+:[0-9a-fA-F:]*", h) \
-            else f"DNS:{h}"
+        try:
+            entry = x509.IPAddress(ipaddress.ip_address(h))
+        except ValueError:
+            entry = x509.DNSName(h)
         if entry not in san:
             san.append(entry)
-    old = os.umask(0o077)
     try:
-        with tempfile.TemporaryDirectory(dir=d) as tmp:
-            ext = Path(tmp) / "ext"
-            ext.write_text(f"subjectAltName={','.join(san)}\n"
-                           "basicConstraints=critical,CA:FALSE\n"
-                           "keyUsage=critical,digitalSignature,keyEncipherment\n"
-                           "extendedKeyUsage=serverAuth,clientAuth\n")
-            csr = Path(tmp) / "csr"
-            _openssl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes",
-                     "-keyout", f"{base}.key", "-out", str(csr),
-                     "-subj", f"/CN={identity_cn(kind, name)}", cwd=d)
-            _openssl("x509", "-req", "-in", str(csr), "-CA", "ca.pem", "-CAkey", "ca.key",
-                     "-CAcreateserial", "-out", f"{base}.pem", "-days", str(CERT_DAYS),
-                     "-extfile", str(ext), cwd=d)
-    finally:
-        os.umask(old)
-    _private(d / f"{base}.key")
-    os.chmod(d / f"{base}.pem", 0o644)
+        ca_key = serialization.load_pem_private_key((d / "ca.key").read_bytes(), None)
+    except (OSError, ValueError) as exc:
+        raise PkiError(f"{d / 'ca.key'}: cannot read the CA's key ({exc})") from None
+    key = ec.generate_private_key(ec.SECP256R1())
+    _write_key(d / f"{base}.key", key)
+    _write_cert(d / f"{base}.pem", _certificate(identity_cn(kind, name), key.public_key(),
+                                                CA_CN, ca_key, CERT_DAYS, ca=False, san=san))
     ident = Identity(kind, name, f"{base}.pem", f"{base}.key")
     rows = [asdict(i) for i in known if not (i.kind == kind and i.name == name)]
     (d / INDEX).write_text(json.dumps([*rows, asdict(ident)], indent=1) + "\n")

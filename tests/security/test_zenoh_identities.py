@@ -23,9 +23,6 @@ from server.live.robot_sim import SimSource
 from server.live.zenoh_config import build_config
 from tests.server.live.conftest import free_port
 
-pytestmark = pytest.mark.skipif(__import__("shutil").which("openssl") is None,
-                                reason="needs openssl")
-
 STOP = b'{"v":1,"stop":true}'
 
 
@@ -73,6 +70,29 @@ def test_the_keys_are_mode_0600_and_the_cns_name_the_identities(plane):
     assert (d / "ca.key").stat().st_mode & 0o777 == 0o600
     assert {i.cn for i in pki.identities(d)} == {"robot:robot-1", "robot:robot-2",
                                                  "worker:worker", "api:api", "router:router"}
+
+
+def test_each_certificate_is_the_cas_own_for_client_and_server_alike(plane):
+    """Made with the cryptography package: every identity's certificate is signed by the
+    CA, names its CN, localhost and 127.0.0.1, and serves a TLS client and server alike."""
+    import ipaddress
+
+    from cryptography import x509
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+    d = plane["dir"]
+    ca = x509.load_pem_x509_certificate((d / "ca.pem").read_bytes())
+    assert ca.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
+    for ident in pki.identities(d):
+        cert = x509.load_pem_x509_certificate((d / ident.cert).read_bytes())
+        cert.verify_directly_issued_by(ca)          # raises if not the CA's
+        cn = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value
+        assert cn == ident.cn
+        san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+        assert "localhost" in san.get_values_for_type(x509.DNSName)
+        assert ipaddress.ip_address("127.0.0.1") in san.get_values_for_type(x509.IPAddress)
+        usage = cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value
+        assert {ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH} <= set(usage)
+        assert not cert.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
 
 
 def test_robot_2_cannot_publish_robot_1s_samples(plane):

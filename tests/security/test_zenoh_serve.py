@@ -23,9 +23,6 @@ import pytest
 
 from tests.server.live.conftest import ROOT, free_port
 
-pytestmark = pytest.mark.skipif(__import__("shutil").which("openssl") is None,
-                                reason="needs openssl")
-
 PASSWORD = "zenoh-plane-test-Pw-71"
 STOP = b'{"v":1,"stop":true}'
 

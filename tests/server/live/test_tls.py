@@ -8,16 +8,11 @@ port replaced; the router and the clients then load the files it wrote.
 from __future__ import annotations
 
 import re
-import shutil
 import subprocess
 import sys
 import threading
 
-import pytest
-
 from tests.server.live.conftest import ROOT, free_port
-
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")
 
 DOC = ROOT / "docs" / "deployment.md"
 
