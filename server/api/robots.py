@@ -5,11 +5,13 @@ to the robot's Zenoh queryable and answers with the robot's acknowledged state:
 
 ======  ===================================================================================
 200     the robot took it: ``{"ok": true, ...controller state from seq}``
-409     the robot takes no commands (its state says so, or no robot answers for this id);
-        never for a stop because of a state message: a stop always goes to the robot
-422     refused, ``detail[0].loc`` naming the field: by the schema (K_v outside 0..150
-        N m/rad, B_v outside 0..20 N m s/rad, an unknown mode, extra fields) or by the
-        robot (the torque limit at its reference, an unknown protocol)
+409     the robot takes no commands (its state says so, or no robot answers for this id;
+        never for a stop because of a state message: a stop always goes to the robot), or
+        the robot refused this one (the torque limit at its reference, a protocol for
+        another set-up): ``detail`` says why in the robot's words, naming the field. The
+        request was valid; the robot's state refused it
+422     refused by the schema, ``detail[0].loc`` naming the field (K_v outside 0..150
+        N m/rad, B_v outside 0..20 N m s/rad, an unknown mode, extra fields)
 504     the robot did not answer within 1 s
 ======  ===================================================================================
 
@@ -139,9 +141,9 @@ def command(robot_id: RobotId, body: RobotCommand, user: SessionRunner, store: S
     answer = outcome.answer or {}
     if not answer.get("ok"):
         field = answer.get("field") or "body"
-        return JSONResponse(status_code=422, content={"detail": [
-            {"loc": ["body", field], "msg": answer.get("error", "refused by the robot"),
-             "type": "robot_refused"}]})
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=(
+            f"robot {robot_id} refused the command: "
+            f"{answer.get('error') or 'no reason given'} (field {field})"))
     return JSONResponse(status_code=200, content=answer)
 
 

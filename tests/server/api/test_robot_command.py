@@ -1,5 +1,6 @@
 """POST /api/v1/robots/{id}/command against a real simulated controller over loopback Zenoh:
-roles, audit, the robot's acknowledged state, 409, 422 naming the field, 504."""
+roles, audit, the robot's acknowledged state, 409 (also the robot's own refusal), 422
+naming the field, 504."""
 
 from __future__ import annotations
 
@@ -99,12 +100,13 @@ def test_bad_commands_are_422_naming_the_field(client, auth, zenoh_robot, body, 
     assert any(field in d["loc"] for d in r.json()["detail"]), r.json()
 
 
-def test_the_robots_own_refusal_is_422_naming_its_field(client, auth, store, zenoh_robot):
+def test_the_robots_own_refusal_is_409_naming_its_field(client, auth, store, zenoh_robot):
+    """A valid request the robot refuses is a conflict with its state, not a bad body."""
     r = client.post("/api/v1/robots/cmd-1/command", headers=auth["therapist"],
                     json={"protocol": "ankle-test1"})       # the ankle set-up, not the mock-up
-    assert r.status_code == 422
-    d = r.json()["detail"][0]
-    assert d["loc"] == ["body", "protocol"] and "protocol" in d["msg"]
+    assert r.status_code == 409
+    d = r.json()["detail"]
+    assert d.startswith("robot cmd-1 refused the command: ") and d.endswith("(field protocol)")
     assert _audit(store, "robot:cmd-1")[0]["detail"]["ok"] is False
 
 
