@@ -1,12 +1,12 @@
 """The API docs at ``/docs``: Swagger UI from local assets, behind the dashboard's login.
 
 FastAPI's own ``/docs`` loads Swagger UI from a CDN and needs no login; here it is off,
-and this module serves the same UI from the ``swagger-ui-bundle`` package's files
-(``/docs/assets/...``) to a logged-in user only (no session cookie: ``303`` to
-``/login?next=/docs``). The page has no inline script (the start-up is
-``/docs/assets/talus-docs.js``), so it passes the pages' Content-Security-Policy. The
-start-up script fetches the bearer token of the session (``GET /web/token``) and sends it
-with every "Try it out" request.
+and this module serves the same UI from the files web/build.mjs copies from npm's
+``swagger-ui-dist`` 5.x (``/docs/assets/...``; 4.x cannot draw an OpenAPI 3.1 document)
+to a logged-in user only (no session cookie: ``303`` to ``/login?next=/docs``). The page
+has no inline script (the start-up is ``/docs/assets/talus-docs.js``), so it passes the
+pages' Content-Security-Policy. The start-up script fetches the bearer token of the
+session (``GET /web/token``) and sends it with every "Try it out" request.
 
 ``TALUS_API_DOCS=false`` turns ``/docs`` and ``/openapi.json`` off (404) in production.
 """
@@ -57,7 +57,15 @@ PAGE = """<!doctype html>
 """
 
 
+#: Swagger UI 5.x bundled from npm (``swagger-ui-dist``, web/build.mjs): it renders the
+#: OpenAPI 3.1 document FastAPI writes; the Python ``swagger-ui-bundle`` package ships 4.x,
+#: which does not, and is only a fallback for a checkout whose web assets are not built.
+BUNDLED = Path(__file__).resolve().parents[1] / "web" / "static" / "vendor" / "swagger-ui"
+
+
 def _assets_dir() -> Path | None:
+    if (BUNDLED / "swagger-ui-bundle.js").is_file():
+        return BUNDLED
     try:
         import swagger_ui_bundle
     except ModuleNotFoundError:

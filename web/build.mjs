@@ -17,4 +17,11 @@ await build({
   logLevel: "warning",
 });
 copyFileSync("node_modules/uplot/dist/uPlot.min.css", `${out}/uPlot.min.css`);
+// Swagger UI for /docs (server/api_docs.py): 5.x, which reads the OpenAPI 3.1 document
+// FastAPI writes (4.x says "Unable to render this definition").
+mkdirSync(`${out}/swagger-ui`, { recursive: true });
+for (const name of ["swagger-ui.css", "swagger-ui-bundle.js", "swagger-ui-standalone-preset.js",
+  "favicon-32x32.png"]) {
+  copyFileSync(`node_modules/swagger-ui-dist/${name}`, `${out}/swagger-ui/${name}`);
+}
 console.log(`talus web: bundled into web/${out}`);

@@ -293,6 +293,8 @@ def run(args) -> int:
     endpoint = f"tcp/127.0.0.1:{zport}"
     session = zenoh_config.open_session("router", listen=[endpoint])
     hub = LiveHub(session).start()
+    from server.dashboard.estimation_alarm import session_recorder
+    hub.on_estimation.append(session_recorder(store))
     app = create_app(settings, store=store)
     if not hasattr(app.state, "talus_web_settings"):
         include_web(app, settings)

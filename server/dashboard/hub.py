@@ -24,6 +24,8 @@ from fastapi import FastAPI
 
 from estimation.intervals import Z95
 from estimation.model import SAMPLE_TIME_S
+from server.dashboard import estimation_alarm
+from server.dashboard.estimation_alarm import EstimationState
 from server.dashboard.live_metrics import PhaseMetric
 from server.dashboard.ring import Ring
 from server.live import wire
@@ -94,6 +96,8 @@ class RobotFeed:
     phases_running: bool = True
     notice: dict = field(default_factory=dict)   # what the stack says happened (LiveHub.notify)
     v2_until: float = -math.inf     # monotonic time until which kind-2 frames are ignored
+    #: whether estimates follow the samples (:mod:`server.dashboard.estimation_alarm`)
+    est: EstimationState = field(default_factory=EstimationState)
     _rate: deque = field(default_factory=lambda: deque(maxlen=64))
     lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -103,11 +107,17 @@ class RobotFeed:
                 self.gaps += first_seq - self.expected_seq
             self.expected_seq = first_seq + rows.shape[0]
             self.samples.extend(rows)
-            self._rate.append((time.monotonic(), self.samples.n))
+            now = time.monotonic()
+            self._rate.append((now, self.samples.n))
+            self.est.last_sample_mono = now
 
     def add_estimates(self, rows: np.ndarray) -> None:
         with self.lock:
             self.estimates.extend(rows)
+            self.est.last_estimate_mono = time.monotonic()
+            self.est.last_estimate_wall = time.time()
+            if self.est.ok is None:
+                self.est.ok = True
             if not self.phases or not self.phases_running:
                 return
             # Per-phase RMS error of the estimate against tau_ext (load cell / truth).
@@ -175,7 +185,13 @@ class RobotFeed:
                                              S["t_s"]]) if self.samples.n else None)
             return {"alive": self.alive, "rate_hz": round(rate, 1), "gaps": self.gaps,
                     "rejected": self.rejected, "last_t_s": last_t, "status": self.status,
-                    "phases": [p.as_dict() for p in self.phases], "notice": self.notice}
+                    "phases": [p.as_dict() for p in self.phases], "notice": self.notice,
+                    "estimation": self.est.as_dict()}
+
+    def last_t_s(self) -> float | None:
+        with self.lock:
+            return (float(self.samples.buf[(self.samples.n - 1) % self.samples.capacity,
+                                           S["t_s"]]) if self.samples.n else None)
 
 
 class LiveHub:
@@ -187,6 +203,13 @@ class LiveHub:
         self._lock = threading.Lock()
         self._subs: list = []
         self._loops: set = set()
+        #: live worker tokens (``talus/workers/*``); None until the first one is seen
+        self.workers: set[str] | None = None
+        #: ``fn(robot_id, alert)`` for each estimation-lost transition (the stack records
+        #: it as a session event)
+        self.on_estimation: list = []
+        self._stop = threading.Event()
+        self._watch: threading.Thread | None = None
 
     # -- Zenoh side ---------------------------------------------------------------
     def start(self) -> LiveHub:
@@ -201,10 +224,41 @@ class LiveHub:
             s.declare_subscriber(f"{KEY_PREFIX}/*/status", self._on_status),
             s.liveliness().declare_subscriber(f"{KEY_PREFIX}/*/alive", self._on_alive,
                                               history=True),
+            s.liveliness().declare_subscriber("talus/workers/*", self._on_worker,
+                                              history=True),
         ]
+        self._watch = threading.Thread(target=self._watch_estimation, daemon=True,
+                                       name="talus-estimation-alarm")
+        self._watch.start()
         return self
 
+    def check_estimation(self, now_mono: float | None = None) -> list[tuple[str, dict]]:
+        """Raise or clear each robot's estimation-lost alarm (see
+        :mod:`server.dashboard.estimation_alarm`); returns the transitions."""
+        now_mono = time.monotonic() if now_mono is None else now_mono
+        workers_left = None if self.workers is None else bool(self.workers)
+        out = []
+        for rid, f in list(self.feeds.items()):
+            t_s = f.last_t_s()
+            with f.lock:
+                alert = estimation_alarm.check(f.est, now_mono, workers_left, t_s)
+            if alert is None:
+                continue
+            f.add_alert(alert)
+            out.append((rid, alert))
+            for fn in self.on_estimation:
+                try:
+                    fn(rid, alert)
+                except Exception as exc:  # noqa: BLE001 - recording it must not stop the alarm
+                    log.warning("robot %s: estimation event not recorded: %r", rid, exc)
+        return out
+
+    def _watch_estimation(self) -> None:
+        while not self._stop.wait(estimation_alarm.POLL_S):
+            self.check_estimation()
+
     def stop(self) -> None:
+        self._stop.set()
         for sub in self._subs:
             try:
                 sub.undeclare()
@@ -303,6 +357,15 @@ class LiveHub:
         import zenoh
         self.feed(rid).alive = sample.kind == zenoh.SampleKind.PUT
 
+    def _on_worker(self, sample) -> None:
+        import zenoh
+        parts = str(sample.key_expr).split("/")
+        if len(parts) != 3:
+            return
+        workers = set(self.workers or ())
+        (workers.add if sample.kind == zenoh.SampleKind.PUT else workers.discard)(parts[2])
+        self.workers = workers
+
 
 _hub_lock = threading.Lock()
 
@@ -317,6 +380,9 @@ def live_hub(app: FastAPI):
         hub = getattr(app.state, "talus_live_hub", None)
         if hub is None:
             hub = LiveHub(_open_zenoh(app.state.talus_web_settings)).start()
+            store = getattr(app.state, "store", None)
+            if store is not None:
+                hub.on_estimation.append(estimation_alarm.session_recorder(store))
             app.state.talus_live_hub = hub
         return hub
 

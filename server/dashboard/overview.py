@@ -64,7 +64,7 @@ def open_alerts(alerts) -> list[dict[str, Any]]:
         if isinstance(kind, str):
             last[kind] = a
     return [{"kind": k, "message": a.get("message", ""), "t_s": a.get("t_s"),
-             "serial": a.get("serial")}
+             "serial": a.get("serial"), "priority": a.get("priority")}
             for k, a in last.items() if a.get("state") == "raised"]
 
 

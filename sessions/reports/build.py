@@ -86,6 +86,13 @@ def observability_notes(phases: list[Mapping[str, Any]],
             summary = last.get("summary") or "the robot did not fit its profile"
             notes.append(f"Profile check: {summary}; the intervals were widened by what it "
                          f"measured.")
+    lost = [e for e in events if e.get("kind") == "estimation_lost"]
+    if lost:
+        backs = [e for e in events if e.get("kind") == "estimation_back"]
+        gaps = [f"{float((b.get('payload') or {}).get('gap_s') or 0):.1f} s" for b in backs]
+        notes.append(f"Estimation stopped {len(lost)} time(s) during the recording"
+                     f"{' (for ' + ', '.join(gaps) + ')' if gaps else ''}: no ankle torque "
+                     f"was estimated then (the red spans of the signals).")
     interrupted = [e for e in events if e.get("kind") in ("interrupted", "interruption")]
     if interrupted:
         notes.append(f"The recording was interrupted {len(interrupted)} time(s).")

@@ -99,6 +99,33 @@ def _shade_phases(ax, phases: Sequence[Mapping[str, Any]], t0: float, t_last: fl
                     fontsize=6.5, va="top", ha="left", color="#444444")
 
 
+def estimation_gaps(events: Sequence[Mapping[str, Any]], t_end: float | None
+                    ) -> list[tuple[float, float]]:
+    """``(start, end)`` sample times in which no ankle torque was estimated: from each
+    ``estimation_lost`` event to the next ``estimation_back`` (or the session's end)."""
+    out, start = [], None
+    for e in sorted(events, key=lambda e: e.get("t_s") or 0.0):
+        t = e.get("t_s")
+        if t is None:
+            continue
+        if e.get("kind") == "estimation_lost" and start is None:
+            start = float(t)
+        elif e.get("kind") == "estimation_back" and start is not None:
+            out.append((start, max(start, float(t))))
+            start = None
+    if start is not None:
+        out.append((start, max(start, t_end if t_end is not None else start)))
+    return out
+
+
+def _shade_gaps(ax, report: Mapping[str, Any], t0: float, label: bool) -> None:
+    sess = report.get("session") or {}
+    for k, (a, b) in enumerate(estimation_gaps(sess.get("events") or [],
+                                               sess.get("last_sample_t_s"))):
+        ax.axvspan(a - t0, max(b - t0, a - t0 + 0.05), color="#c0392b", alpha=0.22, lw=0,
+                   zorder=0.5, label="estimation stopped" if label and k == 0 else None)
+
+
 def _legend(ax, ncols: int = 3) -> None:
     """The legend above the axes, right of the title, so it hides no data (fewer columns
     where a long entry would reach the title)."""
@@ -119,6 +146,7 @@ def _time_plots(report: Mapping[str, Any]):
     t_last = _t_last(report)
     for k, ax in enumerate((ax1, ax2, ax3)):
         _shade_phases(ax, phases, t0, t_last, labels=k == 0)
+        _shade_gaps(ax, report, t0, label=k == 1)
 
     th = _arr(s, "theta_rad")
     ref = _arr(s, "theta_ref_rad")

@@ -34,6 +34,11 @@ const banner = el("div", { class: "alert-banner", id: "alert-banner", role: "ale
   el("span", { class: "icon" }, "⚠"), el("span", { class: "msg", id: "alert-text" }),
   el("button", { id: "alert-ack", onclick: () => acknowledge() }, "Acknowledge"));
 document.querySelector(".topbar").after(banner);
+// Estimation lost (a high-priority alarm of the live feed: the worker's estimates stopped
+// while the robot still sends samples): its own banner, in the page only while it lasts,
+// then a short "Estimation back" status line.
+const estBox = el("div", { id: "estimation-box" });
+banner.after(estBox);
 
 const robotSel = el("select", { id: "robot", onchange: (e) => {
   location.href = `/live/${encodeURIComponent(e.target.value)}`;
@@ -62,9 +67,10 @@ kvInput.addEventListener("keydown", (ev) => {   // Enter sends K_v alone; a phas
   }
 });
 
-const readout = (id, label, unit) => el("div", { class: "readout" },
+const readout = (id, label, unit) => el("div", { class: "readout", "data-of": id },
   el("div", { class: "k" }, label),
-  el("div", {}, el("span", { class: "v", id }, "—"), el("span", { class: "u" }, unit)));
+  el("div", {}, el("span", { class: "v", id }, "—"), el("span", { class: "u" }, unit)),
+  el("div", { class: "age", id: `${id}-age` }, ""));
 
 app.append(
   el("div", { class: "row", style: "justify-content:space-between;margin-bottom:.8rem" },
@@ -239,12 +245,15 @@ function onData(f) {
   // a display running behind the robot must say so (clocks: NTP-synchronised machines)
   const behind = f.sent ? Date.now() / 1000 - f.sent : 0;
   stats.behind = behind;
+  if (f.st) showEstimation(f.st.estimation);
   if (connected) {
-    // "Live" only while the robot sends: a connected page of a silent robot says so
+    // "Live" only while the robot sends: a connected page of a silent robot says so, and
+    // one whose estimates stopped says that instead
     if (f.st) robotAlive = !!(f.st.alive || f.st.rate_hz > 0);
     const late = behind > 1.0;
     const [cls, text] = !robotAlive ? ["bad", "● Connected — no signal from the robot"]
-      : late ? ["warn", `● Live — display ${behind.toFixed(1)} s behind`] : ["ok", "● Live"];
+      : estimationLost ? ["bad", "■ Estimation stopped"]
+        : late ? ["warn", `● Live — display ${behind.toFixed(1)} s behind`] : ["ok", "● Live"];
     if (connPill.className !== `conn pill ${cls}`) connPill.className = `conn pill ${cls}`;
     if (connPill.textContent !== text) connPill.textContent = text;
   }
@@ -394,13 +403,57 @@ async function showStored(sessionId) {
   }
 }
 
+// ---- estimation lost -----------------------------------------------------------------------
+let estimationLost = false;
+let backTimer = null;
+const ESTIMATE_READOUTS = ["r-ankle", "r-active"];
+function showEstimation(est) {
+  if (!est) return;
+  const lost = est.ok === false;
+  stats.estimation = est;
+  if (lost) {
+    const age = est.age_s != null ? est.age_s : 0;
+    for (const id of ESTIMATE_READOUTS) {
+      document.querySelector(`.readout[data-of="${id}"]`)?.classList.add("stale");
+      setText(`${id}-age`, `last estimate ${age.toFixed(0)} s ago`);
+    }
+    let box = document.getElementById("estimation-banner");
+    if (!box) {
+      clearTimeout(backTimer);
+      box = el("div", { class: "alert-banner high", id: "estimation-banner", role: "alert" },
+        el("span", { class: "icon" }, "■"),
+        el("span", { class: "msg" }, el("b", {}, "Estimation stopped. "),
+          el("span", { id: "estimation-text" }, "")));
+      estBox.replaceChildren(box);
+    }
+    setText("estimation-text", `No ankle-torque estimate for ${age.toFixed(0)} s: the torque `
+      + "readouts and plots are frozen, the robot keeps running. The estimation worker "
+      + "restarts by itself; if it is not back within a minute, stop the robot.");
+  } else if (estimationLost) {
+    for (const id of ESTIMATE_READOUTS) {
+      document.querySelector(`.readout[data-of="${id}"]`)?.classList.remove("stale");
+      setText(`${id}-age`, "");
+    }
+    estBox.replaceChildren(el("div", { class: "status-line ok", id: "estimation-back",
+      role: "status" }, `Estimation back at ${new Date().toLocaleTimeString()}.`));
+    backTimer = setTimeout(() => estBox.replaceChildren(), 15000);
+  }
+  if (lost !== estimationLost) {
+    document.title = lost ? `■ Estimation stopped · ${baseTitle}` : (activeAlerts.size
+      ? `⚠ ALERT · ${baseTitle}` : baseTitle);
+  }
+  estimationLost = lost;
+}
+
 // ---- alerts ------------------------------------------------------------------------------
 const activeAlerts = new Map(); // kind -> alert
 let unacked = false;
 function onAlert(a) {
   stats.alerts.push(a);
   const kind = a.kind || "alert";
-  if (a.state === "cleared") activeAlerts.delete(kind);
+  // estimation lost has its own banner, driven by the feed's state (showEstimation)
+  if (kind === "estimation_lost") { /* logged below only */ }
+  else if (a.state === "cleared") activeAlerts.delete(kind);
   else { activeAlerts.set(kind, a); unacked = true; }
   const text = alertText(a);
   const log = document.querySelector("#alert-log tbody");

@@ -42,6 +42,8 @@ const HEAD_TITLES = [undefined, undefined, undefined, E_TITLE, undefined, undefi
   "With a load cell: share of samples whose measured torque lies inside the 95 % interval "
   + "(about 95 % when the interval is calibrated)."];
 const head = el("div", { id: "head" });
+// the interruptions of the recording (estimation stopped, session interrupted), in words
+const interruptionsBox = el("ul", { id: "interruptions", class: "interruptions", hidden: "" });
 const plotsBox = el("div", { id: "plots" });
 const metricsBody = el("tbody", {});
 const slider = el("input", { type: "range", id: "cursor", min: "0", max: "1000", value: "0",
@@ -51,7 +53,7 @@ const rangeLabel = el("span", { id: "range", class: "muted" }, "");
 
 const btn = (id, label, fn, cls = "") => el("button", { id, class: cls, onclick: fn }, label);
 app.append(
-  head,
+  head, interruptionsBox,
   el("div", { class: "card controls", style: "margin-bottom:1rem" },
     btn("pan-left", "◀ Pan", () => pan(-0.5)), btn("pan-right", "Pan ▶", () => pan(0.5)),
     btn("zoom-in", "Zoom in", () => zoom(0.5)), btn("zoom-out", "Zoom out", () => zoom(2)),
@@ -111,8 +113,31 @@ const mk = (title, ylabel, series, extra = {}) => {
     cursor: { y: false, sync: { key: sync.key }, drag: { x: true, y: false, setScale: false } },
   }), [[], ...series.map(() => [])], box);
 };
+// the spans in which no ankle torque was estimated (the worker stopped), on every plot
+let gaps = [];
+stats.gapsDrawn = 0;
+const gapShade = {
+  hooks: {
+    drawClear: [(u) => {
+      const { ctx, bbox } = u;
+      const [xmin, xmax] = [u.scales.x.min, u.scales.x.max];
+      let drawn = 0;
+      ctx.save();
+      ctx.fillStyle = "rgba(200, 30, 30, 0.16)";
+      for (const [a, b] of gaps) {
+        if (b < xmin || a > xmax) continue;
+        const x0 = u.valToPos(Math.max(a, xmin), "x", true);
+        const x1 = u.valToPos(Math.min(b, xmax), "x", true);
+        ctx.fillRect(x0, bbox.top, Math.max(2, x1 - x0), bbox.height);
+        drawn++;
+      }
+      ctx.restore();
+      stats.gapsDrawn = Math.max(stats.gapsDrawn, drawn);
+    }],
+  },
+};
 const anglePlot = mk("Ankle angle and reference", "deg", [line("angle", COLORS.angle),
-  line("reference", COLORS.ref, { dash: [6, 4] })]);
+  line("reference", COLORS.ref, { dash: [6, 4] })], { plugins: [gapShade] });
 plotsBox.append(signCaption());
 // the spans held by friction in the visible range, and what the tests can see of the bands
 let spans = [];
@@ -120,7 +145,7 @@ stats.heldDrawn = { ankle: 0, parts: 0 };
 const shade = (name) => heldShade(() => spans, (n) => { stats.heldDrawn[name] = n; });
 const plots = [
   anglePlot,
-  mk("Robot torque", "N·m", [line("τ robot", COLORS.robot)]),
+  mk("Robot torque", "N·m", [line("τ robot", COLORS.robot)], { plugins: [gapShade] }),
   // the proven range (series 4, 5) drawn lighter around the 95 % interval (2, 3), under
   // the load cell's line
   mk("Estimated ankle torque (95 % interval band, proven range around it) and load cell",
@@ -326,6 +351,37 @@ async function reportPdf() {
 }
 
 // ---- start -------------------------------------------------------------------------------
+/** Where the estimates stopped (``estimation_lost`` to ``estimation_back``, the live feed's
+ *  alarm) or the session was interrupted (to ``resumed``): a list and red spans on the plots. */
+function interruptionSpans(s) {
+  const ev = (s.events || []).slice().sort((a, b) => (a.t_s ?? 0) - (b.t_s ?? 0));
+  const end = s.last_sample_t_s ?? null;
+  const out = [];
+  for (const [start, stop, what] of [["estimation_lost", "estimation_back", "Estimation stopped"],
+    ["interrupted", "resumed", "Session interrupted"]]) {
+    let open = null;
+    for (const e of ev) {
+      if (e.kind === start && open == null) open = e;
+      else if (e.kind === stop && open != null) {
+        out.push({ what, a: open.t_s, b: e.t_s ?? open.t_s, gap: e.payload?.gap_s });
+        open = null;
+      }
+    }
+    if (open != null) out.push({ what, a: open.t_s, b: end ?? open.t_s, gap: null, open: true });
+  }
+  return out.filter((x) => x.a != null).sort((x, y) => x.a - y.a);
+}
+function showInterruptions(s) {
+  const list = interruptionSpans(s);
+  gaps = list.filter((x) => x.what === "Estimation stopped").map((x) => [x.a, Math.max(x.b, x.a)]);
+  stats.interruptions = list;
+  const t0 = s.first_sample_t_s ?? 0;
+  const box = document.getElementById("interruptions");
+  if (!box) return;
+  box.replaceChildren(...list.map((x) => el("li", {}, `${x.what} at ${fmt(x.a - t0, 1)} s${
+    x.open ? " (not back before the end)" : ` for ${fmt(x.gap ?? x.b - x.a, 1)} s`}`)));
+  box.hidden = list.length === 0;
+}
 function showMetrics(s) {
   const rows = (s.metrics || []).map((m) => el("tr", { class: m.label === "all" ? "current" : "" },
     el("td", {}, m.label === "all" ? "Whole session" : m.label ?? `phase ${m.phase_index}`),
@@ -364,6 +420,7 @@ function showMetrics(s) {
         phases.length ? ` · phases${fromRobot ? " (from the robot's controller)" : ""}: ${
           phases.join(", ")}` : ""));
     showMetrics(s);
+    showInterruptions(s);
     const t0 = s.first_sample_t_s ?? 0;
     const t1 = s.last_sample_t_s ?? t0 + 1;
     full = [t0, t1 > t0 ? t1 : t0 + 1];

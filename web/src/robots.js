@@ -109,7 +109,11 @@ function update(r) {
   if (sig !== t.alertSig) {
     t.alertSig = sig;
     t.alerts.replaceChildren(...(r.alerts || []).map((a) =>
-      el("li", { class: "alert", "data-kind": a.kind }, `${a.kind}: ${a.message || ""}`)));
+      // the message in plain words (the kind is for the tests); a high-priority alarm
+      // (estimation lost, ...) is announced as one
+      el("li", { class: `alert ${a.priority || ""}`, "data-kind": a.kind,
+        role: a.priority === "high" ? "alert" : null },
+      a.message || a.kind.replace(/_/g, " "))));
     t.root.classList.toggle("alerting", (r.alerts || []).length > 0);
   }
   stats.robots[r.id] = { link: r.link, subject: r.subject, controller: c, profile: off,
