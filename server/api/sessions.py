@@ -7,17 +7,19 @@ by polling :meth:`sessions.store.Store.live_session_for_robot`.
 from __future__ import annotations
 
 import math
-from datetime import datetime
+from datetime import UTC, date, datetime, timedelta
 from typing import Annotated, Literal
 
 import numpy as np
-from fastapi import APIRouter, Query, status
+from fastapi import APIRouter, Query, Request, status
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 from pydantic import BeforeValidator
 
+from server.api.paging import DEFAULT_LIMIT, PAGED, Limit, Offset, set_page_headers
 from server.api.schemas import (
     LOGIN_RESPONSES,
     NOT_FOUND,
+    Code,
     MarkCreate,
     Message,
     PhaseMark,
@@ -41,20 +43,33 @@ CONFLICT = {409: {"model": Message}}
 MAX_JSON_ROWS = 200_000
 
 
-@router.get("", response_model=list[SessionPublic])
-def list_sessions(user: PatientReader, store: StoreDep,
+@router.get("", response_model=list[SessionPublic], responses=PAGED)
+def list_sessions(user: PatientReader, store: StoreDep, request: Request, response: Response,
                   subject_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
+                  subject_code: Annotated[Code | None, Query(
+                      description="the subject's code (as on the subject's page)")] = None,
                   status_: Annotated[Literal["live", "completed", "interrupted"] | None,
                                      Query(alias="status")] = None,
                   robot_id: RobotId | None = None,
                   since: Annotated[datetime, BeforeValidator(rfc3339)] | None = None,
                   until: Annotated[datetime, BeforeValidator(rfc3339)] | None = None,
-                  limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-                  offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0) -> list[dict]:
-    """Sessions, newest first; filter by subject, status, robot and start date range."""
-    out = store.list_sessions(subject_id=subject_id, status=status_, since=since, until=until,
-                              robot_id=robot_id, limit=limit, offset=offset)
-    store.audit(user, "read", "sessions", {"count": len(out), "subject_id": subject_id})
+                  on: Annotated[date | None, Query(
+                      description="sessions started on this day (UTC), e.g. 2026-01-31; "
+                                  "combines with since/until")] = None,
+                  limit: Limit = DEFAULT_LIMIT, offset: Offset = 0) -> list[dict]:
+    """Sessions, newest first; filter by subject (id or code), status, robot, start day and
+    start date range. ``X-Total-Count`` and ``Link`` (next, prev) page the rest."""
+    if on is not None:
+        day = datetime(on.year, on.month, on.day, tzinfo=UTC)
+        since = max(since, day) if since is not None else day
+        end = day + timedelta(days=1) - timedelta(microseconds=1)
+        until = min(until, end) if until is not None else end
+    filters = {"subject_id": subject_id, "status": status_, "since": since, "until": until,
+               "robot_id": robot_id, "subject_code": subject_code}
+    out = store.list_sessions(**filters, limit=limit, offset=offset)
+    set_page_headers(request, response, store.count_sessions(**filters), limit, offset)
+    store.audit(user, "read", "sessions", {"count": len(out), "subject_id": subject_id,
+                                           "subject_code": subject_code})
     return out
 
 
@@ -124,10 +139,28 @@ def accept_online_fit(session_id: SessionId, user: PatientWriter, store: StoreDe
     return accept(store, session_id, by=user)
 
 
-def _jsonable(a: np.ndarray) -> list:
+#: Decimals of the JSON export's sample time: 0.1 us (the 2 kHz sample clock is exact
+#: there; binary float noise such as 165.89950000000002 is not).
+T_DECIMALS = 7
+#: Columns that are flags: JSON booleans (null where unknown), 0/1 in the CSV.
+BOOL_COLUMNS = ("held",)
+#: The most rows a plot request (``purpose=plot``) gets (more asked: this many), and what
+#: it gets when it names no ``max_points``: a few screens' width.
+PLOT_MAX_POINTS = 20_000
+PLOT_DEFAULT_POINTS = 2_000
+
+
+def _jsonable(a: np.ndarray, decimals: int | None = None) -> list:
+    """A column as JSON values: NaN as null; ``decimals`` rounds (the stored float32
+    channels are written as stored: rounding would cut a small value's digits)."""
     if a.dtype.kind == "f":
-        return [None if not math.isfinite(x) else x for x in a.astype(float).tolist()]
+        r = a.astype(float) if decimals is None else np.round(a.astype(float), decimals)
+        return [None if not math.isfinite(x) else x for x in r.tolist()]
     return a.tolist()
+
+
+def _flags(a: np.ndarray) -> list:
+    return [None if not math.isfinite(x) else bool(x) for x in np.asarray(a, float).tolist()]
 
 
 @router.get("/{session_id}/samples", responses={
@@ -137,17 +170,31 @@ def get_samples(session_id: SessionId, user: PatientReader, store: StoreDep,
                 format: Literal["csv", "json"] = "csv",
                 t0: Annotated[float | None, Query(ge=-1e9, le=1e9, allow_inf_nan=False)] = None,
                 t1: Annotated[float | None, Query(ge=-1e9, le=1e9, allow_inf_nan=False)] = None,
-                max_points: Annotated[int | None, Query(ge=2, le=1_000_000)] = None
+                max_points: Annotated[int | None, Query(ge=2, le=1_000_000)] = None,
+                purpose: Annotated[Literal["export", "plot"], Query(
+                    description="``plot``: the review page drawing what is on screen, "
+                                "not an export: no audit row, decimated to ``max_points`` "
+                                "(default 2000, at most 20000); ``export`` (default): "
+                                "audited")] = "export"
                 ) -> Response:
     """Samples and estimates in ``[t0, t1]`` (sample time, s) as recording CSV or JSON
-    (``t1 < t0`` is an empty interval: no rows).
+    (``t1 < t0``: 422).
 
     ``max_points`` decimates: each bucket keeps every channel's min and max, so spikes
-    survive. JSON without ``max_points`` is limited to 200000 rows."""
+    survive. JSON without ``max_points`` is limited to 200000 rows (100 s at 2 kHz): pass
+    ``max_points``, narrow ``t0``/``t1`` or page through the session with them. In JSON the
+    sample time is rounded to 0.1 us and ``held`` is a boolean (null: unknown)."""
+    if t0 is not None and t1 is not None and t1 < t0:
+        raise StoreInputError(f"t1 ({t1!r}) is before t0 ({t0!r})", field="t1")
+    if purpose == "plot":
+        # a screen's worth at most: the unaudited drawing is never a way round the export
+        max_points = min(max_points or PLOT_DEFAULT_POINTS, PLOT_MAX_POINTS)
     info = store.session_info(session_id)
-    store.audit(user, "export", f"session:{session_id}",
-                {"subject_id": info["subject_id"], "format": format, "t0": t0, "t1": t1,
-                 "max_points": max_points})
+    if purpose == "export":
+        # what a person asked for; the page's own drawing (purpose=plot) is not an export
+        store.audit(user, "export", f"session:{session_id}",
+                    {"subject_id": info["subject_id"], "format": format, "t0": t0, "t1": t1,
+                     "max_points": max_points})
     if format == "csv" and max_points is None:
         return StreamingResponse(
             exports.iter_csv(store.iter_samples(session_id, t0, t1)), media_type="text/csv",
@@ -165,7 +212,13 @@ def get_samples(session_id: SessionId, user: PatientReader, store: StoreDep,
     if n > MAX_JSON_ROWS:
         raise StoreInputError(f"{n} rows is too many for JSON: pass max_points, narrow "
                               f"t0/t1 or use format=csv", field="max_points")
-    columns = {c: _jsonable(np.asarray(data[c])) for c in exports.CSV_COLUMNS if c != "phase"}
+    columns = {}
+    for c in exports.CSV_COLUMNS:
+        if c == "phase":
+            continue
+        a = np.asarray(data[c])
+        columns[c] = (_flags(a) if c in BOOL_COLUMNS else
+                      _jsonable(a, T_DECIMALS if c == "t_s" else None))
     columns["phase"] = [str(p) for p in data["phase"]]
     return JSONResponse({"session_id": session_id, "n": n, "decimated": decimated,
                          "columns": columns})

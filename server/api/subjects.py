@@ -9,11 +9,13 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, File, Form, HTTPException, Query, Request, UploadFile, status
 from fastapi.responses import Response
 
+from server.api.paging import DEFAULT_LIMIT, PAGED, Limit, Offset, set_page_headers
 from server.api.schemas import (
     LOCATION_HEADER,
     LOGIN_RESPONSES,
     NOT_FOUND,
     RETRY_AFTER_HEADER,
+    Code,
     IdentificationJobPublic,
     IdentifyKind,
     IdentifyMethod,
@@ -34,11 +36,14 @@ router = APIRouter(prefix="/subjects", tags=["subjects"], responses=LOGIN_RESPON
 SubjectId = RowId
 
 
-@router.get("", response_model=list[SubjectPublic])
-def list_subjects(user: PatientReader, store: StoreDep,
-                  limit: Annotated[int, Query(ge=1, le=1000)] = 1000,
-                  offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0) -> list[dict]:
-    out = store.list_subjects(limit, offset)
+@router.get("", response_model=list[SubjectPublic], responses=PAGED)
+def list_subjects(user: PatientReader, store: StoreDep, request: Request, response: Response,
+                  code: Annotated[Code | None, Query(description="only the subject with this "
+                                                                 "code")] = None,
+                  limit: Limit = DEFAULT_LIMIT, offset: Offset = 0) -> list[dict]:
+    """Subjects by id; ``X-Total-Count`` and ``Link`` (next, prev) page the rest."""
+    out = store.list_subjects(limit, offset, code=code)
+    set_page_headers(request, response, store.count_subjects(code=code), limit, offset)
     store.audit(user, "read", "subjects", {"count": len(out)})
     return out
 

@@ -155,24 +155,23 @@ class LifecycleMixin(StoreBase):
     def list_sessions(self, subject_id: int | None = None, status: str | None = None,
                       since: datetime | None = None, until: datetime | None = None,
                       robot_id: str | None = None, limit: int = 100,
-                      offset: int = 0) -> list[dict[str, Any]]:
-        if status is not None and status not in STATUSES:
-            raise StoreInputError(f"status must be one of {STATUSES}", field="status")
+                      offset: int = 0, subject_code: str | None = None) -> list[dict[str, Any]]:
+        """Sessions, newest first, filtered (see :meth:`count_sessions`: the same filters)."""
         with self.read() as s:
             q = sa.select(Session, ProfileVersion).outerjoin(
                 ProfileVersion, Session.profile_id == ProfileVersion.id)
-            if subject_id is not None:
-                q = q.where(Session.subject_id == subject_id)
-            if status is not None:
-                q = q.where(Session.status == status)
-            if robot_id is not None:
-                q = q.where(Session.robot_id == robot_id)
-            if since is not None:
-                q = q.where(Session.started_at >= since)
-            if until is not None:
-                q = q.where(Session.started_at <= until)
+            q = _session_filters(q, subject_id, status, since, until, robot_id, subject_code)
             q = q.order_by(Session.started_at.desc(), Session.id.desc()).limit(limit).offset(offset)
             return [_session(x, p) for x, p in s.execute(q).all()]
+
+    def count_sessions(self, subject_id: int | None = None, status: str | None = None,
+                       since: datetime | None = None, until: datetime | None = None,
+                       robot_id: str | None = None, subject_code: str | None = None) -> int:
+        """How many sessions :meth:`list_sessions` would list with no limit."""
+        with self.read() as s:
+            q = _session_filters(sa.select(sa.func.count()).select_from(Session), subject_id,
+                                 status, since, until, robot_id, subject_code)
+            return int(s.scalar(q) or 0)
 
     def stop_session(self, session_id: int, by: Any = None) -> dict[str, Any]:
         """Complete a session (live or interrupted), close its last phase, compute metrics."""
@@ -283,3 +282,23 @@ class LifecycleMixin(StoreBase):
         if prev is not None:
             self.compute_metrics(session_id)
         return out
+
+
+def _session_filters(q, subject_id, status, since, until, robot_id, subject_code):
+    """The list's filters on a select of sessions (one home for the list and its count)."""
+    if status is not None and status not in STATUSES:
+        raise StoreInputError(f"status must be one of {STATUSES}", field="status")
+    if subject_id is not None:
+        q = q.where(Session.subject_id == subject_id)
+    if subject_code is not None:
+        q = q.where(Session.subject_id.in_(sa.select(Subject.id)
+                                           .where(Subject.code == subject_code)))
+    if status is not None:
+        q = q.where(Session.status == status)
+    if robot_id is not None:
+        q = q.where(Session.robot_id == robot_id)
+    if since is not None:
+        q = q.where(Session.started_at >= since)
+    if until is not None:
+        q = q.where(Session.started_at <= until)
+    return q

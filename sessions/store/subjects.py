@@ -94,10 +94,21 @@ class SubjectsMixin(StoreBase):
             subj = row(s, Subject, subject_id, "subject")
             return _subject(subj)
 
-    def list_subjects(self, limit: int = 1000, offset: int = 0) -> list[dict[str, Any]]:
+    def list_subjects(self, limit: int = 1000, offset: int = 0,
+                      code: str | None = None) -> list[dict[str, Any]]:
         with self.read() as s:
-            q = sa.select(Subject).order_by(Subject.id).limit(limit).offset(offset)
+            q = sa.select(Subject)
+            if code is not None:
+                q = q.where(Subject.code == code)
+            q = q.order_by(Subject.id).limit(limit).offset(offset)
             return [_subject(x) for x in s.scalars(q)]
+
+    def count_subjects(self, code: str | None = None) -> int:
+        with self.read() as s:
+            q = sa.select(sa.func.count()).select_from(Subject)
+            if code is not None:
+                q = q.where(Subject.code == code)
+            return int(s.scalar(q) or 0)
 
     def update_subject(self, subject_id: int, changes: Mapping[str, Any],
                        by: Any = None) -> dict[str, Any]:

@@ -23,6 +23,7 @@ import pytest
 from tests.browser._stack import (
     ARTIFACTS,
     CHROMIUM,
+    PASSWORD,
     ROOT,
     api_token,
     launch,
@@ -189,9 +190,18 @@ def test_the_review_shows_the_interruption(stack_dir, ctx):
     sess = call("GET", f"/sessions/{sid}")
     if sess["status"] != "completed":
         call("POST", f"/sessions/{sid}/stop")
+    def exports() -> int:
+        return sum(1 for e in call("GET", "/audit?action=export&limit=1000")
+                   if e["target"] == f"session:{sid}")
+
+    before = exports()
     page = ctx.new_page()
     login(page, base, next_path=f"/sessions/{sid}")
     _wait(page, "(document.getElementById('interruptions') || {hidden: true}).hidden === false")
+    _wait(page, "window.__talus.loads >= 1")
+    page.click("#zoom-in")            # the page draws again: still no export
+    _wait(page, "window.__talus.loads >= 2")
+    assert exports() == before
     text = page.text_content("#interruptions")
     assert "Estimation stopped at" in text, text
     _wait(page, "window.__talus.gapsDrawn >= 1")
@@ -200,6 +210,34 @@ def test_the_review_shows_the_interruption(stack_dir, ctx):
     notes = observability_notes([], call("GET", f"/sessions/{sid}")["events"])
     assert any(n.startswith("Estimation stopped 1 time(s)") for n in notes), notes
     page.close()
+
+
+def test_a_clinician_finds_no_robot_control(stack_dir, ctx):
+    """A clinician watches: the phase buttons, Stop robot and Start recording are disabled
+    with the reason on hover (or absent), and merely watching writes no "refused" row."""
+    base, _ = stack_dir
+    call = _api(base, api_token(base))
+    call("POST", "/users", {"username": CLINICIAN, "password": PASSWORD, "role": "clinician"})
+    c = ctx.browser.new_context(viewport={"width": 1500, "height": 1100}, bypass_csp=True)
+    c.set_default_timeout(60_000)
+    try:
+        page = c.new_page()
+        login(page, base, username=CLINICIAN, next_path="/live/sim-1")
+        _wait(page, "window.__talus.frames > 20 && window.__talus.controller !== undefined")
+        for name in ("passive", "active-1", "Stop robot", "Start recording"):
+            buttons = page.get_by_role("button", name=re.compile(re.escape(name)))
+            for i in range(buttons.count()):
+                b = buttons.nth(i)
+                if b.is_visible():
+                    assert b.is_disabled(), name
+                    assert "may watch" in (b.get_attribute("title") or ""), name
+        # the page has had time to do what it does on its own (mode changes, polls)
+        t = page.evaluate("window.__talus.state.last_t_s")
+        _wait(page, f"window.__talus.state.last_t_s > {t + 3}")
+    finally:
+        c.close()
+    rows = call("GET", f"/audit?username={CLINICIAN}&limit=1000")
+    assert [r for r in rows if r["action"] == "refused"] == [], rows
 
 
 def test_docs_draws_every_operation(stack_dir, ctx):

@@ -201,7 +201,7 @@ function auditPage() {
       for (const u of items(await api("/users"))) {
         user.append(el("option", { value: u.username }, u.username));
       }
-      for (const s of items(await api("/subjects"))) {
+      for (const s of items(await api("/subjects", { params: { limit: 1000 } }))) {
         subject.append(el("option", { value: s.id }, s.code || `#${s.id}`));
       }
     } catch (e) {

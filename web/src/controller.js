@@ -9,8 +9,10 @@ export const NO_COMMANDS_NOTE = "This robot takes no commands: the phase buttons
 
 /** State and commands of one robot's controller; ``onChange(state)`` after each update. */
 export class RobotController {
-  constructor(robotId, stats, onChange = () => {}) {
+  /** ``readOnly``: why this user may not command the robot ("" when it may). */
+  constructor(robotId, stats, onChange = () => {}, readOnly = "") {
     this.robotId = robotId;
+    this.readOnly = readOnly;
     this.stats = stats;
     this.onChange = onChange;
     this.state = null;        // the last state message (or null: the robot reported none)
@@ -28,7 +30,7 @@ export class RobotController {
   }
 
   get accepts() {
-    return !!(this.state && this.state.accepts_commands);
+    return !this.readOnly && !!(this.state && this.state.accepts_commands);
   }
 
   start(periodMs = 1000) {
@@ -98,6 +100,10 @@ export class RobotController {
     }
     if (error) parts.push(el("div", { class: "error", id: "ctl-error" }, `Refused: ${error}`));
     this.stopButton.hidden = !(s && s.accepts_commands);
+    if (this.readOnly) {
+      this.stopButton.disabled = true;
+      this.stopButton.title = this.readOnly;
+    }
     this.box.replaceChildren(...parts, " ", this.stopButton);
   }
 }

@@ -2,7 +2,7 @@
 // and the 3D view. Data arrive on /ws/live/{robot_id} (see server/live_ws.py).
 import uPlot from "uplot";
 import {
-  api, chrome, COLORS, DEG, el, fmt, items, notice, signCaption, softwareWebGL, timeOpts,
+  api, chrome, claims, COLORS, DEG, el, fmt, items, notice, signCaption, softwareWebGL, timeOpts,
   E_LABEL, E_TITLE,
 } from "./common.js";
 import { RobotController } from "./controller.js";
@@ -21,6 +21,13 @@ const PHASES = ["passive", "active-1", "active-2", "active-3"];
 const ESTIMATORS = ["kalman", "kalman-momentum", "momentum"];   // the first is the default
 
 await chrome("live");
+// Who may run sessions and drive the robot: the roles of session:run (server/security.py's
+// POLICY; the server refuses the others whatever the page does). A role without it watches:
+// its controls are disabled, with the reason on hover, and the page sends nothing for it.
+const ROLE = (claims() || {}).role || "";
+const MAY_RUN = ["admin", "therapist"].includes(ROLE);
+const READ_ONLY = `Your role (${ROLE || "unknown"}) may watch the robot but not run `
+  + "sessions or drive the robot; a therapist does that.";
 const app = document.getElementById("app");
 const robotFromPath = decodeURIComponent(location.pathname.split("/")[2] || "");
 
@@ -59,7 +66,8 @@ const phaseButtons = PHASES.map((p) => el("button", {
   class: "phase", "data-phase": p, onclick: () => markPhase(p),
 }, p));
 // the robot's controller (issue 14): commands when it takes them, its acknowledged state
-const robotCtl = new RobotController(robotFromPath, stats, (s) => showController(s));
+const robotCtl = new RobotController(robotFromPath, stats, (s) => showController(s),
+  MAY_RUN ? "" : READ_ONLY);
 kvInput.addEventListener("keydown", (ev) => {   // Enter sends K_v alone; a phase button sends both
   const kv = parseFloat(kvInput.value);
   if (ev.key === "Enter" && robotCtl.accepts && Number.isFinite(kv)) {
@@ -502,7 +510,7 @@ function connect() {
     stats.connected = true;
     connPill.className = "conn pill ok";
     connPill.textContent = "● Live";
-    if (currentPhase) ws.send(JSON.stringify({ type: "phase", name: currentPhase }));
+    if (currentPhase && MAY_RUN) ws.send(JSON.stringify({ type: "phase", name: currentPhase }));
   };
   ws.onmessage = (ev) => {
     const m = JSON.parse(ev.data);
@@ -563,16 +571,22 @@ async function stopRecording() {
 }
 function renderRecording() {
   const on = !!session;
-  startBtn.disabled = on;
-  stopBtn.disabled = !on;
-  subjectSel.disabled = on;
-  estimatorSel.disabled = on;
+  startBtn.disabled = on || !MAY_RUN;
+  stopBtn.disabled = !on || !MAY_RUN;
+  subjectSel.disabled = on || !MAY_RUN;
+  estimatorSel.disabled = on || !MAY_RUN;
+  if (!MAY_RUN) {
+    for (const c of [startBtn, stopBtn, subjectSel, estimatorSel, kvInput, ...phaseButtons]) {
+      c.disabled = true;
+      c.title = READ_ONLY;
+    }
+  }
   recPill.className = `pill ${on ? "rec" : ""}`;
   recPill.textContent = on ? `● Recording session ${session.id}` : "Not recording";
   stats.session = session;
 }
 function sendWs(msg) {
-  if (ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify(msg));
+  if (MAY_RUN && ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify(msg));
 }
 let phaseErrorShown = false;
 let shownMode = null;
@@ -590,12 +604,13 @@ function showController(s) {
     }
     if (session) currentPhase = s.mode;
   }
-  if (s.mode !== shownMode && ws && ws.readyState === WebSocket.OPEN) {
+  if (MAY_RUN && s.mode !== shownMode && ws && ws.readyState === WebSocket.OPEN) {
     shownMode = s.mode;
     ws.send(JSON.stringify({ type: "phase", name: s.mode }));
   }
 }
 async function markPhase(name, { live = true } = {}) {
+  if (!MAY_RUN) return;
   const kv = parseFloat(kvInput.value);
   if (robotCtl.accepts) {
     // the robot is driven: its phases are stored from its own controller messages
@@ -605,7 +620,9 @@ async function markPhase(name, { live = true } = {}) {
   currentPhase = name;
   for (const b of phaseButtons) b.classList.toggle("current", b.dataset.phase === name);
   // (at Start the live feed already carries the chosen phase over: live false)
-  if (live && ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify({ type: "phase", name }));
+  if (live && MAY_RUN && ws && ws.readyState === WebSocket.OPEN) {
+    ws.send(JSON.stringify({ type: "phase", name }));
+  }
   if (!session) return;
   if (robotCtl.state) {
     // the robot reports its own phases: the therapist's press stays a mark
@@ -653,7 +670,7 @@ async function loadChoices() {
     if (!robotFromPath) notice("No robot is online yet; this page will not update until one is.", "info");
   } catch { /* shown by the connection state */ }
   try {
-    const subjects = items(await api("/subjects"));
+    const subjects = items(await api("/subjects", { params: { limit: 1000 } }));
     for (const s of subjects) {
       subjectSel.append(el("option", { value: s.id }, s.code || `Subject ${s.id}`));
     }

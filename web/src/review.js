@@ -214,7 +214,8 @@ let loadSerial = 0;
 async function setRange(r) {
   view = r ? [Math.max(full[0], r[0]), Math.min(full[1], r[1])] : full;
   const serial = ++loadSerial;
-  const params = { format: "json", max_points: Math.round(plotWidth()) };
+  // purpose "plot": drawing what is on screen is not an export (no audit row)
+  const params = { format: "json", max_points: Math.round(plotWidth()), purpose: "plot" };
   if (r) { params.t0 = view[0]; params.t1 = view[1]; }
   try {
     const resp = await api(`/sessions/${sessionId}/samples`, { params });
@@ -326,8 +327,12 @@ slider.addEventListener("input", () => {
   moveCursor(t, true);
 });
 
+/** JSON rows the export button asks for at most: a longer session (or zoomed range) is
+ *  decimated to this many (each bucket's min and max kept, spikes survive) and says so in
+ *  its "decimated" field; the CSV is always whole. */
+const JSON_EXPORT_POINTS = 200000;
 async function exportAs(format) {
-  const params = { format };
+  const params = { format, ...(format === "json" ? { max_points: JSON_EXPORT_POINTS } : {}) };
   if (view && full && (view[0] > full[0] || view[1] < full[1])) {
     // export what is on screen when zoomed, at full resolution
     params.t0 = view[0];

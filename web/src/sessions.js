@@ -22,7 +22,8 @@ app.append(
     el("button", { class: "primary", id: "f-apply", onclick: () => load() }, "Filter")),
   el("div", { class: "card" }, el("table", { id: "sessions" },
     el("thead", {}, el("tr", {}, ["Session", "Subject", "Robot", "Estimator", "Started",
-      "Duration", "Samples", "Status"].map((h) => el("th", {}, h)))), tbody)));
+      "Duration", "Samples", "Status"].map((h) => el("th", {}, h)))), tbody),
+  el("p", { class: "muted", id: "sessions-count" }, "")));
 
 async function load() {
   notice("");
@@ -32,7 +33,16 @@ async function load() {
     until: untilIn.value ? `${untilIn.value}T23:59:59` : "",
   };
   try {
-    const rows = items(await api("/sessions", { params }));
+    const resp = await api("/sessions", { params, raw: true });
+    const rows = items(await resp.json());
+    // the list is paged: say when there is more than the page shows
+    const total = Number(resp.headers.get("X-Total-Count") ?? rows.length);
+    const count = document.getElementById("sessions-count");
+    if (count) {
+      count.textContent = total > rows.length
+        ? `Showing the newest ${rows.length} of ${total} sessions; narrow the filters to see the others.`
+        : `${total} session${total === 1 ? "" : "s"}.`;
+    }
     tbody.replaceChildren(...(rows.length ? rows.map(row)
       : [el("tr", {}, el("td", { colspan: 8, class: "muted" }, "No session matches."))]));
   } catch (err) {
@@ -57,7 +67,7 @@ function row(s) {
 
 (async () => {
   try {
-    for (const s of items(await api("/subjects"))) {
+    for (const s of items(await api("/subjects", { params: { limit: 1000 } }))) {
       subjects.set(s.id, s.code || `Subject ${s.id}`);
       subjectSel.append(el("option", { value: s.id }, s.code || `Subject ${s.id}`));
     }

@@ -14,7 +14,7 @@ app.append(el("h1", {}, "Subjects"),
 
 async function load() {
   try {
-    const rows = items(await api("/subjects"));
+    const rows = items(await api("/subjects", { params: { limit: 1000 } }));
     tbody.replaceChildren(...(rows.length ? rows.map((s) => el("tr", {},
       el("td", {}, el("a", { href: `/subjects/${s.id}`, class: "subject-link" }, s.code || `#${s.id}`)),
       el("td", {}, s.affected_side ?? "—"), el("td", {}, fmt(s.body_mass_kg, 1, "kg")),

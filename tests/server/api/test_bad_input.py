@@ -108,7 +108,8 @@ def test_phase_and_sample_query_errors(client, auth, subject, store):
     assert "body.k_v" in _fields(r)
     r = client.get(url + "/samples", params={"t0": 5, "t1": 1, "format": "json"},
                    headers=auth["clinician"])
-    assert r.status_code == 200 and r.json()["n"] == 0  # an empty interval (issue 15)
+    # t1 before t0 is a mistake to report, not an empty interval
+    assert r.status_code == 422 and "before t0" in r.text, r.text
     r = client.get(url + "/samples", params={"max_points": 1}, headers=auth["clinician"])
     assert "query.max_points" in _fields(r)
     r = client.get(url + "/samples", params={"format": "xml"}, headers=auth["clinician"])
