@@ -299,7 +299,9 @@ def render_session_report(report: Mapping[str, Any]) -> bytes:
         ("Status", str(sess.get("status", "–"))),
         ("Estimator", str(sess.get("estimator", "–"))),
         ("Parameters", _params_text(sess.get("params"))),
-        ("Profile version", str(sess.get("profile_version") or "none")),
+        # no profile version: the worker estimated with the nominal model, which is what
+        # a reader needs to know (not "none")
+        ("Profile version", str(sess.get("profile_version") or "nominal model")),
         ("Samples", str(sess.get("n_samples", "–"))),
         ("Duration", fmt(duration, 1, "s")),
         ("Body mass", fmt(mass, 1, "kg")),

@@ -148,7 +148,7 @@ def test_a_therapist_drives_the_robot_and_the_phase_is_stored_from_its_sample(pa
     samples = api_get(base, f"/sessions/{sid}/samples?format=json&t0={ack['t_s'] - 0.01}"
                             f"&t1={ack['t_s'] + 0.01}", token)["columns"]
     i = samples["seq"].index(ack["seq"])
-    assert samples["t_s"][i] == ack["t_s"]
+    assert abs(samples["t_s"][i] - ack["t_s"]) <= 0.5e-7     # JSON times: to 0.1 us
     assert samples["phase"][i] == "active-2" and samples["phase"][i - 1] != "active-2"
     events = [e for e in detail["events"] if e["kind"] == "controller"]
     assert any(e["payload"]["seq"] == ack["seq"] for e in events)

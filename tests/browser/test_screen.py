@@ -240,6 +240,118 @@ def test_a_clinician_finds_no_robot_control(stack_dir, ctx):
     assert [r for r in rows if r["action"] == "refused"] == [], rows
 
 
+def _until_acknowledged(page, act, check: str, what: str) -> dict:
+    """Do ``act()`` until the robot's acknowledged state passes ``check`` (a JS predicate
+    of it): the robot refuses a command over its torque limit at its current reference,
+    and a therapist would press again a moment later."""
+    for _ in range(15):
+        n = page.evaluate("window.__talus.commands")
+        act()
+        _wait(page, f"window.__talus.commands > {n}")
+        ack = page.evaluate(f"(c => c && ({check}) && c)(window.__talus.acknowledged)")
+        if ack:
+            return ack
+        assert "torque limit" in page.evaluate("window.__talus.commandError"), \
+            page.evaluate("window.__talus.commandError")
+        time.sleep(0.3)
+    raise AssertionError(f"the robot never took {what}")
+
+
+def test_controls_say_what_they_do(stack_dir, ctx):
+    """K_v and B_v shown and sent; a typed value is marked until Apply or Enter sends it;
+    after Stop robot a phase button asks for the gains, prefilled with those before the
+    stop; Stop robot stands apart from the recording's "Stop recording"."""
+    base, _ = stack_dir
+    page = ctx.new_page()
+    login(page, base, next_path="/live/sim-1")
+    _wait(page, "window.__talus.controller && window.__talus.controller.accepts_commands")
+    assert page.text_content("#stop").strip() == "■ Stop recording"
+    assert page.evaluate("document.getElementById('robot-stop').closest('.controls') === null")
+    assert page.is_hidden("#gains-unsent")
+    # typed but not sent: marked; Enter sends it
+    page.fill("#kv", "45")
+    assert page.is_visible("#gains-unsent")
+    _until_acknowledged(page, lambda: page.press("#kv", "Enter"),
+                        "c.k_v_nm_per_rad === 45", "K_v 45")
+    _wait(page, "document.getElementById('gains-unsent').hidden")
+    # B_v too, by Apply
+    page.fill("#bv", "2.5")
+    assert page.is_visible("#gains-unsent")
+    _until_acknowledged(page, lambda: page.click("#apply-gains"),
+                        "c.b_v_nm_s_per_rad === 2.5 && c.k_v_nm_per_rad === 45", "B_v 2.5")
+    _wait(page, "document.getElementById('gains-unsent').hidden")
+    _wait(page, "document.getElementById('ctl-what').textContent.includes('B_v 2.5')")
+    # the robot's stop; resuming asks for the gains, not the stop's zeros
+    page.click("#robot-stop")
+    _wait(page, "(c => c && c.mode === 'idle')(window.__talus.acknowledged)")
+    page.click("button[data-phase='passive']")
+    page.wait_for_selector("#resume-dialog[open]")
+    assert page.input_value("#resume-kv") == "45"
+    assert page.input_value("#resume-bv") == "2.5"
+    def resume() -> None:
+        if page.locator("#resume-dialog[open]").count() == 0:     # a refused resume
+            page.click("button[data-phase='passive']")
+            page.wait_for_selector("#resume-dialog[open]")
+        page.click("#resume-go")
+
+    ack = _until_acknowledged(
+        page, resume,
+        "c.mode === 'passive' && c.k_v_nm_per_rad === 45 && c.b_v_nm_s_per_rad === 2.5",
+        "passive at the gains before the stop")
+    assert ack["mode"] == "passive"
+    page.close()
+
+
+def test_whose_data_the_page_says(stack_dir, ctx):
+    """A subject with no profile on the robot is recorded only after a confirmation that
+    names the nominal model; the header names the subject being recorded, from the
+    session, also on a page opened during the recording, whose subject box shows it."""
+    from tests.support.store import EXAMPLE_SUBJECT
+    base, _ = stack_dir
+    call = _api(base, api_token(base))
+    bare = call("POST", "/subjects", {**EXAMPLE_SUBJECT, "code": "NOPROF-1"})
+    page = ctx.new_page()
+    login(page, base, next_path="/live/sim-1")
+    _wait(page, "document.querySelectorAll('#subject option').length > 2")
+    page.select_option("#subject", label="NOPROF-1")
+    page.click("#start")
+    page.wait_for_selector("#nominal-dialog[open]")
+    assert "nominal model" in page.text_content("#nominal-dialog")
+    page.click("#nominal-cancel")
+    assert page.locator("#nominal-dialog").count() == 0
+    assert not page.evaluate("window.__talus.session")
+    assert call("GET", "/sessions?status=live&robot_id=sim-1") == []
+    # SIM-01 has its profile on sim-1: no question
+    page.select_option("#subject", label="SIM-01")
+    page.click("#start")
+    _wait(page, "window.__talus.session && window.__talus.session.id")
+    sid = page.evaluate("window.__talus.session.id")
+    assert "recording SIM-01" in page.text_content("#rec-subject")
+    other = ctx.new_page()
+    login(other, base, next_path="/live/sim-1")
+    _wait(other, f"(window.__talus.session || {{}}).id === {sid}")
+    assert "recording SIM-01" in other.text_content("#rec-subject")
+    assert other.evaluate("document.getElementById('subject').selectedOptions[0].textContent") \
+        == "SIM-01"
+    other.close()
+    page.click("#stop")
+    _wait(page, "document.querySelector('#rec-state').textContent === 'Not recording'")
+    # recorded on the nominal model anyway: the review says so where the version would be
+    page.select_option("#subject", label="NOPROF-1")
+    page.click("#start")
+    page.click("#nominal-go")
+    _wait(page, "window.__talus.session && window.__talus.session.id")
+    nominal_sid = page.evaluate("window.__talus.session.id")
+    assert "nominal model" in page.text_content("#rec-subject")
+    page.click("#stop")
+    _wait(page, "document.querySelector('#rec-state').textContent === 'Not recording'")
+    page.goto(f"{base}/sessions/{nominal_sid}")
+    page.wait_for_selector("#profile-used")
+    assert "nominal model" in page.text_content("#profile-used")
+    assert call("GET", f"/sessions/{nominal_sid}")["subject_id"] == bare["id"]
+    page.close()
+
+
 def test_docs_draws_every_operation(stack_dir, ctx):
     base, _ = stack_dir
     page = ctx.new_page()

@@ -104,6 +104,7 @@ export class RobotController {
       this.stopButton.disabled = true;
       this.stopButton.title = this.readOnly;
     }
-    this.box.replaceChildren(...parts, " ", this.stopButton);
+    // (the stop button is placed by the page, apart from the recording's controls)
+    this.box.replaceChildren(...parts);
   }
 }

@@ -6,6 +6,7 @@ import {
   E_LABEL, E_TITLE,
 } from "./common.js";
 import { RobotController } from "./controller.js";
+import { Gains } from "./gains.js";
 import { trackedText } from "./identification.js";
 import {
   ACTIVE_FILL, BAND_FILL, bandLegend, edge, heldShade, heldSpans, PASSIVE_FILL, pct,
@@ -53,12 +54,10 @@ const robotSel = el("select", { id: "robot", onchange: (e) => {
 const subjectSel = el("select", { id: "subject" }, el("option", { value: "" }, "— choose —"));
 const estimatorSel = el("select", { id: "estimator" },
   ESTIMATORS.map((n) => el("option", { value: n }, n)));
-const kvInput = el("input", { id: "kv", type: "number", step: "1", min: "0", value: "30",
-  style: "width:7rem" });
 const startBtn = el("button", { class: "primary", id: "start", onclick: () => startRecording() },
   "● Start recording");
 const stopBtn = el("button", { class: "danger", id: "stop", disabled: true,
-  onclick: () => stopRecording() }, "■ Stop");
+  onclick: () => stopRecording() }, "■ Stop recording");
 const recPill = el("span", { class: "pill", id: "rec-state" }, "Not recording");
 const connPill = el("span", { class: "conn", id: "conn" }, "Connecting…");
 
@@ -68,12 +67,9 @@ const phaseButtons = PHASES.map((p) => el("button", {
 // the robot's controller (issue 14): commands when it takes them, its acknowledged state
 const robotCtl = new RobotController(robotFromPath, stats, (s) => showController(s),
   MAY_RUN ? "" : READ_ONLY);
-kvInput.addEventListener("keydown", (ev) => {   // Enter sends K_v alone; a phase button sends both
-  const kv = parseFloat(kvInput.value);
-  if (ev.key === "Enter" && robotCtl.accepts && Number.isFinite(kv)) {
-    robotCtl.command({ k_v_nm_per_rad: kv });
-  }
-});
+// K_v and B_v: sent by Apply or Enter, and with each phase button; a value typed but not
+// sent is marked; resuming after a stop asks for them (web/src/gains.js)
+const gains = new Gains(robotFromPath, robotCtl, MAY_RUN ? "" : READ_ONLY);
 
 const readout = (id, label, unit) => el("div", { class: "readout", "data-of": id },
   el("div", { class: "k" }, label),
@@ -83,16 +79,20 @@ const readout = (id, label, unit) => el("div", { class: "readout", "data-of": id
 app.append(
   el("div", { class: "row", style: "justify-content:space-between;margin-bottom:.8rem" },
     el("div", {},
-      el("h1", {}, "Live monitor ", el("span", { class: "muted", id: "robot-title" }, robotFromPath)),
+      el("h1", {}, "Live monitor ", el("span", { class: "muted", id: "robot-title" }, robotFromPath),
+        // whose data: the subject of the session being recorded (from the session itself)
+        el("span", { class: "rec-subject", id: "rec-subject", hidden: "" }, "")),
       el("p", { class: "sub" }, "Angle, robot torque and estimated ankle torque, 10 s window.")),
-    el("div", { class: "row" }, connPill, recPill)),
+    el("div", { class: "row" }, connPill, recPill,
+      // the robot's own stop, apart from the recording's controls
+      el("div", { class: "robot-stop-box" }, robotCtl.stopButton))),
   el("div", { class: "card controls", style: "margin-bottom:1rem" },
     el("label", {}, "Robot", robotSel),
     el("label", {}, "Subject", subjectSel),
     el("label", {}, "Estimator", estimatorSel),
     startBtn, stopBtn,
     el("div", { class: "spacer" }),
-    el("label", {}, "K_v (N·m/rad)", kvInput),
+    gains.box,
     el("div", { class: "row", id: "phases" }, phaseButtons), robotCtl.box),
   el("div", { class: "readouts", style: "margin-bottom:1rem" },
     readout("r-angle", "Ankle angle", "°"),
@@ -535,6 +535,7 @@ async function startRecording() {
     notice("Choose the subject before recording.");
     return;
   }
+  if (!(await profileOrNominal(Number(subjectSel.value)))) return;
   try {
     session = await api("/sessions", { method: "POST", body: {
       robot_id: robotFromPath, subject_id: Number(subjectSel.value),
@@ -569,14 +570,48 @@ async function stopRecording() {
     notice(`Could not stop recording: ${err.message}`);
   }
 }
+/** Whether to record: at once when the subject has a profile on this robot; else only once
+ *  the therapist confirms recording on the nominal model (named in the dialog). */
+async function profileOrNominal(subjectId) {
+  let versions = [];
+  try {
+    versions = items(await api(`/subjects/${subjectId}/profiles`, { params: { robot_id: robotFromPath } }));
+  } catch { return true; }   // the server decides; nothing to warn about
+  if (versions.length) return true;
+  const code = subjectCodes.get(subjectId) || `subject ${subjectId}`;
+  const dlg = el("dialog", { id: "nominal-dialog", class: "card" },
+    el("h2", {}, "No identified profile"),
+    el("p", {}, `${code} has no profile on ${robotFromPath}. This recording would estimate the `
+      + "ankle torque with the nominal model (a typical subject of this body mass and foot "
+      + "length), not with this subject's own stiffness, damping and gravity. Identify a "
+      + "profile on the subject's page first, or record on the nominal model."));
+  document.body.append(dlg);
+  return new Promise((resolve) => {
+    const done = (ok) => { dlg.close(); dlg.remove(); resolve(ok); };
+    dlg.append(el("div", { class: "row" },
+      el("button", { class: "primary", id: "nominal-go", onclick: () => done(true) },
+        "Record on the nominal model"),
+      el("button", { class: "ghost", id: "nominal-cancel", onclick: () => done(false) }, "Cancel")));
+    dlg.addEventListener("cancel", () => done(false));
+    dlg.showModal();
+  });
+}
+const subjectCodes = new Map();
 function renderRecording() {
   const on = !!session;
+  const who = document.getElementById("rec-subject");
+  if (who) {
+    who.hidden = !on;
+    who.textContent = on ? ` · recording ${subjectCodes.get(session.subject_id)
+      || `subject ${session.subject_id}`}${session.profile_version ? ` (profile v${
+      session.profile_version})` : " (nominal model)"}` : "";
+  }
   startBtn.disabled = on || !MAY_RUN;
   stopBtn.disabled = !on || !MAY_RUN;
   subjectSel.disabled = on || !MAY_RUN;
   estimatorSel.disabled = on || !MAY_RUN;
   if (!MAY_RUN) {
-    for (const c of [startBtn, stopBtn, subjectSel, estimatorSel, kvInput, ...phaseButtons]) {
+    for (const c of [startBtn, stopBtn, subjectSel, estimatorSel, ...phaseButtons]) {
       c.disabled = true;
       c.title = READ_ONLY;
     }
@@ -592,12 +627,10 @@ let phaseErrorShown = false;
 let shownMode = null;
 /** The robot's reported state: the buttons show what it acknowledged (while recording), and
  *  the running phase metrics follow its mode. */
-let kvTouched = false;
-kvInput.addEventListener("input", () => { kvTouched = true; });
 function showController(s) {
   if (!s) return;
   // the box starts at the robot's K_v, until the therapist types one
-  if (!kvTouched && document.activeElement !== kvInput) kvInput.value = String(s.k_v_nm_per_rad);
+  gains.follow(s);
   if (s.accepts_commands) {
     for (const b of phaseButtons) {
       b.classList.toggle("current", !!session && b.dataset.phase === s.mode);
@@ -611,12 +644,17 @@ function showController(s) {
 }
 async function markPhase(name, { live = true } = {}) {
   if (!MAY_RUN) return;
-  const kv = parseFloat(kvInput.value);
   if (robotCtl.accepts) {
-    // the robot is driven: its phases are stored from its own controller messages
-    await robotCtl.command({ mode: name, ...(Number.isFinite(kv) ? { k_v_nm_per_rad: kv } : {}) });
+    // the robot is driven: its phases are stored from its own controller messages; the
+    // mode goes with both gains (after a stop, the ones the therapist confirms)
+    const g = await gains.forPhase(name);
+    if (!g) return;
+    await robotCtl.command({ mode: name, ...gains.fields(g) });
+    gains.sent();
     return;
   }
+  const { k_v: kvVal, b_v: bv } = gains.values();
+  const kv = kvVal ?? NaN;
   currentPhase = name;
   for (const b of phaseButtons) b.classList.toggle("current", b.dataset.phase === name);
   // (at Start the live feed already carries the chosen phase over: live false)
@@ -628,7 +666,8 @@ async function markPhase(name, { live = true } = {}) {
     // the robot reports its own phases: the therapist's press stays a mark
     try {
       await api(`/sessions/${session.id}/marks`, { method: "POST", body: {
-        kind: "mark", label: `${name}${Number.isFinite(kv) ? ` (K_v ${kv})` : ""}`,
+        kind: "mark", label: `${name}${Number.isFinite(kv) ? ` (K_v ${kv}${
+          bv !== undefined ? `, B_v ${bv}` : ""})` : ""}`,
         t_s: stats.state?.last_t_s ?? undefined,
       } });
     } catch (err) {
@@ -638,7 +677,7 @@ async function markPhase(name, { live = true } = {}) {
   }
   try {
     await api(`/sessions/${session.id}/phases`, { method: "POST", body: {
-      mode: name, k_v: Number.isFinite(kv) ? kv : null,
+      mode: name, k_v: Number.isFinite(kv) ? kv : null, b_v: bv ?? null,
       t_s: stats.state?.last_t_s ?? undefined,
     } });
     // a stored phase takes away the error of an earlier one (it no longer holds)
@@ -672,9 +711,15 @@ async function loadChoices() {
   try {
     const subjects = items(await api("/subjects", { params: { limit: 1000 } }));
     for (const s of subjects) {
+      subjectCodes.set(s.id, s.code || `Subject ${s.id}`);
       subjectSel.append(el("option", { value: s.id }, s.code || `Subject ${s.id}`));
     }
     if (subjects.length === 1) subjectSel.value = subjects[0].id;
+    // the robot's subject: that of its last session (the live one first, below)
+    if (robotFromPath && subjects.length > 1) {
+      const last = items(await api("/sessions", { params: { robot_id: robotFromPath, limit: 1 } }))[0];
+      if (last && subjectCodes.has(last.subject_id)) subjectSel.value = last.subject_id;
+    }
   } catch (err) {
     if (err.status !== 401) notice(`Could not load subjects: ${err.message}`);
   }
@@ -682,7 +727,11 @@ async function loadChoices() {
     const active = items(await api("/sessions", { params: { robot_id: robotFromPath, status: "live" } }))
       .find((s) => (s.status === "live" || s.status === "recording" || !s.ended_at)
         && s.robot_id === robotFromPath);
-    if (active) { session = active; renderRecording(); }
+    if (active) {
+      session = active;
+      if (subjectCodes.has(active.subject_id)) subjectSel.value = active.subject_id;
+      renderRecording();
+    }
   } catch { /* no session list: fine */ }
 }
 renderRecording();

@@ -420,7 +420,11 @@ function showMetrics(s) {
     head.replaceChildren(
       el("h1", {}, `Session #${s.id}`),
       el("p", { class: "sub" }, el("a", { href: `/subjects/${s.subject_id}` }, `Subject ${subject}`),
-        ` · robot ${s.robot_id} · ${s.estimator} · started ${fmtDate(s.started_at)} · `,
+        ` · robot ${s.robot_id} · ${s.estimator} · `,
+        // the model the torque was estimated with: a profile version, or the nominal model
+        el("span", { id: "profile-used" }, s.profile_version ? `profile v${s.profile_version}`
+          : "nominal model (no profile)"),
+        ` · started ${fmtDate(s.started_at)} · `,
         el("span", { class: `pill ${s.status === "completed" ? "ok" : "warn"}` }, s.status),
         phases.length ? ` · phases${fromRobot ? " (from the robot's controller)" : ""}: ${
           phases.join(", ")}` : ""));
