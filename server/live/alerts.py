@@ -10,7 +10,13 @@ kind                   raised when                 cleared when
 =====================  ==========================  ====================================
 
 The active-torque limit is the subject's, given by the live session. The hysteresis keeps
-a value that hovers at a limit from flooding the alert topic. The common case (every
+a value that hovers at a limit from flooding the alert topic, and so do two times (after
+IEC 60601-1-8, the standard for medical alarm systems: an alarm that flaps is one a
+therapist learns to ignore): an alert stays raised at least :data:`MIN_ON_S`, and clears
+only once its signal has stayed inside the clear level for :data:`CLEAR_HOLD_S` (robot
+sample time). Raising is never delayed. Every alert of this module is of high priority
+(a safety limit crossed) and its message says in plain words what happened and what to
+do. The common case (every
 sample inside every limit) costs one vectorised comparison per limit and frame. Only
 frames where a state changes are walked sample by sample.
 
@@ -35,6 +41,12 @@ from server.live import wire
 ROM_HYSTERESIS_RAD = math.radians(0.5)
 TORQUE_HYSTERESIS_NM = 0.5
 ACTIVE_CLEAR_FRACTION = 0.95
+#: An alert stays raised at least this long (s of sample time) ...
+MIN_ON_S = 3.0
+#: ... and clears once its signal has stayed inside the clear level this long.
+CLEAR_HOLD_S = 2.0
+#: IEC 60601-1-8 priority of a safety limit crossed.
+PRIORITY = "high"
 
 
 @dataclass
@@ -46,6 +58,8 @@ class _Limit:
     clear_below: float
     unit: str
     active: bool = False
+    raised_t: float = 0.0               # sample time the alert was raised
+    below_since: float | None = None    # since when an active alert's signal is inside
 
     def signal(self, values: np.ndarray) -> np.ndarray:
         return np.abs(values) if self.sign == 0 else self.sign * values
@@ -57,8 +71,11 @@ class AlertChecker:
     def __init__(self, robot_id: str, active_torque_limit_nm: float | None = None, *,
                  dorsiflexion_limit_rad: float = DORSIFLEXION_LIMIT_RAD,
                  plantarflexion_limit_rad: float = PLANTARFLEXION_LIMIT_RAD,
-                 max_torque_nm: float = MAX_TORQUE_NM):
+                 max_torque_nm: float = MAX_TORQUE_NM, min_on_s: float = MIN_ON_S,
+                 clear_hold_s: float = CLEAR_HOLD_S):
         self.robot_id = robot_id
+        self.min_on_s = float(min_on_s)
+        self.clear_hold_s = float(clear_hold_s)
         self.session_id: str | None = None
         self.raised = 0
         self._limits = [
@@ -104,6 +121,9 @@ class AlertChecker:
                     b[j] = max(b[j], -lim.raise_above)
                 else:
                     b[j + 1] = min(b[j + 1], lim.raise_above)
+            elif lim.below_since is not None:   # waiting to clear: every frame walks
+                b[j] = math.inf
+                b[j + 2] = 0.0
             else:                     # quiet while every value is at or above the clear level
                 if lim.sign < 0:
                     b[j + 1] = min(b[j + 1], -lim.clear_below)
@@ -124,19 +144,28 @@ class AlertChecker:
             if not lim.active:
                 if not (x > lim.raise_above).any():
                     continue
-            elif (x >= lim.clear_below).all():
+            elif lim.below_since is None and (x >= lim.clear_below).all():
                 continue
             for i in range(len(x)):  # a state changes in this frame: walk it
-                xi = x[i]
-                if not lim.active and xi > lim.raise_above:
-                    lim.active = True
-                    self.raised += 1
-                    out.append(self._message(lim, "raised", first_seq + i, t_s[i],
-                                             channels[lim.channel][i], i))
-                elif lim.active and xi < lim.clear_below:
-                    lim.active = False
-                    out.append(self._message(lim, "cleared", first_seq + i, t_s[i],
-                                             channels[lim.channel][i], i))
+                xi, ti = x[i], float(t_s[i])
+                if not lim.active:
+                    if xi > lim.raise_above:
+                        lim.active, lim.raised_t, lim.below_since = True, ti, None
+                        self.raised += 1
+                        out.append(self._message(lim, "raised", first_seq + i, ti,
+                                                 channels[lim.channel][i], i))
+                elif xi < lim.clear_below:
+                    # (a robot restarted: its clock went back; the times count from now)
+                    if lim.below_since is None or ti < lim.below_since:
+                        lim.below_since = ti
+                    lim.raised_t = min(lim.raised_t, ti)
+                    if (ti - lim.below_since >= self.clear_hold_s
+                            and ti - lim.raised_t >= self.min_on_s):
+                        lim.active, lim.below_since = False, None
+                        out.append(self._message(lim, "cleared", first_seq + i, ti,
+                                                 channels[lim.channel][i], i))
+                else:                # back at the limit (or unknown): the wait starts again
+                    lim.below_since = None
         self._rebound()
         return out
 
@@ -159,33 +188,44 @@ class AlertChecker:
             if not lim.active:
                 if hi > lim.raise_above:
                     return False
-            elif nan or not lo >= lim.clear_below:
+            elif nan or not lo >= lim.clear_below or lim.below_since is not None:
                 return False
         return True
 
     def _message(self, lim: _Limit, state: str, seq: int, t_s: float, value: float,
                  i: int) -> bytes:
+        """The alert in plain words: what happened, and what to do about it."""
         limit = lim.raise_above if lim.sign >= 0 else -lim.raise_above
-        extra: dict = {}
-        if lim.kind == "active_torque" and self._band[0] is not None \
-                and math.isfinite(self._band[0][i]) and math.isfinite(self._band[1][i]):
-            lo, hi = float(self._band[0][i]), float(self._band[1][i])
-            certain = lo > lim.raise_above or hi < -lim.raise_above
-            extra = {"certain": certain, "interval": [wire.json_float(lo), wire.json_float(hi)]}
-            if state == "raised":
-                how = "certainly beyond" if certain else "possibly beyond"
-                text = (f"active torque {value:.2f} N m {how} {lim.raise_above:g} N m "
-                        f"(95 % interval {lo:.2f} to {hi:.2f} N m"
-                        + (")" if certain else "; the limit may not be crossed)"))
-                return wire.alert_message(self.robot_id, lim.kind, state, seq, t_s, value,
-                                          limit, lim.unit, self.session_id, text, **extra)
-        if lim.unit == "rad":
-            text = (f"angle {math.degrees(value):.1f} deg "
-                    f"{'beyond' if state == 'raised' else 'back within'} "
-                    f"{math.degrees(limit):.0f} deg")
+        extra: dict = {"priority": PRIORITY}
+        raised = state == "raised"
+        if lim.kind == "active_torque":
+            text = (f"Active torque {abs(value):.1f} N·m is over the subject's "
+                    f"{lim.raise_above:g} N·m limit: ask the subject to ease off."
+                    if raised else
+                    f"Active torque back under the subject's {lim.raise_above:g} N·m limit.")
+            if self._band[0] is not None and math.isfinite(self._band[0][i]) \
+                    and math.isfinite(self._band[1][i]):
+                lo, hi = float(self._band[0][i]), float(self._band[1][i])
+                certain = lo > lim.raise_above or hi < -lim.raise_above
+                extra.update(certain=certain,
+                             interval=[wire.json_float(lo), wire.json_float(hi)])
+                if raised and not certain:
+                    # the joint may be held by friction: the torque is known only in a band
+                    text = (f"Active torque may be over the subject's {lim.raise_above:g} "
+                            f"N·m limit (estimate {abs(value):.1f} N·m, somewhere between "
+                            f"{lo:.1f} and {hi:.1f} N·m): watch the subject and ask them "
+                            f"to ease off if in doubt.")
+        elif lim.unit == "rad":
+            side = "dorsiflexion" if lim.kind == "rom_dorsiflexion" else "plantarflexion"
+            text = (f"Ankle angle {math.degrees(value):.1f}° is past the {side} limit "
+                    f"({math.degrees(limit):.0f}°): check the foot and the reference; stop "
+                    f"the robot if it does not come back." if raised else
+                    f"Ankle angle back within the {side} limit ({math.degrees(limit):.0f}°).")
         else:
-            text = (f"{lim.kind.replace('_', ' ')} {value:.2f} N m "
-                    f"{'beyond' if state == 'raised' else 'back within'} {lim.raise_above:g} N m")
+            text = (f"Robot torque {abs(value):.1f} N·m is over the robot's "
+                    f"{lim.raise_above:g} N·m limit: stop the robot if it stays there."
+                    if raised else
+                    f"Robot torque back under the robot's {lim.raise_above:g} N·m limit.")
         return wire.alert_message(self.robot_id, lim.kind, state, seq, t_s, value, limit,
                                   lim.unit, self.session_id, text, **extra)
 

@@ -191,20 +191,26 @@ def test_safety_alert_banner(browser_ctx):
         publish_until(wire.alert_message("sim-1", "rom_dorsiflexion", "raised", 1, 10.0,
                                          0.46, 0.436, "rad"),
                       "document.getElementById('alert-text').textContent"
-                      ".includes('rom dorsiflexion')")
+                      ".includes('dorsiflexion limit')")
         assert page.locator("#alert-banner").is_visible()
         text = page.inner_text("#alert-banner")
-        assert "SAFETY ALERT" in text and "rom dorsiflexion" in text and "25" in text
+        # in words, not the alert's kind; a high-priority banner
+        assert "Ankle angle past the dorsiflexion limit" in text and "25" in text
+        assert "rom_dorsiflexion" not in text and "rom dorsiflexion" not in text
+        assert "high" in page.get_attribute("#alert-banner", "class")
         assert page.title().startswith("⚠ ALERT")
         _shot(page, "live-alert")
         publish_until(wire.alert_message("sim-1", "rom_dorsiflexion", "cleared", 2, 11.0,
                                          0.40, 0.436, "rad"),
-                      "!document.getElementById('alert-text').textContent"
-                      ".includes('rom dorsiflexion')")
-        assert page.locator("#alert-banner").is_visible()      # until acknowledged
+                      "document.getElementById('alert-text').textContent"
+                      ".includes('cleared at')")
+        assert page.locator("#alert-banner").is_visible()      # latched until acknowledged
         page.click("#alert-ack")
-        assert page.locator("#alert-banner").is_hidden() or "rom dorsiflexion" not in \
+        assert page.locator("#alert-banner").is_hidden() or "dorsiflexion" not in \
             page.inner_text("#alert-banner")
+        # acknowledged alerts stay listed
+        log = page.inner_text("#alert-log")
+        assert "dorsiflexion" in log and "acknowledged" in log
     finally:
         session.close()
 

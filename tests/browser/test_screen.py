@@ -352,6 +352,56 @@ def test_whose_data_the_page_says(stack_dir, ctx):
     page.close()
 
 
+def test_an_alert_at_the_limit_does_not_flap(stack_dir, ctx):
+    """The subject's active torque limit set where the simulated subject's active torque
+    goes back and forth across it: each active-torque alert stays raised at least its
+    minimum time on, its banner speaks in words, and the tile does too."""
+    import urllib.error
+
+    from server.live.alerts import MIN_ON_S
+    base, _ = stack_dir
+    call = _api(base, api_token(base))
+    subject = next(s for s in call("GET", "/subjects?code=SIM-01"))
+    sid = call("POST", "/sessions", {"robot_id": "sim-1", "subject_id": subject["id"],
+                                     "estimator": "kalman",
+                                     "params": {"active_torque_limit_nm": 5.0}})["id"]
+    for _ in range(20):        # the robot refuses a mode over its torque limit: try again
+        try:
+            call("POST", "/robots/sim-1/command", {"v": 1, "mode": "active-1"})
+            break
+        except urllib.error.HTTPError as e:
+            assert e.code == 422, e.code
+            time.sleep(0.3)
+    page = ctx.new_page()
+    login(page, base, next_path="/live/sim-1")
+    tiles = ctx.new_page()
+    tiles.goto(base + "/robots")
+    try:
+        _wait(page, "window.__talus.state && window.__talus.state.last_t_s")
+        t_start = page.evaluate("window.__talus.state.last_t_s")
+        _wait(page, "window.__talus.alerts.some(a => a.kind === 'active_torque')", 90)
+        text = page.text_content("#alert-text")
+        assert "active_torque" not in text and "Active torque" in text, text
+        tile = tiles.locator(".tile[data-robot=sim-1] li.alert[data-kind=active_torque]")
+        if tile.count():
+            assert tile.first.text_content().startswith("Active torque"), \
+                tile.first.text_content()
+        _wait(page, f"window.__talus.state.last_t_s > {t_start + 25}", 120)
+        alerts = page.evaluate("window.__talus.alerts.filter(a => a.kind === 'active_torque')"
+                               ".map(a => [a.state, a.t_s])")
+    finally:
+        page.close()
+        tiles.close()
+        call("POST", f"/sessions/{sid}/stop")
+    raised = [t for st, t in alerts if st == "raised"]
+    assert raised, alerts
+    on_times = [t1 - t0 for (s0, t0), (s1, t1) in zip(alerts, alerts[1:], strict=False)
+                if s0 == "raised" and s1 == "cleared"]
+    print(f"active-torque alerts in 25 s: {len(raised)} raised, on for {on_times} s")
+    assert all(on >= MIN_ON_S - 1e-3 for on in on_times), on_times
+    assert len(raised) <= 25 / MIN_ON_S + 1
+
+
 def test_docs_draws_every_operation(stack_dir, ctx):
     base, _ = stack_dir
     page = ctx.new_page()

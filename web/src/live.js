@@ -350,7 +350,7 @@ function showState(st) {
   // an alert raised before this page opened still shows (the worker lists active kinds)
   for (const kind of w.alerts_active || []) {
     if (!activeAlerts.has(kind)) {
-      activeAlerts.set(kind, { kind, message: `${kind.replace(/_/g, " ")} (active)` });
+      activeAlerts.set(kind, { kind, priority: "high", message: `${plainKind(kind)} (active)` });
       unacked = true;
       renderBanner();
     }
@@ -454,43 +454,79 @@ function showEstimation(est) {
 }
 
 // ---- alerts ------------------------------------------------------------------------------
+// After IEC 60601-1-8: each alert has a priority (high red, medium yellow, low cyan); a
+// high-priority one latches: cleared, it stays in the banner until acknowledged. The log
+// keeps every alert, acknowledged or not.
 const activeAlerts = new Map(); // kind -> alert
+const latched = new Map();      // kind -> the cleared alert of a high-priority kind, unacked
 let unacked = false;
+const PRIORITY_RANK = { high: 3, medium: 2, low: 1 };
+//: what an alert kind is called in words (a worker's status lists only the kinds)
+const PLAIN = {
+  rom_dorsiflexion: "Ankle angle past the dorsiflexion limit",
+  rom_plantarflexion: "Ankle angle past the plantarflexion limit",
+  robot_torque: "Robot torque over the robot's limit",
+  active_torque: "Active torque over the subject's limit",
+  kv_limit: "K_v over the subject's limit",
+  stalled: "No samples from the robot",
+};
+const plainKind = (k) => PLAIN[k] || (k || "alert").replace(/_/g, " ").replace(/^./, (c) => c.toUpperCase());
 function onAlert(a) {
   stats.alerts.push(a);
   const kind = a.kind || "alert";
+  const priority = a.priority || "high";
   // estimation lost has its own banner, driven by the feed's state (showEstimation)
   if (kind === "estimation_lost") { /* logged below only */ }
-  else if (a.state === "cleared") activeAlerts.delete(kind);
-  else { activeAlerts.set(kind, a); unacked = true; }
+  else if (a.state === "cleared") {
+    if (activeAlerts.has(kind) && priority === "high") latched.set(kind, a);
+    activeAlerts.delete(kind);
+  } else {
+    activeAlerts.set(kind, a);
+    latched.delete(kind);
+    unacked = true;
+  }
   const text = alertText(a);
   const log = document.querySelector("#alert-log tbody");
   if (log.querySelector(".muted")) log.replaceChildren();
-  log.prepend(el("tr", {}, el("td", {}, new Date((a.received || Date.now() / 1000) * 1000)
-    .toLocaleTimeString()), el("td", {}, el("span",
-    { class: `pill ${a.state === "cleared" ? "ok" : "bad"}` }, a.state || "raised")),
-  el("td", {}, text)));
-  while (log.children.length > 30) log.lastChild.remove();
+  log.prepend(el("tr", { "data-kind": kind, class: `prio-${priority}` },
+    el("td", {}, new Date((a.received || Date.now() / 1000) * 1000).toLocaleTimeString()),
+    el("td", {}, el("span", { class: `pill prio ${priority}` }, priority)),
+    el("td", {}, el("span", { class: `pill ${a.state === "cleared" ? "ok" : "bad"}` },
+      a.state || "raised")),
+    el("td", {}, text), el("td", { class: "acked muted" }, "")));
+  while (log.children.length > 50) log.lastChild.remove();
   renderBanner();
 }
 function alertText(a) {
   if (a.message) return a.message;
   const v = a.unit === "rad" ? `${fmt(a.value * DEG, 1)}° (limit ${fmt(a.limit * DEG, 0)}°)`
     : `${fmt(a.value, 1)} ${a.unit || ""} (limit ${fmt(a.limit, 0)} ${a.unit || ""})`;
-  return `${(a.kind || "alert").replace(/_/g, " ")}: ${v}`;
+  return `${plainKind(a.kind)}: ${v}`;
 }
 const baseTitle = document.title;
 function renderBanner() {
-  const show = activeAlerts.size > 0 || unacked;
+  const show = activeAlerts.size > 0 || latched.size > 0;
   banner.hidden = !show;
   document.title = activeAlerts.size ? `⚠ ALERT · ${baseTitle}` : baseTitle;
+  stats.banner = { active: [...activeAlerts.keys()], latched: [...latched.keys()], unacked };
   if (!show) return;
-  const list = [...activeAlerts.values()].map(alertText);
-  setText("alert-text", list.length ? `SAFETY ALERT — ${list.join(" · ")}`
-    : "Safety alert cleared — please acknowledge");
+  const all = [...activeAlerts.values(), ...latched.values()];
+  const top = all.reduce((p, a) => Math.max(p, PRIORITY_RANK[a.priority || "high"] || 3), 0);
+  const cls = top >= 3 ? "high" : top === 2 ? "medium" : "low";
+  banner.className = `alert-banner ${cls}${unacked ? "" : " acked"}`;
+  const parts = [...activeAlerts.values()].map(alertText)
+    .concat([...latched.values()].map((a) => `${plainKind(a.kind)} — cleared at ${
+      new Date((a.received || Date.now() / 1000) * 1000).toLocaleTimeString()}; acknowledge`));
+  setText("alert-text", parts.join(" · "));
+  document.getElementById("alert-ack").hidden = !unacked && latched.size === 0;
 }
 function acknowledge() {
   unacked = false;
+  latched.clear();
+  // the log keeps them, marked
+  for (const td of document.querySelectorAll("#alert-log td.acked")) {
+    if (!td.textContent) td.textContent = `acknowledged ${new Date().toLocaleTimeString()}`;
+  }
   renderBanner();
 }
 

@@ -114,7 +114,8 @@ def test_compiled_path_publishes_the_same_bytes_as_the_readable_one(estimator):
     assert np.isfinite(got["tau_ankle_min_nm"]).all()
     assert np.all(got["tau_ankle_min_nm"] <= got["tau_ankle_lo_nm"])
     assert np.all(got["tau_ankle_hi_nm"] <= got["tau_ankle_max_nm"])
-    assert len(a.sent["talus/robots/fp1/alerts"]) >= 4       # crossings were walked
+    # crossings were walked (each raised; a clear waits for its minimum time on)
+    assert len(a.sent["talus/robots/fp1/alerts"]) >= 3
     assert ra.status(0.0)["rejected"] == rb.status(0.0)["rejected"] == {"non_finite": 1,
                                                                         "length": 1}
     assert ra.tracker.counters() == rb.tracker.counters()
@@ -210,10 +211,14 @@ def test_the_readable_path_serves_what_the_compiled_one_cannot():
     assert path.scan(wire.encode_records(wire.KIND_SAMPLES, 7, absent))[:2] == (7, 3)
 
 
-def test_alert_quiet_means_check_would_say_nothing():
-    """Where ``quiet`` says so, ``check`` returns no message and changes no state."""
+@pytest.mark.parametrize("timed", [False, True])
+def test_alert_quiet_means_check_would_say_nothing(timed):
+    """Where ``quiet`` says so, ``check`` returns no message and changes no state (with the
+    minimum on and clear times, ``timed``, and without them)."""
     rng = np.random.default_rng(11)
-    checker = AlertChecker("q1", active_torque_limit_nm=8.0)
+    hold = 0.1 if timed else 0.0       # a few frames of 25 ms samples when timed
+    checker = AlertChecker("q1", active_torque_limit_nm=8.0, min_on_s=hold, clear_hold_s=hold)
+    t0 = 0.0
     stats = np.empty(9)
     quiet_frames = 0
     for k in range(3000):
@@ -227,16 +232,18 @@ def test_alert_quiet_means_check_would_say_nothing():
         frame_path._extremes(theta, False, stats, 0)
         frame_path._extremes(tau_robot, True, stats, 3)
         frame_path._extremes(active, True, stats, 6)
-        before = [lim.active for lim in checker._limits]
+        before = [(lim.active, lim.below_since) for lim in checker._limits]
         # the compiled verdict of the fused step (server/live/fused.py) is the same
         assert frame_path._quiet(stats, checker.bounds) == checker.quiet(stats)
+        t = t0 + np.arange(n) * 0.0005 * (50 if timed else 0)    # 25 ms a sample: times pass
+        t0 = t[-1] + 0.0005
         if checker.quiet(stats):
             quiet_frames += 1
-            assert checker.check(k, np.zeros(n), theta, tau_robot, active) == []
-            assert [lim.active for lim in checker._limits] == before
+            assert checker.check(k, t, theta, tau_robot, active) == []
+            assert [(lim.active, lim.below_since) for lim in checker._limits] == before
         else:
-            checker.check(k, np.zeros(n), theta, tau_robot, active)
-    assert 300 < quiet_frames < 2900
+            checker.check(k, t, theta, tau_robot, active)
+    assert (100 if timed else 300) < quiet_frames < 2900
 
 
 def test_the_fused_steps_file_changes_with_any_of_its_sources(tmp_path, monkeypatch):

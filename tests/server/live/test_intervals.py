@@ -375,7 +375,7 @@ def test_store_link_records_the_intervals(tmp_path):
 # --- the active-torque alert: certainly or possibly beyond the limit ----------------------
 
 def test_active_torque_alert_says_whether_the_limit_is_certainly_crossed():
-    chk = AlertChecker("r1", active_torque_limit_nm=5.0)
+    chk = AlertChecker("r1", active_torque_limit_nm=5.0, min_on_s=0.0, clear_hold_s=0.0)
     t = np.arange(6) * 0.0005
     z = np.zeros(6)
     active = np.array([0.0, 6.0, 0.0, 0.0, -7.0, 0.0])
@@ -385,10 +385,13 @@ def test_active_torque_alert_says_whether_the_limit_is_certainly_crossed():
     raised = [m for m in msgs if m["state"] == "raised"]
     assert [(m["seq"], m["certain"]) for m in raised] == [(1, False), (4, True)]
     assert raised[0]["interval"] == [2.0, 10.0]
-    assert "possibly beyond 5 N m" in raised[0]["message"]
-    assert "certainly beyond 5 N m" in raised[1]["message"]
+    assert "may be over the subject's 5 N·m limit" in raised[0]["message"]
+    assert "between 2.0 and 10.0 N·m" in raised[0]["message"]
+    assert raised[1]["message"].startswith("Active torque 7.0 N·m is over the subject's 5 N·m")
     # without an interval (an estimator without one) the alert is as before
-    chk2 = AlertChecker("r2", active_torque_limit_nm=5.0)
+    chk2 = AlertChecker("r2", active_torque_limit_nm=5.0, min_on_s=0.0, clear_hold_s=0.0)
     (m,) = [wire.decode_json(x) for x in chk2.check(0, t[:2], z[:2], z[:2], active[:2],
                                                        np.full(2, np.nan), np.full(2, np.nan))]
-    assert "certain" not in m and m["message"].startswith("active torque 6.00 N m beyond")
+    assert "certain" not in m
+    assert m["message"] == "Active torque 6.0 N·m is over the subject's 5 N·m limit: ask the " \
+        "subject to ease off."

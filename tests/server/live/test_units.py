@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from estimation.estimators import estimate_batch
 from estimation.profile import Profile
 from server.live import wire
-from server.live.alerts import AlertChecker
+from server.live.alerts import MIN_ON_S, AlertChecker
 from server.live.sequence import (
     DUPLICATE,
     FIRST,
@@ -82,7 +82,8 @@ def test_processed_samples_are_increasing_and_accounted(frames, rnd):
 
 
 def test_alerts_raise_once_on_the_crossing_sample_and_clear_with_hysteresis():
-    chk = AlertChecker("r1", active_torque_limit_nm=5.0)
+    # the hysteresis levels alone (the minimum on and clear times: test_alerts.py)
+    chk = AlertChecker("r1", active_torque_limit_nm=5.0, min_on_s=0.0, clear_hold_s=0.0)
     deg = math.radians
     theta = np.array([0.0, deg(24.9), deg(25.1), deg(26.0), deg(24.8), deg(24.0), deg(-46.0)])
     tau = np.array([0.0, 22.0, 23.5, 24.0, 10.0, -23.1, 0.0])
@@ -161,14 +162,23 @@ def test_worker_alerts_within_the_frame_and_stall_detection():
     worker.on_samples("talus/robots/a1/samples", wire.encode_records(wire.KIND_SAMPLES, 0, rec))
     _drain(worker)
     alerts = [wire.decode_json(p) for p in transport.sent["talus/robots/a1/alerts"]]
+    # raised at its sample; cleared no sooner than its minimum time on (server/live/alerts.py)
     assert [(a["kind"], a["state"], a["seq"]) for a in alerts] == [
-        ("robot_torque", "raised", 13), ("robot_torque", "cleared", 14)]
+        ("robot_torque", "raised", 13)]
+    later = _records(20, seed=1)
+    later["t_s"] += 20 * 0.0005 + MIN_ON_S
+    worker.on_samples("talus/robots/a1/samples", wire.encode_records(wire.KIND_SAMPLES, 20,
+                                                                     later))
+    _drain(worker)
+    alerts = [wire.decode_json(p) for p in transport.sent["talus/robots/a1/alerts"]]
+    assert [(a["kind"], a["state"], a["seq"]) for a in alerts] == [
+        ("robot_torque", "raised", 13), ("robot_torque", "cleared", 20)]
     time.sleep(0.06)
     worker.robots["a1"].tick(time.monotonic())
     alerts = [wire.decode_json(p) for p in transport.sent["talus/robots/a1/alerts"]]
     assert (alerts[-1]["kind"], alerts[-1]["state"]) == ("stalled", "raised")
     status = wire.decode_json(transport.sent["talus/robots/a1/status"][-1])
-    assert status["state"] == "stalled" and status["samples"] == 20
+    assert status["state"] == "stalled" and status["samples"] == 40
 
 
 # --- the store link --------------------------------------------------------------------------
