@@ -9,6 +9,10 @@ printed formula misplaces a bar, the text makes it a relative error)::
 
     e = | (RMS(tau_hat) - RMS(tau_robot)) / RMS(tau_robot) | * 100 %
 
+It is relative to the robot's torque, so it means nothing where the robot applies almost
+none (an idle phase, the controller off: RMS(tau_robot) of a few hundredths of a N m
+gives thousands of percent): below :data:`E_MIN_ROBOT_RMS_NM` it is not given (None).
+
 Time lag (sec. 4.2.1 reports how far an estimate trails the load cell): the shift
 that maximises the correlation coefficient of the two signals over their overlap,
 refined to a fraction of a sample by a parabola through the peak; positive when the
@@ -26,6 +30,10 @@ from scipy import fft as sp_fft
 
 # the dynamometry metrics (issue 16) live in their own module; re-exported here
 from estimation.dynamometry import Dynamometry, dynamometry, session_dynamometry  # noqa: F401
+
+#: Eq. 5.1 is given only where the robot's torque has at least this RMS (N m): well above
+#: the torque sensor's noise (about 0.05 N m), well below any phase that drives the ankle.
+E_MIN_ROBOT_RMS_NM = 0.5
 
 
 def rmse(estimate: np.ndarray, reference: np.ndarray) -> float:
@@ -46,9 +54,10 @@ def rms(x: np.ndarray) -> float:
 
 
 def rms_error_percent(tau_estimate_nm: np.ndarray, tau_robot_nm: np.ndarray) -> float:
-    """Eq. 5.1: relative difference of the RMS values, in percent."""
+    """Eq. 5.1: relative difference of the RMS values, in percent (NaN where the robot's
+    torque RMS is under :data:`E_MIN_ROBOT_RMS_NM`)."""
     r = rms(tau_robot_nm)
-    if not r > 0.0:
+    if not r >= E_MIN_ROBOT_RMS_NM:
         return math.nan
     return abs((rms(tau_estimate_nm) - r) / r) * 100.0
 
@@ -84,11 +93,14 @@ class RunningError:
         return math.sqrt(self.sq_err_nm2 / self.n_ref) if self.n_ref else None
 
     def e_percent(self) -> float | None:
-        """Eq. 5.1 so far; None before any sample or while the robot torque is all zero."""
-        if not (self.count and self.sq_robot_nm2 > 0):
+        """Eq. 5.1 so far; None before any sample or while the robot's torque RMS is under
+        :data:`E_MIN_ROBOT_RMS_NM`."""
+        if not self.count:
             return None
         rms_hat = math.sqrt(self.sq_hat_nm2 / self.count)
         rms_robot = math.sqrt(self.sq_robot_nm2 / self.count)
+        if not rms_robot >= E_MIN_ROBOT_RMS_NM:
+            return None
         return abs((rms_hat - rms_robot) / rms_robot) * 100.0
 
 

@@ -29,8 +29,16 @@ from sessions.store import Store, open_store
 def _validation_error(_request: Request, exc: RequestValidationError) -> JSONResponse:
     errors = []
     for e in exc.errors():
-        errors.append({"loc": list(e.get("loc", ())), "msg": e.get("msg", "invalid"),
-                       "type": e.get("type", "value_error")})
+        item = {"loc": list(e.get("loc", ())), "msg": e.get("msg", "invalid"),
+                "type": e.get("type", "value_error")}
+        # the bound a number broke (never the input itself), so that a page can say it in
+        # its own unit: "Foot length must be less than 40 cm"
+        bounds = {k: v for k, v in (e.get("ctx") or {}).items()
+                  if k in ("gt", "ge", "lt", "le") and isinstance(v, int | float)
+                  and not isinstance(v, bool)}
+        if bounds:
+            item["ctx"] = bounds
+        errors.append(item)
     return JSONResponse(status_code=422, content=jsonable_encoder({"detail": errors}))
 
 

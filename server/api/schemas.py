@@ -17,6 +17,7 @@ from pydantic import (
     Field,
     StringConstraints,
     create_model,
+    model_validator,
 )
 
 from sessions.ids import MODE_PATTERN, ROBOT_ID_PATTERN, anchored
@@ -310,10 +311,33 @@ SessionStart = _session_start_union()
 
 
 class PhaseMark(In):
+    """A phase's mode and gains. The gains go by their unit-suffixed names, as in the
+    robot's commands and controller state (``k_v_nm_per_rad``, ``b_v_nm_s_per_rad``);
+    the short ``k_v``, ``b_v`` of older clients are still read (not both at once)."""
+
+    model_config = ConfigDict(json_schema_extra={"allOf": [
+        {"not": {"required": ["k_v", "k_v_nm_per_rad"]}},
+        {"not": {"required": ["b_v", "b_v_nm_s_per_rad"]}}]})
     mode: Mode = Field(description="passive, active-1, active-2, active-3, ...")
-    k_v: Impedance = optional(description="impedance stiffness K_v, N m/rad")
-    b_v: Impedance = optional(description="impedance damping B_v, N m s/rad")
+    k_v_nm_per_rad: Impedance = optional(description="impedance stiffness K_v, N m/rad")
+    b_v_nm_s_per_rad: Impedance = optional(description="impedance damping B_v, N m s/rad")
+    k_v: Impedance = optional(description="K_v, N m/rad: the older name of k_v_nm_per_rad")
+    b_v: Impedance = optional(description="B_v, N m s/rad: the older name of "
+                                          "b_v_nm_s_per_rad")
     t_s: SampleTime = optional(description="start (sample time); default: now")
+
+    @model_validator(mode="after")
+    def _one_name(self) -> PhaseMark:
+        for new, old in (("k_v_nm_per_rad", "k_v"), ("b_v_nm_s_per_rad", "b_v")):
+            if new in self.model_fields_set and old in self.model_fields_set:
+                raise ValueError(f"give {new} or {old}, not both")
+        return self
+
+    def gains(self) -> tuple[float | None, float | None]:
+        """``(K_v, B_v)`` whichever name carried them."""
+        k = self.k_v_nm_per_rad if self.k_v_nm_per_rad is not None else self.k_v
+        b = self.b_v_nm_s_per_rad if self.b_v_nm_s_per_rad is not None else self.b_v
+        return k, b
 
 
 class MarkCreate(In):
@@ -326,10 +350,18 @@ class PhasePublic(Out):
     id: int
     index: int
     mode: str
-    k_v: float | None
-    b_v: float | None
+    k_v_nm_per_rad: float | None = Field(None, description="K_v, N m/rad")
+    b_v_nm_s_per_rad: float | None = Field(None, description="B_v, N m s/rad")
+    k_v: float | None = Field(description="K_v, N m/rad (the older name, kept for clients)")
+    b_v: float | None = Field(description="B_v, N m s/rad (the older name)")
     t_start_s: float
     t_end_s: float | None
+
+    @model_validator(mode="after")
+    def _unit_names(self) -> PhasePublic:
+        self.k_v_nm_per_rad = self.k_v
+        self.b_v_nm_s_per_rad = self.b_v
+        return self
 
 
 class EventPublic(Out):

@@ -110,7 +110,8 @@ def resume_session(session_id: SessionId, user: SessionRunner, store: StoreDep) 
 def mark_phase(session_id: SessionId, body: PhaseMark, user: SessionRunner,
                store: StoreDep) -> dict:
     """Start a phase (mode, K_v, B_v) at sample time ``t_s``; the previous one ends there."""
-    return store.add_phase(session_id, body.mode, body.t_s, body.k_v, body.b_v, by=user)
+    k_v, b_v = body.gains()
+    return store.add_phase(session_id, body.mode, body.t_s, k_v, b_v, by=user)
 
 
 @router.post("/{session_id}/marks", status_code=status.HTTP_201_CREATED,

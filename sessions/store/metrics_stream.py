@@ -48,7 +48,7 @@ from typing import Any
 
 import numpy as np
 
-from estimation.metrics import time_lag_s
+from estimation.metrics import E_MIN_ROBOT_RMS_NM, time_lag_s
 
 #: Seconds of a phase the lag is computed from (its middle part).
 LAG_WINDOW_S = 30.0
@@ -198,7 +198,8 @@ class Accumulator:
             return None if isinstance(v, float) and not math.isfinite(v) else v
         rms_hat = math.sqrt(self.sq_hat / self.n_hat) if self.n_hat else math.nan
         rms_robot = math.sqrt(self.sq_robot / self.n_robot) if self.n_robot else math.nan
-        e = abs((rms_hat - rms_robot) / rms_robot) * 100.0 if rms_robot > 0.0 else math.nan
+        e = (abs((rms_hat - rms_robot) / rms_robot) * 100.0
+             if rms_robot >= E_MIN_ROBOT_RMS_NM else math.nan)   # eq. 5.1, not where idle
         rmse = math.sqrt(self.sq_err / self.n_ref) if self.n_ref else None
         out: dict[str, Any] = {
             "t_start_s": self.t_first, "t_end_s": self.t_last, "n_samples": self.n,

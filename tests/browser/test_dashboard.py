@@ -326,20 +326,23 @@ def test_admin_adds_a_subject(browser_ctx):
     page.goto(base + "/subjects")
     page.wait_for_selector("a.subject-link")
     before = page.evaluate("document.querySelectorAll('a.subject-link').length")
-    # a foot length of 3 m: the API's field message, and nothing added
+    # a foot length of 3 m (typed in cm, as listed): the field's message in words and the
+    # page's unit, and nothing added
+    assert "Foot length (cm) *" in page.inner_text("#add-subject")
     page.fill("#new-code", "BR-BAD-1")
     page.fill("#new-body-mass", "70")
-    page.fill("#new-foot-length", "3")
+    page.fill("#new-foot-length", "300")
     page.select_option("#new-side", "left")
     page.click("#add-subject-button")
     page.wait_for_selector("#new-subject-error:not([hidden])")
-    assert "foot_length_m" in page.inner_text("#new-subject-error")
+    error = page.inner_text("#new-subject-error")
+    assert "foot_length_m" not in error and "Foot length must be less than 40 cm" in error, error
     assert page.evaluate("document.querySelectorAll('a.subject-link').length") == before
     token = api_token(base)
     codes = {s["code"] for s in _items(api_get(base, "/subjects", token))}
     assert "BR-BAD-1" not in codes
     page.fill("#new-code", "BR-NEW-1")
-    page.fill("#new-foot-length", "0.26")
+    page.fill("#new-foot-length", "26")
     page.click("#add-subject-button")
     page.wait_for_selector("a.subject-link:text('BR-NEW-1')")
     assert page.is_hidden("#new-subject-error")
@@ -348,7 +351,8 @@ def test_admin_adds_a_subject(browser_ctx):
     _shot(page, "subjects-add")
     page.click("a.subject-link:text('BR-NEW-1')")
     page.click("#edit-subject-button")
-    page.fill("#edit-foot-length", "0.27")
+    assert page.input_value("#edit-foot-length") == "26"
+    page.fill("#edit-foot-length", "27")
     page.fill("#edit-notes", "edited in the browser")
     page.click("#save-subject")
     page.wait_for_function(

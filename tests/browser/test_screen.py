@@ -199,6 +199,9 @@ def test_the_review_shows_the_interruption(stack_dir, ctx):
     login(page, base, next_path=f"/sessions/{sid}")
     _wait(page, "(document.getElementById('interruptions') || {hidden: true}).hidden === false")
     _wait(page, "window.__talus.loads >= 1")
+    # times from the session's first sample (0 s), as in the report, not the robot's clock
+    shown = page.text_content("#range")
+    assert shown.startswith("0.00 – "), (shown, page.evaluate("window.__talus.range"))
     page.click("#zoom-in")            # the page draws again: still no export
     _wait(page, "window.__talus.loads >= 2")
     assert exports() == before
@@ -416,3 +419,48 @@ def test_docs_draws_every_operation(stack_dir, ctx):
     assert drawn == n_ops >= 10, (drawn, n_ops)
     assert page.locator("text=Unable to render this definition").count() == 0
     page.close()
+
+
+@pytest.mark.parametrize("width", [1280, 1440, 1920])
+def test_no_page_wider_than_its_viewport(stack_dir, ctx, width):
+    base, _ = stack_dir
+    call = _api(base, api_token(base))
+    subject = call("GET", "/subjects?code=SIM-01")[0]["id"]
+    done = call("GET", "/sessions?status=completed&limit=1")
+    if done:
+        sid = done[0]["id"]
+    else:                     # run alone: a few seconds recorded now
+        sid = call("POST", "/sessions", {"robot_id": "sim-1", "subject_id": subject,
+                                         "estimator": "kalman"})["id"]
+        deadline = time.monotonic() + WAIT_S
+        while (call("GET", f"/sessions/{sid}").get("n_samples") or 0) < 4000:
+            assert time.monotonic() < deadline, "the session does not record"
+            time.sleep(0.3)
+        call("POST", f"/sessions/{sid}/stop")
+    c = ctx.browser.new_context(viewport={"width": width, "height": 1000}, bypass_csp=True)
+    c.set_default_timeout(60_000)
+    try:
+        page = c.new_page()
+        login(page, base, next_path="/robots")
+        wide = {}
+        for path, ready in (("/robots", "window.__talus.frames > 5"),
+                            ("/live/sim-1?view3d=0", "window.__talus.draws > 5"),
+                            ("/sessions", "document.querySelectorAll('#sessions tbody tr')"
+                                          ".length > 0"),
+                            (f"/sessions/{sid}", "window.__talus.loads >= 1"),
+                            ("/subjects", "document.querySelectorAll('table tbody tr').length"),
+                            (f"/subjects/{subject}", "document.querySelector('h1')"),
+                            ("/admin/users", "document.querySelectorAll('tbody tr').length"),
+                            ("/admin/audit", "document.querySelectorAll('tbody tr').length"),
+                            ("/account", "document.querySelector('h1')")):
+            page.goto(base + path)
+            _wait(page, ready)
+            page.wait_for_timeout(300)        # late layout (plots sized to their box)
+            w = page.evaluate("Math.max(document.documentElement.scrollWidth, "
+                              "document.body.scrollWidth)")
+            if w > width:
+                wide[path] = w
+        assert wide == {}, f"wider than {width} px: {wide}"
+    finally:
+        c.close()
+

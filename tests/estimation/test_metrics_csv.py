@@ -34,6 +34,39 @@ def test_rms_error_percent_eq_5_1():
     assert metrics.rms_error_percent(est, robot) == pytest.approx(40.0)
 
 
+def test_eq_5_1_is_not_given_where_the_robot_applies_no_torque():
+    """An idle phase: the robot's torque is sensor noise (0.05 N m), the estimate the
+    subject's small torque (1 N m): eq. 5.1 would say about 2000 %; it says nothing, in
+    the batch, the running and the stored figures alike."""
+    from sessions.store.metrics_stream import Accumulator
+
+    def stored(est, robot):
+        n = est.size
+        nan = np.full(n, np.nan)
+        acc = Accumulator()
+        acc.add({"t_s": np.arange(n) * 0.0005, "tau_ankle_nm": est, "tau_robot_nm": robot,
+                 "tau_ext_nm": nan, "tau_active_nm": est, "tau_passive_nm": nan,
+                 "theta_rad": np.zeros(n), "held": nan, "tau_ankle_lo_nm": nan,
+                 "tau_ankle_hi_nm": nan, "tau_ankle_min_nm": nan, "tau_ankle_max_nm": nan})
+        return acc.result()["e_percent"]
+
+    rng = np.random.default_rng(0)
+    n = 4000
+    robot = 0.05 * rng.standard_normal(n)
+    est = 1.0 + 0.05 * rng.standard_normal(n)
+    assert math.isnan(metrics.rms_error_percent(est, robot))
+    run = metrics.RunningError()
+    run.add(est, robot, np.full(n, np.nan))
+    assert run.e_percent() is None
+    assert stored(est, robot) is None
+    # just above the floor it is given again, in all three
+    robot = np.full(n, metrics.E_MIN_ROBOT_RMS_NM * 1.01)
+    e = metrics.rms_error_percent(est, robot)
+    run = metrics.RunningError()
+    run.add(est, robot, np.full(n, np.nan))
+    assert e == pytest.approx(run.e_percent()) == pytest.approx(stored(est, robot))
+
+
 @pytest.mark.parametrize("lag_s", [0.0, 0.1234, 0.35])
 def test_time_lag_of_a_delayed_sine(lag_s):
     dt = 0.0005

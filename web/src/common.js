@@ -59,17 +59,47 @@ export class ApiError extends Error {
   }
 }
 
-/** An error body's ``detail`` as a sentence: a validation error (a list of
- *  ``{loc, msg}``) names each field, "k_v: Input should be greater than or equal to 0". */
+/** The API's fields as a page names them: a label, and the unit the page uses (a foot
+ *  length is typed in cm: the API's metres are scaled for the message). */
+const FIELDS = {
+  code: { label: "Code" }, body_mass_kg: { label: "Body mass", unit: "kg" },
+  foot_length_m: { label: "Foot length", unit: "cm", scale: 100 },
+  affected_side: { label: "Affected side" }, notes: { label: "Notes" },
+  username: { label: "User name" }, password: { label: "Password" }, role: { label: "Role" },
+  k_v: { label: "K_v", unit: "N·m/rad" }, b_v: { label: "B_v", unit: "N·m·s/rad" },
+  k_v_nm_per_rad: { label: "K_v", unit: "N·m/rad" },
+  b_v_nm_s_per_rad: { label: "B_v", unit: "N·m·s/rad" },
+  t0: { label: "Start time", unit: "s" }, t1: { label: "End time", unit: "s" },
+  max_points: { label: "Number of points" }, subject_id: { label: "Subject" },
+  robot_id: { label: "Robot" }, estimator: { label: "Estimator" }, mode: { label: "Mode" },
+};
+const BOUND_WORDS = { gt: "more than", ge: "at least", lt: "less than", le: "at most" };
+
+/** One validation problem in words: "Foot length must be less than 40 cm", not
+ *  "foot_length_m: Input should be less than 0.4". */
+export function problemText(d) {
+  const loc = (d && Array.isArray(d.loc) ? d.loc : []).filter((x) => x !== "body"
+    && x !== "query" && x !== "path" && typeof x === "string");
+  const name = loc[loc.length - 1];
+  const f = FIELDS[name];
+  const msg = d && d.msg ? String(d.msg) : JSON.stringify(d);
+  if (!name) return msg;
+  const label = f ? f.label : name.replace(/_/g, " ").replace(/^./, (c) => c.toUpperCase());
+  const bound = d.ctx && Object.keys(BOUND_WORDS).find((k) => typeof d.ctx[k] === "number");
+  if (f && bound) {
+    const v = Math.round(d.ctx[bound] * (f.scale || 1) * 1e6) / 1e6;
+    return `${label} must be ${BOUND_WORDS[bound]} ${v}${f.unit ? ` ${f.unit}` : ""}`;
+  }
+  if (d.type === "missing") return `${label} is required`;
+  return `${label} ${msg.replace(/^Input should be/, "must be").replace(/^Value error, /, "")
+    .replace(/^Field required$/, "is required")}`;
+}
+
+/** An error body's ``detail`` as a sentence: each problem of a validation error (a list
+ *  of ``{loc, msg, ctx}``) in words (:func:`problemText`). */
 function detailText(detail) {
   if (typeof detail === "string") return detail;
-  if (Array.isArray(detail)) {
-    return detail.map((d) => {
-      const loc = (d && Array.isArray(d.loc) ? d.loc : []).filter((x) => x !== "body");
-      const msg = d && d.msg ? d.msg : JSON.stringify(d);
-      return loc.length ? `${loc.join(".")}: ${msg}` : msg;
-    }).join("; ");
-  }
+  if (Array.isArray(detail)) return detail.map(problemText).join("; ");
   return JSON.stringify(detail);
 }
 
@@ -241,10 +271,16 @@ export function timeOpts(title, width, height, series, extra = {}) {
     cursor: { y: false, drag: { x: true, y: false }, ...(extra.cursor || {}) },
     scales: { x: { time: false }, ...(extra.scales || {}) },
     axes: [
-      { label: "time (s)", stroke: "#334", grid: { stroke: "#e6e9ef" } },
+      // ``tOffset()``: the time shown as 0 (the review shows time since the session's first
+      // sample, as its report does; the data keep the robot's clock)
+      { label: extra.tOffset ? "time since the first sample (s)" : "time (s)", stroke: "#334",
+        grid: { stroke: "#e6e9ef" },
+        ...(extra.tOffset ? { values: (u, splits) => splits.map((v) => String(
+          Math.round((v - extra.tOffset()) * 1e6) / 1e6)) } : {}) },
       { label: extra.ylabel || "", stroke: "#334", grid: { stroke: "#e6e9ef" }, size: 60 },
     ],
-    series: [{ label: "t (s)", value: (u, v) => (v == null ? "—" : v.toFixed(3)) }, ...series],
+    series: [{ label: "t (s)", value: (u, v) => (v == null ? "—"
+      : (v - (extra.tOffset ? extra.tOffset() : 0)).toFixed(3)) }, ...series],
     bands: extra.bands,
     hooks: extra.hooks,
     plugins: extra.plugins,

@@ -713,7 +713,8 @@ async function markPhase(name, { live = true } = {}) {
   }
   try {
     await api(`/sessions/${session.id}/phases`, { method: "POST", body: {
-      mode: name, k_v: Number.isFinite(kv) ? kv : null, b_v: bv ?? null,
+      mode: name, ...(Number.isFinite(kv) ? { k_v_nm_per_rad: kv } : {}),
+      ...(bv !== undefined ? { b_v_nm_s_per_rad: bv } : {}),
       t_s: stats.state?.last_t_s ?? undefined,
     } });
     // a stored phase takes away the error of an earlier one (it no longer holds)

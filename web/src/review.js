@@ -86,6 +86,8 @@ const plotWidth = () => Math.max(400, plotsBox.clientWidth - 10);
 let full = null; // [t0, t1] of the session
 let view = null; // visible [t0, t1]
 let data = null; // columns of the visible range
+// the session's first sample time: the page shows times from it (0 s), as the report does
+let T0 = 0;
 let syncing = false;
 
 const line = (label, stroke, extra = {}) => ({ label, stroke, width: 1.4, points: { show: false },
@@ -109,7 +111,7 @@ const mk = (title, ylabel, series, extra = {}) => {
   const box = el("div", { class: "plot" });
   plotsBox.append(box);
   return new uPlot(timeOpts(title, plotWidth(), H, series, {
-    ylabel, ...extra, hooks,
+    ylabel, ...extra, hooks, tOffset: () => T0,
     cursor: { y: false, sync: { key: sync.key }, drag: { x: true, y: false, setScale: false } },
   }), [[], ...series.map(() => [])], box);
 };
@@ -261,7 +263,8 @@ function draw() {
   });
   stats.range = view.slice();
   stats.points = t.length;
-  rangeLabel.textContent = `${fmt(view[0], 2)} – ${fmt(view[1], 2)} s · ${t.length} points`;
+  rangeLabel.textContent = `${fmt(view[0] - T0, 2)} – ${fmt(view[1] - T0, 2)} s · ${
+    t.length} points`;
   const tc = stats.cursor ?? view[0];
   moveCursor(Math.min(Math.max(tc, view[0]), view[1]), true);
 }
@@ -303,7 +306,7 @@ function moveCursor(t, fromSlider) {
   slider.value = String(Math.round(((t - view[0]) / (view[1] - view[0] || 1)) * 1000));
   const c = data;
   const v = (k) => (c[k] ? c[k][i] : null);
-  cursorLabel.textContent = `t = ${fmt(t, 3)} s · angle ${fmt(v("theta_rad") * DEG, 1)}° · ankle ${
+  cursorLabel.textContent = `t = ${fmt(t - T0, 3)} s · angle ${fmt(v("theta_rad") * DEG, 1)}° · ankle ${
     fmt(v("tau_ankle_nm"), 2)} N·m · passive ${fmt(v("tau_passive_nm"), 2)} N·m · active ${
     fmt(v("tau_active_nm"), 2)} N·m`;
   posePending = { theta_rad: v("theta_rad"), theta_ref_rad: v("theta_ref_rad"),
@@ -416,7 +419,8 @@ function showMetrics(s) {
     // phases come from the robot's controller when it reported one (issue 14), else marks
     const fromRobot = (s.events || []).some((e) => e.kind === "controller");
     const phases = (s.phases || []).map((p) => `${p.mode}${p.k_v != null ? ` (K_v ${p.k_v}${
-      p.b_v != null ? `, B_v ${p.b_v}` : ""})` : ""} from ${fmt(p.t_start_s, 3)} s`);
+      p.b_v != null ? `, B_v ${p.b_v}` : ""})` : ""} from ${fmt(p.t_start_s - (s.first_sample_t_s
+      ?? 0), 3)} s`);
     head.replaceChildren(
       el("h1", {}, `Session #${s.id}`),
       el("p", { class: "sub" }, el("a", { href: `/subjects/${s.subject_id}` }, `Subject ${subject}`),
@@ -431,6 +435,7 @@ function showMetrics(s) {
     showMetrics(s);
     showInterruptions(s);
     const t0 = s.first_sample_t_s ?? 0;
+    T0 = t0;
     const t1 = s.last_sample_t_s ?? t0 + 1;
     full = [t0, t1 > t0 ? t1 : t0 + 1];
     await setRange(null);

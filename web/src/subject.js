@@ -295,8 +295,9 @@ function showHead(s) {
   if (!canWrite) return;
   const mass = el("input", { id: "edit-body-mass", type: "number", step: "any",
     value: s.body_mass_kg ?? "" });
+  // in cm, as the summary shows it (the API takes metres)
   const foot = el("input", { id: "edit-foot-length", type: "number", step: "any",
-    value: s.foot_length_m ?? "" });
+    value: s.foot_length_m == null ? "" : String(Math.round(s.foot_length_m * 1000) / 10) });
   const side = el("select", { id: "edit-side" },
     ...["left", "right", "both", "none"].map((v) => el("option", { value: v }, v)));
   if (s.affected_side) side.value = s.affected_side;
@@ -305,7 +306,7 @@ function showHead(s) {
     hidden: true });
   const form = el("form", { id: "edit-subject", class: "controls card", hidden: true,
     style: "margin-bottom:1rem" },
-    el("label", {}, "Body mass (kg)", mass), el("label", {}, "Foot length (m)", foot),
+    el("label", {}, "Body mass (kg)", mass), el("label", {}, "Foot length (cm)", foot),
     el("label", {}, "Affected side", side), el("label", {}, "Notes", notes),
     el("button", { id: "save-subject", class: "primary", type: "submit" }, "Save"),
     el("button", { type: "button", onclick: () => { form.hidden = true; } }, "Cancel"), err);
@@ -315,7 +316,7 @@ function showHead(s) {
     err.hidden = true;
     const body = { notes: notes.value.trim(), affected_side: side.value };
     if (num(mass) !== null) body.body_mass_kg = num(mass);
-    if (num(foot) !== null) body.foot_length_m = num(foot);
+    if (num(foot) !== null) body.foot_length_m = num(foot) / 100;
     try {
       showHead(await api(`/subjects/${subjectId}`, { method: "PATCH", body }));
     } catch (e) {

@@ -29,22 +29,25 @@ async function load() {
 // ---- add a subject (therapist, admin) -----------------------------------------------------
 if (canWrite) {
   const code = el("input", { id: "new-code", required: true, maxlength: 64 });
-  const mass = el("input", { id: "new-body-mass", type: "number", step: "any" });
-  const foot = el("input", { id: "new-foot-length", type: "number", step: "any" });
-  const side = el("select", { id: "new-side" },
+  const mass = el("input", { id: "new-body-mass", type: "number", step: "any", required: true });
+  // in cm, as the lists show it (the API takes metres)
+  const foot = el("input", { id: "new-foot-length", type: "number", step: "any", required: true });
+  const side = el("select", { id: "new-side", required: true },
     ...["", "left", "right", "both", "none"].map((v) => el("option", { value: v }, v || "—")));
   const notes = el("input", { id: "new-notes" });
   const err = el("div", { id: "new-subject-error", class: "notice error", role: "alert", hidden: true });
   const num = (i) => (i.value.trim() === "" ? undefined : Number(i.value));
   const form = el("form", { id: "add-subject", class: "controls" },
-    el("label", {}, "Code", code), el("label", {}, "Body mass (kg)", mass),
-    el("label", {}, "Foot length (m)", foot), el("label", {}, "Affected side", side),
-    el("label", {}, "Notes", notes),
+    el("label", {}, "Code *", code), el("label", {}, "Body mass (kg) *", mass),
+    el("label", {}, "Foot length (cm) *", foot), el("label", {}, "Affected side *", side),
+    el("label", {}, "Notes", notes), el("span", { class: "muted" }, "* required"),
     el("button", { id: "add-subject-button", class: "primary", type: "submit" }, "Add subject"));
   form.addEventListener("submit", async (ev) => {
     ev.preventDefault();
     err.hidden = true;
-    const body = { code: code.value.trim(), body_mass_kg: num(mass), foot_length_m: num(foot),
+    const cm = num(foot);
+    const body = { code: code.value.trim(), body_mass_kg: num(mass),
+      foot_length_m: cm === undefined ? undefined : cm / 100,
       affected_side: side.value || undefined, notes: notes.value.trim() || undefined };
     for (const k of Object.keys(body)) if (body[k] === undefined) delete body[k];
     try {

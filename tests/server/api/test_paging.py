@@ -163,3 +163,33 @@ def test_the_page_drawing_is_not_an_export_but_an_export_is(client, auth, store,
     assert exports() == before
     assert client.get(url, params={"format": "csv"}, headers=auth["clinician"]).status_code == 200
     assert exports() == before + 1
+
+
+def test_phase_gains_go_by_their_unit_suffixed_names(client, auth, store, subject):
+    sess = store.start_session(subject["id"], "robot-names", "kalman", {})
+    url = f"/api/v1/sessions/{sess['id']}/phases"
+    t = auth["therapist"]
+    r = client.post(url, json={"mode": "passive", "k_v_nm_per_rad": 30.0,
+                               "b_v_nm_s_per_rad": 2.5, "t_s": 0.0}, headers=t)
+    assert r.status_code == 201, r.text
+    assert (r.json()["k_v_nm_per_rad"], r.json()["b_v_nm_s_per_rad"]) == (30.0, 2.5)
+    # an older client's short names still work, and read back under both
+    r = client.post(url, json={"mode": "active-1", "k_v": 40.0, "t_s": 1.0}, headers=t)
+    assert r.status_code == 201 and r.json()["k_v_nm_per_rad"] == 40.0
+    phases = client.get(f"/api/v1/sessions/{sess['id']}", headers=t).json()["phases"]
+    assert [(p["k_v_nm_per_rad"], p["k_v"]) for p in phases] == [(30.0, 30.0), (40.0, 40.0)]
+    # one quantity, one value: not both names at once
+    r = client.post(url, json={"mode": "active-2", "k_v": 40.0, "k_v_nm_per_rad": 41.0},
+                    headers=t)
+    assert r.status_code == 422 and "not both" in r.text
+
+
+def test_a_bound_broken_is_given_with_the_problem(client, auth, new_code):
+    """The bound a number broke comes with its problem (``ctx``), never the input: a page
+    says it in its own unit ("Foot length must be less than 40 cm")."""
+    r = client.post("/api/v1/subjects", json={**EXAMPLE_SUBJECT, "code": new_code("BND"),
+                                              "foot_length_m": 3.0}, headers=auth["therapist"])
+    assert r.status_code == 422
+    (d,) = r.json()["detail"]
+    assert d["loc"] == ["body", "foot_length_m"] and d["ctx"] == {"lt": 0.4}
+    assert "input" not in d and "3.0" not in r.text
