@@ -34,6 +34,9 @@ from estimation.dynamometry import Dynamometry, dynamometry, session_dynamometry
 #: Eq. 5.1 is given only where the robot's torque has at least this RMS (N m): well above
 #: the torque sensor's noise (about 0.05 N m), well below any phase that drives the ankle.
 E_MIN_ROBOT_RMS_NM = 0.5
+#: Modes whose phases get no advice on observability: the controller is off (no K_v to
+#: raise, no movement to ask for), so a joint held at rest is what the phase is.
+NO_ADVICE_MODES = frozenset({"idle"})
 
 
 def rmse(estimate: np.ndarray, reference: np.ndarray) -> float:

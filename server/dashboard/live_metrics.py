@@ -48,4 +48,4 @@ class PhaseMetric:
                 "rmse_nm": self.error.rmse_nm(), "e_percent": self.error.e_percent(),
                 "observable_share": share,
                 "coverage_95": self.n_inside / self.n_band if self.n_band else None,
-                "note": observability_note(share)}
+                "note": observability_note(share, self.name)}

@@ -38,7 +38,7 @@ import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.orm import Session as OrmSession
 
-from estimation.metrics import rmse, summarize, time_lag_s
+from estimation.metrics import NO_ADVICE_MODES, rmse, summarize, time_lag_s
 from sessions import samples
 from sessions.models import Event, Metric, Phase, Subject
 from sessions.store.base import StoreBase
@@ -76,9 +76,12 @@ def band_summary(lo: np.ndarray, hi: np.ndarray, mn: np.ndarray | None,
             if okc.any() else None}
 
 
-def observability_note(observable_share: float | None) -> str | None:
-    """The actionable note of a phase observable less than :data:`MIN_OBSERVABLE_SHARE`."""
-    if observable_share is None or observable_share >= MIN_OBSERVABLE_SHARE:
+def observability_note(observable_share: float | None, mode: str | None = None
+                       ) -> str | None:
+    """The actionable note of a phase observable less than :data:`MIN_OBSERVABLE_SHARE`
+    (none for a phase of :data:`NO_ADVICE_MODES`)."""
+    if observable_share is None or observable_share >= MIN_OBSERVABLE_SHARE \
+            or mode in NO_ADVICE_MODES:
         return None
     return (f"The joint was held by friction for {100 * (1 - observable_share):.0f} % of this "
             "phase, so the ankle torque is only known within the band there. To measure it, "

@@ -48,7 +48,7 @@ from typing import Any
 
 import numpy as np
 
-from estimation.metrics import E_MIN_ROBOT_RMS_NM, time_lag_s
+from estimation.metrics import E_MIN_ROBOT_RMS_NM, NO_ADVICE_MODES, time_lag_s
 
 #: Seconds of a phase the lag is computed from (its middle part).
 LAG_WINDOW_S = 30.0
@@ -301,7 +301,9 @@ def summarize_stream(batches: Iterable[Mapping[str, np.ndarray]],
         del b, d, where
         for a in acc.values():
             a.settle()
-    per_phase = {k: a.result(note) for k, a in acc.items() if a.n}
+    # no friction advice for an idle phase: the controller is off, no K_v to raise
+    per_phase = {k: a.result(None if phases[k][1] in NO_ADVICE_MODES else note)
+                 for k, a in acc.items() if a.n}
     whole = total.result(note) if total is not None and total.n else None
     # the session's row pools the phases (passive stiffness, active repetitions)
     res = dm.session_result([(phases[k][1], dyn[k]) for k in todo], dyn_total, body_mass_kg)
