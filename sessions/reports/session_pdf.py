@@ -86,8 +86,17 @@ def phase_span(p: Mapping[str, Any], t0: float, t_last: float | None
     return a - t0, None if b is None else max(b, a) - t0
 
 
+#: Rows the phase labels may take (axes fraction, from the top): a label that would touch
+#: the one before it goes one row down; past the last row it is left out (the phase
+#: table names every phase).
+LABEL_ROWS = (0.98, 0.90, 0.82, 0.74)
+
+
 def _shade_phases(ax, phases: Sequence[Mapping[str, Any]], t0: float, t_last: float | None,
-                  labels: bool) -> None:
+                  labels: bool) -> list:
+    """Shade each phase; with ``labels``, name each at its start (returns the labels, for
+    :func:`place_labels` once the figure is complete)."""
+    texts = []
     for p in phases:
         a, b = phase_span(p, t0, t_last)
         if b is None:
@@ -95,8 +104,30 @@ def _shade_phases(ax, phases: Sequence[Mapping[str, Any]], t0: float, t_last: fl
         ax.axvspan(a, b, color=_pdf.MODE_COLOURS.get(p.get("mode"), "#eeeeee"), lw=0,
                    zorder=0)
         if labels:
-            ax.text(a, 0.98, " " + _phase_name(p), transform=ax.get_xaxis_transform(),
-                    fontsize=6.5, va="top", ha="left", color="#444444")
+            texts.append(ax.text(a, LABEL_ROWS[0], " " + _phase_name(p),
+                                 transform=ax.get_xaxis_transform(), fontsize=6.5, va="top",
+                                 ha="left", color="#444444"))
+    return texts
+
+
+def place_labels(ax, texts: list) -> None:
+    """Move each label to the first row where it clears every label already placed there
+    (measured with the figure's renderer, in display units: what the page will show)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    fig = ax.figure
+    canvas = FigureCanvasAgg(fig)   # a renderer to measure with (the PDF's fonts metrics)
+    canvas.draw()                   # the layout (constrained) and the axes' final size
+    renderer = canvas.get_renderer()
+    placed: dict[float, list] = {y: [] for y in LABEL_ROWS}
+    for t in texts:
+        for y in LABEL_ROWS:
+            t.set_y(y)
+            box = t.get_window_extent(renderer)
+            if not any(box.overlaps(o) for o in placed[y]):
+                placed[y].append(box)
+                break
+        else:
+            t.set_visible(False)
 
 
 def estimation_gaps(events: Sequence[Mapping[str, Any]], t_end: float | None
@@ -144,8 +175,9 @@ def _time_plots(report: Mapping[str, Any]):
     fig, axes = new_figure(7.2, 8.8, 3, 1, sharex=True)
     ax1, ax2, ax3 = axes[:, 0]
     t_last = _t_last(report)
+    labels = []
     for k, ax in enumerate((ax1, ax2, ax3)):
-        _shade_phases(ax, phases, t0, t_last, labels=k == 0)
+        labels += _shade_phases(ax, phases, t0, t_last, labels=k == 0)
         _shade_gaps(ax, report, t0, label=k == 1)
 
     th = _arr(s, "theta_rad")
@@ -190,6 +222,8 @@ def _time_plots(report: Mapping[str, Any]):
     ax1.set_title("Angle", fontsize=9, loc="left")
     ax2.set_title("Robot and ankle torque", fontsize=9, loc="left")
     ax3.set_title("Ankle torque: passive and active parts", fontsize=9, loc="left")
+    if len(labels) > 1:
+        place_labels(ax1, labels)     # on the finished figure: its final layout
     return fig
 
 
