@@ -405,6 +405,32 @@ def test_an_alert_at_the_limit_does_not_flap(stack_dir, ctx):
     assert len(raised) <= 25 / MIN_ON_S + 1
 
 
+def test_the_subject_page_agrees_with_its_reports(stack_dir, ctx):
+    """The demo subject's identified version (source "identification") is charted, not
+    "No identified profile version yet"; the passive stiffness plotted is the one the
+    reports give (measured in the session), not the profile's parameter."""
+    base, _ = stack_dir
+    call = _api(base, api_token(base))
+    subject = call("GET", "/subjects?code=SIM-01")[0]
+    identified = [p for p in call("GET", f"/subjects/{subject['id']}/profiles")
+                  if str(p.get("source", "")).startswith("identification")]
+    assert identified, "the demo subject has an identified version"
+    page = ctx.new_page()
+    login(page, base, next_path=f"/subjects/{subject['id']}")
+    _wait(page, "window.__talus && window.__talus.identified != null")
+    assert page.evaluate("window.__talus.identified") == len(identified)
+    assert page.locator("text=No identified profile version yet").count() == 0
+    _wait(page, "window.__talus.progressRows !== undefined")
+    shown = {r["session_id"]: r["passive_stiffness_nm_per_rad"]
+             for r in page.evaluate("window.__talus.progressRows")}
+    rows = call("GET", f"/subjects/{subject['id']}/progress?format=json")
+    rows = rows.get("rows", rows) if isinstance(rows, dict) else rows
+    for r in rows:
+        if r["mode"] == "all" and r["session_id"] in shown:
+            assert shown[r["session_id"]] == r.get("passive_stiffness_nm_per_rad"), r
+    page.close()
+
+
 def test_docs_draws_every_operation(stack_dir, ctx):
     base, _ = stack_dir
     page = ctx.new_page()

@@ -38,8 +38,10 @@ export function identifiedPoints(profiles) {
   const out = [];
   for (const p of profiles || []) {
     const src = String(p.source || "");
+    // any identification is one: the online fit, and offline ones whatever their kind
+    // ("identification", "identification:impedance", ...; the demo's is the first)
     const kind = src === "identification:online" ? "online"
-      : src === "identification:impedance" ? "offline" : null;
+      : src === "identification" || src.startsWith("identification:") ? "offline" : null;
     if (!kind) continue;
     const prof = p.profile || {};
     const unc = (prof.provenance || {}).uncertainties || {};

@@ -137,7 +137,9 @@ profileSel.addEventListener("change", () => {
 let progressRows = [];
 const PROGRESS = [
   ["peak_active_nm", "Active torque (peak)", "N·m", 1],
-  ["stiffness_nm_per_rad", "Passive stiffness", "N·m/rad", 1],
+  // measured in the session (its passive phases), as the reports give it; not the
+  // profile's parameter (empty for a session on the nominal model)
+  ["passive_stiffness_nm_per_rad", "Passive stiffness (measured)", "N·m/rad", 1],
   ["rom_rad", "Range of motion", "°", DEG],
   ["e_percent", E_LABEL, "%", 1],
 ];
@@ -162,7 +164,9 @@ function progressOf(resp) {
     out.push({
       session_id: sid, started_at: rs[0].started_at, date: rs[0].date,
       peak_active_nm: all ? num(all.peak_active_nm) : max("peak_active_nm"),
-      stiffness_nm_per_rad: num(rs[0].stiffness_nm_per_rad),
+      passive_stiffness_nm_per_rad: all && num(all.passive_stiffness_nm_per_rad) !== null
+        ? num(all.passive_stiffness_nm_per_rad)
+        : (vals("passive_stiffness_nm_per_rad")[0] ?? null),
       rom_rad: all ? num(all.rom_rad) : max("rom_rad"),
       e_percent: all ? num(all.e_percent) : mean("e_percent"),
     });
@@ -173,6 +177,7 @@ function progressOf(resp) {
 function showProgress(rows) {
   progressRows = rows;
   stats.progress = rows.length;
+  stats.progressRows = rows;
   progressBox.replaceChildren();
   if (!rows.length) {
     progressBox.append(el("p", { class: "muted" }, "No completed session yet."));
