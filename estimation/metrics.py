@@ -31,9 +31,10 @@ from scipy import fft as sp_fft
 # the dynamometry metrics (issue 16) live in their own module; re-exported here
 from estimation.dynamometry import Dynamometry, dynamometry, session_dynamometry  # noqa: F401
 
-#: Eq. 5.1 is given only where the robot's torque has at least this RMS (N m): well above
-#: the torque sensor's noise (about 0.05 N m), well below any phase that drives the ankle.
-E_MIN_ROBOT_RMS_NM = 0.5
+#: Eq. 5.1 is given only where the robot's torque has at least this RMS (N m): four times
+#: the torque sensor's noise (about 0.05 N m), three times under the smallest phase the
+#: thesis reports it for (ankle test 4, active-3: 0.60 N m, docs/reproduction).
+E_MIN_ROBOT_RMS_NM = 0.2
 #: Modes whose phases get no advice on observability: the controller is off (no K_v to
 #: raise, no movement to ask for), so a joint held at rest is what the phase is.
 NO_ADVICE_MODES = frozenset({"idle"})
