@@ -101,7 +101,8 @@ def test_admin_manages_users(browser_ctx, ctx):
     page.evaluate("document.getElementById('new-password').removeAttribute('minlength')")
     page.click("#add-user-button")
     page.wait_for_selector("#new-user-error:not([hidden])")
-    assert "password" in page.inner_text("#new-user-error")
+    # in words: the field's name as the form calls it, no field key
+    assert "Password must have at least 8 characters" in page.inner_text("#new-user-error")
     assert page.locator(f"tr[data-user='{NEW_USER}']").count() == 0
     page.fill("#new-password", NEW_PASSWORD)
     page.select_option("#new-role", "clinician")
@@ -445,6 +446,9 @@ def test_profile_finding_on_the_live_page_the_tile_and_the_review(browser_ctx, c
                 " return p && !p.hidden && p.textContent.includes('above its profile'); })()")
         _wait(page, expr, timeout_s=90.0)
         assert "static friction" in page.inner_text("#s-profile")
+        # a medium-priority alarm: yellow and announced, not a high one's red banner
+        assert "alarm-medium" in page.get_attribute("#s-profile", "class")
+        assert page.get_attribute("#s-profile", "role") == "alert"
         assert page.get_attribute("#profile-robot-link", "href") == "/robots/sim-1"
         # and, finding or not, the robot's page is one click from its live page
         assert page.get_attribute("#robot-page-link", "href") == "/robots/sim-1"

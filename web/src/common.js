@@ -90,9 +90,11 @@ export function problemText(d) {
     const v = Math.round(d.ctx[bound] * (f.scale || 1) * 1e6) / 1e6;
     return `${label} must be ${BOUND_WORDS[bound]} ${v}${f.unit ? ` ${f.unit}` : ""}`;
   }
-  if (d.type === "missing") return `${label} is required`;
-  return `${label} ${msg.replace(/^Input should be/, "must be").replace(/^Value error, /, "")
-    .replace(/^Field required$/, "is required")}`;
+  if (d.type === "missing" || msg === "Field required") return `${label} is required`;
+  if (/^(Input|String|Value|List) should/.test(msg)) {
+    return `${label} ${msg.replace(/^(Input|String|Value|List) should/, "must")}`;
+  }
+  return `${label}: ${msg.replace(/^Value error, /, "")}`;
 }
 
 /** An error body's ``detail`` as a sentence: each problem of a validation error (a list

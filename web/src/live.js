@@ -372,8 +372,10 @@ function showState(st) {
     tbody.replaceChildren(...(rows.length ? rows
       : [el("tr", {}, el("td", { colspan: 6, class: "muted" }, "No phase marked yet."))]));
     // a phase mostly held by friction says what to do about it
+    // advice: a low-priority message (cyan), not an alarm
     document.getElementById("phase-notes").replaceChildren(...(st.phases || []).filter((p) => p.note)
-      .slice(-3).map((p) => el("p", { class: "phase-note" }, `${p.name}: ${p.note}`)));
+      .slice(-3).map((p) => el("p", { class: "phase-note advice-low", "data-priority": "low" },
+        `${p.name}: ${p.note}`)));
   }
 }
 
@@ -787,6 +789,9 @@ function showProfileCheck(pc) {
   }
   p.hidden = false;
   p.classList.toggle("bad", !pc.ok);
+  // a profile finding is a medium-priority alarm (IEC 60601-1-8): yellow, announced
+  p.classList.toggle("alarm-medium", !pc.ok);
+  if (pc.ok) p.removeAttribute("role"); else p.setAttribute("role", "alert");
   const text = pc.ok ? "Profile check: the robot and subject fit their profile."
     : `Profile check: ${pc.summary}.`;
   if (p.dataset.text === text) return;
