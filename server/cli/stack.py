@@ -342,6 +342,8 @@ def run(args) -> int:
     from server.live.roster import Roster
     roster = Roster(store, data_dir / "pki" if plane else None)
     hub = LiveHub(session, admit=roster).start()
+    from server.dashboard.estimation_alarm import session_recorder
+    hub.on_estimation.append(session_recorder(store))
     app = create_app(settings, store=store)
     app.state.talus_robot_roster = roster
     if not hasattr(app.state, "talus_web_settings"):

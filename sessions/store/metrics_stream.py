@@ -48,7 +48,7 @@ from typing import Any
 
 import numpy as np
 
-from estimation.metrics import time_lag_s
+from estimation.metrics import E_MIN_ROBOT_RMS_NM, NO_ADVICE_MODES, time_lag_s
 
 #: Seconds of a phase the lag is computed from (its middle part).
 LAG_WINDOW_S = 30.0
@@ -198,7 +198,8 @@ class Accumulator:
             return None if isinstance(v, float) and not math.isfinite(v) else v
         rms_hat = math.sqrt(self.sq_hat / self.n_hat) if self.n_hat else math.nan
         rms_robot = math.sqrt(self.sq_robot / self.n_robot) if self.n_robot else math.nan
-        e = abs((rms_hat - rms_robot) / rms_robot) * 100.0 if rms_robot > 0.0 else math.nan
+        e = (abs((rms_hat - rms_robot) / rms_robot) * 100.0
+             if rms_robot >= E_MIN_ROBOT_RMS_NM else math.nan)   # eq. 5.1, not where idle
         rmse = math.sqrt(self.sq_err / self.n_ref) if self.n_ref else None
         out: dict[str, Any] = {
             "t_start_s": self.t_first, "t_end_s": self.t_last, "n_samples": self.n,
@@ -300,7 +301,9 @@ def summarize_stream(batches: Iterable[Mapping[str, np.ndarray]],
         del b, d, where
         for a in acc.values():
             a.settle()
-    per_phase = {k: a.result(note) for k, a in acc.items() if a.n}
+    # no friction advice for an idle phase: the controller is off, no K_v to raise
+    per_phase = {k: a.result(None if phases[k][1] in NO_ADVICE_MODES else note)
+                 for k, a in acc.items() if a.n}
     whole = total.result(note) if total is not None and total.n else None
     # the session's row pools the phases (passive stiffness, active repetitions)
     res = dm.session_result([(phases[k][1], dyn[k]) for k in todo], dyn_total, body_mass_kg)

@@ -193,20 +193,26 @@ def test_safety_alert_banner(browser_ctx):
         publish_until(wire.alert_message("sim-1", "rom_dorsiflexion", "raised", 1, 10.0,
                                          0.46, 0.436, "rad"),
                       "document.getElementById('alert-text').textContent"
-                      ".includes('rom dorsiflexion')")
+                      ".includes('dorsiflexion limit')")
         assert page.locator("#alert-banner").is_visible()
         text = page.inner_text("#alert-banner")
-        assert "SAFETY ALERT" in text and "rom dorsiflexion" in text and "25" in text
+        # in words, not the alert's kind; a high-priority banner
+        assert "Ankle angle past the dorsiflexion limit" in text and "25" in text
+        assert "rom_dorsiflexion" not in text and "rom dorsiflexion" not in text
+        assert "high" in page.get_attribute("#alert-banner", "class")
         assert page.title().startswith("⚠ ALERT")
         _shot(page, "live-alert")
         publish_until(wire.alert_message("sim-1", "rom_dorsiflexion", "cleared", 2, 11.0,
                                          0.40, 0.436, "rad"),
-                      "!document.getElementById('alert-text').textContent"
-                      ".includes('rom dorsiflexion')")
-        assert page.locator("#alert-banner").is_visible()      # until acknowledged
+                      "document.getElementById('alert-text').textContent"
+                      ".includes('cleared at')")
+        assert page.locator("#alert-banner").is_visible()      # latched until acknowledged
         page.click("#alert-ack")
-        assert page.locator("#alert-banner").is_hidden() or "rom dorsiflexion" not in \
+        assert page.locator("#alert-banner").is_hidden() or "dorsiflexion" not in \
             page.inner_text("#alert-banner")
+        # acknowledged alerts stay listed
+        log = page.inner_text("#alert-log")
+        assert "dorsiflexion" in log and "acknowledged" in log
     finally:
         session.close()
 
@@ -322,20 +328,23 @@ def test_admin_adds_a_subject(browser_ctx):
     page.goto(base + "/subjects")
     page.wait_for_selector("a.subject-link")
     before = page.evaluate("document.querySelectorAll('a.subject-link').length")
-    # a foot length of 3 m: the API's field message, and nothing added
+    # a foot length of 3 m (typed in cm, as listed): the field's message in words and the
+    # page's unit, and nothing added
+    assert "Foot length (cm) *" in page.inner_text("#add-subject")
     page.fill("#new-code", "BR-BAD-1")
     page.fill("#new-body-mass", "70")
-    page.fill("#new-foot-length", "3")
+    page.fill("#new-foot-length", "300")
     page.select_option("#new-side", "left")
     page.click("#add-subject-button")
     page.wait_for_selector("#new-subject-error:not([hidden])")
-    assert "foot_length_m" in page.inner_text("#new-subject-error")
+    error = page.inner_text("#new-subject-error")
+    assert "foot_length_m" not in error and "Foot length must be less than 40 cm" in error, error
     assert page.evaluate("document.querySelectorAll('a.subject-link').length") == before
     token = api_token(base)
     codes = {s["code"] for s in _items(api_get(base, "/subjects", token))}
     assert "BR-BAD-1" not in codes
     page.fill("#new-code", "BR-NEW-1")
-    page.fill("#new-foot-length", "0.26")
+    page.fill("#new-foot-length", "26")
     page.click("#add-subject-button")
     page.wait_for_selector("a.subject-link:text('BR-NEW-1')")
     assert page.is_hidden("#new-subject-error")
@@ -344,7 +353,8 @@ def test_admin_adds_a_subject(browser_ctx):
     _shot(page, "subjects-add")
     page.click("a.subject-link:text('BR-NEW-1')")
     page.click("#edit-subject-button")
-    page.fill("#edit-foot-length", "0.27")
+    assert page.input_value("#edit-foot-length") == "26"
+    page.fill("#edit-foot-length", "27")
     page.fill("#edit-notes", "edited in the browser")
     page.click("#save-subject")
     page.wait_for_function(

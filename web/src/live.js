@@ -2,10 +2,11 @@
 // and the 3D view. Data arrive on /ws/live/{robot_id} (see server/live_ws.py).
 import uPlot from "uplot";
 import {
-  api, chrome, COLORS, DEG, el, fmt, items, notice, signCaption, softwareWebGL, timeOpts,
+  api, chrome, claims, COLORS, DEG, el, fmt, items, notice, signCaption, softwareWebGL, timeOpts,
   E_LABEL, E_TITLE,
 } from "./common.js";
 import { RobotController } from "./controller.js";
+import { Gains } from "./gains.js";
 import { trackedText } from "./identification.js";
 import {
   ACTIVE_FILL, BAND_FILL, bandLegend, edge, heldShade, heldSpans, PASSIVE_FILL, pct,
@@ -21,6 +22,13 @@ const PHASES = ["passive", "active-1", "active-2", "active-3"];
 const ESTIMATORS = ["kalman", "kalman-momentum", "momentum"];   // the first is the default
 
 await chrome("live");
+// Who may run sessions and drive the robot: the roles of session:run (server/security.py's
+// POLICY; the server refuses the others whatever the page does). A role without it watches:
+// its controls are disabled, with the reason on hover, and the page sends nothing for it.
+const ROLE = (claims() || {}).role || "";
+const MAY_RUN = ["admin", "therapist"].includes(ROLE);
+const READ_ONLY = `Your role (${ROLE || "unknown"}) may watch the robot but not run `
+  + "sessions or drive the robot; a therapist does that.";
 const app = document.getElementById("app");
 const robotFromPath = decodeURIComponent(location.pathname.split("/")[2] || "");
 
@@ -34,6 +42,11 @@ const banner = el("div", { class: "alert-banner", id: "alert-banner", role: "ale
   el("span", { class: "icon" }, "⚠"), el("span", { class: "msg", id: "alert-text" }),
   el("button", { id: "alert-ack", onclick: () => acknowledge() }, "Acknowledge"));
 document.querySelector(".topbar").after(banner);
+// Estimation lost (a high-priority alarm of the live feed: the worker's estimates stopped
+// while the robot still sends samples): its own banner, in the page only while it lasts,
+// then a short "Estimation back" status line.
+const estBox = el("div", { id: "estimation-box" });
+banner.after(estBox);
 
 const robotSel = el("select", { id: "robot", onchange: (e) => {
   location.href = `/live/${encodeURIComponent(e.target.value)}`;
@@ -41,12 +54,10 @@ const robotSel = el("select", { id: "robot", onchange: (e) => {
 const subjectSel = el("select", { id: "subject" }, el("option", { value: "" }, "— choose —"));
 const estimatorSel = el("select", { id: "estimator" },
   ESTIMATORS.map((n) => el("option", { value: n }, n)));
-const kvInput = el("input", { id: "kv", type: "number", step: "1", min: "0", value: "30",
-  style: "width:7rem" });
 const startBtn = el("button", { class: "primary", id: "start", onclick: () => startRecording() },
   "● Start recording");
 const stopBtn = el("button", { class: "danger", id: "stop", disabled: true,
-  onclick: () => stopRecording() }, "■ Stop");
+  onclick: () => stopRecording() }, "■ Stop recording");
 const recPill = el("span", { class: "pill", id: "rec-state" }, "Not recording");
 const connPill = el("span", { class: "conn", id: "conn" }, "Connecting…");
 
@@ -54,31 +65,34 @@ const phaseButtons = PHASES.map((p) => el("button", {
   class: "phase", "data-phase": p, onclick: () => markPhase(p),
 }, p));
 // the robot's controller (issue 14): commands when it takes them, its acknowledged state
-const robotCtl = new RobotController(robotFromPath, stats, (s) => showController(s));
-kvInput.addEventListener("keydown", (ev) => {   // Enter sends K_v alone; a phase button sends both
-  const kv = parseFloat(kvInput.value);
-  if (ev.key === "Enter" && robotCtl.accepts && Number.isFinite(kv)) {
-    robotCtl.command({ k_v_nm_per_rad: kv });
-  }
-});
+const robotCtl = new RobotController(robotFromPath, stats, (s) => showController(s),
+  MAY_RUN ? "" : READ_ONLY);
+// K_v and B_v: sent by Apply or Enter, and with each phase button; a value typed but not
+// sent is marked; resuming after a stop asks for them (web/src/gains.js)
+const gains = new Gains(robotFromPath, robotCtl, MAY_RUN ? "" : READ_ONLY);
 
-const readout = (id, label, unit) => el("div", { class: "readout" },
+const readout = (id, label, unit) => el("div", { class: "readout", "data-of": id },
   el("div", { class: "k" }, label),
-  el("div", {}, el("span", { class: "v", id }, "—"), el("span", { class: "u" }, unit)));
+  el("div", {}, el("span", { class: "v", id }, "—"), el("span", { class: "u" }, unit)),
+  el("div", { class: "age", id: `${id}-age` }, ""));
 
 app.append(
   el("div", { class: "row", style: "justify-content:space-between;margin-bottom:.8rem" },
     el("div", {},
-      el("h1", {}, "Live monitor ", el("span", { class: "muted", id: "robot-title" }, robotFromPath)),
+      el("h1", {}, "Live monitor ", el("span", { class: "muted", id: "robot-title" }, robotFromPath),
+        // whose data: the subject of the session being recorded (from the session itself)
+        el("span", { class: "rec-subject", id: "rec-subject", hidden: "" }, "")),
       el("p", { class: "sub" }, "Angle, robot torque and estimated ankle torque, 10 s window.")),
-    el("div", { class: "row" }, connPill, recPill)),
+    el("div", { class: "row" }, connPill, recPill,
+      // the robot's own stop, apart from the recording's controls
+      el("div", { class: "robot-stop-box" }, robotCtl.stopButton))),
   el("div", { class: "card controls", style: "margin-bottom:1rem" },
     el("label", {}, "Robot", robotSel),
     el("label", {}, "Subject", subjectSel),
     el("label", {}, "Estimator", estimatorSel),
     startBtn, stopBtn,
     el("div", { class: "spacer" }),
-    el("label", {}, "K_v (N·m/rad)", kvInput),
+    gains.box,
     el("div", { class: "row", id: "phases" }, phaseButtons), robotCtl.box),
   el("div", { class: "readouts", style: "margin-bottom:1rem" },
     readout("r-angle", "Ankle angle", "°"),
@@ -239,12 +253,15 @@ function onData(f) {
   // a display running behind the robot must say so (clocks: NTP-synchronised machines)
   const behind = f.sent ? Date.now() / 1000 - f.sent : 0;
   stats.behind = behind;
+  if (f.st) showEstimation(f.st.estimation);
   if (connected) {
-    // "Live" only while the robot sends: a connected page of a silent robot says so
+    // "Live" only while the robot sends: a connected page of a silent robot says so, and
+    // one whose estimates stopped says that instead
     if (f.st) robotAlive = !!(f.st.alive || f.st.rate_hz > 0);
     const late = behind > 1.0;
     const [cls, text] = !robotAlive ? ["bad", "● Connected — no signal from the robot"]
-      : late ? ["warn", `● Live — display ${behind.toFixed(1)} s behind`] : ["ok", "● Live"];
+      : estimationLost ? ["bad", "■ Estimation stopped"]
+        : late ? ["warn", `● Live — display ${behind.toFixed(1)} s behind`] : ["ok", "● Live"];
     if (connPill.className !== `conn pill ${cls}`) connPill.className = `conn pill ${cls}`;
     if (connPill.textContent !== text) connPill.textContent = text;
   }
@@ -333,7 +350,7 @@ function showState(st) {
   // an alert raised before this page opened still shows (the worker lists active kinds)
   for (const kind of w.alerts_active || []) {
     if (!activeAlerts.has(kind)) {
-      activeAlerts.set(kind, { kind, message: `${kind.replace(/_/g, " ")} (active)` });
+      activeAlerts.set(kind, { kind, priority: "high", message: `${plainKind(kind)} (active)` });
       unacked = true;
       renderBanner();
     }
@@ -355,8 +372,10 @@ function showState(st) {
     tbody.replaceChildren(...(rows.length ? rows
       : [el("tr", {}, el("td", { colspan: 6, class: "muted" }, "No phase marked yet."))]));
     // a phase mostly held by friction says what to do about it
+    // advice: a low-priority message (cyan), not an alarm
     document.getElementById("phase-notes").replaceChildren(...(st.phases || []).filter((p) => p.note)
-      .slice(-3).map((p) => el("p", { class: "phase-note" }, `${p.name}: ${p.note}`)));
+      .slice(-3).map((p) => el("p", { class: "phase-note advice-low", "data-priority": "low" },
+        `${p.name}: ${p.note}`)));
   }
 }
 
@@ -394,42 +413,122 @@ async function showStored(sessionId) {
   }
 }
 
+// ---- estimation lost -----------------------------------------------------------------------
+let estimationLost = false;
+let backTimer = null;
+const ESTIMATE_READOUTS = ["r-ankle", "r-active"];
+function showEstimation(est) {
+  if (!est) return;
+  const lost = est.ok === false;
+  stats.estimation = est;
+  if (lost) {
+    const age = est.age_s != null ? est.age_s : 0;
+    for (const id of ESTIMATE_READOUTS) {
+      document.querySelector(`.readout[data-of="${id}"]`)?.classList.add("stale");
+      setText(`${id}-age`, `last estimate ${age.toFixed(0)} s ago`);
+    }
+    let box = document.getElementById("estimation-banner");
+    if (!box) {
+      clearTimeout(backTimer);
+      box = el("div", { class: "alert-banner high", id: "estimation-banner", role: "alert" },
+        el("span", { class: "icon" }, "■"),
+        el("span", { class: "msg" }, el("b", {}, "Estimation stopped. "),
+          el("span", { id: "estimation-text" }, "")));
+      estBox.replaceChildren(box);
+    }
+    setText("estimation-text", `No ankle-torque estimate for ${age.toFixed(0)} s: the torque `
+      + "readouts and plots are frozen, the robot keeps running. The estimation worker "
+      + "restarts by itself; if it is not back within a minute, stop the robot.");
+  } else if (estimationLost) {
+    for (const id of ESTIMATE_READOUTS) {
+      document.querySelector(`.readout[data-of="${id}"]`)?.classList.remove("stale");
+      setText(`${id}-age`, "");
+    }
+    estBox.replaceChildren(el("div", { class: "status-line ok", id: "estimation-back",
+      role: "status" }, `Estimation back at ${new Date().toLocaleTimeString()}.`));
+    backTimer = setTimeout(() => estBox.replaceChildren(), 15000);
+  }
+  if (lost !== estimationLost) {
+    document.title = lost ? `■ Estimation stopped · ${baseTitle}` : (activeAlerts.size
+      ? `⚠ ALERT · ${baseTitle}` : baseTitle);
+  }
+  estimationLost = lost;
+}
+
 // ---- alerts ------------------------------------------------------------------------------
+// After IEC 60601-1-8: each alert has a priority (high red, medium yellow, low cyan); a
+// high-priority one latches: cleared, it stays in the banner until acknowledged. The log
+// keeps every alert, acknowledged or not.
 const activeAlerts = new Map(); // kind -> alert
+const latched = new Map();      // kind -> the cleared alert of a high-priority kind, unacked
 let unacked = false;
+const PRIORITY_RANK = { high: 3, medium: 2, low: 1 };
+//: what an alert kind is called in words (a worker's status lists only the kinds)
+const PLAIN = {
+  rom_dorsiflexion: "Ankle angle past the dorsiflexion limit",
+  rom_plantarflexion: "Ankle angle past the plantarflexion limit",
+  robot_torque: "Robot torque over the robot's limit",
+  active_torque: "Active torque over the subject's limit",
+  kv_limit: "K_v over the subject's limit",
+  stalled: "No samples from the robot",
+};
+const plainKind = (k) => PLAIN[k] || (k || "alert").replace(/_/g, " ").replace(/^./, (c) => c.toUpperCase());
 function onAlert(a) {
   stats.alerts.push(a);
   const kind = a.kind || "alert";
-  if (a.state === "cleared") activeAlerts.delete(kind);
-  else { activeAlerts.set(kind, a); unacked = true; }
+  const priority = a.priority || "high";
+  // estimation lost has its own banner, driven by the feed's state (showEstimation)
+  if (kind === "estimation_lost") { /* logged below only */ }
+  else if (a.state === "cleared") {
+    if (activeAlerts.has(kind) && priority === "high") latched.set(kind, a);
+    activeAlerts.delete(kind);
+  } else {
+    activeAlerts.set(kind, a);
+    latched.delete(kind);
+    unacked = true;
+  }
   const text = alertText(a);
   const log = document.querySelector("#alert-log tbody");
   if (log.querySelector(".muted")) log.replaceChildren();
-  log.prepend(el("tr", {}, el("td", {}, new Date((a.received || Date.now() / 1000) * 1000)
-    .toLocaleTimeString()), el("td", {}, el("span",
-    { class: `pill ${a.state === "cleared" ? "ok" : "bad"}` }, a.state || "raised")),
-  el("td", {}, text)));
-  while (log.children.length > 30) log.lastChild.remove();
+  log.prepend(el("tr", { "data-kind": kind, class: `prio-${priority}` },
+    el("td", {}, new Date((a.received || Date.now() / 1000) * 1000).toLocaleTimeString()),
+    el("td", {}, el("span", { class: `pill prio ${priority}` }, priority)),
+    el("td", {}, el("span", { class: `pill ${a.state === "cleared" ? "ok" : "bad"}` },
+      a.state || "raised")),
+    el("td", {}, text), el("td", { class: "acked muted" }, "")));
+  while (log.children.length > 50) log.lastChild.remove();
   renderBanner();
 }
 function alertText(a) {
   if (a.message) return a.message;
   const v = a.unit === "rad" ? `${fmt(a.value * DEG, 1)}° (limit ${fmt(a.limit * DEG, 0)}°)`
     : `${fmt(a.value, 1)} ${a.unit || ""} (limit ${fmt(a.limit, 0)} ${a.unit || ""})`;
-  return `${(a.kind || "alert").replace(/_/g, " ")}: ${v}`;
+  return `${plainKind(a.kind)}: ${v}`;
 }
 const baseTitle = document.title;
 function renderBanner() {
-  const show = activeAlerts.size > 0 || unacked;
+  const show = activeAlerts.size > 0 || latched.size > 0;
   banner.hidden = !show;
   document.title = activeAlerts.size ? `⚠ ALERT · ${baseTitle}` : baseTitle;
+  stats.banner = { active: [...activeAlerts.keys()], latched: [...latched.keys()], unacked };
   if (!show) return;
-  const list = [...activeAlerts.values()].map(alertText);
-  setText("alert-text", list.length ? `SAFETY ALERT — ${list.join(" · ")}`
-    : "Safety alert cleared — please acknowledge");
+  const all = [...activeAlerts.values(), ...latched.values()];
+  const top = all.reduce((p, a) => Math.max(p, PRIORITY_RANK[a.priority || "high"] || 3), 0);
+  const cls = top >= 3 ? "high" : top === 2 ? "medium" : "low";
+  banner.className = `alert-banner ${cls}${unacked ? "" : " acked"}`;
+  const parts = [...activeAlerts.values()].map(alertText)
+    .concat([...latched.values()].map((a) => `${plainKind(a.kind)} — cleared at ${
+      new Date((a.received || Date.now() / 1000) * 1000).toLocaleTimeString()}; acknowledge`));
+  setText("alert-text", parts.join(" · "));
+  document.getElementById("alert-ack").hidden = !unacked && latched.size === 0;
 }
 function acknowledge() {
   unacked = false;
+  latched.clear();
+  // the log keeps them, marked
+  for (const td of document.querySelectorAll("#alert-log td.acked")) {
+    if (!td.textContent) td.textContent = `acknowledged ${new Date().toLocaleTimeString()}`;
+  }
   renderBanner();
 }
 
@@ -449,7 +548,7 @@ function connect() {
     stats.connected = true;
     connPill.className = "conn pill ok";
     connPill.textContent = "● Live";
-    if (currentPhase) ws.send(JSON.stringify({ type: "phase", name: currentPhase }));
+    if (currentPhase && MAY_RUN) ws.send(JSON.stringify({ type: "phase", name: currentPhase }));
   };
   ws.onmessage = (ev) => {
     const m = JSON.parse(ev.data);
@@ -474,6 +573,7 @@ async function startRecording() {
     notice("Choose the subject before recording.");
     return;
   }
+  if (!(await profileOrNominal(Number(subjectSel.value)))) return;
   try {
     session = await api("/sessions", { method: "POST", body: {
       robot_id: robotFromPath, subject_id: Number(subjectSel.value),
@@ -508,57 +608,104 @@ async function stopRecording() {
     notice(`Could not stop recording: ${err.message}`);
   }
 }
+/** Whether to record: at once when the subject has a profile on this robot; else only once
+ *  the therapist confirms recording on the nominal model (named in the dialog). */
+async function profileOrNominal(subjectId) {
+  let versions = [];
+  try {
+    versions = items(await api(`/subjects/${subjectId}/profiles`, { params: { robot_id: robotFromPath } }));
+  } catch { return true; }   // the server decides; nothing to warn about
+  if (versions.length) return true;
+  const code = subjectCodes.get(subjectId) || `subject ${subjectId}`;
+  const dlg = el("dialog", { id: "nominal-dialog", class: "card" },
+    el("h2", {}, "No identified profile"),
+    el("p", {}, `${code} has no profile on ${robotFromPath}. This recording would estimate the `
+      + "ankle torque with the nominal model (a typical subject of this body mass and foot "
+      + "length), not with this subject's own stiffness, damping and gravity. Identify a "
+      + "profile on the subject's page first, or record on the nominal model."));
+  document.body.append(dlg);
+  return new Promise((resolve) => {
+    const done = (ok) => { dlg.close(); dlg.remove(); resolve(ok); };
+    dlg.append(el("div", { class: "row" },
+      el("button", { class: "primary", id: "nominal-go", onclick: () => done(true) },
+        "Record on the nominal model"),
+      el("button", { class: "ghost", id: "nominal-cancel", onclick: () => done(false) }, "Cancel")));
+    dlg.addEventListener("cancel", () => done(false));
+    dlg.showModal();
+  });
+}
+const subjectCodes = new Map();
 function renderRecording() {
   const on = !!session;
-  startBtn.disabled = on;
-  stopBtn.disabled = !on;
-  subjectSel.disabled = on;
-  estimatorSel.disabled = on;
+  const who = document.getElementById("rec-subject");
+  if (who) {
+    who.hidden = !on;
+    who.textContent = on ? ` · recording ${subjectCodes.get(session.subject_id)
+      || `subject ${session.subject_id}`}${session.profile_version ? ` (profile v${
+      session.profile_version})` : " (nominal model)"}` : "";
+  }
+  startBtn.disabled = on || !MAY_RUN;
+  stopBtn.disabled = !on || !MAY_RUN;
+  subjectSel.disabled = on || !MAY_RUN;
+  estimatorSel.disabled = on || !MAY_RUN;
+  if (!MAY_RUN) {
+    for (const c of [startBtn, stopBtn, subjectSel, estimatorSel, ...phaseButtons]) {
+      c.disabled = true;
+      c.title = READ_ONLY;
+    }
+  }
   recPill.className = `pill ${on ? "rec" : ""}`;
   recPill.textContent = on ? `● Recording session ${session.id}` : "Not recording";
   stats.session = session;
 }
 function sendWs(msg) {
-  if (ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify(msg));
+  if (MAY_RUN && ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify(msg));
 }
 let phaseErrorShown = false;
 let shownMode = null;
 /** The robot's reported state: the buttons show what it acknowledged (while recording), and
  *  the running phase metrics follow its mode. */
-let kvTouched = false;
-kvInput.addEventListener("input", () => { kvTouched = true; });
 function showController(s) {
   if (!s) return;
   // the box starts at the robot's K_v, until the therapist types one
-  if (!kvTouched && document.activeElement !== kvInput) kvInput.value = String(s.k_v_nm_per_rad);
+  gains.follow(s);
   if (s.accepts_commands) {
     for (const b of phaseButtons) {
       b.classList.toggle("current", !!session && b.dataset.phase === s.mode);
     }
     if (session) currentPhase = s.mode;
   }
-  if (s.mode !== shownMode && ws && ws.readyState === WebSocket.OPEN) {
+  if (MAY_RUN && s.mode !== shownMode && ws && ws.readyState === WebSocket.OPEN) {
     shownMode = s.mode;
     ws.send(JSON.stringify({ type: "phase", name: s.mode }));
   }
 }
 async function markPhase(name, { live = true } = {}) {
-  const kv = parseFloat(kvInput.value);
+  if (!MAY_RUN) return;
   if (robotCtl.accepts) {
-    // the robot is driven: its phases are stored from its own controller messages
-    await robotCtl.command({ mode: name, ...(Number.isFinite(kv) ? { k_v_nm_per_rad: kv } : {}) });
+    // the robot is driven: its phases are stored from its own controller messages; the
+    // mode goes with both gains (after a stop, the ones the therapist confirms)
+    const g = await gains.forPhase(name);
+    if (!g) return;
+    await robotCtl.command({ mode: name, ...gains.fields(g) });
+    gains.sent();
     return;
   }
+  const { k_v: kvVal, b_v: bv } = gains.values();
+  const kv = kvVal ?? NaN;
   currentPhase = name;
   for (const b of phaseButtons) b.classList.toggle("current", b.dataset.phase === name);
   // (at Start the live feed already carries the chosen phase over: live false)
-  if (live && ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify({ type: "phase", name }));
+  if (live && MAY_RUN && ws && ws.readyState === WebSocket.OPEN) {
+    ws.send(JSON.stringify({ type: "phase", name }));
+  }
   if (!session) return;
   if (robotCtl.state) {
     // the robot reports its own phases: the therapist's press stays a mark
     try {
       await api(`/sessions/${session.id}/marks`, { method: "POST", body: {
-        kind: "mark", label: `${name}${Number.isFinite(kv) ? ` (K_v ${kv})` : ""}`,
+        kind: "mark", label: `${name}${Number.isFinite(kv) ? ` (K_v ${kv}${
+          bv !== undefined ? `, B_v ${bv}` : ""})` : ""}`,
         t_s: stats.state?.last_t_s ?? undefined,
       } });
     } catch (err) {
@@ -568,7 +715,8 @@ async function markPhase(name, { live = true } = {}) {
   }
   try {
     await api(`/sessions/${session.id}/phases`, { method: "POST", body: {
-      mode: name, k_v: Number.isFinite(kv) ? kv : null,
+      mode: name, ...(Number.isFinite(kv) ? { k_v_nm_per_rad: kv } : {}),
+      ...(bv !== undefined ? { b_v_nm_s_per_rad: bv } : {}),
       t_s: stats.state?.last_t_s ?? undefined,
     } });
     // a stored phase takes away the error of an earlier one (it no longer holds)
@@ -600,11 +748,17 @@ async function loadChoices() {
     if (!robotFromPath) notice("No robot is online yet; this page will not update until one is.", "info");
   } catch { /* shown by the connection state */ }
   try {
-    const subjects = items(await api("/subjects"));
+    const subjects = items(await api("/subjects", { params: { limit: 1000 } }));
     for (const s of subjects) {
+      subjectCodes.set(s.id, s.code || `Subject ${s.id}`);
       subjectSel.append(el("option", { value: s.id }, s.code || `Subject ${s.id}`));
     }
     if (subjects.length === 1) subjectSel.value = subjects[0].id;
+    // the robot's subject: that of its last session (the live one first, below)
+    if (robotFromPath && subjects.length > 1) {
+      const last = items(await api("/sessions", { params: { robot_id: robotFromPath, limit: 1 } }))[0];
+      if (last && subjectCodes.has(last.subject_id)) subjectSel.value = last.subject_id;
+    }
   } catch (err) {
     if (err.status !== 401) notice(`Could not load subjects: ${err.message}`);
   }
@@ -612,7 +766,11 @@ async function loadChoices() {
     const active = items(await api("/sessions", { params: { robot_id: robotFromPath, status: "live" } }))
       .find((s) => (s.status === "live" || s.status === "recording" || !s.ended_at)
         && s.robot_id === robotFromPath);
-    if (active) { session = active; renderRecording(); }
+    if (active) {
+      session = active;
+      if (subjectCodes.has(active.subject_id)) subjectSel.value = active.subject_id;
+      renderRecording();
+    }
   } catch { /* no session list: fine */ }
 }
 renderRecording();
@@ -631,6 +789,9 @@ function showProfileCheck(pc) {
   }
   p.hidden = false;
   p.classList.toggle("bad", !pc.ok);
+  // a profile finding is a medium-priority alarm (IEC 60601-1-8): yellow, announced
+  p.classList.toggle("alarm-medium", !pc.ok);
+  if (pc.ok) p.removeAttribute("role"); else p.setAttribute("role", "alert");
   const text = pc.ok ? "Profile check: the robot and subject fit their profile."
     : `Profile check: ${pc.summary}.`;
   if (p.dataset.text === text) return;

@@ -42,6 +42,8 @@ const HEAD_TITLES = [undefined, undefined, undefined, E_TITLE, undefined, undefi
   "With a load cell: share of samples whose measured torque lies inside the 95 % interval "
   + "(about 95 % when the interval is calibrated)."];
 const head = el("div", { id: "head" });
+// the interruptions of the recording (estimation stopped, session interrupted), in words
+const interruptionsBox = el("ul", { id: "interruptions", class: "interruptions", hidden: "" });
 const plotsBox = el("div", { id: "plots" });
 const metricsBody = el("tbody", {});
 const slider = el("input", { type: "range", id: "cursor", min: "0", max: "1000", value: "0",
@@ -51,7 +53,7 @@ const rangeLabel = el("span", { id: "range", class: "muted" }, "");
 
 const btn = (id, label, fn, cls = "") => el("button", { id, class: cls, onclick: fn }, label);
 app.append(
-  head,
+  head, interruptionsBox,
   el("div", { class: "card controls", style: "margin-bottom:1rem" },
     btn("pan-left", "◀ Pan", () => pan(-0.5)), btn("pan-right", "Pan ▶", () => pan(0.5)),
     btn("zoom-in", "Zoom in", () => zoom(0.5)), btn("zoom-out", "Zoom out", () => zoom(2)),
@@ -84,6 +86,8 @@ const plotWidth = () => Math.max(400, plotsBox.clientWidth - 10);
 let full = null; // [t0, t1] of the session
 let view = null; // visible [t0, t1]
 let data = null; // columns of the visible range
+// the session's first sample time: the page shows times from it (0 s), as the report does
+let T0 = 0;
 let syncing = false;
 
 const line = (label, stroke, extra = {}) => ({ label, stroke, width: 1.4, points: { show: false },
@@ -107,12 +111,35 @@ const mk = (title, ylabel, series, extra = {}) => {
   const box = el("div", { class: "plot" });
   plotsBox.append(box);
   return new uPlot(timeOpts(title, plotWidth(), H, series, {
-    ylabel, ...extra, hooks,
+    ylabel, ...extra, hooks, tOffset: () => T0,
     cursor: { y: false, sync: { key: sync.key }, drag: { x: true, y: false, setScale: false } },
   }), [[], ...series.map(() => [])], box);
 };
+// the spans in which no ankle torque was estimated (the worker stopped), on every plot
+let gaps = [];
+stats.gapsDrawn = 0;
+const gapShade = {
+  hooks: {
+    drawClear: [(u) => {
+      const { ctx, bbox } = u;
+      const [xmin, xmax] = [u.scales.x.min, u.scales.x.max];
+      let drawn = 0;
+      ctx.save();
+      ctx.fillStyle = "rgba(200, 30, 30, 0.16)";
+      for (const [a, b] of gaps) {
+        if (b < xmin || a > xmax) continue;
+        const x0 = u.valToPos(Math.max(a, xmin), "x", true);
+        const x1 = u.valToPos(Math.min(b, xmax), "x", true);
+        ctx.fillRect(x0, bbox.top, Math.max(2, x1 - x0), bbox.height);
+        drawn++;
+      }
+      ctx.restore();
+      stats.gapsDrawn = Math.max(stats.gapsDrawn, drawn);
+    }],
+  },
+};
 const anglePlot = mk("Ankle angle and reference", "deg", [line("angle", COLORS.angle),
-  line("reference", COLORS.ref, { dash: [6, 4] })]);
+  line("reference", COLORS.ref, { dash: [6, 4] })], { plugins: [gapShade] });
 plotsBox.append(signCaption());
 // the spans held by friction in the visible range, and what the tests can see of the bands
 let spans = [];
@@ -120,7 +147,7 @@ stats.heldDrawn = { ankle: 0, parts: 0 };
 const shade = (name) => heldShade(() => spans, (n) => { stats.heldDrawn[name] = n; });
 const plots = [
   anglePlot,
-  mk("Robot torque", "N·m", [line("τ robot", COLORS.robot)]),
+  mk("Robot torque", "N·m", [line("τ robot", COLORS.robot)], { plugins: [gapShade] }),
   // the proven range (series 4, 5) drawn lighter around the 95 % interval (2, 3), under
   // the load cell's line
   mk("Estimated ankle torque (95 % interval band, proven range around it) and load cell",
@@ -189,7 +216,8 @@ let loadSerial = 0;
 async function setRange(r) {
   view = r ? [Math.max(full[0], r[0]), Math.min(full[1], r[1])] : full;
   const serial = ++loadSerial;
-  const params = { format: "json", max_points: Math.round(plotWidth()) };
+  // purpose "plot": drawing what is on screen is not an export (no audit row)
+  const params = { format: "json", max_points: Math.round(plotWidth()), purpose: "plot" };
   if (r) { params.t0 = view[0]; params.t1 = view[1]; }
   try {
     const resp = await api(`/sessions/${sessionId}/samples`, { params });
@@ -235,7 +263,8 @@ function draw() {
   });
   stats.range = view.slice();
   stats.points = t.length;
-  rangeLabel.textContent = `${fmt(view[0], 2)} – ${fmt(view[1], 2)} s · ${t.length} points`;
+  rangeLabel.textContent = `${fmt(view[0] - T0, 2)} – ${fmt(view[1] - T0, 2)} s · ${
+    t.length} points`;
   const tc = stats.cursor ?? view[0];
   moveCursor(Math.min(Math.max(tc, view[0]), view[1]), true);
 }
@@ -277,7 +306,7 @@ function moveCursor(t, fromSlider) {
   slider.value = String(Math.round(((t - view[0]) / (view[1] - view[0] || 1)) * 1000));
   const c = data;
   const v = (k) => (c[k] ? c[k][i] : null);
-  cursorLabel.textContent = `t = ${fmt(t, 3)} s · angle ${fmt(v("theta_rad") * DEG, 1)}° · ankle ${
+  cursorLabel.textContent = `t = ${fmt(t - T0, 3)} s · angle ${fmt(v("theta_rad") * DEG, 1)}° · ankle ${
     fmt(v("tau_ankle_nm"), 2)} N·m · passive ${fmt(v("tau_passive_nm"), 2)} N·m · active ${
     fmt(v("tau_active_nm"), 2)} N·m`;
   posePending = { theta_rad: v("theta_rad"), theta_ref_rad: v("theta_ref_rad"),
@@ -301,8 +330,12 @@ slider.addEventListener("input", () => {
   moveCursor(t, true);
 });
 
+/** JSON rows the export button asks for at most: a longer session (or zoomed range) is
+ *  decimated to this many (each bucket's min and max kept, spikes survive) and says so in
+ *  its "decimated" field; the CSV is always whole. */
+const JSON_EXPORT_POINTS = 200000;
 async function exportAs(format) {
-  const params = { format };
+  const params = { format, ...(format === "json" ? { max_points: JSON_EXPORT_POINTS } : {}) };
   if (view && full && (view[0] > full[0] || view[1] < full[1])) {
     // export what is on screen when zoomed, at full resolution
     params.t0 = view[0];
@@ -326,6 +359,37 @@ async function reportPdf() {
 }
 
 // ---- start -------------------------------------------------------------------------------
+/** Where the estimates stopped (``estimation_lost`` to ``estimation_back``, the live feed's
+ *  alarm) or the session was interrupted (to ``resumed``): a list and red spans on the plots. */
+function interruptionSpans(s) {
+  const ev = (s.events || []).slice().sort((a, b) => (a.t_s ?? 0) - (b.t_s ?? 0));
+  const end = s.last_sample_t_s ?? null;
+  const out = [];
+  for (const [start, stop, what] of [["estimation_lost", "estimation_back", "Estimation stopped"],
+    ["interrupted", "resumed", "Session interrupted"]]) {
+    let open = null;
+    for (const e of ev) {
+      if (e.kind === start && open == null) open = e;
+      else if (e.kind === stop && open != null) {
+        out.push({ what, a: open.t_s, b: e.t_s ?? open.t_s, gap: e.payload?.gap_s });
+        open = null;
+      }
+    }
+    if (open != null) out.push({ what, a: open.t_s, b: end ?? open.t_s, gap: null, open: true });
+  }
+  return out.filter((x) => x.a != null).sort((x, y) => x.a - y.a);
+}
+function showInterruptions(s) {
+  const list = interruptionSpans(s);
+  gaps = list.filter((x) => x.what === "Estimation stopped").map((x) => [x.a, Math.max(x.b, x.a)]);
+  stats.interruptions = list;
+  const t0 = s.first_sample_t_s ?? 0;
+  const box = document.getElementById("interruptions");
+  if (!box) return;
+  box.replaceChildren(...list.map((x) => el("li", {}, `${x.what} at ${fmt(x.a - t0, 1)} s${
+    x.open ? " (not back before the end)" : ` for ${fmt(x.gap ?? x.b - x.a, 1)} s`}`)));
+  box.hidden = list.length === 0;
+}
 function showMetrics(s) {
   const rows = (s.metrics || []).map((m) => el("tr", { class: m.label === "all" ? "current" : "" },
     el("td", {}, m.label === "all" ? "Whole session" : m.label ?? `phase ${m.phase_index}`),
@@ -355,16 +419,23 @@ function showMetrics(s) {
     // phases come from the robot's controller when it reported one (issue 14), else marks
     const fromRobot = (s.events || []).some((e) => e.kind === "controller");
     const phases = (s.phases || []).map((p) => `${p.mode}${p.k_v != null ? ` (K_v ${p.k_v}${
-      p.b_v != null ? `, B_v ${p.b_v}` : ""})` : ""} from ${fmt(p.t_start_s, 3)} s`);
+      p.b_v != null ? `, B_v ${p.b_v}` : ""})` : ""} from ${fmt(p.t_start_s - (s.first_sample_t_s
+      ?? 0), 3)} s`);
     head.replaceChildren(
       el("h1", {}, `Session #${s.id}`),
       el("p", { class: "sub" }, el("a", { href: `/subjects/${s.subject_id}` }, `Subject ${subject}`),
-        ` · robot ${s.robot_id} · ${s.estimator} · started ${fmtDate(s.started_at)} · `,
+        ` · robot ${s.robot_id} · ${s.estimator} · `,
+        // the model the torque was estimated with: a profile version, or the nominal model
+        el("span", { id: "profile-used" }, s.profile_version ? `profile v${s.profile_version}`
+          : "nominal model (no profile)"),
+        ` · started ${fmtDate(s.started_at)} · `,
         el("span", { class: `pill ${s.status === "completed" ? "ok" : "warn"}` }, s.status),
         phases.length ? ` · phases${fromRobot ? " (from the robot's controller)" : ""}: ${
           phases.join(", ")}` : ""));
     showMetrics(s);
+    showInterruptions(s);
     const t0 = s.first_sample_t_s ?? 0;
+    T0 = t0;
     const t1 = s.last_sample_t_s ?? t0 + 1;
     full = [t0, t1 > t0 ? t1 : t0 + 1];
     await setRange(null);

@@ -137,7 +137,9 @@ profileSel.addEventListener("change", () => {
 let progressRows = [];
 const PROGRESS = [
   ["peak_active_nm", "Active torque (peak)", "N·m", 1],
-  ["stiffness_nm_per_rad", "Passive stiffness", "N·m/rad", 1],
+  // measured in the session (its passive phases), as the reports give it; not the
+  // profile's parameter (empty for a session on the nominal model)
+  ["passive_stiffness_nm_per_rad", "Passive stiffness (measured)", "N·m/rad", 1],
   ["rom_rad", "Range of motion", "°", DEG],
   ["e_percent", E_LABEL, "%", 1],
 ];
@@ -162,7 +164,9 @@ function progressOf(resp) {
     out.push({
       session_id: sid, started_at: rs[0].started_at, date: rs[0].date,
       peak_active_nm: all ? num(all.peak_active_nm) : max("peak_active_nm"),
-      stiffness_nm_per_rad: num(rs[0].stiffness_nm_per_rad),
+      passive_stiffness_nm_per_rad: all && num(all.passive_stiffness_nm_per_rad) !== null
+        ? num(all.passive_stiffness_nm_per_rad)
+        : (vals("passive_stiffness_nm_per_rad")[0] ?? null),
       rom_rad: all ? num(all.rom_rad) : max("rom_rad"),
       e_percent: all ? num(all.e_percent) : mean("e_percent"),
     });
@@ -173,6 +177,7 @@ function progressOf(resp) {
 function showProgress(rows) {
   progressRows = rows;
   stats.progress = rows.length;
+  stats.progressRows = rows;
   progressBox.replaceChildren();
   if (!rows.length) {
     progressBox.append(el("p", { class: "muted" }, "No completed session yet."));
@@ -295,8 +300,9 @@ function showHead(s) {
   if (!canWrite) return;
   const mass = el("input", { id: "edit-body-mass", type: "number", step: "any",
     value: s.body_mass_kg ?? "" });
+  // in cm, as the summary shows it (the API takes metres)
   const foot = el("input", { id: "edit-foot-length", type: "number", step: "any",
-    value: s.foot_length_m ?? "" });
+    value: s.foot_length_m == null ? "" : String(Math.round(s.foot_length_m * 1000) / 10) });
   const side = el("select", { id: "edit-side" },
     ...["left", "right", "both", "none"].map((v) => el("option", { value: v }, v)));
   if (s.affected_side) side.value = s.affected_side;
@@ -305,7 +311,7 @@ function showHead(s) {
     hidden: true });
   const form = el("form", { id: "edit-subject", class: "controls card", hidden: true,
     style: "margin-bottom:1rem" },
-    el("label", {}, "Body mass (kg)", mass), el("label", {}, "Foot length (m)", foot),
+    el("label", {}, "Body mass (kg)", mass), el("label", {}, "Foot length (cm)", foot),
     el("label", {}, "Affected side", side), el("label", {}, "Notes", notes),
     el("button", { id: "save-subject", class: "primary", type: "submit" }, "Save"),
     el("button", { type: "button", onclick: () => { form.hidden = true; } }, "Cancel"), err);
@@ -315,7 +321,7 @@ function showHead(s) {
     err.hidden = true;
     const body = { notes: notes.value.trim(), affected_side: side.value };
     if (num(mass) !== null) body.body_mass_kg = num(mass);
-    if (num(foot) !== null) body.foot_length_m = num(foot);
+    if (num(foot) !== null) body.foot_length_m = num(foot) / 100;
     try {
       showHead(await api(`/subjects/${subjectId}`, { method: "PATCH", body }));
     } catch (e) {
