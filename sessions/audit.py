@@ -38,7 +38,21 @@ def entries(s: Session, limit: int = 100, offset: int = 0, *, username: str | No
     """Audit rows, newest first, optionally of one user (name), one action, one subject
     (its ``subject:ID`` row and those of its sessions, ``session:ID``) and a time range
     (``since <= at <= until``)."""
-    q = sa.select(AuditEntry)
+    q = _filtered(s, sa.select(AuditEntry), username, action, subject_id, since, until)
+    rows = s.scalars(q.order_by(AuditEntry.id.desc()).limit(limit).offset(offset)).all()
+    return [{"id": r.id, "at": r.at, "user_id": r.user_id, "username": r.username,
+             "action": r.action, "target": r.target, "detail": r.detail} for r in rows]
+
+
+def count(s: Session, *, username: str | None = None, action: str | None = None,
+          subject_id: int | None = None, since: datetime | None = None,
+          until: datetime | None = None) -> int:
+    """How many audit rows :func:`entries` pages through with the same filters."""
+    q = sa.select(sa.func.count()).select_from(AuditEntry)
+    return int(s.scalar(_filtered(s, q, username, action, subject_id, since, until)))
+
+
+def _filtered(s: Session, q, username, action, subject_id, since, until):
     if username:
         q = q.where(AuditEntry.username == username)
     if action:
@@ -52,9 +66,7 @@ def entries(s: Session, limit: int = 100, offset: int = 0, *, username: str | No
         ids = s.scalars(sa.select(SessionRow.id).where(SessionRow.subject_id == subject_id))
         q = q.where(AuditEntry.target.in_([f"subject:{subject_id}"]
                                           + [f"session:{i}" for i in ids]))
-    rows = s.scalars(q.order_by(AuditEntry.id.desc()).limit(limit).offset(offset)).all()
-    return [{"id": r.id, "at": r.at, "user_id": r.user_id, "username": r.username,
-             "action": r.action, "target": r.target, "detail": r.detail} for r in rows]
+    return q
 
 
 @dataclass(frozen=True)

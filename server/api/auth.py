@@ -10,6 +10,15 @@ from fastapi.security import OAuth2PasswordRequestForm
 from pydantic import BeforeValidator
 
 from server import deps, security, throttle
+from server.api.paging import (
+    DEFAULT_LIMIT,
+    PAGE_HEADERS,
+    PAGED,
+    Limit,
+    Offset,
+    page_of,
+    set_page_headers,
+)
 from server.api.schemas import (
     AuditPublic,
     Health,
@@ -142,17 +151,22 @@ def me(user: AnyUser, store: StoreDep) -> dict:
     return out
 
 
-@router.get("/robots", response_model=list[RobotPublic], tags=["robots"], responses=AUTH_ERRORS)
-def robots(user: RobotReader, store: StoreDep) -> list[dict]:
+@router.get("/robots", response_model=list[RobotPublic], tags=["robots"],
+            responses={**AUTH_ERRORS, **PAGED})
+def robots(user: RobotReader, store: StoreDep, request: Request, response: Response,
+           limit: Limit = DEFAULT_LIMIT, offset: Offset = 0) -> list[dict]:
     """Robots the store knows (registered when a session first runs on them)."""
-    return store.list_robots()
+    return page_of(request, response, store.list_robots(), limit, offset)
 
 
 @router.get("/audit", response_model=list[AuditPublic], tags=["users"],
             responses={**AUTH_ERRORS, 200: {"content": {"application/json": {},
-                                                        "text/csv": {}}}})
-def audit_log(user: AuditReader, store: StoreDep,
-              limit: Annotated[int, Query(ge=1, le=100_000)] = 100,
+                                                        "text/csv": {}},
+                                            "headers": PAGE_HEADERS}})
+def audit_log(user: AuditReader, store: StoreDep, request: Request, response: Response,
+              limit: Annotated[int, Query(ge=1, le=100_000, description=(
+                  "rows per page (default 100, at most 1000 as JSON, 100 000 as CSV); "
+                  "X-Total-Count and Link tell the rest"))] = 100,
               offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
               username: Annotated[str | None, Query(max_length=64)] = None,
               action: Annotated[str | None, Query(max_length=32)] = None,
@@ -168,6 +182,7 @@ def audit_log(user: AuditReader, store: StoreDep,
     filters = {"username": username, "action": action, "subject_id": subject_id,
                "since": since, "until": until}
     out = store.audit_entries(limit, offset, **filters)
+    set_page_headers(request, response, store.audit_count(**filters), limit, offset)
     store.audit(user, "read" if format == "json" else "export", "audit",
                 {"count": len(out), "offset": offset,
                  **{k: str(v) for k, v in filters.items() if v is not None}})

@@ -64,3 +64,11 @@ def set_page_headers(request: Request, response: Response, total: int, limit: in
     response.headers["Link"] = page_links(request.url.path,
                                           list(request.query_params.multi_items()),
                                           int(total), limit, offset)
+
+
+def page_of(request: Request, response: Response, rows: list, limit: int, offset: int
+            ) -> list:
+    """One page of a list the store gives whole (a few rows: users, robots, a subject's
+    profile versions, a robot's checks), with the same headers as the paged queries."""
+    set_page_headers(request, response, len(rows), limit, offset)
+    return rows[offset:offset + limit]

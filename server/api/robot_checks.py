@@ -17,11 +17,12 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, status
+from fastapi import APIRouter, Request, Response, status
 from pydantic import Field
 
 from estimation.errors import TalusInputError
 from estimation.identify.robot_check import SIMULATED_ASYMMETRY, SIMULATED_FRICTION_SCALE
+from server.api.paging import DEFAULT_LIMIT, PAGED, Limit, Offset, page_of
 from server.api.schemas import LOGIN_RESPONSES, In, Message, Out, RobotId, body_int
 from server.deps import RobotReader, SessionRunner, StoreDep
 from sessions.errors import StoreInputError
@@ -85,7 +86,9 @@ def run_check(robot_id: RobotId, body: RobotCheckRun, user: SessionRunner,
     return store.add_robot_check(robot_id, result, "simulated", by=user)
 
 
-@router.get("/{robot_id}/checks", response_model=list[RobotCheckPublic])
-def list_checks(robot_id: RobotId, user: RobotReader, store: StoreDep) -> list[dict[str, Any]]:
+@router.get("/{robot_id}/checks", response_model=list[RobotCheckPublic], responses=PAGED)
+def list_checks(robot_id: RobotId, user: RobotReader, store: StoreDep, request: Request,
+                response: Response, limit: Limit = DEFAULT_LIMIT, offset: Offset = 0
+                ) -> list[dict[str, Any]]:
     """The robot's checks, oldest first (empty if it has none)."""
-    return store.list_robot_checks(robot_id)
+    return page_of(request, response, store.list_robot_checks(robot_id), limit, offset)

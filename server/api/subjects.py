@@ -9,7 +9,7 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, File, Form, HTTPException, Query, Request, UploadFile, status
 from fastapi.responses import Response
 
-from server.api.paging import DEFAULT_LIMIT, PAGED, Limit, Offset, set_page_headers
+from server.api.paging import DEFAULT_LIMIT, PAGED, Limit, Offset, page_of, set_page_headers
 from server.api.schemas import (
     LOCATION_HEADER,
     LOGIN_RESPONSES,
@@ -69,11 +69,13 @@ def update_subject(subject_id: SubjectId, body: SubjectUpdate, user: PatientWrit
     return store.update_subject(subject_id, changes, by=user)
 
 
-@router.get("/{subject_id}/profiles", response_model=list[ProfilePublic], responses=NOT_FOUND)
+@router.get("/{subject_id}/profiles", response_model=list[ProfilePublic],
+            responses={**NOT_FOUND, **PAGED})
 def list_profiles(subject_id: SubjectId, user: PatientReader, store: StoreDep,
-                  robot_id: RobotId | None = None) -> list[dict]:
+                  request: Request, response: Response, robot_id: RobotId | None = None,
+                  limit: Limit = DEFAULT_LIMIT, offset: Offset = 0) -> list[dict]:
     """Every profile version of the subject (optionally on one robot), oldest first."""
-    out = store.list_profiles(subject_id, robot_id)
+    out = page_of(request, response, store.list_profiles(subject_id, robot_id), limit, offset)
     store.audit(user, "read", f"subject:{subject_id}", {"profiles": len(out)})
     return out
 
@@ -89,10 +91,11 @@ def latest_profile(subject_id: SubjectId, robot_id: RobotId, user: PatientReader
 
 
 @router.get("/{subject_id}/profiles/{robot_id}/versions", response_model=list[ProfilePublic],
-            responses=NOT_FOUND)
+            responses={**NOT_FOUND, **PAGED})
 def profile_versions(subject_id: SubjectId, robot_id: RobotId, user: PatientReader,
-                     store: StoreDep) -> list[dict]:
-    out = store.list_profiles(subject_id, robot_id)
+                     store: StoreDep, request: Request, response: Response,
+                     limit: Limit = DEFAULT_LIMIT, offset: Offset = 0) -> list[dict]:
+    out = page_of(request, response, store.list_profiles(subject_id, robot_id), limit, offset)
     store.audit(user, "read", f"subject:{subject_id}", {"profiles": len(out)})
     return out
 

@@ -4,9 +4,10 @@ admin keeps the role (409), so an admin cannot lock the clinic out."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter, status
+from fastapi import APIRouter, Request, Response, status
 
 from server import security
+from server.api.paging import DEFAULT_LIMIT, PAGED, Limit, Offset, page_of
 from server.api.schemas import (
     LOGIN_RESPONSES,
     Message,
@@ -24,9 +25,10 @@ router = APIRouter(prefix="/users", tags=["users"], responses=LOGIN_RESPONSES)
 UserId = RowId
 
 
-@router.get("", response_model=list[UserPublic])
-def list_users(user: UserAdmin, store: StoreDep) -> list[dict]:
-    out = store.list_users()
+@router.get("", response_model=list[UserPublic], responses=PAGED)
+def list_users(user: UserAdmin, store: StoreDep, request: Request, response: Response,
+               limit: Limit = DEFAULT_LIMIT, offset: Offset = 0) -> list[dict]:
+    out = page_of(request, response, store.list_users(), limit, offset)
     store.audit(user, "read", "users", {"count": len(out)})
     return out
 

@@ -38,6 +38,11 @@ class UsersMixin(StoreBase):
         with self.read() as s:
             return audit.entries(s, limit, offset, **filters)
 
+    def audit_count(self, **filters: Any) -> int:
+        """Rows :meth:`audit_entries` pages through with the same ``filters``."""
+        with self.read() as s:
+            return audit.count(s, **filters)
+
     # -- users ----------------------------------------------------------------------------
 
     def create_user(self, username: str, password_hash: str, role: str) -> dict[str, Any]:

@@ -47,7 +47,7 @@ function usersPage() {
 
   async function load() {
     try {
-      const users = items(await api("/users"));
+      const users = items(await api("/users", { params: { limit: 1000 } }));
       stats.rows = users.length;
       tbody.replaceChildren(...users.map(userRow));
       stats.loads++;
@@ -198,7 +198,7 @@ function auditPage() {
 
   (async () => {
     try {
-      for (const u of items(await api("/users"))) {
+      for (const u of items(await api("/users", { params: { limit: 1000 } }))) {
         user.append(el("option", { value: u.username }, u.username));
       }
       for (const s of items(await api("/subjects", { params: { limit: 1000 } }))) {

@@ -613,7 +613,7 @@ async function stopRecording() {
 async function profileOrNominal(subjectId) {
   let versions = [];
   try {
-    versions = items(await api(`/subjects/${subjectId}/profiles`, { params: { robot_id: robotFromPath } }));
+    versions = items(await api(`/subjects/${subjectId}/profiles`, { params: { robot_id: robotFromPath, limit: 1000 } }));
   } catch { return true; }   // the server decides; nothing to warn about
   if (versions.length) return true;
   const code = subjectCodes.get(subjectId) || `subject ${subjectId}`;

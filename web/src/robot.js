@@ -68,7 +68,8 @@ function render(checks) {
 
 async function load() {
   try {
-    render(await api(`/robots/${encodeURIComponent(robotId)}/checks`));
+    render(await api(`/robots/${encodeURIComponent(robotId)}/checks`,
+      { params: { limit: 1000 } }));
   } catch (err) {
     notice(`Cannot read the robot checks: ${err.message}`);
   }

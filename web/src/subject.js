@@ -338,7 +338,7 @@ function showHead(s) {
 // ---- start -------------------------------------------------------------------------------
 async function loadProfiles() {
   try {
-    profiles = items(await api(`/subjects/${subjectId}/profiles`));
+    profiles = items(await api(`/subjects/${subjectId}/profiles`, { params: { limit: 1000 } }));
     stats.profiles = profiles.length;
     profileSel.replaceChildren(...profiles.slice().reverse().map((p) => el("option",
       { value: p.id }, `v${p.version} · ${p.robot_id} · ${p.source || ""}`)));

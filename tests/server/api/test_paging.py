@@ -193,3 +193,36 @@ def test_a_bound_broken_is_given_with_the_problem(client, auth, new_code):
     (d,) = r.json()["detail"]
     assert d["loc"] == ["body", "foot_length_m"] and d["ctx"] == {"lt": 0.4}
     assert "input" not in d and "3.0" not in r.text
+
+
+def test_every_list_pages_the_same_way(client, auth, five_sessions):
+    """Every list the API answers (found from its own OpenAPI document, so a new list cannot
+    be forgotten) takes ``limit``/``offset``, documents its headers and says its total and
+    its pages."""
+    doc = client.get("/openapi.json").json()
+    values = {"subject_id": str(five_sessions["subject_id"]), "robot_id": "robot-pg"}
+    lists = []
+    for path, ops in doc["paths"].items():
+        op = ops.get("get")
+        ok = (op or {}).get("responses", {}).get("200", {})
+        schema = ok.get("content", {}).get("application/json", {}).get("schema", {})
+        if schema.get("type") != "array":
+            continue
+        params = {p["name"] for p in op.get("parameters", [])}
+        assert {"limit", "offset"} <= params, path
+        assert {"X-Total-Count", "Link"} <= set(ok.get("headers", {})), path
+        for name, value in values.items():
+            path = path.replace("{" + name + "}", value)
+        assert "{" not in path, f"no value for a parameter of {path}"
+        lists.append(path)
+    assert len(lists) >= 8, lists
+    for path in lists:
+        full = client.get(path, headers=auth["admin"])
+        assert full.status_code == 200, (path, full.text)
+        total = int(full.headers["X-Total-Count"])
+        assert total >= len(full.json())
+        one = client.get(path, params={"limit": 1, "offset": 0}, headers=auth["admin"])
+        assert one.status_code == 200 and len(one.json()) == min(1, total), path
+        links = _links(one)
+        assert "first" in links and "last" in links, (path, one.headers.get("Link"))
+        assert ("next" in links) == (total > 1), path
