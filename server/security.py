@@ -72,12 +72,15 @@ def needs_rehash(password_hash: str) -> bool:
 
 
 def create_token(settings: Settings, user_id: int, role: str,
-                 expires_in_s: float | None = None, version: int = 0) -> str:
-    """A signed token; ``version`` is the user's token version (``ver``: revocation)."""
+                 expires_in_s: float | None = None, version: int = 0,
+                 auth_time: int | None = None) -> str:
+    """A signed token; ``version`` is the user's token version (``ver``: revocation),
+    ``auth_time`` when its chain of refreshes began with a password (now if None)."""
     now = int(time.time())
     ttl = settings.token_expire_minutes * 60 if expires_in_s is None else expires_in_s
     claims = {"sub": str(user_id), "role": role, "iat": now, "exp": now + int(ttl),
-              "iss": ISSUER, "jti": uuid.uuid4().hex, "ver": int(version)}
+              "iss": ISSUER, "jti": uuid.uuid4().hex, "ver": int(version),
+              "auth_time": int(now if auth_time is None else auth_time)}
     return jwt.encode(claims, settings.secret_key.get_secret_value(),
                       algorithm=settings.jwt_algorithm)
 

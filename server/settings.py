@@ -39,6 +39,10 @@ class Settings(BaseSettings):
     data_dir: Path | None = None
     database_url: str | None = None
     token_expire_minutes: float = Field(60.0, gt=0, le=7 * 24 * 60)
+    #: How long after its password login a token may still be refreshed
+    #: (``POST /auth/refresh``): a long export or a coordinator's script keeps going
+    #: without re-sending the password, and a stolen token dies by this time at the latest.
+    session_max_hours: float = Field(12.0, gt=0, le=30 * 24)
     #: Largest JSON request body; larger ones get a 422 naming ``body``.
     max_body_bytes: int = Field(256 * 1024, gt=0)
     #: Largest identification recording upload (CSV, possibly gzipped).

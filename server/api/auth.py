@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from datetime import datetime
 from typing import Annotated, Literal
 
@@ -109,6 +110,33 @@ def logout(body: Logout, user: AnyUser, store: StoreDep, settings: SettingsDep) 
                                                                                    owner):
         store.revoke_tokens(owner["id"], by=user, reason="logout")
     return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+@router.post("/auth/refresh", response_model=Token, tags=["auth"], responses=AUTH_ERRORS)
+def refresh(user: AnyUser, store: StoreDep, settings: SettingsDep,
+            token: Annotated[str | None, Depends(deps.oauth2_scheme)]) -> Token:
+    """A new token for the bearer of a valid one (not expired, not revoked, the account
+    enabled), with the account's current role: a long export or a script refreshes before
+    its token expires instead of sending the password again. Up to ``session_max_hours``
+    (default 12) after the password login that began the chain; then 401, log in again.
+    A logout or a password change revokes the whole chain. Audited (``refresh``)."""
+    try:
+        claims = security.decode_token(settings, token or "")   # AnyUser checked it
+    except security.TokenError:     # the dashboard's cookie: its page logs in again
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED,
+                            detail="send the token to refresh as Authorization: Bearer",
+                            headers={"WWW-Authenticate": "Bearer"}) from None
+    began = claims.get("auth_time", claims["iat"])
+    if not isinstance(began, int) or time.time() - began > settings.session_max_hours * 3600:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED,
+                            detail=f"this login is over {settings.session_max_hours:g} h old: "
+                                   "log in again with the password",
+                            headers={"WWW-Authenticate": "Bearer"})
+    account = store.get_user(user.id)
+    store.audit(user, "refresh", f"user:{user.id}", {"login_age_s": int(time.time() - began)})
+    return Token(access_token=security.create_token(
+        settings, user.id, account["role"], version=account.get("token_version", 0),
+        auth_time=began), token_type="bearer", expires_in=int(settings.token_expire_minutes * 60))
 
 
 @router.post("/auth/password", response_model=Token, tags=["auth"],
