@@ -69,9 +69,15 @@ def test_schema_violating_requests_are_refused(client, auth, session):
 
 def test_schema_valid_requests_are_accepted(client, auth, session, store, app):
     r = client.get(f"/api/v1/sessions/{session['id']}/samples",
+                   params={"t0": -1e9, "t1": 999999999.0, "max_points": 2},
+                   headers=auth["clinician"])
+    assert r.status_code == 200                      # the widest range the schema allows
+    # an end before the start is no interval: a 422 naming t1 (the schema cannot say it,
+    # the route's description does)
+    r = client.get(f"/api/v1/sessions/{session['id']}/samples",
                    params={"t0": 999999999.0, "t1": -1e9, "max_points": 2},
                    headers=auth["clinician"])
-    assert r.status_code == 200                      # an empty interval, not a 422
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "t1"
     schema = app.openapi()["components"]["schemas"]
     # what the schema allows the route takes, what it refuses it does not allow
     assert "null" not in str(schema["SubjectUpdate"]["properties"]["affected_side"])

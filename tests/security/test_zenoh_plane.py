@@ -95,7 +95,7 @@ def test_every_command_leaves_an_audit_row_with_the_robots_answer(client, auth, 
               {"v": 1, "protocol": "no-such-protocol"}, {"v": 1, "stop": True}]
     codes = [client.post(f"/api/v1/robots/{ROBOT}/command", headers=auth["therapist"],
                          json=b).status_code for b in bodies]
-    assert codes == [200, 200, 422, 200]
+    assert codes == [200, 200, 409, 200]      # the robot's own refusal: a conflict
     rows = _commands(store)[: len(_commands(store)) - before]
     assert len(rows) == 4
     by_command = {tuple(sorted(r["detail"]["command"])): r for r in rows}

@@ -183,7 +183,7 @@ function auditPage() {
       const trs = rows.map((r) => el("tr", { "data-action": r.action },
         el("td", {}, fmtDate(r.at)), el("td", { class: "who" }, r.username),
         el("td", { class: "what" }, r.action), el("td", { class: "target" }, r.target),
-        el("td", { class: "muted small" },
+        el("td", { class: "muted small detail" },
           Object.keys(r.detail || {}).length ? JSON.stringify(r.detail) : "")));
       if (append) tbody.append(...trs);
       else tbody.replaceChildren(...(trs.length ? trs

@@ -24,6 +24,7 @@ X = "/api/v1/sessions/{session_id}"
 MATRIX = {
     ("GET", "/api/v1/auth/me"): ALL,
     ("POST", "/api/v1/auth/password"): ALL,
+    ("POST", "/api/v1/auth/refresh"): ALL,
     ("POST", "/api/v1/auth/logout"): ALL,
     ("GET", "/api/v1/robots"): ALL,
     ("GET", "/api/v1/robots/controllers"): ALL,
