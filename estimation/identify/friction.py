@@ -331,6 +331,10 @@ def identify_friction(t_s: np.ndarray, theta_rad: np.ndarray, theta_dot_rad_s: n
     tau_ramp = m * t + c0
     sigma_tau = float(np.std(tau[:k_break] - tau_ramp[:k_break])) if k_break > 2 else 0.0
     static = float(m * t_b + c0)
+    if other is not None:
+        # the known torques (gravity) at breakaway are not friction: eq. 3.11 reads the
+        # static friction as what the ramp applies beyond them
+        static -= float(other[k_break])
     static_se = math.hypot(m * se_tb, sigma_tau) + m * dt
 
     coulomb_naive = m * b / a + c0          # eq. 3.10: b m / a (plus the ramp's offset)

@@ -111,11 +111,21 @@ def _ramp(t, theta, w, tau, profile: Profile) -> DirectionFriction:
     far = np.flatnonzero(np.abs(theta - theta[0]) > RAMP_TRAVEL_RAD)
     if far.size:
         t, theta, w, tau = (a[:far[0]] for a in (t, theta, w, tau))
-    other = gravity_torque_nm(theta, profile.gravity) + profile.damping_nm_s_per_rad * w
+    # the robot's damping B and the viscous friction are one term of the ramp's equation
+    # (``(B + tau_v) theta_d``): fitted together, B taken off after, so the transient's
+    # time constant the fit waits out is the true ``I / (B + tau_v)``, not ``I / tau_v``
+    # (ten times longer on a robot with a tenth of the thesis's friction)
+    other = gravity_torque_nm(theta, profile.gravity)
     fit = identify_friction(t, theta, w, tau, inertia_kg_m2=profile.inertia_kg_m2,
                             inertia_source="profile", tau_other_nm=other,
                             stick_velocity_rad_s=profile.friction.stick_velocity_rad_s)
-    return DirectionFriction(fit.static_nm, fit.coulomb_nm, fit.viscous_nm_s_per_rad,
+    viscous = fit.viscous_nm_s_per_rad - profile.damping_nm_s_per_rad
+    if not viscous > 0.0:
+        raise IdentificationError(f"the ramp's viscous term {fit.viscous_nm_s_per_rad:.3g} "
+                                  f"N m s/rad is not above the robot's damping "
+                                  f"{profile.damping_nm_s_per_rad:.3g}: no viscous friction "
+                                  "left")
+    return DirectionFriction(fit.static_nm, fit.coulomb_nm, viscous,
                              fit.static_se_nm, fit.coulomb_se_nm, fit.viscous_se_nm_s_per_rad)
 
 

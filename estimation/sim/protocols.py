@@ -146,12 +146,33 @@ ROBOT_CHECK_RAMP_S = 2.2
 ROBOT_CHECK_SWEEP = Reference("sine", 0.5, 0.05, -0.17)
 
 
-def _robot_check() -> Protocol:
+#: The ramp's slope suits the robot's friction: the joint breaks away this long into each
+#: ramp (5 N m/s on the thesis's 3.88 N m of static friction and the foot-plate's 0.125 N m
+#: of gravity), so the velocity line after it is as long on a weak friction as on a strong
+#: one; a tenth of the thesis's friction gets 0.64 N m/s, whose 1.4 N m span before the
+#: far stop still reads as a ramp through the torque's noise. Slopes allowed in a command:
+ROBOT_CHECK_BREAKAWAY_S = 0.8
+ROBOT_CHECK_RAMP_RANGE_NM_PER_S = (0.2, 10.0)
+
+
+def robot_check_ramp(static_nm: float, gravity_nm: float) -> float:
+    """The ramp slope, N m/s, for a robot of static friction ``static_nm`` (its last
+    check, else its profile) and foot-plate gravity torque ``gravity_nm``."""
+    lo, hi = ROBOT_CHECK_RAMP_RANGE_NM_PER_S
+    m = (abs(static_nm) + abs(gravity_nm)) / ROBOT_CHECK_BREAKAWAY_S
+    return float(min(max(m, lo), hi)) if math.isfinite(m) else ROBOT_CHECK_RAMP_NM_PER_S
+
+
+def robot_check_protocol(ramp_nm_per_s: float = 5.0) -> Protocol:
     """The daily robot check: the robot alone, before the patient is strapped in (the bare
-    foot-plate): a friction ramp each way from a park angle near each stop, then a slow
-    gravity sweep over the range."""
+    foot-plate): a friction ramp each way (``ramp_nm_per_s``, see :func:`robot_check_ramp`)
+    from a park angle near each stop, then a slow gravity sweep over the range."""
     lo, hi = ROBOT_CHECK_PARK_RAD
-    m = ROBOT_CHECK_RAMP_NM_PER_S
+    m = float(ramp_nm_per_s)
+    rlo, rhi = ROBOT_CHECK_RAMP_RANGE_NM_PER_S
+    if not (math.isfinite(m) and rlo <= m <= rhi):
+        raise ProtocolError(f"ramp_nm_per_s must be in {rlo:g}..{rhi:g} N m/s, got "
+                            f"{ramp_nm_per_s!r}")
     return Protocol(
         "robot-check", "mockup",
         (Phase("park-low", 1.5, 90.0, 5.0, Reference("constant", offset_rad=lo), "passive"),
@@ -180,7 +201,7 @@ def _builtin() -> dict[str, Protocol]:
         "friction-check", "mockup", _sine_phases([("1", 12.0, 90.0, 5.0, "passive")]),
         "friction check (fig. 8): 10 deg 0.25 Hz sine, K_v 90, B_v 5, foot-plate only",
         spring_stiffness_nm_per_rad=0.0)
-    p["robot-check"] = _robot_check()
+    p["robot-check"] = robot_check_protocol(ROBOT_CHECK_RAMP_NM_PER_S)
     p["identification"] = _identification("ankle")
     p["mockup-identification"] = _identification("mockup")
     p["identification-friction"] = Protocol(

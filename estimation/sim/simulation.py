@@ -136,6 +136,9 @@ class Simulation:
         self._manual = False          # under commanded (manual) control
         self._ref_origin = 0          # sample at which the reference's time is 0
         self._manual_rng = np.random.default_rng([self.seed, 14])
+        #: While a robot-alone protocol runs: (protocol, subject, plant, kernel params) of
+        #: the subject to go back to.
+        self._home: tuple | None = None
         self._ff_gain0: float | None = None
         self._n_seg = self._n_protocol
         self._sched = self._schedule()
@@ -207,12 +210,16 @@ class Simulation:
         new = ControllerState(self._k, self._k * self.dt_s, new_mode, kv, bv, None, new_mode)
         C.check_torque_limit(new_mode, kv, bv, self._manual_ref_rad(new_mode),
                              *self._present_motion(), limit_nm=self.plant.max_torque_nm)
+        if self._home is not None:
+            self._go_home()
         self._begin_manual(new)
         return self._set_current(new)
 
     def stop(self) -> ControllerState:
         """Controller off (mode ``idle``, no torque) from the next sample on; always taken."""
         new = ControllerState(self._k, self._k * self.dt_s, "idle", 0.0, 0.0, None, "idle")
+        if self._home is not None:
+            self._go_home()
         self._begin_manual(new)
         return self._set_current(new)
 
@@ -223,18 +230,28 @@ class Simulation:
             proto = load_protocol(protocol)
         except ProtocolError as exc:
             raise ControllerError(C.FIELD_PROTOCOL, f"{C.FIELD_PROTOCOL}: {exc}") from None
-        if proto.setup != self.protocol.setup:
+        home = self._home[0] if self._home is not None else self.protocol
+        subject = self._home[1] if self._home is not None else self.subject
+        alone = robot_alone(proto) and subject is not None
+        if proto.setup != home.setup and not alone:
             raise ControllerError(C.FIELD_PROTOCOL,
                                   f"{C.FIELD_PROTOCOL} {proto.name!r} is for the {proto.setup} "
-                                  f"set-up; this robot is the {self.protocol.setup}")
+                                  f"set-up; this robot is the {home.setup}")
         n = int(round(proto.duration_s / self.dt_s))
         if n < 1:
             raise ControllerError(C.FIELD_PROTOCOL, "the protocol is shorter than one sample")
         ph = proto.phases[0]
         mode = phase_mode(ph)
         kv, bv = (ph.kv_nm_per_rad, ph.bv_nm_s_per_rad) if ph.controller else (0.0, 0.0)
-        C.check_torque_limit(mode, kv, bv, ph.reference.offset_rad, *self._present_motion(),
-                             limit_nm=self.plant.max_torque_nm)
+        if not alone:
+            # (the robot alone parks the bare foot-plate near a stop, saturating as the
+            # offline check does: no subject is on the plate to be hurt by it)
+            C.check_torque_limit(mode, kv, bv, ph.reference.offset_rad,
+                                 *self._present_motion(), limit_nm=self.plant.max_torque_nm)
+        if self._home is not None:
+            self._go_home()
+        if alone:
+            self._leave_subject()
         self.protocol = proto
         self._n_protocol = n
         self._pass = 0
@@ -248,6 +265,9 @@ class Simulation:
         parts = []
         while n > 0:
             if self._pos >= self._n_seg:
+                if self._home is not None and not self._manual:
+                    self.stop()         # the robot-alone protocol ended: the subject, idle
+                    continue
                 if self._manual:
                     self._begin_manual(self._current)
                 elif self.loop:
@@ -274,6 +294,24 @@ class Simulation:
     def run_all(self) -> dict[str, np.ndarray]:
         """The rest of the current pass (the whole protocol for a fresh simulation)."""
         return self.step(self._n_seg - self._pos)
+
+    # --- internals: the robot alone (the daily robot check) ----------------------------
+    def _leave_subject(self) -> None:
+        """The subject's foot off the plate: the bare foot-plate's inertia, damping and
+        gravity with this robot's own friction, no subject torque, until :meth:`_go_home`."""
+        self._home = (self.protocol, self.subject, self.plant, self._p)
+        bare = replace(mockup_plant(0.0), friction=self.plant.friction,
+                       friction_asymmetry=self.plant.friction_asymmetry,
+                       stribeck_velocity_rad_s=self.plant.stribeck_velocity_rad_s,
+                       max_torque_nm=self.plant.max_torque_nm)
+        self.subject, self.plant = None, bare
+        self._p = self._params()
+
+    def _go_home(self) -> None:
+        """Back to the subject (the protocol it ran, its plant) after the robot alone."""
+        self.protocol, self.subject, self.plant, self._p = self._home
+        self._n_protocol = int(round(self.protocol.duration_s / self.dt_s))
+        self._home = None
 
     # --- internals: controller --------------------------------------------------------
     def _set_current(self, state: ControllerState) -> ControllerState:
@@ -379,6 +417,13 @@ class Simulation:
         self._pos = b
         self._k += m
         return cols
+
+
+def robot_alone(protocol: Protocol) -> bool:
+    """Whether ``protocol`` runs the robot alone (the bare foot-plate, no spring: the
+    daily robot check), which a robot with a subject can run too, before the patient is
+    strapped in."""
+    return protocol.setup == "mockup" and protocol.spring_stiffness_nm_per_rad == 0.0
 
 
 @dataclass

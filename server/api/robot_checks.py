@@ -2,9 +2,14 @@
 
 ``POST /api/v1/robots/{robot_id}/checks`` runs the check (protocol ``robot-check``: friction
 ramps both ways and a gravity sweep, the robot alone, before the patient is strapped in) on
-the simulated robot, ``{"simulate": {...}}``, and answers ``201`` with the new check
+the offline simulated robot, ``{"simulate": {...}}``, and answers ``201`` with the new check
 version: the friction each way with its uncertainty, the gravity torque and the difference
-from the last check. A real robot's recorded run of the protocol is checked and stored by
+from the last check. ``{"on_robot": true}`` runs it on the streaming robot itself
+(:mod:`server.live.check_run`): ``202`` with the run's progress at once (the check takes
+about a minute), to follow on ``GET .../checks/run`` until ``status`` is ``done`` (``check``:
+the new version, source ``robot``) or ``failed`` (``error``; nothing stored); ``409`` while
+a session is recording on the robot or a check already runs on it, or when no robot
+answers; ``422`` if the robot refuses. Every start is audited (``robot_check_start``). A real robot's recorded run of the protocol is checked and stored by
 ``talus robot-check REC.csv --robot ID`` on the clinic's server. ``GET .../checks`` is the
 robot's history, oldest first.
 
@@ -17,8 +22,9 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, status
-from pydantic import Field
+from fastapi import APIRouter, Request, status
+from fastapi.responses import JSONResponse
+from pydantic import Field, model_validator
 
 from estimation.errors import TalusInputError
 from estimation.identify.robot_check import SIMULATED_ASYMMETRY, SIMULATED_FRICTION_SCALE
@@ -41,10 +47,33 @@ class SimulatedRobot(In):
 
 
 class RobotCheckRun(In):
-    """Run the check on the simulated robot."""
+    """Run the check on an offline simulated robot (``simulate``) or on the streaming
+    robot itself (``on_robot: true``)."""
 
     v: Literal[1] = 1
-    simulate: SimulatedRobot
+    simulate: SimulatedRobot | None = None
+    on_robot: Literal[True] | None = None
+
+    @model_validator(mode="after")
+    def _one(self) -> RobotCheckRun:
+        if (self.simulate is None) == (self.on_robot is None):
+            raise ValueError("give simulate or on_robot: true (one of them)")
+        return self
+
+
+class CheckRunPublic(Out):
+    """A robot check running on the robot: ``status`` starting, running, done or failed;
+    ``phase`` the robot's; ``check`` the new version once done; ``error`` why it failed."""
+
+    robot_id: str
+    status: str
+    phase: str | None
+    error: str | None
+    check: dict[str, Any] | None
+    ramp_nm_per_s: float
+    duration_s: float
+    elapsed_s: float
+    fraction: float
 
 
 class RobotCheckPublic(Out):
@@ -70,11 +99,18 @@ def _analyse(columns) -> dict[str, Any]:
 
 
 @router.post("/{robot_id}/checks", response_model=RobotCheckPublic,
-             status_code=status.HTTP_201_CREATED, responses={422: {"model": Message}})
+             status_code=status.HTTP_201_CREATED, responses={
+                 202: {"model": CheckRunPublic}, 409: {"model": Message},
+                 422: {"model": Message}})
 def run_check(robot_id: RobotId, body: RobotCheckRun, user: SessionRunner,
-              store: StoreDep) -> dict[str, Any]:
-    """Run the robot check on the simulated robot; store and answer the new version."""
+              store: StoreDep, request: Request) -> Any:
+    """Run the robot check on the simulated robot (201: the new version) or on the robot
+    (202: follow ``GET .../checks/run``)."""
     from estimation.identify.robot_check import simulate_robot_check
+    if body.on_robot:
+        from server.api.check_runs import start_on_robot
+        return JSONResponse(status_code=202, content=start_on_robot(request.app, store,
+                                                                    robot_id, user))
     sim = body.simulate
     try:
         res = simulate_robot_check(sim.seed, sim.friction_scale, sim.friction_asymmetry)
@@ -83,6 +119,14 @@ def run_check(robot_id: RobotId, body: RobotCheckRun, user: SessionRunner,
         raise StoreInputError(f"simulate: {exc}", field="simulate") from None
     result["robot"] = {"simulated": sim.model_dump()}
     return store.add_robot_check(robot_id, result, "simulated", by=user)
+
+
+@router.get("/{robot_id}/checks/run", response_model=CheckRunPublic,
+            responses={404: {"model": Message}})
+def check_run(robot_id: RobotId, user: RobotReader, request: Request) -> dict[str, Any]:
+    """The robot's last check run on the robot (404 if none since the service started)."""
+    from server.api.check_runs import last_run
+    return last_run(request.app, robot_id)
 
 
 @router.get("/{robot_id}/checks", response_model=list[RobotCheckPublic])

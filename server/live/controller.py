@@ -190,6 +190,8 @@ class Command:
     kv_nm_per_rad: float | None = None
     bv_nm_s_per_rad: float | None = None
     protocol: str | None = None
+    #: The robot check's ramp slope, N m/s (protocol ``robot-check`` only; None: 5).
+    ramp_nm_per_s: float | None = None
 
     def to_json(self) -> bytes:
         body: dict[str, Any] = {"v": VERSION}
@@ -197,6 +199,8 @@ class Command:
             body["stop"] = True
         elif self.kind == "protocol":
             body["protocol"] = self.protocol
+            if self.ramp_nm_per_s is not None:
+                body[FIELD_RAMP] = self.ramp_nm_per_s
         else:
             for name, value in ((FIELD_MODE, self.mode), (FIELD_KV, self.kv_nm_per_rad),
                                 (FIELD_BV, self.bv_nm_s_per_rad)):
@@ -206,6 +210,9 @@ class Command:
 
 
 _SET_FIELDS = (FIELD_MODE, FIELD_KV, FIELD_BV)
+#: The robot check's ramp slope (with ``protocol: robot-check`` only).
+FIELD_RAMP = "ramp_nm_per_s"
+ROBOT_CHECK = "robot-check"
 
 
 def parse_command(payload: bytes | bytearray | memoryview | str | Mapping[str, Any],
@@ -221,7 +228,7 @@ def parse_command(payload: bytes | bytearray | memoryview | str | Mapping[str, A
     if obj[FIELD_V] != VERSION or isinstance(obj[FIELD_V], bool):
         raise CommandError(FIELD_V, f"v must be {VERSION}, got {obj[FIELD_V]!r}")
     keys = set(obj) - {FIELD_V}
-    unknown = sorted(keys - set(_SET_FIELDS) - {FIELD_PROTOCOL, FIELD_STOP})
+    unknown = sorted(keys - set(_SET_FIELDS) - {FIELD_PROTOCOL, FIELD_STOP, FIELD_RAMP})
     if unknown:
         raise CommandError(unknown[0], f"unknown field {unknown[0]!r} (a command has "
                                        f"{', '.join(_SET_FIELDS)}; or protocol; or stop)")
@@ -235,9 +242,11 @@ def parse_command(payload: bytes | bytearray | memoryview | str | Mapping[str, A
             other = sorted(keys - {FIELD_STOP})[0]
             raise CommandError(other, f"{other} cannot go with stop")
         return Command("stop")
+    if FIELD_RAMP in keys and obj.get(FIELD_PROTOCOL) != ROBOT_CHECK:
+        raise CommandError(FIELD_RAMP, f"{FIELD_RAMP} goes with protocol {ROBOT_CHECK!r} only")
     if FIELD_PROTOCOL in keys:
-        if keys != {FIELD_PROTOCOL}:
-            other = sorted(keys - {FIELD_PROTOCOL})[0]
+        if keys - {FIELD_RAMP} != {FIELD_PROTOCOL}:
+            other = sorted(keys - {FIELD_PROTOCOL, FIELD_RAMP})[0]
             raise CommandError(other, f"{other} cannot go with protocol (the protocol sets "
                                       "mode and gains)")
         name = obj[FIELD_PROTOCOL]
@@ -247,7 +256,14 @@ def parse_command(payload: bytes | bytearray | memoryview | str | Mapping[str, A
         if known is not None and name not in known:
             raise CommandError(FIELD_PROTOCOL, f"unknown protocol {name!r}; known: "
                                                f"{', '.join(known)}")
-        return Command("protocol", protocol=name)
+        ramp = None
+        if FIELD_RAMP in keys:
+            from estimation.sim.protocols import ROBOT_CHECK_RAMP_RANGE_NM_PER_S as RANGE
+            ramp = _finite(obj[FIELD_RAMP], FIELD_RAMP, CommandError)
+            if not RANGE[0] <= ramp <= RANGE[1]:
+                raise CommandError(FIELD_RAMP, f"{FIELD_RAMP} must be in {RANGE[0]:g}.."
+                                               f"{RANGE[1]:g} N m/s, got {ramp!r}")
+        return Command("protocol", protocol=name, ramp_nm_per_s=ramp)
     try:
         mode = check_mode(obj[FIELD_MODE]) if FIELD_MODE in obj else None
         kv = check_kv(obj[FIELD_KV]) if FIELD_KV in obj else None

@@ -47,7 +47,9 @@ class SimController:
         setup = self.sim.protocol.setup
         from estimation.sim.protocols import PROTOCOLS
         #: The protocols this robot can run (its set-up's).
-        self.protocols = [name for name, p in PROTOCOLS.items() if p.setup == setup]
+        from estimation.sim.simulation import robot_alone
+        self.protocols = [name for name, p in PROTOCOLS.items() if p.setup == setup
+                          or (robot_alone(p) and self.sim.subject is not None)]
 
     # the publisher's side (SimSource's interface)
     def prime(self) -> None:
@@ -65,7 +67,11 @@ class SimController:
             if cmd.kind == "stop":
                 return self._seq(self.sim.stop())
             if cmd.kind == "protocol":
-                return self._seq(self.sim.start_protocol(cmd.protocol))
+                proto = cmd.protocol
+                if cmd.ramp_nm_per_s is not None:
+                    from estimation.sim.protocols import robot_check_protocol
+                    proto = robot_check_protocol(cmd.ramp_nm_per_s)
+                return self._seq(self.sim.start_protocol(proto))
             return self._seq(self.sim.command(cmd.mode, cmd.kv_nm_per_rad,
                                               cmd.bv_nm_s_per_rad))
 

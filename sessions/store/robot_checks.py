@@ -11,11 +11,11 @@ import sqlalchemy as sa
 from sessions import audit
 from sessions.errors import NotFound, StoreInputError
 from sessions.ids import ROBOT_ID_RE
-from sessions.models import RobotCheckVersion
+from sessions.models import ProfileVersion, RobotCheckVersion
 from sessions.store.base import StoreBase, check_match, json_safe
 
 #: Where a check's data came from.
-SOURCES = ("simulated", "recording")
+SOURCES = ("simulated", "recording", "robot")
 
 
 def _check(r: RobotCheckVersion) -> dict[str, Any]:
@@ -69,3 +69,12 @@ class RobotChecksMixin(StoreBase):
         if not checks:
             raise NotFound(f"robot {robot_id} has no robot check yet")
         return checks[-1]
+
+    def latest_robot_profile(self, robot_id: str) -> dict[str, Any] | None:
+        """The newest profile stored on the robot, any subject (``id``, ``profile``), or
+        None: its friction is the robot's best guess before a first check."""
+        check_match(ROBOT_ID_RE, robot_id, "robot_id")
+        with self.read() as s:
+            p = s.scalars(sa.select(ProfileVersion).where(ProfileVersion.robot_id == robot_id)
+                          .order_by(ProfileVersion.id.desc()).limit(1)).first()
+            return {"id": p.id, "profile": p.profile} if p is not None else None
