@@ -167,11 +167,37 @@ def _integral(t: np.ndarray, tau: np.ndarray) -> np.ndarray:
     return out
 
 
+#: The angle has left rest when it is this far from its rest value (rad: four counts of
+#: the Anklebot's 0.00878 deg encoder), or this many of its noise sigmas if more.
+ONSET_ANGLE_RAD = 6e-4
+ONSET_SIGMAS = 6.0
+
+
+def onset_breakaway(t: np.ndarray, theta: np.ndarray, quiet: int, m: float,
+                    inertia_kg_m2: float) -> float:
+    """The breakaway instant from the angle's first departure from rest (a rising ramp).
+
+    Just after breakaway the friction still holds at about its static level while the
+    ramp's excess torque ``m u`` accelerates the joint: ``I theta''' = m``, so
+    ``theta - theta_rest = m u^3 / (6 I)`` and a departure ``d`` seen at ``t_k`` began
+    ``u = (6 I d / m)^(1/3)`` earlier. The threshold is small enough that the Stribeck
+    drop has not yet released much friction, large enough to be no encoder count or noise.
+    """
+    rest = float(np.median(theta[:quiet]))
+    limit = max(ONSET_ANGLE_RAD, ONSET_SIGMAS * float(np.std(theta[:quiet])))
+    gone = np.flatnonzero(theta - rest > limit)
+    if gone.size == 0:
+        raise IdentificationError("the angle never leaves rest: no breakaway")
+    k = int(gone[0])
+    return float(t[k]) - (6.0 * inertia_kg_m2 * float(theta[k] - rest) / m) ** (1.0 / 3.0)
+
+
 def identify_friction(t_s: np.ndarray, theta_rad: np.ndarray, theta_dot_rad_s: np.ndarray,
                       tau_robot_nm: np.ndarray, *, inertia_kg_m2: float | None = None,
                       inertia_source: str = "given", tau_other_nm: np.ndarray | None = None,
                       method: str = "asymptote",
-                      stick_velocity_rad_s: float | None = None) -> FrictionFit:
+                      stick_velocity_rad_s: float | None = None,
+                      breakaway: str = "transient") -> FrictionFit:
     """Identify static, Coulomb and viscous friction from an open-loop torque ramp.
 
     ``inertia_kg_m2`` (from a profile or the user) corrects eq. 3.10's lag bias; without
@@ -180,11 +206,21 @@ def identify_friction(t_s: np.ndarray, theta_rad: np.ndarray, theta_dot_rad_s: n
     giving it switches to ``method="ode"``. Refuses, with
     :class:`~estimation.errors.IdentificationError`, a recording that is too short, is
     not a ramp, or never breaks away.
+
+    ``breakaway`` says how the static friction's instant is read: ``transient`` (the fit
+    of the transient on the angle, which assumes the friction drops to Coulomb at once) or
+    ``onset`` (:func:`onset_breakaway`: where the angle first leaves rest, less the time a
+    joint still held by its static friction takes to move that far; a Stribeck drop that
+    releases the friction gradually, as on a real actuator, delays the transient and
+    biases the first reading high - by 5 % on a weak friction's slow ramp).
     """
     t = np.asarray(t_s, dtype=float)
     theta = np.asarray(theta_rad, dtype=float)
     v = np.asarray(theta_dot_rad_s, dtype=float)
     tau = np.asarray(tau_robot_nm, dtype=float)
+    if breakaway not in ("transient", "onset"):
+        raise IdentificationError(f"breakaway must be 'transient' or 'onset', got "
+                                  f"{breakaway!r}")
     if method not in ("asymptote", "ode"):
         raise IdentificationError(f"friction method must be 'asymptote' or 'ode', got {method!r}")
     if inertia_kg_m2 is not None and not (math.isfinite(inertia_kg_m2) and inertia_kg_m2 > 0):
@@ -327,6 +363,8 @@ def identify_friction(t_s: np.ndarray, theta_rad: np.ndarray, theta_dot_rad_s: n
     if not (t[lo] <= t_b <= t[min(hi, n - 1)]):
         raise IdentificationError("could not locate the breakaway on the angle; is this a "
                                   "torque ramp from rest (eq. 3.8)?")
+    if breakaway == "onset":
+        t_b = onset_breakaway(t, theta, quiet, m, inertia)
     k_break = int(np.clip(np.searchsorted(t, t_b), 1, k_cross))
     tau_ramp = m * t + c0
     sigma_tau = float(np.std(tau[:k_break] - tau_ramp[:k_break])) if k_break > 2 else 0.0

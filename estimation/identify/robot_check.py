@@ -118,7 +118,8 @@ def _ramp(t, theta, w, tau, profile: Profile) -> DirectionFriction:
     other = gravity_torque_nm(theta, profile.gravity)
     fit = identify_friction(t, theta, w, tau, inertia_kg_m2=profile.inertia_kg_m2,
                             inertia_source="profile", tau_other_nm=other,
-                            stick_velocity_rad_s=profile.friction.stick_velocity_rad_s)
+                            stick_velocity_rad_s=profile.friction.stick_velocity_rad_s,
+                            breakaway="onset")
     viscous = fit.viscous_nm_s_per_rad - profile.damping_nm_s_per_rad
     if not viscous > 0.0:
         raise IdentificationError(f"the ramp's viscous term {fit.viscous_nm_s_per_rad:.3g} "

@@ -11,7 +11,7 @@ import urllib.request
 
 import pytest
 
-from tests.browser._stack import api_get, api_token, running_stack
+from tests.browser._stack import ARTIFACTS, api_get, api_token, running_stack
 
 pytestmark = pytest.mark.slow
 
@@ -60,6 +60,7 @@ def test_the_robot_check_on_the_streaming_robot_reads_its_friction_and_gravity()
         checks = api_get(base, f"/robots/{SIM_ROBOT}/checks", token)
         assert checks[-1]["source"] == "robot" and checks[-1]["id"] == run["check"]["id"]
         result = checks[-1]["result"]
+        (ARTIFACTS / "robot-check-stack.json").write_text(json.dumps(checks[-1], indent=1))
         for way in ("+", "-"):
             f = result["friction"][way]
             assert f["coulomb_nm"] == pytest.approx(
