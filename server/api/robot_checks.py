@@ -9,9 +9,10 @@ from the last check. ``{"on_robot": true}`` runs it on the streaming robot itsel
 about a minute), to follow on ``GET .../checks/run`` until ``status`` is ``done`` (``check``:
 the new version, source ``robot``) or ``failed`` (``error``; nothing stored); ``409`` while
 a session is recording on the robot or a check already runs on it, or when no robot
-answers; ``422`` if the robot refuses. Every start is audited (``robot_check_start``). A real robot's recorded run of the protocol is checked and stored by
-``talus robot-check REC.csv --robot ID`` on the clinic's server. ``GET .../checks`` is the
-robot's history, oldest first.
+answers; ``422`` if the robot refuses. Every start is audited (``robot_check_start``).
+A real robot's recorded run of the protocol is checked and stored by ``talus robot-check
+REC.csv --robot ID`` on the clinic's server. ``GET .../checks`` is the robot's history,
+oldest first.
 
 Running a check is for therapists and admins (``session:run``); reading the history for any
 role (``robots:read``: a robot's friction is no patient data).

@@ -159,6 +159,8 @@ class CheckRun(threading.Thread):
 
     def _analyse(self) -> dict[str, Any]:
         from estimation.identify.robot_check import robot_check
+        from estimation.model import SAMPLE_TIME_S
+        from estimation.sim.protocols import robot_check_protocol
         with self._lock:
             frames = sorted(self._frames, key=lambda f: f[0])
             states = sorted((s for s in self._states if s["seq"] >= self._start_seq),
@@ -167,8 +169,9 @@ class CheckRun(threading.Thread):
         phases = [(s["seq"], s["phase"]) for s in states if s.get("protocol") == PROTOCOL]
         if end is None or not phases:
             raise CheckFailed("no controller state ended the check")
-        last_phase_start = phases[-1][0]
-        if phases[-1][1] != "sweep" or (end - last_phase_start) * 5e-4 < 39.0:
+        sweep = robot_check_protocol(self.ramp_nm_per_s).phases[-1]
+        if phases[-1][1] != sweep.label or \
+                (end - phases[-1][0]) * SAMPLE_TIME_S < sweep.duration_s - 1.0:
             raise CheckFailed(f"the robot left the check in its {phases[-1][1]!r} phase "
                               f"(stopped mid-check?): nothing stored")
         seqs, recs = [], []

@@ -46,8 +46,10 @@ class SimController:
         self._lock = threading.Lock()
         setup = self.sim.protocol.setup
         from estimation.sim.protocols import PROTOCOLS
-        #: The protocols this robot can run (its set-up's).
         from estimation.sim.simulation import robot_alone
+
+        #: The protocols this robot can run (its set-up's, and with a subject the robot-alone
+        #: ones: the daily robot check).
         self.protocols = [name for name, p in PROTOCOLS.items() if p.setup == setup
                           or (robot_alone(p) and self.sim.subject is not None)]
 

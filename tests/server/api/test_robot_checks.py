@@ -94,3 +94,32 @@ def test_a_recording_of_the_check_on_the_real_robot(tmp_path, capsys):
     bad.write_bytes(b"".join(format_bytes(cols)))
     assert main(["robot-check", str(bad)]) == 2
     assert "needs the recording's phase column" in capsys.readouterr().err
+
+
+def test_the_check_on_the_robot_is_refused_while_a_session_records(client, auth, store,
+                                                                  subject):
+    """The check moves the robot on its own: never under a recording session (409), and
+    the refused start is audited."""
+    robot = "robot-check-live"
+    sess = store.start_session(subject["id"], robot, "kalman")
+    try:
+        r = client.post(f"/api/v1/robots/{robot}/checks", json={"on_robot": True},
+                        headers=auth["therapist"])
+        assert r.status_code == 409, r.text
+        assert f"recording session {sess['id']}" in r.json()["detail"]
+        audit = [e for e in store.audit_entries(50) if e["action"] == "robot_check_start"
+                 and e["target"] == f"robot:{robot}"]
+        assert audit and audit[0]["detail"]["refused"] == "recording"
+        assert client.get(f"/api/v1/robots/{robot}/checks",
+                          headers=auth["therapist"]).json() == []
+        r = client.post(f"/api/v1/robots/{robot}/checks", json={"on_robot": True},
+                        headers=auth["clinician"])
+        assert r.status_code == 403
+    finally:
+        store.stop_session(sess["id"])
+
+
+def test_simulate_or_on_robot_not_both(client, auth):
+    r = client.post("/api/v1/robots/robot-check-2/checks",
+                    json={"on_robot": True, "simulate": {}}, headers=auth["therapist"])
+    assert r.status_code == 422, r.text

@@ -149,3 +149,17 @@ def test_a_driver_datagram_becomes_a_state_that_takes_no_commands():
         with pytest.raises(wc.ControllerMessageError) as exc:
             wc.driver_state(json.dumps(bad), "hw-1")
         assert exc.value.field == field
+
+
+def test_the_robot_checks_ramp_goes_with_its_protocol_only():
+    from server.live import controller as wcm
+    cmd = wcm.parse_command({"v": 1, "protocol": "robot-check", "ramp_nm_per_s": 0.64})
+    assert (cmd.protocol, cmd.ramp_nm_per_s) == ("robot-check", 0.64)
+    assert wcm.parse_command(cmd.to_json()) == cmd
+    for body, field in (({"v": 1, "protocol": "mockup-test2", "ramp_nm_per_s": 1}, "ramp"),
+                        ({"v": 1, "mode": "passive", "ramp_nm_per_s": 1}, "ramp"),
+                        ({"v": 1, "protocol": "robot-check", "ramp_nm_per_s": 50}, "ramp"),
+                        ({"v": 1, "protocol": "robot-check", "ramp_nm_per_s": "x"}, "ramp")):
+        with pytest.raises(wcm.CommandError, match="ramp_nm_per_s") as exc:
+            wcm.parse_command(body)
+        assert exc.value.field == "ramp_nm_per_s", field
