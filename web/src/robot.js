@@ -1,7 +1,8 @@
 // A robot's own page: its daily robot checks (friction both ways and the gravity torque,
 // each with its uncertainty and the change since the check before), newest first, and a
-// button that runs the check (therapists and admins; on a simulated robot). The check is
-// run before the patient is strapped in: the robot moves over its whole range on its own.
+// button that runs the check (therapists and admins) on an offline simulated robot, and one
+// that runs it on the robot itself, with its progress. The check is run before the patient
+// is strapped in: the robot moves over its whole range on its own.
 import { api, chrome, claims, el, fmt, fmtDate, notice } from "./common.js";
 
 await chrome("robots");
@@ -11,7 +12,11 @@ const role = (claims() || {}).role;
 const mayRun = role === "admin" || role === "therapist";
 
 const runButton = el("button", { class: "primary", id: "run-check", type: "button",
-  disabled: mayRun ? null : "" }, "Run the robot check");
+  disabled: mayRun ? null : "" }, "Run the robot check (simulated)");
+const robotButton = el("button", { class: "primary", id: "run-on-robot", type: "button",
+  disabled: mayRun ? null : "" }, "Run on the robot");
+const progress = el("progress", { id: "run-progress", max: "1", value: "0", hidden: "" });
+const progressText = el("span", { class: "muted", id: "run-status" }, "");
 const why = el("p", { class: "muted", id: "run-why" }, mayRun
   ? "Before the patient is strapped in: the robot sweeps its whole range on its own "
     + "(about a minute)."
@@ -28,7 +33,8 @@ app.append(
     + "torque, as the daily robot check measured them. Every subject's profile on this robot "
     + "takes its friction from here: run the check every morning, and again when the "
     + "session's profile check says the robot no longer fits."),
-  el("div", { class: "row" }, runButton), why, latest, table);
+  el("div", { class: "row" }, runButton, robotButton, progress, progressText), why, latest,
+  table);
 
 const pm = (a, b, d = 2) => `${fmt(a, d)} / ${fmt(b, d)}`;
 
@@ -86,7 +92,45 @@ runButton.addEventListener("click", async () => {
     notice(`The robot check failed: ${err.message}`);
   } finally {
     runButton.disabled = !mayRun;
-    runButton.textContent = "Run the robot check";
+    runButton.textContent = "Run the robot check (simulated)";
+  }
+});
+
+// On the robot itself (the streaming robot, no session recording on it): the API answers
+// 202 at once and records the run; its progress is read until it is done or failed.
+const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+const PHASES = { "park-low": "parking", "ramp-up": "friction ramp up",
+  "park-high": "parking", "ramp-down": "friction ramp down", "park-mid": "parking",
+  sweep: "gravity sweep" };
+
+robotButton.addEventListener("click", async () => {
+  const path = `/robots/${encodeURIComponent(robotId)}/checks`;
+  robotButton.disabled = runButton.disabled = true;
+  progress.hidden = false;
+  progress.value = 0;
+  try {
+    let run = await api(path, { method: "POST", body: { on_robot: true } });
+    while (run.status === "starting" || run.status === "running") {
+      progress.value = run.fraction;
+      progressText.textContent = `${PHASES[run.phase] || run.phase || "starting"}, `
+        + `${Math.round(run.elapsed_s)} of ${Math.round(run.duration_s)} s`;
+      await sleep(500);
+      run = await api(`${path}/run`);
+    }
+    if (run.status === "done") {
+      progress.value = 1;
+      progressText.textContent = `done: version ${run.check.version}`;
+      notice(`Robot check on the robot done: version ${run.check.version}.`, "info");
+    } else {
+      progressText.textContent = "failed";
+      notice(`The robot check on the robot failed: ${run.error}`);
+    }
+    await load();
+  } catch (err) {
+    progressText.textContent = "";
+    notice(`The robot check on the robot could not run: ${err.message}`);
+  } finally {
+    robotButton.disabled = runButton.disabled = !mayRun;
   }
 });
 
