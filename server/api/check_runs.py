@@ -79,3 +79,12 @@ def last_run(app, robot_id: str) -> dict[str, Any]:
                             detail=f"no robot check has run on robot {robot_id} since the "
                                    "service started")
     return run.progress()
+
+
+def refuse_while_checking(app, robot_id: str) -> None:
+    """409 while a robot check runs on the robot (no session may start under it)."""
+    run = _runs(app).get(robot_id)
+    if run is not None and run.is_alive():
+        raise HTTPException(status.HTTP_409_CONFLICT,
+                            detail=f"the robot check runs on robot {robot_id} (phase "
+                                   f"{run.phase}): start the session when it has ended")

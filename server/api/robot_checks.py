@@ -25,7 +25,7 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Request, status
 from fastapi.responses import JSONResponse
-from pydantic import Field, model_validator
+from pydantic import Discriminator, Field, Tag
 
 from estimation.errors import TalusInputError
 from estimation.identify.robot_check import SIMULATED_ASYMMETRY, SIMULATED_FRICTION_SCALE
@@ -47,19 +47,29 @@ class SimulatedRobot(In):
                                                le=SIMULATED_ASYMMETRY)] = 0.0
 
 
-class RobotCheckRun(In):
-    """Run the check on an offline simulated robot (``simulate``) or on the streaming
-    robot itself (``on_robot: true``)."""
+class SimulateRun(In):
+    """Run the check on an offline simulated robot."""
 
     v: Literal[1] = 1
-    simulate: SimulatedRobot | None = None
-    on_robot: Literal[True] | None = None
+    simulate: SimulatedRobot
 
-    @model_validator(mode="after")
-    def _one(self) -> RobotCheckRun:
-        if (self.simulate is None) == (self.on_robot is None):
-            raise ValueError("give simulate or on_robot: true (one of them)")
-        return self
+
+class OnRobotRun(In):
+    """Run the check on the streaming robot itself (202: follow ``GET .../checks/run``)."""
+
+    v: Literal[1] = 1
+    on_robot: Literal[True]
+
+
+def _run_kind(body: Any) -> str:
+    if isinstance(body, dict):
+        return "robot" if "on_robot" in body else "simulate"
+    return "robot" if isinstance(body, OnRobotRun) else "simulate"
+
+
+#: Either kind of run: the key says which.
+RobotCheckRun = Annotated[Annotated[SimulateRun, Tag("simulate")]
+                          | Annotated[OnRobotRun, Tag("robot")], Discriminator(_run_kind)]
 
 
 class CheckRunPublic(Out):
@@ -108,7 +118,7 @@ def run_check(robot_id: RobotId, body: RobotCheckRun, user: SessionRunner,
     """Run the robot check on the simulated robot (201: the new version) or on the robot
     (202: follow ``GET .../checks/run``)."""
     from estimation.identify.robot_check import simulate_robot_check
-    if body.on_robot:
+    if isinstance(body, OnRobotRun):
         from server.api.check_runs import start_on_robot
         return JSONResponse(status_code=202, content=start_on_robot(request.app, store,
                                                                     robot_id, user))

@@ -11,7 +11,7 @@ from datetime import datetime
 from typing import Annotated, Literal
 
 import numpy as np
-from fastapi import APIRouter, Query, status
+from fastapi import APIRouter, Query, Request, status
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 from pydantic import BeforeValidator
 
@@ -62,8 +62,12 @@ def list_sessions(user: PatientReader, store: StoreDep,
 
 @router.post("", response_model=SessionPublic, status_code=status.HTTP_201_CREATED,
              responses={**NOT_FOUND, **CONFLICT})
-def start_session(body: SessionStart, user: SessionRunner, store: StoreDep) -> dict:
-    """Start a live session on a robot (409 if the robot already has one)."""
+def start_session(body: SessionStart, user: SessionRunner, store: StoreDep,
+                  request: Request) -> dict:
+    """Start a live session on a robot (409 if the robot already has one, or while the
+    daily robot check runs on it: the robot moves on its own then)."""
+    from server.api.check_runs import refuse_while_checking
+    refuse_while_checking(request.app, body.robot_id)
     return store.start_session(body.subject_id, body.robot_id, body.estimator,
                                body.params.model_dump(exclude_unset=True),
                                body.profile_version, by=user)

@@ -93,7 +93,7 @@ class CheckRun(threading.Thread):
         if start is not None and fields["seq"] >= start:
             if fields.get("protocol") == PROTOCOL:
                 self.phase = fields.get("phase")
-            elif fields["seq"] > start:
+            else:       # (the same seq: a command replaced the check before its first sample)
                 self._ended.set()
 
     # --- the run ----------------------------------------------------------------------

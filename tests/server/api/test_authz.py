@@ -31,6 +31,7 @@ MATRIX = {
     ("POST", "/api/v1/robots/{robot_id}/command"): WRITE,
     ("GET", "/api/v1/robots/{robot_id}/checks"): ALL,
     ("POST", "/api/v1/robots/{robot_id}/checks"): WRITE,
+    ("GET", "/api/v1/robots/{robot_id}/checks/run"): ALL,
     ("GET", "/api/v1/audit"): ADMIN,
     ("GET", "/api/v1/users"): ADMIN,
     ("POST", "/api/v1/users"): ADMIN,

@@ -123,3 +123,69 @@ def test_simulate_or_on_robot_not_both(client, auth):
     r = client.post("/api/v1/robots/robot-check-2/checks",
                     json={"on_robot": True, "simulate": {}}, headers=auth["therapist"])
     assert r.status_code == 422, r.text
+
+
+@pytest.fixture
+def subject_robot(app):
+    """A simulated robot with a subject (``rc-api``) taking commands over loopback Zenoh,
+    and the app's command client on a second session."""
+    import socket
+    import time
+
+    from server.live.command_client import ControllerClient
+    from server.live.robot_control import ControllerEndpoint, SimController
+    from server.live.robot_sim import SimSource
+    from server.live.zenoh_config import open_session
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    service = open_session("peer", listen=[ep])
+    robot = open_session("peer", connect=[ep])
+    ctl = SimController(SimSource("ankle-test3", friction_scale=0.1))
+    ctl.prime()
+    endpoint = ControllerEndpoint(robot, "rc-api", ctl)
+    client = ControllerClient(service)
+    app.state.talus_controller_client = client
+    deadline = time.monotonic() + 10
+    while client.latest("rc-api") is None and time.monotonic() < deadline:
+        endpoint.flush(force=True)
+        time.sleep(0.05)
+    yield {"ctl": ctl, "client": client}
+    del app.state.talus_controller_client
+    client.close()
+    endpoint.close()
+    robot.close()
+    service.close()
+
+
+def test_the_check_on_the_robot_answers_202_and_holds_off_sessions(client, auth, store,
+                                                                  subject, subject_robot):
+    """202 with the run's progress; while it runs no session starts on the robot and no
+    second check; a stop mid-check fails it and stores nothing."""
+    import time
+    robot = "rc-api"
+    r = client.post(f"/api/v1/robots/{robot}/checks", json={"on_robot": True},
+                    headers=auth["therapist"])
+    assert r.status_code == 202, r.text
+    run = r.json()
+    assert (run["status"], run["phase"]) == ("running", "park-low")
+    assert run["ramp_nm_per_s"] == pytest.approx(5.0, rel=0.01)     # no check, no profile yet
+    assert subject_robot["ctl"].current().protocol == "robot-check"
+    r = client.post("/api/v1/sessions", json={"subject_id": subject["id"], "robot_id": robot,
+                                              "estimator": "kalman"},
+                    headers=auth["therapist"])
+    assert r.status_code == 409 and "robot check runs" in r.json()["detail"], r.text
+    r = client.post(f"/api/v1/robots/{robot}/checks", json={"on_robot": True},
+                    headers=auth["admin"])
+    assert r.status_code == 409 and "already runs" in r.json()["detail"]
+    client.post(f"/api/v1/robots/{robot}/command", json={"v": 1, "stop": True},
+                headers=auth["therapist"])
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        run = client.get(f"/api/v1/robots/{robot}/checks/run",
+                         headers=auth["clinician"]).json()
+        if run["status"] != "running":
+            break
+        time.sleep(0.1)
+    assert run["status"] == "failed" and "nothing stored" in run["error"], run
+    assert client.get(f"/api/v1/robots/{robot}/checks", headers=auth["therapist"]).json() == []
