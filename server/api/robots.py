@@ -6,7 +6,8 @@ to the robot's Zenoh queryable and answers with the robot's acknowledged state:
 ======  ===================================================================================
 200     the robot took it: ``{"ok": true, ...controller state from seq}``
 409     the robot takes no commands (its state says so, or no robot answers for this id);
-        never for a stop because of a state message: a stop always goes to the robot
+        never for a stop because of a state message: a stop always goes to the robot;
+        protocol ``robot-check`` while a session records on the robot
 422     refused, ``detail[0].loc`` naming the field: by the schema (K_v outside 0..150
         N m/rad, B_v outside 0..20 N m s/rad, an unknown mode, extra fields) or by the
         robot (the torque limit at its reference, an unknown protocol)
@@ -32,6 +33,7 @@ from estimation.sim.controller import BV_MAX_NM_S_PER_RAD, KV_MAX_NM_PER_RAD, MO
 from server.api.schemas import LOGIN_RESPONSES, In, Message, Out, RobotId
 from server.deps import RobotReader, SessionRunner, StoreDep
 from server.live.command_client import client_for_app as controller_client
+from server.live.controller import ROBOT_CHECK
 
 router = APIRouter(prefix="/robots", tags=["robots"], responses=LOGIN_RESPONSES)
 
@@ -116,6 +118,16 @@ def command(robot_id: RobotId, body: RobotCommand, user: SessionRunner, store: S
             request: Request) -> JSONResponse:
     """Send a command to the robot's controller; answer its acknowledged state (see the
     module docstring for the error codes)."""
+    if isinstance(body, ProtocolCommand) and body.protocol == ROBOT_CHECK:
+        live = store.live_session_for_robot(robot_id)
+        if live is not None:    # the check moves the robot on its own: never under a session
+            store.audit(user, "command", f"robot:{robot_id}",
+                        {"command": body.model_dump(exclude_none=True), "outcome": "refused",
+                         "error": f"session {live['id']} is recording"})
+            raise HTTPException(status.HTTP_409_CONFLICT,
+                                detail=f"robot {robot_id} is recording session {live['id']}: "
+                                       "the robot check moves the robot on its own; end the "
+                                       "session first")
     client = controller_client(request.app)
     outcome = client.command(robot_id, _payload(body))
     sent = body.model_dump(exclude_none=True)

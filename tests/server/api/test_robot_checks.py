@@ -110,6 +110,10 @@ def test_the_check_on_the_robot_is_refused_while_a_session_records(client, auth,
         audit = [e for e in store.audit_entries(50) if e["action"] == "robot_check_start"
                  and e["target"] == f"robot:{robot}"]
         assert audit and audit[0]["detail"]["refused"] == "recording"
+        # nor through the plain command route
+        r = client.post(f"/api/v1/robots/{robot}/command",
+                        json={"v": 1, "protocol": "robot-check"}, headers=auth["therapist"])
+        assert r.status_code == 409 and "recording session" in r.json()["detail"], r.text
         assert client.get(f"/api/v1/robots/{robot}/checks",
                           headers=auth["therapist"]).json() == []
         r = client.post(f"/api/v1/robots/{robot}/checks", json={"on_robot": True},
