@@ -15,6 +15,7 @@ Commands, a JSON query payload on the queryable ``talus/robots/{id}/command``::
 
     {"v": 1, "mode": "active-2", "k_v_nm_per_rad": 60, "b_v_nm_s_per_rad": 5}   (any subset)
     {"v": 1, "protocol": "ankle-test1"}
+    {"v": 1, "protocol": "robot-check", "ramp_nm_per_s": 0.64}   (the ramp: robot-check only)
     {"v": 1, "stop": true}
 
 answered by ``{"ok": true, ...the state message's fields}`` (the state in force from its
