@@ -9,7 +9,8 @@ to the robot's Zenoh queryable and answers with the robot's acknowledged state:
         never for a stop because of a state message: a stop always goes to the robot), or
         the robot refused this one (the torque limit at its reference, a protocol for
         another set-up): ``detail`` says why in the robot's words, naming the field. The
-        request was valid; the robot's state refused it
+        request was valid; the robot's state refused it. Also protocol ``robot-check``
+        while a session records on the robot
 422     refused by the schema, ``detail[0].loc`` naming the field (K_v outside 0..150
         N m/rad, B_v outside 0..20 N m s/rad, an unknown mode, extra fields)
 504     the robot did not answer within 1 s
@@ -34,6 +35,7 @@ from estimation.sim.controller import BV_MAX_NM_S_PER_RAD, KV_MAX_NM_PER_RAD, MO
 from server.api.schemas import LOGIN_RESPONSES, In, Message, Out, RobotId
 from server.deps import RobotReader, SessionRunner, StoreDep
 from server.live.command_client import client_for_app as controller_client
+from server.live.controller import ROBOT_CHECK
 
 router = APIRouter(prefix="/robots", tags=["robots"], responses=LOGIN_RESPONSES)
 
@@ -118,6 +120,16 @@ def command(robot_id: RobotId, body: RobotCommand, user: SessionRunner, store: S
             request: Request) -> JSONResponse:
     """Send a command to the robot's controller; answer its acknowledged state (see the
     module docstring for the error codes)."""
+    if isinstance(body, ProtocolCommand) and body.protocol == ROBOT_CHECK:
+        live = store.live_session_for_robot(robot_id)
+        if live is not None:    # the check moves the robot on its own: never under a session
+            store.audit(user, "command", f"robot:{robot_id}",
+                        {"command": body.model_dump(exclude_none=True), "outcome": "refused",
+                         "error": f"session {live['id']} is recording"})
+            raise HTTPException(status.HTTP_409_CONFLICT,
+                                detail=f"robot {robot_id} is recording session {live['id']}: "
+                                       "the robot check moves the robot on its own; end the "
+                                       "session first")
     client = controller_client(request.app)
     outcome = client.command(robot_id, _payload(body))
     sent = body.model_dump(exclude_none=True)
