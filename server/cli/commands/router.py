@@ -41,7 +41,8 @@ def run(args: argparse.Namespace) -> int:
     except zenoh_config.InsecureZenohError as exc:
         raise TalusInputError(str(exc)) from None
     try:
-        where = ",".join(listen) or zenoh_config.DEFAULT_ENDPOINT
+        where = ",".join(listen or _file_listen(args.zenoh_config)) \
+            or zenoh_config.DEFAULT_ENDPOINT
         _runtime.ready(f"talus router: listening on {where} (zid {session.zid()}; "
                        f"monotonic {time.monotonic():.6f})")
         while not stop.wait(1.0):
@@ -50,3 +51,17 @@ def run(args: argparse.Namespace) -> int:
     finally:
         session.close()
     return 0
+
+
+def _file_listen(path: str | None) -> list[str]:
+    """The endpoints a config file makes the router listen on (what it prints)."""
+    if not path:
+        return []
+    import zenoh
+
+    from server.live import zenoh_config
+    try:
+        return zenoh_config._endpoints(zenoh.Config.from_file(path), "listen/endpoints",
+                                       "router")
+    except (zenoh.ZError, ValueError, OSError):
+        return []

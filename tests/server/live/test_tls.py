@@ -68,3 +68,19 @@ def test_the_documented_clinic_set_up(tmp_path):
         for s in sessions.values():
             s.close()
         router.close()
+
+
+def test_the_router_says_the_endpoint_its_config_listens_on(tmp_path):
+    """``talus router --zenoh-config router.json5`` names the file's tls/ endpoint, not the
+    plain loopback default it does not listen on."""
+    port = free_port()
+    _run_the_docs_commands(tmp_path, port)
+    proc = subprocess.Popen([sys.executable, "-m", "server.cli", "router", "--zenoh-config",
+                             str(tmp_path / "router.json5")], cwd=ROOT, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        line = proc.stdout.readline()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+    assert f"listening on tls/127.0.0.1:{port}" in line, line
