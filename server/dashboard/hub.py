@@ -145,8 +145,7 @@ class RobotFeed:
 
     def mark_phase(self, name: str) -> None:
         with self.lock:
-            t = float(self.samples.buf[(self.samples.n - 1) % self.samples.capacity,
-                                       S["t_s"]]) if self.samples.n else 0.0
+            t = self.newest_t_s() or 0.0
             self.phases.append(PhaseMetric(name=name, t_start=t))
             self.phases_running = True
             del self.phases[:-12]
@@ -160,8 +159,7 @@ class RobotFeed:
         with self.lock:
             if state == "start":
                 last = self.phases[-1] if self.phases and self.phases_running else None
-                t = float(self.samples.buf[(self.samples.n - 1) % self.samples.capacity,
-                                           S["t_s"]]) if self.samples.n else 0.0
+                t = self.newest_t_s() or 0.0
                 self.phases = [PhaseMetric(name=last.name, t_start=t)] if last else []
                 self.phases_running = True
             elif state == "stop":
@@ -181,17 +179,17 @@ class RobotFeed:
     def state(self) -> dict:
         rate = self.rate_hz()
         with self.lock:
-            last_t = (float(self.samples.buf[(self.samples.n - 1) % self.samples.capacity,
-                                             S["t_s"]]) if self.samples.n else None)
+            last_t = self.newest_t_s()
             return {"alive": self.alive, "rate_hz": round(rate, 1), "gaps": self.gaps,
                     "rejected": self.rejected, "last_t_s": last_t, "status": self.status,
                     "phases": [p.as_dict() for p in self.phases], "notice": self.notice,
                     "estimation": self.est.as_dict()}
 
-    def last_t_s(self) -> float | None:
-        with self.lock:
-            return (float(self.samples.buf[(self.samples.n - 1) % self.samples.capacity,
-                                           S["t_s"]]) if self.samples.n else None)
+    def newest_t_s(self) -> float | None:
+        """The newest sample's time (the lock held), None before the first."""
+        if not self.samples.n:
+            return None
+        return float(self.samples.buf[(self.samples.n - 1) % self.samples.capacity, S["t_s"]])
 
 
 class LiveHub:
@@ -246,9 +244,8 @@ class LiveHub:
         workers_left = None if self.workers is None else bool(self.workers)
         out = []
         for rid, f in list(self.feeds.items()):
-            t_s = f.last_t_s()
             with f.lock:
-                alert = estimation_alarm.check(f.est, now_mono, workers_left, t_s)
+                alert = estimation_alarm.check(f.est, now_mono, workers_left, f.newest_t_s())
             if alert is None:
                 continue
             f.add_alert(alert)
@@ -417,22 +414,8 @@ def live_hub(app: FastAPI):
 
 
 def _open_zenoh(settings: Any):
-    """The API process's Zenoh session, from TALUS_ZENOH_MODE/CONNECT/LISTEN."""
-    import os
-
+    """The API process's Zenoh session, from TALUS_ZENOH_MODE/CONNECT/LISTEN/CONFIG."""
     from server.live import zenoh_config
-
-    def env_list(name: str) -> list[str]:
-        return [e.strip() for e in os.environ.get(name, "").split(",") if e.strip()]
-
-    try:
-        return zenoh_config.open_session(os.environ.get("TALUS_ZENOH_MODE") or None,
-                                         env_list("TALUS_ZENOH_CONNECT"),
-                                         env_list("TALUS_ZENOH_LISTEN"),
-                                         config_file=os.environ.get("TALUS_ZENOH_CONFIG"))
-    except zenoh_config.InsecureZenohError as exc:
-        # no live feed rather than an unauthenticated one (docs/deployment.md, section 3)
-        log.error("no live feed: %s", exc)
-        return None
+    return zenoh_config.open_from_env("live feed")
 
 

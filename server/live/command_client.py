@@ -25,8 +25,6 @@ API tests can put a fake in its place; the live tests use the real one.
 
 from __future__ import annotations
 
-import logging
-import os
 import threading
 import time
 from dataclasses import dataclass
@@ -149,16 +147,4 @@ def client_for_app(app) -> ControllerClient:
 
 def _open_from_env():
     from server.live import zenoh_config
-
-    def env_list(name: str) -> list[str]:
-        return [e.strip() for e in os.environ.get(name, "").split(",") if e.strip()]
-
-    try:
-        return zenoh_config.open_session(os.environ.get("TALUS_ZENOH_MODE") or None,
-                                         env_list("TALUS_ZENOH_CONNECT"),
-                                         env_list("TALUS_ZENOH_LISTEN"),
-                                         config_file=os.environ.get("TALUS_ZENOH_CONFIG"))
-    except zenoh_config.InsecureZenohError as exc:
-        # no commands rather than unauthenticated ones (docs/deployment.md, section 3)
-        logging.getLogger("talus.commands").error("no robot commands: %s", exc)
-        return None
+    return zenoh_config.open_from_env("robot commands")

@@ -242,6 +242,24 @@ def open_session(mode: str | None = "peer", connect: Sequence[str] = (),
                                    lab_bench=lab_bench))
 
 
+def env_list(name: str) -> list[str]:
+    """A comma-separated environment variable's entries (TALUS_ZENOH_CONNECT, ...)."""
+    return [e.strip() for e in os.environ.get(name, "").split(",") if e.strip()]
+
+
+def open_from_env(what: str):
+    """The session an API process opens from TALUS_ZENOH_MODE/CONNECT/LISTEN/CONFIG, or None
+    (logged, naming ``what`` goes without) where it would not be authenticated: no live feed
+    or commands rather than unauthenticated ones (docs/deployment.md, section 3)."""
+    try:
+        return open_session(os.environ.get("TALUS_ZENOH_MODE") or None,
+                            env_list("TALUS_ZENOH_CONNECT"), env_list("TALUS_ZENOH_LISTEN"),
+                            config_file=os.environ.get("TALUS_ZENOH_CONFIG"))
+    except InsecureZenohError as exc:
+        logging.getLogger("talus.zenoh").error("no %s: %s", what, exc)
+        return None
+
+
 def open_from_args(args: argparse.Namespace):
     """Open the session a command's options describe; bad options are TalusInputError."""
     import zenoh

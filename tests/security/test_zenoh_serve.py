@@ -62,14 +62,7 @@ def stack(tmp_path_factory):
             m = re.search(r"Zenoh router on (\S+)", text)
             endpoint = m.group(1) if m else None
             if endpoint and token is None:
-                try:
-                    form = urllib.parse.urlencode({"username": "admin",
-                                                   "password": PASSWORD}).encode()
-                    with urllib.request.urlopen(base + "/api/v1/auth/token", form,
-                                                timeout=5) as r:
-                        token = json.load(r)["access_token"]
-                except (urllib.error.URLError, OSError):
-                    pass
+                token = _login(base)
             if token and _call(base, "/robots/sim-1/controller", token)[0] == 200:
                 break
             time.sleep(0.3)
@@ -77,13 +70,27 @@ def stack(tmp_path_factory):
             raise RuntimeError("the stack did not start:\n" + (data / "serve.log").read_text())
         yield {"base": base, "endpoint": endpoint, "token": token, "log": data / "serve.log"}
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        log.close()
+        _stop(proc, log)
+
+
+def _login(base: str) -> str | None:
+    """The admin's bearer token, or None while the server is not up yet."""
+    form = urllib.parse.urlencode({"username": "admin", "password": PASSWORD}).encode()
+    try:
+        with urllib.request.urlopen(base + "/api/v1/auth/token", form, timeout=5) as r:
+            return json.load(r)["access_token"]
+    except (urllib.error.URLError, OSError):
+        return None
+
+
+def _stop(proc: subprocess.Popen, log) -> None:
+    proc.terminate()
+    try:
+        proc.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+    log.close()
 
 
 def _plain(endpoint: str):
@@ -181,16 +188,12 @@ def test_a_clinic_api_joins_the_router_with_its_identity_and_commands_a_robot(tm
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and proc.poll() is None and status != 200:
             endpoint.flush(force=True)
-            try:
-                if token is None:
-                    form = urllib.parse.urlencode({"username": "admin",
-                                                   "password": PASSWORD}).encode()
-                    with urllib.request.urlopen(base + "/api/v1/auth/token", form,
-                                                timeout=5) as r:
-                        token = json.load(r)["access_token"]
-                status, state = _call(base, "/robots/robot-1/controller", token)
-            except (urllib.error.URLError, OSError):
-                pass
+            token = token or _login(base)
+            if token:
+                try:
+                    status, state = _call(base, "/robots/robot-1/controller", token)
+                except (urllib.error.URLError, OSError):
+                    pass
             time.sleep(0.3)
         assert status == 200, (tmp_path / "serve.log").read_text()
         assert state["accepts_commands"] is True
@@ -199,13 +202,7 @@ def test_a_clinic_api_joins_the_router_with_its_identity_and_commands_a_robot(tm
         assert status == 200 and answer["mode"] == "idle", answer
         assert ctl.current().mode == "idle"
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        log.close()
+        _stop(proc, log)
         endpoint.close()
         robot.close()
         router.close()

@@ -33,9 +33,7 @@ def add_data_dir(parser: argparse.ArgumentParser) -> None:
 
 def add_zenoh_options(parser: argparse.ArgumentParser) -> None:
     """``--zenoh-mode/--zenoh-connect/--zenoh-listen`` with TALUS_ZENOH_* defaults."""
-    def env_list(name: str) -> list[str]:
-        raw = os.environ.get(name, "")
-        return [e.strip() for e in raw.split(",") if e.strip()]
+    from server.live.zenoh_config import env_list
 
     parser.add_argument("--zenoh-mode", choices=("peer", "client", "router"),
                         default=os.environ.get("TALUS_ZENOH_MODE") or None,
