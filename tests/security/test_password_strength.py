@@ -4,8 +4,6 @@ rules), through the API and for the first admin of ``talus serve`` and ``--simul
 
 from __future__ import annotations
 
-import time
-
 import pytest
 
 from server.passwords import MAX_CHARS, PasswordPolicyError, check_password
@@ -28,17 +26,20 @@ def test_the_username_inside_the_password_is_refused():
     assert check_password("granite orbit ledger", "or")
 
 
-def test_strong_passwords_pass_and_the_estimate_is_cheap():
-    from server.passwords import strength
+def test_strong_passwords_pass_and_the_estimate_is_cheap(monkeypatch):
+    import zxcvbn
+
+    from server.passwords import SCORED_CHARS, strength
     for ok in (PASSWORD, "granite orbit ledger", "ankle-rehab-2026!", "ümlaut passwörter"):
         assert strength(ok, "clinician-1") >= 3
         assert check_password(ok, "clinician-1") == ok
-    # the longest allowed password is rated on its prefix: bounded CPU per request
-    t0 = time.process_time()
-    for _ in range(5):
-        with pytest.raises(PasswordPolicyError):
-            check_password("ab" * (MAX_CHARS // 2), "x1")
-    assert (time.process_time() - t0) / 5 < 0.2     # 1.2 s each unbounded
+    # the longest allowed password is rated on its prefix: zxcvbn's cost grows with the
+    # length (1.2 s for 256 characters), so it never sees more than SCORED_CHARS of them
+    seen, real = [], zxcvbn.zxcvbn
+    monkeypatch.setattr(zxcvbn, "zxcvbn", lambda pw, **kw: seen.append(len(pw)) or real(pw, **kw))
+    with pytest.raises(PasswordPolicyError):
+        check_password("ab" * (MAX_CHARS // 2), "x1")
+    assert seen and max(seen) <= SCORED_CHARS < MAX_CHARS
 
 
 def test_the_api_refuses_weak_passwords(client, auth):
