@@ -362,7 +362,7 @@ def _widened(profile: Profile, result: ProfileCheck, *, shift: bool) -> Profile:
     f = profile.friction
     static, coulomb = f.static_nm, f.coulomb_nm
     com = profile.gravity.com_distance_m
-    unc = dict((profile.provenance or {}).get("uncertainties", {}) or {})
+    unc = _uncertainties(profile)
     for fd in result.findings:
         diff = abs(fd.observed - fd.profile)
         if fd.parameter == "friction.static_nm":
@@ -379,16 +379,30 @@ def _widened(profile: Profile, result: ProfileCheck, *, shift: bool) -> Profile:
             coulomb += share * off
             if shift:
                 com = fd.observed
-            base = float(unc.get(fd.parameter, _stated_se(profile, fd.parameter, fd.profile)))
-            unc[fd.parameter] = max(base, 2.0 * fd.se)
+            _at_least(unc, profile, fd, 2.0 * fd.se)
             continue
-        base = float(unc.get(fd.parameter, _stated_se(profile, fd.parameter, fd.profile)))
-        unc[fd.parameter] = max(base, diff + fd.se)
-    coulomb = min(coulomb, static)
-    prov = dict(profile.provenance or {})
-    prov["uncertainties"] = unc
+        _at_least(unc, profile, fd, diff + fd.se)
+    return _with(profile, static, coulomb, com, unc)
+
+
+def _uncertainties(profile: Profile) -> dict[str, float]:
+    return dict((profile.provenance or {}).get("uncertainties", {}) or {})
+
+
+def _at_least(unc: dict[str, float], profile: Profile, fd: Finding, value: float) -> None:
+    """``unc[fd.parameter]``: at least ``value``, never below what the profile states."""
+    base = float(unc.get(fd.parameter, _stated_se(profile, fd.parameter, fd.profile)))
+    unc[fd.parameter] = max(base, value)
+
+
+def _with(profile: Profile, static: float, coulomb: float, com: float,
+          unc: dict[str, float]) -> Profile:
+    """``profile`` with these friction levels (Coulomb never above static), centre of mass
+    and uncertainties; raises :class:`ProfileError` where they make no valid profile."""
+    prov = {**(profile.provenance or {}), "uncertainties": unc}
     return profile.with_changes(
-        friction={**f.to_dict(), "static_nm": static, "coulomb_nm": coulomb},
+        friction={**profile.friction.to_dict(), "static_nm": static,
+                  "coulomb_nm": min(coulomb, static)},
         gravity={**profile.gravity.to_dict(), "com_distance_m": com}, provenance=prov)
 
 
@@ -402,10 +416,9 @@ def observed(profile: Profile, result: ProfileCheck) -> Profile:
     observed values make no valid profile."""
     if result.ok:
         return profile
-    f = profile.friction
-    static, coulomb = f.static_nm, f.coulomb_nm
+    static, coulomb = profile.friction.static_nm, profile.friction.coulomb_nm
     com = profile.gravity.com_distance_m
-    unc = dict((profile.provenance or {}).get("uncertainties", {}) or {})
+    unc = _uncertainties(profile)
     names = {fd.parameter: fd for fd in result.findings}
     if "friction.static_nm" in names:
         fd = names["friction.static_nm"]
@@ -419,13 +432,8 @@ def observed(profile: Profile, result: ProfileCheck) -> Profile:
     for fd in result.findings:
         if fd.parameter in ("friction.static_nm", "friction.coulomb_nm",
                             "gravity.com_distance_m"):
-            base = float(unc.get(fd.parameter, _stated_se(profile, fd.parameter, fd.profile)))
-            unc[fd.parameter] = max(base, 2.0 * fd.se)
-    prov = dict(profile.provenance or {})
-    prov["uncertainties"] = unc
+            _at_least(unc, profile, fd, 2.0 * fd.se)
     try:
-        return profile.with_changes(
-            friction={**f.to_dict(), "static_nm": static, "coulomb_nm": min(coulomb, static)},
-            gravity={**profile.gravity.to_dict(), "com_distance_m": com}, provenance=prov)
+        return _with(profile, static, coulomb, com, unc)
     except ProfileError:
         return profile
