@@ -293,7 +293,7 @@ class Estimator:
                damping_nm_s_per_rad: float | None = None) -> dict[str, float] | None:
         """Use another inertia and/or damping from the next sample on, keeping the state.
 
-        The constants array the kernels (and server/live/frame_path.py) read is changed in
+        The constants array the kernels (and server/live/frames/frame_path.py) read is changed in
         place, with the interval tracker's; the state is carried over, mapped where it
         holds the inertia (:meth:`_retune_state`). Values equal to the current ones change
         nothing (not a bit). Returns ``{"old_*", "new_*"}`` of both, or None if unchanged.

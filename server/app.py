@@ -4,7 +4,7 @@ Errors answer JSON with a readable ``detail``: 401 (no, bad or expired token), 4
 (the role may not), 404 (no such record), 409 (conflict: a second live session on a
 robot, a duplicate code), 422 (bad input: ``detail`` lists each problem with ``loc``
 naming the field, including ``body`` for a body over the size limit), 429 (login
-backoff; identification jobs over their limits, :mod:`server.identify_jobs`). Nothing is
+backoff; identification jobs over their limits, :mod:`server.jobs.identify_jobs`). Nothing is
 stored when a request is refused.
 """
 
@@ -17,10 +17,10 @@ from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
-from server import contract, headers
 from server.api import router
-from server.identify_jobs import IdentifyJobs
-from server.limits import BodyGate
+from server.http import contract, headers
+from server.http.limits import BodyGate
+from server.jobs.identify_jobs import IdentifyJobs
 from server.settings import Settings
 from sessions.errors import Conflict, NotFound, StoreError, StoreInputError
 from sessions.store import Store, open_store

@@ -3,7 +3,7 @@ and the role checks (as the FastAPI full-stack template's ``api/deps.py``).
 
 A route names its permission through one of the annotated types at the end
 (``PatientReader``, ``SessionRunner``, ...); the policy table is
-:data:`server.security.POLICY`, and the errors are those of :mod:`server.security`:
+:data:`server.auth.security.POLICY`, and the errors are those of :mod:`server.auth.security`:
 401 for no, a bad or an expired token or a disabled account, 403 for a role without
 the permission (decided before anything is looked up).
 """
@@ -16,7 +16,7 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import OAuth2PasswordBearer
 
-from server.security import POLICY, TokenError, TokenExpired, decode_token, token_current
+from server.auth.security import POLICY, TokenError, TokenExpired, decode_token, token_current
 from server.settings import Settings
 from sessions.errors import NotFound
 from sessions.store import Store

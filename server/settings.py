@@ -50,10 +50,10 @@ class Settings(BaseSettings):
     login_user_threshold: int = Field(5, ge=1)
     login_ip_threshold: int = Field(50, ge=1)
     #: failures of one account over every address before it is slowed (but from an
-    #: address it logged in from within ``login_known_address_days``: server.throttle)
+    #: address it logged in from within ``login_known_address_days``: server.auth.throttle)
     login_account_threshold: int = Field(20, ge=1)
     login_known_address_days: float = Field(30.0, gt=0)
-    #: slow clients (server.timeouts): request headers complete within this long of their
+    #: slow clients (server.http.timeouts): request headers complete within this long of their
     #: first byte; each part of a body within ``body_idle_timeout_s`` of the previous
     #: one, the whole body within ``body_timeout_s``; an idle keep-alive connection
     #: closed after ``keep_alive_timeout_s``; at most ``max_connections`` connections
@@ -64,7 +64,7 @@ class Settings(BaseSettings):
     keep_alive_timeout_s: float = Field(5.0, gt=0)
     max_connections: int = Field(1000, ge=1)
     #: report PDFs rendered at once per process (more: 429), and PDFs of completed
-    #: sessions kept (server.report_cache)
+    #: sessions kept (server.jobs.report_cache)
     #: sample rows an identification upload may have (its job's memory is bounded by
     #: them, not by what the upload inflates to: sessions.identification)
     identify_max_rows: int = Field(2_000_000, ge=2)

@@ -2,7 +2,7 @@
 
 Both live in the store so that several stateless API processes share them.
 
-Backoff: each failed login counts against keys (:mod:`server.throttle` names them). From the
+Backoff: each failed login counts against keys (:mod:`server.auth.throttle` names them). From the
 ``threshold``-th failure of a key on, the key is locked for
 ``base_s * 2**(count - threshold)`` seconds (at most ``max_s``); a login on a
 locked key is refused at once, without checking the password, and a success

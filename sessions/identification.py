@@ -153,7 +153,7 @@ def identify_upload(raw: bytes, filename: str, kind: str, kv_nm_per_rad: float,
 def accept_online_fit(store: Any, session_id: int, by: Any = None) -> dict[str, Any]:
     """A new profile version from a session's accepted online fit (issue 12).
 
-    The worker stores ``identification`` events per phase (server/live/online_id.py);
+    The worker stores ``identification`` events per phase (server/live/frames/online_id.py);
     the last one holding an ``accepted`` estimate (standard errors under 5 % in K and 10 %
     in B after 10 s of rows, :meth:`estimation.identify.SessionTracker.accepted`) gives
     ``I, B, K``. The rest of the profile is the session's own profile, or the subject's

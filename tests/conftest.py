@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 # The suites start Zenoh components with plain tcp on loopback: a lab bench, allowed only
-# on loopback and only with this switch (server.live.zenoh_config). The tests of the
+# on loopback and only with this switch (server.live.transport.zenoh_config). The tests of the
 # switch itself clear it; talus serve and its children use mutual TLS regardless.
 os.environ.setdefault("TALUS_ZENOH_INSECURE_LAB_BENCH", "1")
 

@@ -1,5 +1,8 @@
 """Permanent checks on the shape of the repository (docs/design.md, "Layout rules").
 
+Long because each rule comes with a second test that shows it can fail, on a small tree
+built in a temporary folder, and the import graph it needs is built here from the sources.
+
 (a) No import circle among the project's modules (``estimation``, ``server``,
     ``sessions``, ``web``). The graph is built with :mod:`ast` from every ``.py`` file, so
     nothing is imported to check it. These count as imports: ``import a.b``, ``from a
@@ -27,6 +30,10 @@
     ship no test fixtures. These checks fail until the test folders are moved.
 (e) One home per constant: the sample period, the load cell's calibration and the robot-id
     pattern are literals in one module each (:data:`HOMES`), imported by name elsewhere.
+(f) Few modules side by side: at most :data:`MAX_TOP_MODULES` modules (``__init__.py``
+    counted) directly in ``server/`` and in ``server/live/``. A folder with more is several
+    concerns in one list; they go into sub-packages named for what they do (auth, HTTP
+    hardening, the robot side, the Zenoh plumbing, the worker's frame path).
 """
 
 from __future__ import annotations
@@ -49,8 +56,10 @@ SKIP_DIRS = {"__pycache__", "node_modules", "vendor", ".venv", ".git"}
 MAX_LINES = 500
 #: A docstring line starting with this says why a module is longer (check (b)).
 LONG_MARKER = "Long because"
+#: Most modules directly in these folders (check (f)).
+MAX_TOP_MODULES = {"server": 5, "server/live": 10}
 #: Test folders that mirror no package (check (d)).
-SPECIAL_TEST_DIRS = {"browser", "security"}
+SPECIAL_TEST_DIRS = {"browser"}
 
 
 # --- files and module names ----------------------------------------------------------------
@@ -491,3 +500,30 @@ def test_packages_are_found(package):
     """The checks above see every package (a renamed one would pass them vacuously)."""
     assert any(m == package or m.startswith(package + ".")
                for m in package_files(ROOT, [package]))
+
+
+# --- (f) few modules side by side -------------------------------------------------------------
+
+def crowded_folders(root: Path, limits: dict[str, int]) -> list[str]:
+    """Folders of ``limits`` holding more modules than their limit, with their modules."""
+    out = []
+    for folder, most in sorted(limits.items()):
+        names = sorted(p.name for p in (root / folder).glob("*.py"))
+        if len(names) > most:
+            out.append(f"{folder}/: {len(names)} modules (at most {most}): {', '.join(names)}")
+    return out
+
+
+def test_f_few_modules_at_the_top_of_server_and_live():
+    for folder in MAX_TOP_MODULES:
+        assert (ROOT / folder / "__init__.py").is_file(), folder
+    crowded = crowded_folders(ROOT, MAX_TOP_MODULES)
+    assert not crowded, "\n".join(crowded)
+
+
+def test_f_crowding_check_can_fail(tmp_path):
+    _write_package(tmp_path, {"srv.__init__": "", "srv.a": "", "srv.b": ""})
+    assert crowded_folders(tmp_path, {"srv": 3}) == []
+    _write_package(tmp_path, {"srv.c": ""})
+    assert crowded_folders(tmp_path, {"srv": 3}) == [
+        "srv/: 4 modules (at most 3): __init__.py, a.py, b.py, c.py"]

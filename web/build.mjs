@@ -17,7 +17,7 @@ await build({
   logLevel: "warning",
 });
 copyFileSync("node_modules/uplot/dist/uPlot.min.css", `${out}/uPlot.min.css`);
-// Swagger UI for /docs (server/api_docs.py): 5.x, which reads the OpenAPI 3.1 document
+// Swagger UI for /docs (server/http/api_docs.py): 5.x, which reads the OpenAPI 3.1 document
 // FastAPI writes (4.x says "Unable to render this definition").
 mkdirSync(`${out}/swagger-ui`, { recursive: true });
 for (const name of ["swagger-ui.css", "swagger-ui-bundle.js", "swagger-ui-standalone-preset.js",

@@ -15,7 +15,7 @@ state. The criterion (:data:`RETUNE_RELATIVE_SE`, :data:`RETUNE_MIN_PASSIVE_S`,
 
 Each change is recorded: the time of the first sample it applies to, old and new values,
 the standard errors behind it. The same function decides in the worker
-(:mod:`server.live.online_id`, ``talus worker --online-id-estimator``).
+(:mod:`server.live.frames.online_id`, ``talus worker --online-id-estimator``).
 """
 
 from __future__ import annotations

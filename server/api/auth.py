@@ -10,7 +10,7 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response,
 from fastapi.security import OAuth2PasswordRequestForm
 from pydantic import BeforeValidator
 
-from server import deps, security, throttle
+from server import deps
 from server.api.paging import (
     DEFAULT_LIMIT,
     PAGE_HEADERS,
@@ -30,9 +30,10 @@ from server.api.schemas import (
     Token,
     UserPublic,
 )
-from server.contract import rfc3339
+from server.auth import security, throttle
+from server.auth.passwords import PasswordPolicyError, check_password
 from server.deps import AnyUser, AuditReader, RobotReader, SettingsDep, StoreDep
-from server.passwords import PasswordPolicyError, check_password
+from server.http.contract import rfc3339
 from sessions.errors import NotFound, StoreInputError
 from sessions.store.base import NAME
 
@@ -59,7 +60,7 @@ def login(request: Request, form: Annotated[OAuth2PasswordRequestForm, Depends()
 
     Repeated failures slow that username from that address and, over every address, the
     account (but from an address it logged in from before); many failures from one
-    address make its usernames slow after one failure (:mod:`server.throttle`). A slowed
+    address make its usernames slow after one failure (:mod:`server.auth.throttle`). A slowed
     login is answered 429 with Retry-After, unchecked."""
     ip = request.client.host if request.client else "unknown"
     # A name no account can have (a control character, a NUL that PostgreSQL refuses in
@@ -144,7 +145,7 @@ def refresh(user: AnyUser, store: StoreDep, settings: SettingsDep,
 def change_password(body: PasswordChange, user: AnyUser, store: StoreDep,
                     settings: SettingsDep) -> Token:
     """Change your password (the current one is checked; the new one must pass the
-    policy of :mod:`server.passwords`). Every older token is revoked; the answer is a
+    policy of :mod:`server.auth.passwords`). Every older token is revoked; the answer is a
     new token. Wrong current passwords are throttled like logins (429 with Retry-After,
     unchecked), so a token cannot be used to guess the password."""
     wait = throttle.password_refused_for_s(store, user.id)

@@ -1,5 +1,5 @@
 """Robot checks run on the streaming robot: start one, read its progress (the API's side of
-:mod:`server.live.check_run`; one run per robot at a time, kept in the app's memory)."""
+:mod:`server.live.robot.check_run`; one run per robot at a time, kept in the app's memory)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from typing import Any
 
 from fastapi import HTTPException, status
 
-from server.live.command_client import client_for_app
+from server.live.robot.command_client import client_for_app
 
 _lock = threading.Lock()
 
@@ -40,7 +40,7 @@ def ramp_for(store, robot_id: str) -> tuple[float, str]:
 
 def start_on_robot(app, store, robot_id: str, user) -> dict[str, Any]:
     """Start the check on the robot; its progress (HTTPException 409/422 if it cannot)."""
-    from server.live.check_run import CheckRun
+    from server.live.robot.check_run import CheckRun
     with _lock:
         runs = _runs(app)
         running = runs.get(robot_id)

@@ -6,7 +6,7 @@ an ``export``). The FHIR export is ``GET /subjects/{id}/progress?format=fhir`` b
 JSON and CSV progress (:mod:`server.api.subjects`). Rendering takes a second or more:
 the routes are plain functions, so FastAPI runs them off the event loop, at most
 ``report_workers`` at once per process (more: 429 with ``Retry-After``), and the PDFs of
-completed sessions are cached (:mod:`server.report_cache`).
+completed sessions are cached (:mod:`server.jobs.report_cache`).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from fastapi.responses import Response
 
 from server.api.schemas import LOGIN_RESPONSES, NOT_FOUND, RETRY_AFTER_HEADER, Message, RowId
 from server.deps import PatientReader, SettingsDep, StoreDep
-from server.report_cache import fingerprint, report_gate
+from server.jobs.report_cache import fingerprint, report_gate
 from sessions.reports import build
 from sessions.reports.progress_pdf import render_progress_report
 from sessions.reports.session_pdf import render_session_report

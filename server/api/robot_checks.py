@@ -5,7 +5,7 @@ ramps both ways and a gravity sweep, the robot alone, before the patient is stra
 the offline simulated robot, ``{"simulate": {...}}``, and answers ``201`` with the new check
 version: the friction each way with its uncertainty, the gravity torque and the difference
 from the last check. ``{"on_robot": true}`` runs it on the streaming robot itself
-(:mod:`server.live.check_run`): ``202`` with the run's progress at once (the check takes
+(:mod:`server.live.robot.check_run`): ``202`` with the run's progress at once (the check takes
 about a minute), to follow on ``GET .../checks/run`` until ``status`` is ``done`` (``check``:
 the new version, source ``robot``) or ``failed`` (``error``; nothing stored); ``409`` while
 a session is recording on the robot or a check already runs on it, or when no robot

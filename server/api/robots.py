@@ -34,8 +34,8 @@ from pydantic import ConfigDict, Discriminator, Field, Tag, model_validator
 from estimation.sim.controller import BV_MAX_NM_S_PER_RAD, KV_MAX_NM_PER_RAD, MODES
 from server.api.schemas import LOGIN_RESPONSES, In, Message, Out, RobotId
 from server.deps import RobotReader, SessionRunner, StoreDep
-from server.live.command_client import client_for_app as controller_client
-from server.live.controller import ROBOT_CHECK
+from server.live.robot.command_client import client_for_app as controller_client
+from server.live.robot.controller import ROBOT_CHECK
 
 router = APIRouter(prefix="/robots", tags=["robots"], responses=LOGIN_RESPONSES)
 

@@ -96,11 +96,11 @@ class Token(Out):
 # -- users ---------------------------------------------------------------------------------
 
 def _password_schema(schema: dict[str, Any]) -> None:
-    from server.passwords import schema_constraints
+    from server.auth.passwords import schema_constraints
     schema.update(schema_constraints())
 
 
-#: A new password (server.passwords: NIST SP 800-63B; the common list is in the schema).
+#: A new password (server.auth.passwords: NIST SP 800-63B; the common list is in the schema).
 Password = Annotated[str, Field(min_length=8, max_length=256,
                                 json_schema_extra=_password_schema)]
 
@@ -233,7 +233,7 @@ JobState = Literal["queued", "running", "done", "failed"]
 
 
 class IdentificationJobPublic(Out):
-    """An identification from an upload, run in the background (server/identify_jobs.py)."""
+    """An identification from an upload, run in the background (server/jobs/identify_jobs.py)."""
 
     id: int
     subject_id: int

@@ -33,8 +33,8 @@ from server.api.schemas import (
     SessionPublic,
     SessionStart,
 )
-from server.contract import rfc3339
 from server.deps import PatientReader, PatientWriter, SessionRunner, StoreDep
+from server.http.contract import rfc3339
 from sessions import exports
 from sessions.errors import StoreInputError
 

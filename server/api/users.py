@@ -6,7 +6,6 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Request, Response, status
 
-from server import security
 from server.api.paging import DEFAULT_LIMIT, PAGED, Limit, Offset, page_of
 from server.api.schemas import (
     LOGIN_RESPONSES,
@@ -17,8 +16,9 @@ from server.api.schemas import (
     UserPublic,
     UserRoleUpdate,
 )
+from server.auth import security
+from server.auth.passwords import PasswordPolicyError, check_password
 from server.deps import StoreDep, UserAdmin
-from server.passwords import PasswordPolicyError, check_password
 from sessions.errors import StoreInputError
 
 router = APIRouter(prefix="/users", tags=["users"], responses=LOGIN_RESPONSES)
@@ -36,7 +36,7 @@ def list_users(user: UserAdmin, store: StoreDep, request: Request, response: Res
 @router.post("", response_model=UserPublic, status_code=status.HTTP_201_CREATED,
              responses={409: {"model": Message}})
 def create_user(body: UserCreate, user: UserAdmin, store: StoreDep) -> dict:
-    """A new account; the password must pass :mod:`server.passwords` (NIST SP 800-63B)."""
+    """A new account; the password must pass :mod:`server.auth.passwords` (NIST SP 800-63B)."""
     try:
         check_password(body.password, body.username)
     except PasswordPolicyError as exc:
@@ -76,7 +76,7 @@ def change_role(user_id: UserId, body: UserRoleUpdate, user: UserAdmin, store: S
 def reset_password(user_id: UserId, body: PasswordReset, user: UserAdmin,
                    store: StoreDep) -> dict:
     """Set a new password (tell it to the user by another channel); it must pass the
-    policy of :mod:`server.passwords`, and the user's older tokens stop working. Not your
+    policy of :mod:`server.auth.passwords`, and the user's older tokens stop working. Not your
     own (409): that is ``POST /auth/password``, which asks for the current one (issue 15:
     a stolen admin token cannot set a new admin password)."""
     if user_id == user.id:

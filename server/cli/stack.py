@@ -7,15 +7,15 @@ loopback port; the simulated robot (``talus robot-sim``, a protocol in a loop; w
 estimation worker (``talus worker``, which also records live sessions to the store) run
 as child processes that connect to that router. The children are supervised
 (:mod:`server.cli.supervisor`): one that exits is restarted with backoff, and the live
-page of the simulated robot says so; an :class:`~server.live.watch.EstimationWatch` marks
+page of the simulated robot says so; an :class:`~server.live.failover.watch.EstimationWatch` marks
 a live session ``interrupted`` when no worker estimates its robot for 2 s. Everything
 listens on 127.0.0.1 unless ``--host`` says otherwise; the viser servers always stay on
 127.0.0.1 behind the login.
 
 The Zenoh plane has identities on its own: the first start makes a private CA and the
 router's, the worker's and each simulated robot's certificate in ``DATA/pki``
-(:mod:`server.live.pki`); the router listens on ``tls/127.0.0.1:PORT`` with mutual TLS and
-the access control generated from them (:mod:`server.live.acl`), and the children join
+(:mod:`server.live.transport.pki`); the router listens on ``tls/127.0.0.1:PORT`` with mutual TLS and
+the access control generated from them (:mod:`server.live.transport.acl`), and the children join
 it as clients with their own certificates. The API's session is the router itself.
 ``--zenoh-insecure-lab-bench`` runs plain tcp on loopback instead (a lab bench).
 
@@ -65,9 +65,9 @@ def _say(msg: str) -> None:
 
 
 def _admin_password() -> str:
-    """The first admin's password, held to the policy of :mod:`server.passwords` like any
+    """The first admin's password, held to the policy of :mod:`server.auth.passwords` like any
     other account's (a weak demo password is refused, not kept)."""
-    from server.passwords import PasswordPolicyError, check_password
+    from server.auth.passwords import PasswordPolicyError, check_password
     pw = os.environ.get("TALUS_ADMIN_PASSWORD")
     if pw:
         try:
@@ -121,7 +121,7 @@ def _robot_count(args) -> int:
 def ensure_accounts(store, simulate: bool, protocol: str = SIM_PROTOCOL,
                     friction_scale: float = FRICTION_SCALE, robots: int = 1) -> None:
     """The first start's admin (and, simulating, a demo subject and its profiles)."""
-    from server.security import hash_password
+    from server.auth.security import hash_password
     if store.user_count() == 0:
         pw = _admin_password()
         store.create_user("admin", hash_password(pw), "admin")
@@ -282,9 +282,9 @@ def _children(args, zenoh_endpoint: str, data_dir: Path, protocol: str,
 
 
 def _plane(data_dir: Path, robots: list, port: int) -> dict:
-    """The stack's Zenoh plane with identities (server.live.zenoh_tls.local_plane): the
+    """The stack's Zenoh plane with identities (server.live.transport.zenoh_tls.local_plane): the
     CA in DATA/pki, the configs in DATA/zenoh."""
-    from server.live import zenoh_tls
+    from server.live.transport import zenoh_tls
     first = not (data_dir / "pki" / "ca.pem").exists()
     plane = zenoh_tls.local_plane(data_dir / "pki", [r[0] for r in robots], port,
                                   data_dir / "zenoh")
@@ -301,7 +301,7 @@ def run(args) -> int:
     from server.app import create_app
     from server.dashboard import include_web
     from server.dashboard.live_feed import LiveHub
-    from server.live import zenoh_config
+    from server.live.transport import zenoh_config
     from server.settings import SettingsError, load_settings
     from sessions.store import open_store
 
@@ -351,8 +351,8 @@ def run(args) -> int:
     app.state.talus_live_hub = hub
 
     from server.cli.supervisor import Supervisor
-    from server.live.membership import Membership
-    from server.live.watch import EstimationWatch
+    from server.live.failover.membership import Membership
+    from server.live.failover.watch import EstimationWatch
 
     def notice(robot_id: str, text: str) -> None:
         hub.notify(robot_id, text)
@@ -373,8 +373,8 @@ def run(args) -> int:
     from uvicorn.config import WS_PROTOCOLS
     ws = "websockets-sansio" if "websockets-sansio" in WS_PROTOCOLS else "websockets"
     # proxy headers only from --forwarded-allow-ips, in the app (server/app.py), issue 15
-    # slow clients: header and body deadlines, a connection cap (server.timeouts)
-    from server.timeouts import uvicorn_options
+    # slow clients: header and body deadlines, a connection cap (server.http.timeouts)
+    from server.http.timeouts import uvicorn_options
     server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning",
                                            ws=ws, lifespan="on", proxy_headers=False,
                                            **uvicorn_options(settings)))

@@ -2,7 +2,7 @@
 
 ``POST /web/session`` (:mod:`server.dashboard.pages`) turns an API bearer token into the
 HttpOnly, SameSite=Strict cookie :data:`COOKIE`; every page, the live feed and the 3D
-view check it here. The token itself is checked by :func:`server.security.decode_token`,
+view check it here. The token itself is checked by :func:`server.auth.security.decode_token`,
 the same code as the API's bearer dependency; WebSockets must also come from our own
 origin.
 """
@@ -14,7 +14,7 @@ from urllib.parse import urlsplit
 
 from fastapi import Request, WebSocket
 
-from server.security import TokenError, decode_token, token_current
+from server.auth.security import TokenError, decode_token, token_current
 
 COOKIE = "talus_session"
 

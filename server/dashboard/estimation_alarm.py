@@ -12,7 +12,7 @@ robot still sends samples but no estimate follows::
 ``LOST_AFTER_S`` is 0.5 s: fifty missed frames, far above the worker's usual jitter (a
 few frames under load), and well inside the 1 s the therapist may wait to learn that the
 readouts have stopped. The worker tokens (``talus/workers/*``, the liveliness tokens of
-:mod:`server.live.membership`) vanish as soon as Zenoh sees a worker's connection close
+:mod:`server.live.failover.membership`) vanish as soon as Zenoh sees a worker's connection close
 (a crash, SIGKILL), which raises the alarm earlier still when the last worker goes.
 
 Only a robot whose estimates the hub has seen is watched: a robot with no worker at all

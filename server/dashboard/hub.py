@@ -415,7 +415,7 @@ def live_hub(app: FastAPI):
 
 def _open_zenoh(settings: Any):
     """The API process's Zenoh session, from TALUS_ZENOH_MODE/CONNECT/LISTEN/CONFIG."""
-    from server.live import zenoh_config
+    from server.live.transport import zenoh_config
     return zenoh_config.open_from_env("live feed")
 
 

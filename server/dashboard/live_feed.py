@@ -59,6 +59,7 @@ import numpy as np
 from fastapi import APIRouter, WebSocket
 from starlette.concurrency import run_in_threadpool
 
+from server.auth.security import POLICY
 from server.dashboard.cookie_auth import cookie_user, ws_guard
 from server.dashboard.hub import (
     KEY_PREFIX,
@@ -74,7 +75,6 @@ from server.dashboard.hub import (
 )
 from server.dashboard.quota import QuotaExceeded, may_see, quota
 from server.dashboard.ring import Ring, bucket_mean, decimate, interleave, rounded
-from server.security import POLICY
 from sessions.ids import ROBOT_ID_RE
 
 # E, S, KEY_PREFIX, RATE_HZ, RING_S, V2_HOLD_S and decode_frame live in server.dashboard.hub

@@ -170,7 +170,7 @@ def live_subjects(store) -> tuple[dict[str, dict], list[str]]:
 
 async def stream(websocket, app) -> None:
     """Serve one accepted overview WebSocket until the browser goes away."""
-    from server.live.command_client import client_for_app
+    from server.live.robot.command_client import client_for_app
     hub = live_hub(app)
     try:
         client = client_for_app(app)

@@ -15,7 +15,7 @@ import threading
 from collections import Counter
 from typing import Any
 
-from server.security import POLICY
+from server.auth.security import POLICY
 
 
 class QuotaExceeded(RuntimeError):

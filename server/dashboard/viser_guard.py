@@ -13,7 +13,7 @@ websockets), after it has checked the session cookie. So a local user who finds 
 port (``ss -ltn``) gets 403 for the page, the scripts and the WebSocket (the torque
 stream included).
 
-``tests/security/test_viewer.py`` checks it against a real ViserServer: if a viser
+``tests/server/dashboard/test_viewer.py`` checks it against a real ViserServer: if a viser
 release changes this call, the test fails rather than the guard silently going away.
 """
 

@@ -40,7 +40,7 @@ import numpy as np
 
 from estimation.model import SAMPLE_TIME_S
 from server.live import wire
-from server.live.zenoh_config import open_session
+from server.live.transport.zenoh_config import open_session
 
 ROOT = Path(__file__).resolve().parents[2]
 DT_S = SAMPLE_TIME_S
@@ -91,7 +91,7 @@ class WorkerProcess:
 
 
 def _replay_block(n: int = 4000, seed: int = 0) -> np.ndarray:
-    from server.live.robot_sim import SimSource
+    from server.live.robot.robot_sim import SimSource
     src = SimSource("mockup-test2", seed=seed, loop=True)
     return src.take(n).copy()
 
@@ -134,7 +134,7 @@ class Receiver:
 def _publish(session, robot_ids: list[str], spf: int, n_samples: int,
              block: np.ndarray) -> dict[str, np.ndarray]:
     """Publish every robot at 2 kHz (absolute schedule) from one thread; return put times."""
-    from server.live.robot_sim import RobotPublisher
+    from server.live.robot.robot_sim import RobotPublisher
     pubs = [RobotPublisher(session, rid, samples_per_frame=spf) for rid in robot_ids]
     stamps = {rid: np.zeros(n_samples, np.int64) for rid in robot_ids}
     time.sleep(0.5)   # let the worker see the new publishers' tokens
@@ -338,7 +338,7 @@ def bench_long(seconds: float, spf: int) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from server.live.zenoh_config import LAB_BENCH_ENV
+    from server.live.transport.zenoh_config import LAB_BENCH_ENV
     os.environ[LAB_BENCH_ENV] = "1"     # loopback only (the module docstring)
     p = argparse.ArgumentParser(prog="python -m server.live.bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -363,7 +363,7 @@ def main(argv: list[str] | None = None) -> int:
     _replay_block()
     gc.freeze()   # this process times every frame: no full collections of numba's objects
     if args.realtime:
-        from server.live._runtime import set_realtime
+        from server.live.transport._runtime import set_realtime
         if set_realtime(True, priority=19):
             REALTIME.append("--realtime")
     if args.long:

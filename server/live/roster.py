@@ -5,7 +5,7 @@ can publish can make one up. Per-robot state (the live hub's 30 s rings, about 8
 robot; the controllers' last states) is therefore made only for a robot that is
 
 - in the store's robots (``store.list_robots()``: registered, or seen in a session), or
-- named by a robot or bridge identity of the CA folder (:mod:`server.live.pki`): the
+- named by a robot or bridge identity of the CA folder (:mod:`server.live.transport.pki`): the
   router lets only that certificate publish for it.
 
 Anything else is counted in ``refused`` and costs nothing. A robot not known at a lookup
@@ -53,7 +53,7 @@ class Roster:
                 log.warning("robots from the store: %r", exc)
                 known.update(self._known)
         if self.pki_dir is not None:
-            from server.live import pki
+            from server.live.transport import pki
             try:
                 known.update(i.name for i in pki.identities(self.pki_dir)
                              if i.kind in pki.ROBOT_KINDS)

@@ -12,7 +12,7 @@ The processing thread never waits on the database. It hands this thread frames t
   resumed when it comes back (``store.mark_resumed``);
 - writes events (gaps, restarts, stalls, alerts), at most :data:`EVENTS_PER_S` a second
   per session, counting the ones it leaves out;
-- for a handover between workers (server/live/membership.py): releases a robot (flush,
+- for a handover between workers (server/live/failover/membership.py): releases a robot (flush,
   close its recorder, forget it) and, taking one over, reports the last stored seq of its
   session (``on_taken``); it also sets ``live`` again an interrupted session of a robot it
   estimates once more (``store.resumable_session``: no estimating worker, robot or

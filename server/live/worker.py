@@ -17,13 +17,13 @@ the database. The same thread publishes each robot's status once a second and ca
 robot ``stalled`` when it has sent no samples for ``stall_s`` (150 ms). A robot is
 ``gone`` when its liveliness token goes.
 
-Workers share the robots by membership (:mod:`server.live.membership`): a worker takes only
+Workers share the robots by membership (:mod:`server.live.failover.membership`): a worker takes only
 the robots it owns by rendezvous hashing over the live workers' tokens, keeps a short ring
 of the others' frames, and hands robots over when the set of workers changes.
 
 The transport (:class:`ZenohTransport`) is a small interface, so unit tests can drive a
 :class:`Worker` with a fake one and no network. One robot's state and its per-frame path
-(the hot path) are :class:`server.live.pipeline.RobotPipeline`.
+(the hot path) are :class:`server.live.frames.pipeline.RobotPipeline`.
 """
 
 from __future__ import annotations
@@ -43,13 +43,14 @@ import numpy as np
 
 from estimation.model import SAMPLE_TIME_S
 from estimation.profile import Profile
-from server.live import reliable, wire
-from server.live._runtime import RateLimitedLog
-from server.live.controller import ALL_CONTROLLER
-from server.live.intake import WakingQueue
-from server.live.membership import Membership, Sharing, describe
-from server.live.pipeline import RobotPipeline
+from server.live import wire
+from server.live.failover.membership import Membership, Sharing, describe
+from server.live.frames.intake import WakingQueue
+from server.live.frames.pipeline import RobotPipeline
+from server.live.robot.controller import ALL_CONTROLLER
 from server.live.store_link import LiveSession, StoreLink
+from server.live.transport import reliable
+from server.live.transport._runtime import RateLimitedLog
 
 log = logging.getLogger("talus.worker")
 
@@ -69,7 +70,7 @@ TICK_S = 0.02
 MAX_ROBOTS = 256
 
 _SAMPLES, _ALIVE, _SESSION, _STOP, _CALL, _LOOKED_UP, _MEMBERS, _RELEASED, _TAKEN = range(9)
-_CONTROLLER = 100     # a controller state message (server.live.controller_watch)
+_CONTROLLER = 100     # a controller state message (server.live.frames.controller_watch)
 
 
 _CACHED_SUFFIXES = tuple("/" + k.rsplit("/", 1)[1] for k in (wire.ESTIMATES_KEY,
@@ -89,7 +90,7 @@ class ZenohTransport:
         z = self._zenoh
         prio = {"data": z.Priority.DATA, "high": z.Priority.INTERACTIVE_HIGH,
                 "low": z.Priority.DATA_LOW}[priority]
-        if key.endswith(_CACHED_SUFFIXES):   # estimates: recoverable (server/live/reliable.py)
+        if key.endswith(_CACHED_SUFFIXES):   # estimates: recoverable (transport/reliable.py)
             # kind 6 only while someone subscribes to it (its values go to the store anyway)
             return reliable.CachedPublisher(self.session, key, priority=prio,
                                             when_matched=key.endswith(_CACHED_SUFFIXES[1]))
@@ -114,7 +115,7 @@ class ZenohTransport:
 
     def intake(self, worker):
         """The samples subscription as a FIFO drained by ``worker``'s processing thread."""
-        from server.live.intake import Intake
+        from server.live.frames.intake import Intake
         intake = Intake(worker, self.session, samples_tag=_SAMPLES)
         self._keep.append(intake.subscriber)
         return intake
@@ -141,7 +142,7 @@ class Worker:
         self.rejected_unknown = 0
         #: Recalibrate the intervals online against a load cell (``--conformal``).
         self.conformal = bool(conformal)
-        #: Track K and B per robot (server/live/online_id.py; ``--no-online-id``).
+        #: Track K and B per robot (server/live/frames/online_id.py; ``--no-online-id``).
         self.online_id = bool(online_id)
         #: ... through active phases too; the tracked K in the split (both off by default).
         self.online_id_active = bool(online_id_active)
@@ -165,12 +166,12 @@ class Worker:
         self.rejected_total = 0
         self.rejected_keys = 0
         self.rlog = RateLimitedLog(log)
-        self._q: queue.SimpleQueue = WakingQueue()   # wakes the intake (server/live/intake.py)
+        self._q: queue.SimpleQueue = WakingQueue()   # wakes the intake (frames/intake.py)
         self.intake = None
         self.tick_s = TICK_S
         self._next_tick = time.monotonic() + TICK_S
         self._next_status = time.monotonic() + self.status_period_s
-        # Membership (server/live/membership.py): which robots are ours, handovers.
+        # Membership (server/live/failover/membership.py): which robots are ours, handovers.
         self.sharing = Sharing(self, membership, members_tag=_MEMBERS,
                                released_tag=_RELEASED) if membership is not None else None
         self._thread: threading.Thread | None = None
@@ -274,7 +275,7 @@ class Worker:
 
     # -- the processing loop --------------------------------------------------------------------
     def run(self) -> None:
-        """The queue loop; on Zenoh it hands over to the intake (server/live/intake.py) as
+        """The queue loop; on Zenoh it hands over to the intake (server/live/frames/intake.py) as
         soon as ``subscribe`` made one."""
         get = self._q.get
         while True:
@@ -402,12 +403,12 @@ def _make_estimator(name: str, profile: Profile, params: Mapping[str, Any]):
 def warm_up(estimator: str, profile: Profile, params: Mapping[str, Any] | None = None) -> None:
     """Compile the estimator kernels before the first sample arrives."""
     from estimation.estimators import ESTIMATOR_NAMES
-    from server.live import frame_path  # and the compiled per-frame path of each
+    from server.live.frames import frame_path  # and the compiled per-frame path of each
     for name in ESTIMATOR_NAMES:
         est = _make_estimator(name, profile, params if name == estimator else {})
         est.process(np.zeros(2), np.zeros(2), np.zeros(2))
         frame_path.warm_up(est)
-    from server.live.intervals_adapter import IntervalSource  # its tracker kernel too
+    from server.live.frames.intervals_adapter import IntervalSource  # its tracker kernel too
     IntervalSource(profile, SAMPLE_TIME_S).process(est.process(*np.zeros((3, 2))),
                                                    *np.zeros((3, 2)))
 
@@ -427,7 +428,7 @@ def run_worker(session, *, stop: threading.Event, ready: Callable[[], None] | No
     membership.attach(session)      # after subscribing: the ring already fills
     watch = None
     if worker.store_link is not None:   # sessions left with no estimating worker
-        from server.live.watch import EstimationWatch
+        from server.live.failover.watch import EstimationWatch
         watch = EstimationWatch(worker.store_link.store, membership).attach(session).start()
     if ready is not None:
         ready()

@@ -1,7 +1,7 @@
 """What a worker taking over a robot asks of the store: where the recording stopped, and
 whether an interrupted session of the robot should go live again.
 
-Workers share robots by membership (server/live/membership.py). A worker that gains a
+Workers share robots by membership (server/live/failover/membership.py). A worker that gains a
 robot whose previous worker died reads the last recorded seq of the robot's live session
 (:meth:`HandoverMixin.last_recorded`) and continues the recording from the next one. A
 session that was ``interrupted`` because no worker estimated its robot (or because its

@@ -1,6 +1,6 @@
 """Users, the login backoff and the audit log (the accounts side of :class:`Store`).
 
-Passwords arrive hashed (server.security hashes them); the backoff and the audit
+Passwords arrive hashed (server.auth.security hashes them); the backoff and the audit
 entries themselves live in :mod:`sessions.audit`, these methods give them a transaction.
 """
 

@@ -105,11 +105,11 @@ def bench_app():
 
     import uvicorn
 
-    from server import security
     from server.app import create_app
+    from server.auth import security
     from server.dashboard import include_web
     from server.dashboard.live_feed import LiveHub
-    from server.live import zenoh_config
+    from server.live.transport import zenoh_config
     from server.settings import load_settings
     from sessions.store import open_store
 

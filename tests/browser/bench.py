@@ -26,7 +26,8 @@ import numpy as np
 
 
 def _publisher(endpoint: str, robot_id: str, stop: threading.Event) -> None:
-    from server.live import wire, zenoh_config
+    from server.live import wire
+    from server.live.transport import zenoh_config
 
     session = zenoh_config.open_session("client", connect=[endpoint], lab_bench=True)
     pub_s = session.declare_publisher(wire.key(wire.SAMPLES_KEY, robot_id))

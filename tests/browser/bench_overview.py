@@ -24,8 +24,9 @@ import numpy as np
 def _publisher(endpoint: str, robot_ids: list[str], stop: threading.Event, late: list) -> None:
     """Every robot of ``robot_ids`` on one session, in one thread (2 kHz each)."""
     from estimation.sim.controller import ControllerState
-    from server.live import controller as wc
-    from server.live import wire, zenoh_config
+    from server.live import wire
+    from server.live.robot import controller as wc
+    from server.live.transport import zenoh_config
 
     session = zenoh_config.open_session("client", connect=[endpoint], lab_bench=True)
     pubs = {rid: (session.declare_publisher(wire.key(wire.SAMPLES_KEY, rid)),

@@ -28,7 +28,7 @@ def browser_ctx(stack):
     with sync_playwright() as p:
         browser = launch(p)
         # bypass_csp: the tests' probes evaluate strings, which the pages' CSP forbids; the
-        # CSP itself is checked without it (tests/security/test_csp_browser.py)
+        # CSP itself is checked without it (tests/browser/test_csp.py)
         ctx = browser.new_context(viewport={"width": 1500, "height": 1100},
                                   accept_downloads=True, bypass_csp=True)
         # a slow shared machine: every wait, click and navigation may take a while

@@ -168,7 +168,8 @@ def _worker_zenoh_config() -> str:
 def test_safety_alert_banner(browser_ctx):
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
-    from server.live import wire, zenoh_config
+    from server.live import wire
+    from server.live.transport import zenoh_config
 
     page = STATE["page"]
     # (a loaded machine may already have raised a "stalled" alert: acknowledge it first)

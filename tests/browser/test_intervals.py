@@ -96,7 +96,7 @@ def _record_simulated_session(data_dir, subject_id: int) -> int:
     recorded as the worker records (sessions.recorder), with two phases."""
     from estimation.estimators import estimate_batch
     from estimation.sim import run_protocol
-    from server.live.intervals_adapter import interval_fields, stiffness_se_nm_per_rad
+    from server.live.frames.intervals_adapter import interval_fields, stiffness_se_nm_per_rad
     from sessions.chunks import ESTIMATE_CHANNELS
     from sessions.store import open_store
 

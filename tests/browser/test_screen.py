@@ -361,7 +361,7 @@ def test_an_alert_at_the_limit_does_not_flap(stack_dir, ctx):
     minimum time on, its banner speaks in words, and the tile does too."""
     import urllib.error
 
-    from server.live.alerts import MIN_ON_S
+    from server.live.frames.alerts import MIN_ON_S
     base, _ = stack_dir
     call = _api(base, api_token(base))
     subject = next(s for s in call("GET", "/subjects?code=SIM-01"))

@@ -1,7 +1,7 @@
 """schemathesis hooks for Talus: generate new passwords the strength rule accepts.
 
 A new password is ``format: password`` in the OpenAPI document, and the server refuses
-one that zxcvbn rates under 3 of 4 (server.passwords): a rule no JSON Schema keyword
+one that zxcvbn rates under 3 of 4 (server.auth.passwords): a rule no JSON Schema keyword
 states, so a fuzzer's own strings for that field are mostly refused, and its "valid data
 accepted" check would fail on them. Loaded by tests/server/api/test_schemathesis.py, and
 by the CLI::

@@ -22,7 +22,7 @@ const PHASES = ["passive", "active-1", "active-2", "active-3"];
 const ESTIMATORS = ["kalman", "kalman-momentum", "momentum"];   // the first is the default
 
 await chrome("live");
-// Who may run sessions and drive the robot: the roles of session:run (server/security.py's
+// Who may run sessions and drive the robot: the roles of session:run (server/auth/security.py's
 // POLICY; the server refuses the others whatever the page does). A role without it watches:
 // its controls are disabled, with the reason on hover, and the page sends nothing for it.
 const ROLE = (claims() || {}).role || "";

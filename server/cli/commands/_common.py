@@ -33,7 +33,7 @@ def add_data_dir(parser: argparse.ArgumentParser) -> None:
 
 def add_zenoh_options(parser: argparse.ArgumentParser) -> None:
     """``--zenoh-mode/--zenoh-connect/--zenoh-listen`` with TALUS_ZENOH_* defaults."""
-    from server.live.zenoh_config import env_list
+    from server.live.transport.zenoh_config import env_list
 
     parser.add_argument("--zenoh-mode", choices=("peer", "client", "router"),
                         default=os.environ.get("TALUS_ZENOH_MODE") or None,
@@ -54,8 +54,8 @@ def add_zenoh_options(parser: argparse.ArgumentParser) -> None:
 def add_live_options(parser: argparse.ArgumentParser, *, realtime: bool = True) -> None:
     """The options of a live process: Zenoh (:func:`add_zenoh_options`), its config file
     and, with ``realtime``, ``--realtime``."""
-    from server.live._runtime import add_realtime_option
-    from server.live.zenoh_config import add_config_file_option
+    from server.live.transport._runtime import add_realtime_option
+    from server.live.transport.zenoh_config import add_config_file_option
 
     add_zenoh_options(parser)
     add_config_file_option(parser)

@@ -180,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
     if out.tau_ankle_min_nm is not None:
         # the proven band (what the data prove while held, the interval while moving),
         # never narrower than the interval a load cell or the NIS may have widened
-        from server.live.intervals_adapter import outer_band
+        from server.live.frames.intervals_adapter import outer_band
         mn, mx = outer_band(out.tau_ankle_min_nm, out.tau_ankle_lo_nm, out.tau_ankle_hi_nm,
                             out.tau_ankle_max_nm)
         columns["tau_ankle_min_nm"] = mn + 0.0

@@ -12,7 +12,7 @@
         --connect tls/zenoh.clinic.lan:7447 -o robot-1.json5
 
 After issuing a new identity, write the router's config again and restart the router:
-the rules are generated from the folder's identities (:mod:`server.live.acl`).
+the rules are generated from the folder's identities (:mod:`server.live.transport.acl`).
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ def _kind(args) -> tuple[str, str | None]:
 def run(args: argparse.Namespace) -> int:
     import json
 
-    from server.live import pki, zenoh_tls
+    from server.live.transport import pki, zenoh_tls
 
     cmd = args.pki_command
     if cmd == "init":

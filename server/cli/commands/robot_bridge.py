@@ -35,9 +35,10 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from estimation.errors import TalusInputError
-    from server.live import _runtime, wire, zenoh_config
-    from server.live.bridge import Bridge, parse_host_port, stream_frames, udp_frames
-    from server.live.robot_sim import RobotPublisher
+    from server.live import wire
+    from server.live.robot.bridge import Bridge, parse_host_port, stream_frames, udp_frames
+    from server.live.robot.robot_sim import RobotPublisher
+    from server.live.transport import _runtime, zenoh_config
 
     _runtime.setup_logging()
     log = logging.getLogger("talus.bridge")
@@ -64,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     stream_counts: Counter = Counter()
     try:
         publisher = RobotPublisher(session, args.robot_id, cache_s=args.cache_s)
-        from server.live.controller import CONTROLLER_KEY
+        from server.live.robot.controller import CONTROLLER_KEY
         controller_pub = session.declare_publisher(CONTROLLER_KEY.format(robot_id=args.robot_id))
         bridge = Bridge(publisher, args.robot_id, geometry, controller_publisher=controller_pub)
 

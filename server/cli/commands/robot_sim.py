@@ -2,7 +2,7 @@
 
 Besides the samples, the robot publishes its controller state on
 ``talus/robots/{id}/controller`` and takes commands on the queryable
-``talus/robots/{id}/command`` (docs/protocol.md; :mod:`server.live.robot_control`).
+``talus/robots/{id}/command`` (docs/protocol.md; :mod:`server.live.robot.robot_control`).
 Without ``--loop`` the robot keeps running after its protocol, in the last phase's mode
 and gains, until stopped (or ``--max-samples``)."""
 
@@ -46,9 +46,10 @@ def run(args: argparse.Namespace) -> int:
     import logging
 
     from estimation.errors import TalusInputError
-    from server.live import _runtime, wire, zenoh_config
-    from server.live.robot_control import ControllerEndpoint, SimController
-    from server.live.robot_sim import RobotPublisher, SimSource, publish_paced
+    from server.live import wire
+    from server.live.robot.robot_control import ControllerEndpoint, SimController
+    from server.live.robot.robot_sim import RobotPublisher, SimSource, publish_paced
+    from server.live.transport import _runtime, zenoh_config
 
     _runtime.setup_logging()
     log = logging.getLogger("talus.robot-sim")

@@ -26,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
     import logging
     import time
 
-    from server.live import _runtime, zenoh_config
+    from server.live.transport import _runtime, zenoh_config
 
     _runtime.setup_logging()
     log = logging.getLogger("talus.router")
@@ -59,7 +59,7 @@ def _file_listen(path: str | None) -> list[str]:
         return []
     import zenoh
 
-    from server.live import zenoh_config
+    from server.live.transport import zenoh_config
     try:
         return zenoh_config._endpoints(zenoh.Config.from_file(path), "listen/endpoints",
                                        "router")

@@ -50,7 +50,7 @@ def register(sub) -> None:
                    help="a talus pki folder (or a folder with a copy of its identities.json): "
                         "its robots are known robots besides the store's")
     _common.add_zenoh_options(p)
-    from server.live.zenoh_config import add_config_file_option
+    from server.live.transport.zenoh_config import add_config_file_option
     add_config_file_option(p)
     p.set_defaults(func=run)
 
@@ -58,8 +58,8 @@ def register(sub) -> None:
 def _first_admin(store) -> None:
     if store.user_count():
         return
+    from server.auth.security import hash_password
     from server.cli.commands.user import read_password
-    from server.security import hash_password
     password = os.environ.get("TALUS_ADMIN_PASSWORD")
     if password is None and sys.stdin.isatty():
         print("talus serve: the store has no users; choose a password for the first "
@@ -69,7 +69,7 @@ def _first_admin(store) -> None:
         print("talus serve: the store has no users yet: add one with\n"
               "  talus user add --username NAME --role admin --data-dir DIR", file=sys.stderr)
         return
-    from server.passwords import PasswordPolicyError, check_password
+    from server.auth.passwords import PasswordPolicyError, check_password
     try:
         check_password(password, "admin")
     except PasswordPolicyError as exc:
@@ -130,8 +130,8 @@ def run(args) -> int:
     # uvicorn would believe X-Forwarded-For from 127.0.0.1 by default: never; the app
     # reads proxy headers only from --forwarded-allow-ips (server/app.py)
     watch = _start_watch(args, store)
-    # slow clients: header and body deadlines, a connection cap (server.timeouts)
-    from server.timeouts import uvicorn_options
+    # slow clients: header and body deadlines, a connection cap (server.http.timeouts)
+    from server.http.timeouts import uvicorn_options
     uvicorn.run(app, host=args.host, port=args.port, log_level="info", proxy_headers=False,
                 forwarded_allow_ips="", **uvicorn_options(settings))
     if watch is not None:
@@ -144,11 +144,11 @@ def run(args) -> int:
 
 def _start_watch(args, store):
     """The API process's share of issue 13: mark ``interrupted`` a live session whose
-    robot no worker estimates (server/live/watch.py), on the --zenoh-* network."""
+    robot no worker estimates (server/live/failover/watch.py), on the --zenoh-* network."""
     try:
-        from server.live import zenoh_config
-        from server.live.membership import Membership
-        from server.live.watch import EstimationWatch
+        from server.live.failover.membership import Membership
+        from server.live.failover.watch import EstimationWatch
+        from server.live.transport import zenoh_config
         session = zenoh_config.open_from_args(args)
         members = Membership().attach(session)
         watch = EstimationWatch(store, members).attach(session).start()

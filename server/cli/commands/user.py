@@ -67,7 +67,7 @@ def read_password(prompt: str = "password: ") -> str:
 
 
 def run_add(args) -> int:
-    from server.passwords import PasswordPolicyError, check_password
+    from server.auth.passwords import PasswordPolicyError, check_password
 
     password = read_password(f"password for {args.username}: ")
     try:
@@ -75,7 +75,7 @@ def run_add(args) -> int:
     except PasswordPolicyError as exc:
         print(f"talus user: {exc}", file=sys.stderr)
         return 2
-    from server.security import hash_password
+    from server.auth.security import hash_password
     from sessions.errors import StoreError
 
     try:

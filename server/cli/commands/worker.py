@@ -68,7 +68,7 @@ def register(sub) -> None:
                    help="a talus pki folder whose robot identities are known robots")
     _common.add_data_dir(p)
     _common.add_live_options(p)
-    from server.live._runtime import add_cpu_option
+    from server.live.transport._runtime import add_cpu_option
     add_cpu_option(p)
     p.set_defaults(func=run)
 
@@ -79,7 +79,8 @@ def run(args: argparse.Namespace) -> int:
 
     from estimation.errors import TalusInputError
     from estimation.estimators import make_estimator, parse_param_overrides
-    from server.live import _runtime, wire, zenoh_config
+    from server.live import wire
+    from server.live.transport import _runtime, zenoh_config
     from server.live.worker import DEFAULT_PROFILE, run_worker
 
     _runtime.setup_logging()

@@ -8,8 +8,8 @@ import itertools
 import pytest
 from fastapi.testclient import TestClient
 
-from server import security
 from server.app import create_app
+from server.auth import security
 from server.settings import load_settings
 from tests.support.store import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, temporary_store
 

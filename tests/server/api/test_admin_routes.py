@@ -7,7 +7,7 @@ import csv
 import io
 from datetime import UTC, datetime, timedelta
 
-from server import security
+from server.auth import security
 from tests.support.store import EXAMPLE_SUBJECT
 
 PW = "a long enough phrase 16"

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from server import security
+from server.auth import security
 from tests.support.store import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, synthetic_stream
 
 # the admin has every permission; the therapist reads and writes patient data and runs

@@ -8,7 +8,7 @@ import stat
 
 import pytest
 
-from server import security
+from server.auth import security
 from server.cli.main import main
 from server.settings import SettingsError, init_secret, load_settings
 from sessions.store import open_store

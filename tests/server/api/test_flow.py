@@ -26,7 +26,7 @@ def test_login_issues_an_expiring_token(client, users, settings):
 
 
 def test_failed_logins_back_off_per_username(client, store, new_code):
-    from server import security
+    from server.auth import security
     name = new_code("slow")
     store.create_user(name, security.hash_password("right-password"), "clinician")
     for _ in range(3):   # the fixture's threshold

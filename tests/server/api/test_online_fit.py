@@ -9,7 +9,7 @@ import pytest
 
 from estimation.profile import Profile
 from estimation.sim.controller import ControllerState
-from server.live.online_id import OnlineIdentification
+from server.live.frames.online_id import OnlineIdentification
 from tests.estimation.identify import friction_plants
 from tests.support.store import EXAMPLE_PROFILE
 

@@ -136,10 +136,10 @@ def subject_robot(app):
     import socket
     import time
 
-    from server.live.command_client import ControllerClient
-    from server.live.robot_control import ControllerEndpoint, SimController
-    from server.live.robot_sim import SimSource
-    from server.live.zenoh_config import open_session
+    from server.live.robot.command_client import ControllerClient
+    from server.live.robot.robot_control import ControllerEndpoint, SimController
+    from server.live.robot.robot_sim import SimSource
+    from server.live.transport.zenoh_config import open_session
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"

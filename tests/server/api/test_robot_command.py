@@ -11,11 +11,11 @@ import time
 import pytest
 
 from estimation.sim.controller import ControllerState
-from server.live import controller as wc
-from server.live.command_client import ControllerClient
-from server.live.robot_control import ControllerEndpoint, SimController
-from server.live.robot_sim import SimSource
-from server.live.zenoh_config import open_session
+from server.live.robot import controller as wc
+from server.live.robot.command_client import ControllerClient
+from server.live.robot.robot_control import ControllerEndpoint, SimController
+from server.live.robot.robot_sim import SimSource
+from server.live.transport.zenoh_config import open_session
 
 
 def _free_port() -> int:

@@ -16,8 +16,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis.errors import Unsatisfiable
 from schemathesis import GenerationMode
 
-from server import security
 from server.app import create_app
+from server.auth import security
 from tests.support import schemathesis_hooks  # noqa: F401 - new passwords' format
 from tests.support.store import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, synthetic_stream, temporary_store
 

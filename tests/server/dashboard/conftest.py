@@ -1,4 +1,6 @@
-"""An app with the dashboard over a temporary store, a live hub fed by hand (no Zenoh)."""
+"""An app with the dashboard over a temporary store, a live hub fed by hand (no Zenoh);
+and the attacked service's fresh app per test (tests/support/secure_app.py), for the live
+feeds' and the 3D view's access checks."""
 
 from __future__ import annotations
 
@@ -7,8 +9,18 @@ import secrets
 import pytest
 from fastapi.testclient import TestClient
 
-from server import security
+from server.auth import security
 from server.dashboard.live_feed import LiveHub
+from tests.support.secure_app import (  # noqa: F401  (fixtures: a fresh app per test)
+    app_fixture,
+    as_cookie_fixture,
+    auth_fixture,
+    client_fixture,
+    session_fixture,
+    settings_fixture,
+    store_fixture,
+    users_fixture,
+)
 
 
 @pytest.fixture()

@@ -9,7 +9,7 @@ import jwt
 import pytest
 from starlette.websockets import WebSocketDisconnect
 
-from server import security
+from server.auth import security
 from server.dashboard.cookie_auth import COOKIE
 
 PAGES = ["/live", "/live/sim-1", "/sessions", "/sessions/1", "/subjects", "/subjects/1"]

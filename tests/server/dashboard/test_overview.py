@@ -11,9 +11,9 @@ from starlette.websockets import WebSocketDisconnect
 from estimation.sim.controller import ControllerState
 from server.dashboard import overview
 from server.dashboard.cookie_auth import COOKIE
-from server.live import controller as wc
 from server.live import wire
-from server.live.command_client import ControllerClient
+from server.live.robot import controller as wc
+from server.live.robot.command_client import ControllerClient
 
 FS = 2000.0
 

@@ -105,7 +105,7 @@ class Probe:
     """A Zenoh session in the test process collecting messages per key, with waits."""
 
     def __init__(self, mode: str, connect=(), listen=()):
-        from server.live.zenoh_config import open_session
+        from server.live.transport.zenoh_config import open_session
         self.session = open_session(mode, list(connect), list(listen))
         self.messages: dict[str, list[tuple[float, bytes]]] = defaultdict(list)
         self._cond = threading.Condition()

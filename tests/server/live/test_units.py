@@ -14,8 +14,8 @@ from hypothesis import strategies as st
 from estimation.estimators import estimate_batch
 from estimation.profile import Profile
 from server.live import wire
-from server.live.alerts import MIN_ON_S, AlertChecker
-from server.live.sequence import (
+from server.live.frames.alerts import MIN_ON_S, AlertChecker
+from server.live.frames.sequence import (
     DUPLICATE,
     FIRST,
     GAP,
@@ -162,7 +162,7 @@ def test_worker_alerts_within_the_frame_and_stall_detection():
     worker.on_samples("talus/robots/a1/samples", wire.encode_records(wire.KIND_SAMPLES, 0, rec))
     _drain(worker)
     alerts = [wire.decode_json(p) for p in transport.sent["talus/robots/a1/alerts"]]
-    # raised at its sample; cleared no sooner than its minimum time on (server/live/alerts.py)
+    # raised at its sample; cleared no sooner than its minimum time on (frames/alerts.py)
     assert [(a["kind"], a["state"], a["seq"]) for a in alerts] == [
         ("robot_torque", "raised", 13)]
     later = _records(20, seed=1)
@@ -231,7 +231,7 @@ def test_store_link_records_interrupts_and_resumes(store):
 
 def test_publisher_schedule_is_absolute_so_oversleep_does_not_accumulate():
     from estimation.sim.pacer import FakeClock
-    from server.live.robot_sim import publish_paced
+    from server.live.robot.robot_sim import publish_paced
 
     clock = FakeClock(seed=1, oversleep_s=0.0004)    # every sleep overshoots up to 0.4 ms
     released = []
