@@ -1,5 +1,5 @@
 """Adaptive conformal inference (Gibbs & Candès 2021): the 95 % interval recalibrated online
-against a load cell (issue 11).
+against a load cell.
 
 Where a load-cell torque ``y`` is known (the recording's ``tau_ext_nm``, or its
 ``load_cell_v`` through eq. 4.1-4.2, :mod:`estimation.loadcell`; the simulator writes

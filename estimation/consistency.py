@@ -1,4 +1,4 @@
-"""Is a Kalman filter's covariance honest? NIS and NEES with chi-square bounds (issue 11).
+"""Is a Kalman filter's covariance honest? NIS and NEES with chi-square bounds.
 
 A filter whose model is exact has white innovations ``y_k = z_k - H x_k-`` with covariance
 ``S_k = H P_k- H' + R``, so the **normalized innovation squared**::

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import fft as sp_fft
 
-# the dynamometry metrics (issue 16) live in their own module; re-exported here
+# the dynamometry metrics live in their own module; re-exported here
 from estimation.dynamometry import Dynamometry, dynamometry, session_dynamometry  # noqa: F401
 
 #: Eq. 5.1 is given only where the robot's torque has at least this RMS (N m): four times

@@ -1,5 +1,5 @@
 """The OpenAPI document is the API: the answers FastAPI gives outside the routes, made to
-match what the document says (issue 15, finding 12).
+match what the document says.
 
 - **405 with the full ``Allow``**: FastAPI registers one route per method, so Starlette's
   405 names only the first route's method. :func:`method_not_allowed` answers 405 with

@@ -1,4 +1,4 @@
-"""Security headers on every answer (issue 15, finding 10), as a pure ASGI middleware.
+"""Security headers on every answer, as a pure ASGI middleware.
 
 Every response gets::
 

@@ -3,7 +3,7 @@
 Environment: ``TALUS_SECRET_KEY`` (required: signs the access tokens),
 ``TALUS_DATA_DIR`` or ``TALUS_DATABASE_URL`` (the store), ``TALUS_TOKEN_EXPIRE_MINUTES``,
 ``TALUS_MAX_BODY_BYTES``, ``TALUS_MAX_UPLOAD_BYTES``, ``TALUS_LOGIN_*`` (backoff), and the
-hardening settings of issue 15 (``TALUS_FORWARDED_ALLOW_IPS``, ``TALUS_MAX_INFLATED_BYTES``,
+hardening settings (``TALUS_FORWARDED_ALLOW_IPS``, ``TALUS_MAX_INFLATED_BYTES``,
 ``TALUS_MAX_INFLATE_RATIO``, ``TALUS_API_DOCS``, ``TALUS_LIVE_STREAMS_*``,
 ``TALUS_VIEWERS_*``, ``TALUS_VIEWER_IDLE_S``), ``TALUS_IDENTIFY_*`` (identification jobs;
 docs/deployment.md lists them all).
@@ -74,7 +74,7 @@ class Settings(BaseSettings):
     login_base_delay_s: float = Field(1.0, gt=0)
     login_max_delay_s: float = Field(300.0, gt=0)
     jwt_algorithm: str = "HS256"
-    # -- hardening (issue 15; docs/deployment.md, "Settings") --------------------------------
+    # -- hardening (docs/deployment.md, "Settings") ------------------------------------------
     #: Proxies whose X-Forwarded-For/-Proto are believed (comma-separated addresses or
     #: networks, ``*`` for any); empty: none, the peer address is the client's.
     forwarded_allow_ips: str = ""

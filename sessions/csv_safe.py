@@ -1,4 +1,4 @@
-"""CSV cells that a spreadsheet will not run (issue 15, finding 11: formula injection).
+"""CSV cells that a spreadsheet will not run (formula injection).
 
 A spreadsheet treats a cell that begins with ``=``, ``+``, ``-``, ``@``, a tab or a carriage
 return as a formula (OWASP, "CSV Injection"). Exported *text* cells that begin so (a

@@ -58,7 +58,7 @@ def identify_upload(raw: bytes, filename: str, kind: str, kv_nm_per_rad: float,
                     ) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
     """(profile JSON, recording provenance, fit quality) of one upload, or StoreInputError.
 
-    ``kind="impedance"`` uses the friction-aware fit (issue 12) whenever the base profile
+    ``kind="impedance"`` uses the friction-aware fit whenever the base profile
     holds friction and ``method`` is not ``"plain"``. Its quality is ``fit``
     ("friction-aware" or "plain"), the fit's summary (values, standard errors, method,
     moving share, Coulomb check, the plain fit beside it and ``friction_bias``),
@@ -151,7 +151,7 @@ def identify_upload(raw: bytes, filename: str, kind: str, kv_nm_per_rad: float,
 
 
 def accept_online_fit(store: Any, session_id: int, by: Any = None) -> dict[str, Any]:
-    """A new profile version from a session's accepted online fit (issue 12).
+    """A new profile version from a session's accepted online fit.
 
     The worker stores ``identification`` events per phase (server/live/online_id.py);
     the last one holding an ``accepted`` estimate (standard errors under 5 % in K and 10 %

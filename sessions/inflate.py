@@ -1,4 +1,4 @@
-"""Bounded, streamed gzip decompression for uploads (issue 15, finding 1: no upload bomb).
+"""Bounded, streamed gzip decompression for uploads (no upload bomb).
 
 ``gzip.decompress`` inflates the whole member at once: a 203 KB gzip of zeros became
 1.19 GB of memory. :func:`inflate` decompresses in chunks of :data:`CHUNK_BYTES` with

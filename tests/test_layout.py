@@ -18,7 +18,7 @@
     and recordings, the shared design notes, ``../``-paths out of the checkout. Only
     ``tests/conftest.py`` may, since its fixtures are how tests reach the optional
     reference recordings (and skip without them).
-(d) TARGET LAYOUT (issue 10, item 6): the tests mirror the packages. Every folder under
+(d) TARGET LAYOUT: the tests mirror the packages. Every folder under
     ``tests/`` that holds test modules is ``tests/`` itself (checks across packages, like
     this one), ``tests/browser`` (the dashboard in a real browser, across packages), or
     mirrors a package: ``tests/estimation/...``, ``tests/server/...``,
@@ -357,7 +357,7 @@ def test_c_outside_check_can_fail(tmp_path):
 
 # --- (e) one home per constant ------------------------------------------------------------
 
-#: Literals with a single home module (issue 10, item 3): the sample period, eq. 4.2's load
+#: Literals with a single home module: the sample period, eq. 4.2's load
 #: cell calibration, the robot-id pattern. Elsewhere they are imported by name.
 HOMES = {0.0005: "estimation.model", 48.577: "estimation.loadcell",
          97.487: "estimation.loadcell", "[A-Za-z0-9_-]{1,64}": "sessions.ids"}
@@ -397,7 +397,7 @@ def test_e_constant_check_can_fail(tmp_path):
 
 
 # --- (d) TARGET LAYOUT: tests mirror the packages ------------------------------------------
-# These describe the layout after the test folders move (issue 10, item 6); until then they
+# These describe the layout after the test folders move; until then they
 # fail on the old folders (tests/core, tests/live, ...). Run them with -k mirror.
 
 def mirror_problems(tests_dir: Path, root: Path, packages: Iterable[str]) -> list[str]:

@@ -5,7 +5,7 @@
 - :func:`identify_impedance`: inertia, damping, stiffness from a perturbation run
   (eq. 3.12-3.14), Welch H1 frequency response and a weighted least-squares fit;
 - :func:`identify_impedance_friction_aware`: the same with the profile's friction taken
-  out (time-domain least squares on the moving samples; issue 12), and
+  out (time-domain least squares on the moving samples), and
   :func:`sufficient_perturbation`, the excitation that moves a joint held by friction;
 - :class:`OnlineImpedanceTracker` / :func:`track_impedance`: K and B (and I) tracked
   during therapy by recursive least squares with forgetting; through active phases by

@@ -1,4 +1,4 @@
-"""Stiffness in active phases by frequency separation: a band-pass regression (issue 12 item 3).
+"""Stiffness in active phases by frequency separation: a band-pass regression.
 
 In an active phase the online tracker's equation (:mod:`estimation.identify.active`) is::
 

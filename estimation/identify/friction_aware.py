@@ -1,4 +1,4 @@
-"""Impedance identification with the robot's known friction taken out (issue 12).
+"""Impedance identification with the robot's known friction taken out.
 
 The plain fit (:mod:`estimation.identify.impedance`) reads ``Z_CL`` as if the joint had no
 friction. On the Anklebot (``tau_s`` 3.88, ``tau_c`` 3.76 N m) Coulomb friction acts like a

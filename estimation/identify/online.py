@@ -1,4 +1,4 @@
-"""Online impedance tracking during therapy: recursive least squares with forgetting (issue 12).
+"""Online impedance tracking during therapy: recursive least squares with forgetting.
 
 The same equation as the friction-aware offline fit
 (:mod:`estimation.identify.friction_aware`), with the profile's friction taken out::

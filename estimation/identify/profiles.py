@@ -142,7 +142,7 @@ def combine_profiles(robot: Profile, subject: Profile) -> Profile:
 
 def online_profile(tracked: Any, *, base: Profile, session: int | str,
                    phases: list[str] | tuple[str, ...], date: str | None = None) -> Profile:
-    """A profile version from an accepted online fit (issue 12): ``base`` with the tracked
+    """A profile version from an accepted online fit: ``base`` with the tracked
     ``I, B, K``; provenance ``"online, session N, phases ..."``.
 
     ``tracked`` is a :class:`~estimation.identify.online.TrackedImpedance` (anything with

@@ -1,4 +1,4 @@
-"""The estimator with the tracked inertia and damping (issue 12 item 3, ``--track-estimator``).
+"""The estimator with the tracked inertia and damping (``--track-estimator``).
 
 :class:`~estimation.identify.online.SessionTracker` runs beside the estimator frame by frame
 (learning in passive phases only); before each frame the tracker's estimate so far

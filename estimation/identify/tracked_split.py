@@ -1,4 +1,4 @@
-"""The passive/active split with a tracked stiffness (issue 12, the ``--track-impedance`` option).
+"""The passive/active split with a tracked stiffness (the ``--track-impedance`` option).
 
 :class:`~estimation.identify.online.SessionTracker` runs over a recording frame by frame;
 each sample gets the stiffness the tracker held *before* its frame (causal, as live)::

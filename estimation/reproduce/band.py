@@ -1,4 +1,4 @@
-"""Tracked K under a perturbation, at rising effort (issue 12 item 3, frequency separation).
+"""Tracked K under a perturbation, at rising effort (frequency separation).
 
 :func:`cocontraction_protocol`: an ankle run of a passive phase and three co-contraction
 holds (``active-1``: the subject holds 0 rad while the robot pulls towards a plantarflexed

@@ -1,4 +1,4 @@
-"""Calibration of the 95 % intervals (issue 11): every protocol, estimator and friction scale.
+"""Calibration of the 95 % intervals: every protocol, estimator and friction scale.
 
 For each built-in protocol at friction x0.1, x0.5 and x1 and each estimator, the
 simulated truth ``tau_ext`` is set beside two intervals:
@@ -89,7 +89,7 @@ def calibration(seed: int = 0, protocols: Iterable[str] | None = None,
 
 
 def limits(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Which rows meet issue 11's limits: coverage >= 90 % overall and at rest, mean score
+    """Which rows meet the calibration's limits: coverage >= 90 % overall and at rest, mean score
     <= 0.7 x before, RMSE per phase <= 1.05 x before."""
     out = {"coverage": [], "score": [], "rmse": []}
     for r in rows:
@@ -130,7 +130,7 @@ def section(rows: list[dict[str, Any]], seed: int = 0) -> list[str]:
     if not rows:
         return []
     lim = limits(rows)
-    out = ["## Calibration of the 95 % intervals (issue 11)", "",
+    out = ["## Calibration of the 95 % intervals", "",
            f"Every protocol at friction ×0.1, ×0.5 and ×1 (seed {seed}), every estimator. "
            "**Before**: the estimator alone, its point ± 2 standard deviations (the momentum "
            "observer has none: zero width). **Now**: the estimator with "
@@ -158,7 +158,7 @@ def section(rows: list[dict[str, Any]], seed: int = 0) -> list[str]:
             f"{b['mean_score']:.2f} | {a['mean_score']:.2f} | {worst_b:.3f} / {worst_a:.3f} |")
     n = lim["rows"]
     out += ["",
-            f"Limits of issue 11 over these {n} rows: coverage ≥ 90 % overall and at rest "
+            f"The calibration's limits over these {n} rows: coverage ≥ 90 % overall and at rest "
             f"missed in {len(lim['coverage'])}"
             + (f" ({', '.join(lim['coverage'])})" if lim["coverage"] else "")
             + f"; mean score ≤ 0.7 × before missed in {len(lim['score'])}"

@@ -1,4 +1,4 @@
-"""The friction-aware identification beside the plain one (issue 12), for the report.
+"""The friction-aware identification beside the plain one, for the report.
 
 The case-study ankle behind friction off / x0.1 / x0.25 / x1, under the thesis's
 identification run (±7.7 N m peak) and ``identification-friction`` (±22.5 N m, enough to
@@ -74,7 +74,7 @@ def section(r: dict[str, Any]) -> list[str]:
     data = r.get("friction_aware")
     if not data:
         return []
-    L = ["## Friction-aware identification (issue 12)\n",
+    L = ["## Friction-aware identification\n",
          "The same case-study ankle identified by the plain closed-loop fit (eq. 3.14, as if "
          "there were no friction) and by the friction-aware time-domain fit "
          "(`estimation.identify.friction_aware`: the profile's friction, eq. 3.7, taken out, "

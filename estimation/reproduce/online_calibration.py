@@ -1,4 +1,4 @@
-"""The calibration section's online checks (issue 11): NIS/NEES of the Kalman filters and the
+"""The calibration section's online checks: NIS/NEES of the Kalman filters and the
 interval recalibrated against a load cell by adaptive conformal inference.
 
 - :func:`consistency_rows`: every protocol at friction x0.1, x0.5, x1, each Kalman filter:

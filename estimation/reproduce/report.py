@@ -255,7 +255,7 @@ def _chapter5(r: dict[str, Any]) -> list[str]:
         "about (K + 2 K_v) / K_v for a subject moving against the robot) and of the "
         "estimator's own course point to (the estimator's course takes over after a "
         "transition no hypothesis foresaw, a change of exercise); \"estimator alone\" is the "
-        "registry's defaults without it (as Talus was before issue 11).\n")
+        "registry's defaults without it (as Talus was before the intervals were added).\n")
     pk = r["ch5"]["thesis"]
     add("\nPassive phase, peak of the estimated ankle torque: thesis 1.2 N m (test 1) and "
         f"1.49 N m (test 2); ours {pk['ankle-test1']['passive']['peak_estimate_nm'][0]:.2f} "

@@ -1,4 +1,4 @@
-"""Fixed against tracked stiffness on the simulator's ankle tests 1-4 (issue 12, item 3).
+"""Fixed against tracked stiffness on the simulator's ankle tests 1-4.
 
 For each test and seed: the estimator's ankle torque (registry defaults, with intervals),
 split with the profile's fixed K and with the tracked K
@@ -12,7 +12,7 @@ and per phase:
 - ``rmse_active_fixed`` / ``rmse_active_tracked`` against the simulator's active torque
   (``tau_active_true_nm = tau_ankle + K theta``, the passive K's split, so the
   stiffening counts as active), and ``..._vol_...`` against its voluntary torque
-  (``tau_voluntary_true_nm``, the split the issue asks for: the stiffening not active);
+  (``tau_voluntary_true_nm``, the split a tracked K aims at: the stiffening not active);
   ``rmse_vol_oracle``: the same with the true ``K_eff(t)`` in the split, the most any
   tracking could gain.
 

@@ -1,4 +1,4 @@
-"""Fixed against tracked inertia/damping in the estimator, on ankle tests 1-4 (issue 12 item 3).
+"""Fixed against tracked inertia/damping in the estimator, on ankle tests 1-4.
 
 For each test and seed the estimator (registry defaults, with intervals) runs from (i) the
 simulator's own profile and (ii) that profile with B and I both +50 % (``--scale``), once

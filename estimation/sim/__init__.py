@@ -1,4 +1,4 @@
-"""The simulated Anklebot and the thesis's experiments (issue 3).
+"""The simulated Anklebot and the thesis's experiments.
 
 Public API::
 

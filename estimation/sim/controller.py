@@ -1,4 +1,4 @@
-"""The simulated robot's controller state and the checks a command passes (issue 14).
+"""The simulated robot's controller state and the checks a command passes.
 
 A robot's controller is in one *mode* at a time, with the impedance gains of eq. 3.5::
 

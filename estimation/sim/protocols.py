@@ -17,7 +17,7 @@ robot-check                mockup*    ramps both ways from near each stop, then 
 identification             ankle      hold 0 rad, K_v 5, B_v 0, +/-7.7 N m random    sec. 3.4.1
                                       torque (4th-order 100 Hz band), 60 s
 mockup-identification      mockup     the same on the mock-up                        sec. 4.1
-identification-friction    ankle      the same with a +/-22.5 N m peak, enough to    issue 12
+identification-friction    ankle      the same with a +/-22.5 N m peak, enough to    - (Talus)
                                       move the joint half the time against friction
 mockup-test1               mockup     sine, K_v 90, B_v 5, 12 s                      sec. 4.2
 mockup-test2               mockup     sine, B_v 5, K_v 30 / 60 / 90, 12 s each        Table 2
@@ -209,7 +209,7 @@ def _builtin() -> dict[str, Protocol]:
         (Phase("identification", 60.0, 5.0, 0.0, _HOLD, "passive",
                Perturbation("random", amplitude_nm=IDENTIFICATION_FRICTION_PEAK_NM,
                             bandwidth_hz=100.0, order=4)),),
-        f"impedance identification behind the thesis's friction (issue 12): K_v 5, B_v 0 "
+        f"impedance identification behind the thesis's friction: K_v 5, B_v 0 "
         f"holding 0 rad, +/-{IDENTIFICATION_FRICTION_PEAK_NM:g} N m random torque of 100 Hz "
         f"band, 60 s: moves the joint over half the time against 3.88 N m of static "
         f"friction (estimation.identify.excitation)")

@@ -20,7 +20,7 @@ difference, ``tau_robot_nm`` the measured total actuator torque (control plus op
 torque, saturated, plus noise); ``tau_ext_nm`` is the truth to estimate: the mock-up
 spring's torque, or the subject's total ankle torque (passive + active).
 
-The controller obeys commands between blocks (issue 14, :mod:`estimation.sim.controller`):
+The controller obeys commands between blocks (:mod:`estimation.sim.controller`):
 ``command(mode=, kv_nm_per_rad=, bv_nm_s_per_rad=)``, ``start_protocol(name)`` and
 ``stop()`` take effect at the next sample. A command leaves the protocol for *manual*
 control: the schedule from the next sample on is rebuilt for the commanded state in

@@ -1,4 +1,4 @@
-"""Robots' controllers: their last state and commands to them (issue 14).
+"""Robots' controllers: their last state and commands to them.
 
 ``POST /api/v1/robots/{robot_id}/command`` forwards a command (docs/protocol.md, "Commands")
 to the robot's Zenoh queryable and answers with the robot's acknowledged state:

@@ -149,7 +149,7 @@ def add_amendment(session_id: SessionId, body: AmendmentCreate, user: SessionRun
                                                           "online fit (or no profile to "
                                                           "start from)"}})
 def accept_online_fit(session_id: SessionId, user: PatientWriter, store: StoreDep) -> dict:
-    """The session's accepted online fit (the worker's tracked K and B, issue 12) as a new
+    """The session's accepted online fit (the worker's tracked K and B) as a new
     profile version of the subject on the session's robot: provenance "online, session N,
     phases ...", source ``identification:online``; audited. 409 when the session has no
     accepted fit (docs/identification.md)."""

@@ -152,7 +152,7 @@ def identify_profile(subject_id: SubjectId, user: PatientWriter, store: StoreDep
     (422 naming ``file``), the subject (404), the job limits (429 with ``Retry-After``).
 
     ``method`` (impedance): ``auto`` takes the base profile's friction out (the
-    friction-aware fit of issue 12, its Coulomb level checked against the recording)
+    friction-aware fit, its Coulomb level checked against the recording)
     whenever that profile holds friction, else the plain fit; ``plain`` is eq. 3.14 as if
     the robot had no friction (the old fit, for comparison); ``time-domain``/``joint``/
     ``frequency`` pick the friction-aware fit's method and need a base profile with

@@ -77,8 +77,8 @@ def reset_password(user_id: UserId, body: PasswordReset, user: UserAdmin,
                    store: StoreDep) -> dict:
     """Set a new password (tell it to the user by another channel); it must pass the
     policy of :mod:`server.passwords`, and the user's older tokens stop working. Not your
-    own (409): that is ``POST /auth/password``, which asks for the current one (issue 15:
-    a stolen admin token cannot set a new admin password)."""
+    own (409): that is ``POST /auth/password``, which asks for the current one (so
+    that a stolen admin token cannot set a new admin password)."""
     if user_id == user.id:
         from sessions.errors import Conflict
         raise Conflict("change your own password with POST /api/v1/auth/password")

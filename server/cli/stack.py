@@ -372,7 +372,7 @@ def run(args) -> int:
 
     from uvicorn.config import WS_PROTOCOLS
     ws = "websockets-sansio" if "websockets-sansio" in WS_PROTOCOLS else "websockets"
-    # proxy headers only from --forwarded-allow-ips, in the app (server/app.py), issue 15
+    # proxy headers only from --forwarded-allow-ips, in the app (server/app.py)
     # slow clients: header and body deadlines, a connection cap (server.timeouts)
     from server.timeouts import uvicorn_options
     server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning",

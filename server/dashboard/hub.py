@@ -291,7 +291,7 @@ class LiveHub:
                                       or f.alerts)
 
     def drop_if_unused(self, robot_id: str) -> None:
-        """Free the feed a browser made for a robot that has sent nothing (issue 15)."""
+        """Free the feed a browser made for a robot that has sent nothing."""
         with self._lock:
             f = self.feeds.get(robot_id)
             if f is not None and not self.known(robot_id):

@@ -271,7 +271,7 @@ def router() -> APIRouter:
         if user is None:
             return
         app = websocket.app
-        # only a robot that exists and the role may see, within the caps (issue 15)
+        # only a robot that exists and the role may see, within the caps
         if not ROBOT_ID_RE.fullmatch(robot_id) or not may_see(app, user, "live", robot_id):
             await websocket.close(code=1008)
             return

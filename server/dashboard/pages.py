@@ -139,7 +139,7 @@ def router() -> APIRouter:
 
     @r.get("/account")
     def account_page(request: Request):
-        """Change your password (issue 15)."""
+        """Change your password."""
         return _serve_page(request, "account")
 
     @r.post("/web/session")
@@ -173,7 +173,7 @@ def router() -> APIRouter:
     @r.post("/web/logout")
     def logout(request: Request):
         """Clear the cookie and revoke its token (and the account's older ones: the
-        store's token version, issue 15) so that a copied cookie or token is dead too."""
+        store's token version) so that a copied cookie or token is dead too."""
         claims = cookie_user(request)
         store = getattr(request.app.state, "store", None)
         if claims is not None and store is not None:

@@ -1,4 +1,4 @@
-"""Caps on what a logged-in user can make the process hold (issue 15, finding 6).
+"""Caps on what a logged-in user can make the process hold.
 
 :class:`Quota` counts open leases per user and in total; :meth:`Quota.lease` gives a
 :class:`Lease` (a context manager) or raises :class:`QuotaExceeded`. The live WebSocket

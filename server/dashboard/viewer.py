@@ -100,7 +100,7 @@ class AnkleScene:
     def __init__(self, title: str):
         import viser
 
-        viser_guard.install()   # the port answers only the proxy (issue 15)
+        viser_guard.install()   # the port answers only the proxy
         self.server = viser.ViserServer(host="127.0.0.1", port=0, label=title, verbose=False)
         self.last_used = time.monotonic()
         self.pose = (0.0, 0.0, 0.0, 0.0)
@@ -293,7 +293,7 @@ def viewer_hub(app) -> ViewerHub:
 
 
 def _check(kind: str, ident: str, request: Request | WebSocket, user: dict) -> None:
-    """404 unless the robot or session exists and the user may see it (issue 15)."""
+    """404 unless the robot or session exists and the user may see it."""
     if kind not in KINDS or not ROBOT_ID_RE.fullmatch(ident) or not may_see(
             request.app, user, kind, ident):
         raise HTTPException(404, "no such view")

@@ -1,4 +1,4 @@
-"""The 3D view's viser servers answer only the authenticated proxy (issue 15, finding 8).
+"""The 3D view's viser servers answer only the authenticated proxy.
 
 viser 1.1.1 serves HTTP and its WebSocket on a TCP port (``ViserServer(host, port)``):
 it has no Unix-socket option and no authentication hook of its own. What it does have is

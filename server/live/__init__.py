@@ -1,4 +1,4 @@
-"""The live pipeline (issue 5): robot publishers, the Zenoh bridge, the 2 kHz estimation worker.
+"""The live pipeline: robot publishers, the Zenoh bridge, the 2 kHz estimation worker.
 
 - :mod:`server.live.worker`: samples in, estimates, alerts and status out, one estimator
   state per robot (:mod:`server.live.pipeline`, the per-frame hot path); recording

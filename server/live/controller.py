@@ -1,4 +1,4 @@
-"""The robot's controller on the wire: state messages and commands (issue 14, docs/protocol.md).
+"""The robot's controller on the wire: state messages and commands (docs/protocol.md).
 
 Controller state, UTF-8 JSON on ``talus/robots/{id}/controller``, on every change and about
 once a second::

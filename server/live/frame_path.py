@@ -1,4 +1,4 @@
-"""The worker's per-frame work in a few compiled calls (issue 13, item 3: the cost floor).
+"""The worker's per-frame work in a few compiled calls (to hold its cost near a bare Zenoh echo's).
 
 A kind-1 frame used to cost the worker about 40 numpy and Python calls between its bytes
 and the two estimate payloads (decode, three column copies, the estimator's ``process``

@@ -1,5 +1,5 @@
 """One compiled call per in-order frame: the five steps of :mod:`server.live.frame_path`
-fused into one numba function (issue 13, item 3: the cost floor).
+fused into one numba function (to hold a frame's cost near a bare Zenoh echo's).
 
 In a tight loop the five compiled calls of a one-sample frame cost 10 us; in a live worker,
 where every frame finds the processor's caches cold (Zenoh's threads, the router and the

@@ -1,5 +1,5 @@
 """The worker's receive path on Zenoh: one FIFO channel, drained in batches by the
-processing thread itself (issue 13, item 3: the cost floor).
+processing thread itself (to hold a frame's cost near a bare Zenoh echo's).
 
 Before, every sample frame cost two thread hand-offs: Zenoh's callback thread took the GIL
 to run a Python callback that pushed ``(tag, key, bytes, t)`` onto a ``SimpleQueue``, and the

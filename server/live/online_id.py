@@ -1,4 +1,4 @@
-"""Online impedance tracking in the worker (issue 12): one tracker per robot, once per frame.
+"""Online impedance tracking in the worker: one tracker per robot, once per frame.
 
 The numerics are :class:`estimation.identify.SessionTracker` (recursive least squares with
 forgetting on the friction-aware equation, learning only in passive phases). This module

@@ -69,8 +69,8 @@ class RobotPipeline:
         self.pub_status = t.publisher(wire.key(wire.STATUS_KEY, robot_id), priority="low")
         self.tracker = SequenceTracker()
         self.alerts = AlertChecker(robot_id)
-        self.controller = _controller_watch(self)     # controller state, phases (issue 14)
-        self.online = _online_id.for_pipeline(self)   # tracked K, B (issue 12), or None
+        self.controller = _controller_watch(self)     # controller state, phases
+        self.online = _online_id.for_pipeline(self)   # tracked K, B, or None
         # does the robot still fit the session's profile? (friction, gravity)
         self.profile_watch = profile_watch.for_pipeline(self)
         self.session: LiveSession | None = None

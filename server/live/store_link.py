@@ -397,7 +397,7 @@ class StoreLink:
 
     def _controller_state(self, rid: str, sid: int, state, start_seq: int, t_start_s: float,
                           new_phase: bool) -> None:
-        """Store a robot's controller state (issue 14): the samples before it first, so the
+        """Store a robot's controller state: the samples before it first, so the
         phase it closes has its metrics from all of them."""
         robot = self._robots.get(rid)
         if robot is None or robot.session is None or robot.session.id != sid \

@@ -217,7 +217,7 @@ class Worker:
                                   lambda: self._q.put((_ALIVE, key, alive, time.monotonic())))
 
     def on_controller(self, key: str, payload: bytes) -> None:
-        """A robot's controller state (issue 14): for the robot's owner only."""
+        """A robot's controller state: for the robot's owner only."""
         if not self.admits_key(key):
             return
         sharing = self.sharing

@@ -297,7 +297,7 @@ class LifecycleMixin(StoreBase):
             prev = s.scalar(sa.select(Phase).where(Phase.session_id == session_id)
                             .order_by(Phase.index.desc()).limit(1))
             if prev is not None and t_s < prev.t_start_s:
-                # a conflict with the session's state, not a malformed value (issue 15)
+                # a conflict with the session's state (409), not a malformed value (422)
                 raise Conflict(f"t_s {t_s!r} is before the start of the current phase "
                                f"({prev.t_start_s!r})")
             if prev is not None and prev.t_end_s is None:

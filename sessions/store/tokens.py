@@ -1,4 +1,4 @@
-"""Token revocation (issue 15): a version number per user that every token carries.
+"""Token revocation: a version number per user that every token carries.
 
 A token issued under version ``v`` (claim ``ver``) is valid while the user's
 ``token_version`` is still ``v``. :meth:`TokensMixin.revoke_tokens` (logout, a password

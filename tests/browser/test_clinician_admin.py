@@ -1,4 +1,4 @@
-"""Issue 16 in Debian's chromium against the real stack with a simulated robot: the admin
+"""In Debian's chromium against the real stack with a simulated robot: the admin
 pages (users: add, role, password, disable; audit log: filters, CSV), the live page's
 fixes (a phase chosen before Start shows once; after Stop the phase metrics freeze at the
 stored values; the 3D view fills its panel and follows the angle), and the review page's

@@ -1,5 +1,5 @@
 """The clinic overview and driving a simulated robot from the live monitor, in chromium
-against the real stack with three simulated robots (``--robots 3``, issue 14).
+against the real stack with three simulated robots (``--robots 3``).
 
 The overview (the landing page after login) shows a tile per robot; a therapist records on
 sim-2, presses ``active-2`` with K_v 60; the robot acknowledges it (the page shows the

@@ -138,7 +138,7 @@ def test_recording_and_phases_are_stored(browser_ctx):
     _shot(page, "live-monitor")
     token = api_token(browser_ctx["base"])
     detail = api_get(browser_ctx["base"], f"/sessions/{sid}", token)
-    # the simulated robot takes commands (issue 14): its phases are stored from its
+    # the simulated robot takes commands: its phases are stored from its
     # controller, so the protocol's phase in force at the start may come first
     modes = [(p["mode"], p["k_v"]) for p in detail["phases"]]
     assert modes[-2:] == [("passive", 30.0), ("active-1", 30.0)], modes

@@ -1,4 +1,4 @@
-"""The subject page's identified K and B chart (issue 12) in a real browser on the stack:
+"""The subject page's identified K and B chart in a real browser on the stack:
 a subject given an identified profile version through the API (the reference ankle
 recording) gets one uPlot per parameter with its error bar series, and no script error."""
 

@@ -1,4 +1,4 @@
-"""Security suite (issue 15): one app with the dashboard over a throw-away store (SQLite,
+"""Security suite: one app with the dashboard over a throw-away store (SQLite,
 or PostgreSQL with TALUS_TEST_DATABASE_URL), a user per role, a live hub fed by hand."""
 
 from __future__ import annotations

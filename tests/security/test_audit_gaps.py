@@ -1,4 +1,4 @@
-"""Finding 9: every read, export, change, refused login (429 too) and live stream is in
+"""Every read, export, change, refused login (429 too) and live stream is in
 the audit log, marks (an alert included) and GET /users too."""
 
 from __future__ import annotations

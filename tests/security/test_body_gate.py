@@ -1,4 +1,4 @@
-"""Finding 7: credentials and size limits before a body is read. The app is driven at the
+"""Credentials and size limits before a body is read. The app is driven at the
 ASGI level with a body that counts what is read of it."""
 
 from __future__ import annotations

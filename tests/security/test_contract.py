@@ -1,4 +1,4 @@
-"""Finding 12: the OpenAPI document is the API (the failures schemathesis found, each
+"""The OpenAPI document is the API (the failures schemathesis found, each
 reproduced here; tests/server/api/test_schemathesis.py runs schemathesis itself)."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Finding 10 (CSP): every page of the real stack in chromium, with the security headers'
+"""The CSP: every page of the real stack in chromium, with the security headers'
 Content-Security-Policy in force, raises no CSP violation (the 3D view's frame included),
 and the login follows only a safe ``next``."""
 
@@ -73,7 +73,7 @@ def test_no_page_raises_a_csp_violation(stack):
             seen[path] = _violations(page)
         assert all(not v for v in seen.values()), seen
         assert not console, console
-        # a hostile next is not followed (finding 4, in the real page)
+        # a hostile next is not followed (no open redirect, in the real page)
         page.goto(f"{stack}/login?next=%2F%5Cevil.example%2Fx")
         page.fill("#username", "admin")
         from tests.browser._stack import PASSWORD

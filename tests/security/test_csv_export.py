@@ -1,4 +1,4 @@
-"""Finding 11: exported text cells cannot run as spreadsheet formulas; numbers stay numbers."""
+"""Exported text cells cannot run as spreadsheet formulas; numbers stay numbers."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Finding 10 (headers, docs): every answer has the security headers; the pages' CSP has
+"""Security headers and the API docs: every answer has the security headers; the pages' CSP has
 no 'unsafe-inline'; /docs is Swagger UI from local assets behind the login, or off."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Findings 5 and 6: roles hold on every WebSocket message, and live feeds / 3D views
+"""Roles hold on every WebSocket message, and live feeds / 3D views
 exist only for robots and sessions that exist, within caps, freed when unused."""
 
 from __future__ import annotations

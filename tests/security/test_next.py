@@ -1,4 +1,4 @@
-"""Finding 4: after the login, ``next`` is followed only if it is a plain path of this
+"""No open redirect: after the login, ``next`` is followed only if it is a plain path of this
 site. The page's own function (web/src/safe_next.js) is run by node on the attack list."""
 
 from __future__ import annotations

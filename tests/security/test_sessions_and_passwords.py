@@ -1,4 +1,4 @@
-"""Finding 10 (sessions): tokens die on logout and on disable (enable does not revive
+"""Sessions and passwords: tokens die on logout and on disable (enable does not revive
 them); the password policy (NIST SP 800-63B) and the change-password route and page."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Finding 1 (upload bomb) and 11 (an over-long CSV field): the identify upload is
+"""Upload bombs and over-long CSV fields: the identify upload is
 inflated in bounded chunks; a bomb is a 422 naming ``file`` before any job is queued, and
 a file that cannot be read fails its identification job with a clear ``file:`` message."""
 

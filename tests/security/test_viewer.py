@@ -1,4 +1,4 @@
-"""Finding 8: the viser servers answer only the authenticated proxy; the pose route checks
+"""The viser servers answer only the authenticated proxy; the pose route checks
 Origin, content type and its JSON."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-// The robot's controller on the live monitor (issue 14): its last state from
+// The robot's controller on the live monitor: its last state from
 // GET /api/v1/robots/{id}/controller (polled once a second), and commands through
 // POST /api/v1/robots/{id}/command. The page shows what the robot acknowledged, never what
 // a button asked for; a robot that takes no commands is labelled as before, with a note.

@@ -1,4 +1,4 @@
-// Online identification (issue 12): the worker's tracked K and B with their 95 % bands,
+// Online identification: the worker's tracked K and B with their 95 % bands,
 // from the `identification` field of the robot's status JSON (docs/protocol.md), and the
 // subject page's per-session points (offline fits and accepted online fits).
 // Pure functions: no DOM here.

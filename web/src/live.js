@@ -64,7 +64,7 @@ const connPill = el("span", { class: "conn", id: "conn" }, "Connecting…");
 const phaseButtons = PHASES.map((p) => el("button", {
   class: "phase", "data-phase": p, onclick: () => markPhase(p),
 }, p));
-// the robot's controller (issue 14): commands when it takes them, its acknowledged state
+// the robot's controller: commands when it takes them, its acknowledged state
 const robotCtl = new RobotController(robotFromPath, stats, (s) => showController(s),
   MAY_RUN ? "" : READ_ONLY);
 // K_v and B_v: sent by Apply or Enter, and with each phase button; a value typed but not
@@ -110,7 +110,7 @@ app.append(
           el("div", {}, "Gaps", el("b", { id: "s-gaps" }, "—")),
           el("div", {}, "Rejected", el("b", { id: "s-rejected" }, "—"))),
         el("p", { class: "muted", id: "s-worker", style: "margin:.6rem 0 0" }, ""),
-        // the worker's online identification (issue 12): tracked K and B, 95 % bands
+        // the worker's online identification: tracked K and B, 95 % bands
         el("p", { class: "muted", id: "s-ident", style: "margin:.3rem 0 0" }, ""),
         // does the robot still fit the session's profile? (the worker's profile check)
         el("p", { class: "profile-check", id: "s-profile", hidden: "" }, ""),
@@ -335,7 +335,7 @@ function showState(st) {
   setText("s-rate", rate ? rate.toFixed(0) : "0");
   setText("s-gaps", String(Math.max(st.gaps ?? 0, w.gaps ?? 0)));
   setText("s-rejected", String((st.rejected ?? 0) + workerRejected));
-  // a worker's status older than 3 s is not believed: it died or hangs (issue 13)
+  // a worker's status older than 3 s is not believed: it died or hangs
   const statusAge = w.wall_time ? Date.now() / 1000 - w.wall_time : 0;
   const notice = st.notice && st.notice.message ? ` · ${new Date(st.notice.wall_time * 1000)
     .toLocaleTimeString()}: ${st.notice.message}` : "";

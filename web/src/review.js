@@ -416,7 +416,7 @@ function showMetrics(s) {
     stats.session = s;
     let subject = s.subject_id;
     try { subject = (await api(`/subjects/${s.subject_id}`)).code || subject; } catch { /* */ }
-    // phases come from the robot's controller when it reported one (issue 14), else marks
+    // phases come from the robot's controller when it reported one, else marks
     const fromRobot = (s.events || []).some((e) => e.kind === "controller");
     const phases = (s.phases || []).map((p) => `${p.mode}${p.k_v != null ? ` (K_v ${p.k_v}${
       p.b_v != null ? `, B_v ${p.b_v}` : ""})` : ""} from ${fmt(p.t_start_s - (s.first_sample_t_s

@@ -1,5 +1,5 @@
 // Where the login may send the browser afterwards: a plain path of this site, nothing else
-// (issue 15: no open redirect). Refused: anything not starting with one "/", "//host" and
+// (no open redirect). Refused: anything not starting with one "/", "//host" and
 // "/\host" (browsers read both as another host), backslashes, spaces and control characters
 // anywhere (a tab or newline is dropped by the URL parser: "/\t/host" is "//host"), schemes.
 // What is left, "/" then only RFC 3986 path, query and fragment characters with no "//" or

@@ -203,7 +203,7 @@ function showProgress(rows) {
   }
 }
 
-// ---- identified K and B across versions (issue 12) -----------------------------------------
+// ---- identified K and B across versions ------------------------------------------------------
 const IDENT = [["k", "Stiffness K", "N·m/rad"], ["b", "Damping B", "N·m·s/rad"]];
 const KIND_STYLE = { offline: { stroke: "#14497f" }, online: { stroke: "#c05a00" } };
 

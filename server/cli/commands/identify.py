@@ -292,7 +292,7 @@ def run_impedance(args) -> int:
 
 
 def _run_friction_aware(args, rec, source, base, pert, method: str) -> int:
-    """``talus identify impedance`` with the profile's friction taken out (issue 12)."""
+    """``talus identify impedance`` with the profile's friction taken out."""
     from estimation.identify import identify_impedance_friction_aware, subject_profile
 
     grav = base.gravity if base.gravity.mass_kg > 0 else None

@@ -143,8 +143,9 @@ def run(args) -> int:
 
 
 def _start_watch(args, store):
-    """The API process's share of issue 13: mark ``interrupted`` a live session whose
-    robot no worker estimates (server/live/watch.py), on the --zenoh-* network."""
+    """The API process's part in leaving no session live without a worker: mark
+    ``interrupted`` a live session whose robot no worker estimates (server/live/watch.py),
+    on the --zenoh-* network."""
     try:
         from server.live import zenoh_config
         from server.live.membership import Membership

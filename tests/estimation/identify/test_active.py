@@ -1,4 +1,4 @@
-"""Stiffness through active phases (issue 12 item 3): the augmented Kalman filter follows a
+"""Stiffness through active phases: the augmented Kalman filter follows a
 rise in K where the voluntary torque is slow, and holds with a widening band on the
 simulator's ankle tests, where the voluntary torque moves in the angle's band."""
 

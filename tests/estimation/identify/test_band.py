@@ -1,4 +1,4 @@
-"""Stiffness in active phases by frequency separation (issue 12 item 3): the band-pass
+"""Stiffness in active phases by frequency separation: the band-pass
 regression sees through a slow voluntary torque correlated with the angle, stays out where
 nothing excites the band, and on the simulator tracks the effort-driven rise in K."""
 

@@ -1,4 +1,4 @@
-"""``talus identify impedance`` behind friction (issue 12): the friction-aware fit by
+"""``talus identify impedance`` behind friction: the friction-aware fit by
 default when the profile holds friction, the plain one by option, refusals that name a
 sufficient perturbation; the simulator's ``identification-friction`` protocol."""
 

@@ -1,4 +1,4 @@
-"""Friction-aware impedance identification (issue 12) against simulated truth: Talus's
+"""Friction-aware impedance identification against simulated truth: Talus's
 simulator (stick-slip with a Stribeck term) and a plant integrated here without one."""
 
 from __future__ import annotations

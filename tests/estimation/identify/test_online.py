@@ -1,4 +1,4 @@
-"""Online impedance tracking (issue 12): convergence from a body-mass prior to the offline
+"""Online impedance tracking: convergence from a body-mass prior to the offline
 identification, a +50 % step in K, and the recursion against its single-sample form."""
 
 from __future__ import annotations

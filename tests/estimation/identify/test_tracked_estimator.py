@@ -1,4 +1,4 @@
-"""The estimator retuned from the online tracker (issue 12 item 3, ``--track-estimator``):
+"""The estimator retuned from the online tracker (``--track-estimator``):
 the criterion, a wrong profile's damping corrected on the simulator, the CLI's record."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The simulated robot obeys commands between blocks (issue 14).
+"""The simulated robot obeys commands between blocks.
 
 References: the impedance law of eq. 3.5 in closed form on the emitted samples, the
 protocol's phase table, the subject's modes (sec. 5.1), and the run's own determinism.

@@ -236,7 +236,7 @@ def test_disabled_account_token_stops_working(client, settings, store, auth, new
     r = client.get("/api/v1/subjects", headers=headers)
     assert r.status_code == 401 and "disabled" in r.json()["detail"]
     assert client.post(f"/api/v1/users/{u['id']}/enable", headers=auth["admin"]).status_code == 200
-    # enabling again does not revive the old token (issue 15); a new login works
+    # enabling again does not revive the old token; a new login works
     assert client.get("/api/v1/subjects", headers=headers).status_code == 401
     fresh = security.create_token(settings, u["id"], "clinician",
                                   version=store.token_version(u["id"]))

@@ -74,7 +74,7 @@ def test_profile_json_is_validated_by_the_profile_contract(client, auth, subject
     url = f"/api/v1/subjects/{subject['id']}/profiles"
     bad = {**EXAMPLE_PROFILE, "inertia_kg_m2": -0.1}
     r = client.post(url, json={"robot_id": "r1", "profile": bad}, headers=auth["therapist"])
-    # the profile contract is in the schema (issue 15): pydantic names the field
+    # the profile contract is in the schema: pydantic names the field
     assert _fields(r) == ["body.profile.inertia_kg_m2"]
     missing = {k: v for k, v in EXAMPLE_PROFILE.items() if k != "friction"}
     r = client.post(url, json={"robot_id": "r1", "profile": missing}, headers=auth["therapist"])
@@ -87,7 +87,7 @@ def test_profile_json_is_validated_by_the_profile_contract(client, auth, subject
 
 def test_session_start_refuses_bad_fields(client, auth, subject, store):
     base = {"robot_id": "robot-bad", "subject_id": subject["id"], "estimator": "kalman"}
-    # one body model per estimator (issue 15): the estimator is the union's tag
+    # one body model per estimator: the estimator is the union's tag
     for change, field in (({"estimator": "Kalman Filter"}, "body"),
                           ({"params": {"q_tau": "high"}}, "body.kalman.params.q_tau"),
                           ({"estimator": "magic"}, "body"),

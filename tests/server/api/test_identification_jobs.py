@@ -1,4 +1,4 @@
-"""Identification as a background job (issue 15): ``POST .../profiles/identify`` answers 202
+"""Identification as a background job: ``POST .../profiles/identify`` answers 202
 with the job and its ``Location``; the job ends done with the profile version the synchronous
 fit made, or failed with the message that was the 422's; the per-user and per-process caps
 answer 429 with ``Retry-After``; a job of a process that is gone reads as interrupted."""

@@ -91,7 +91,7 @@ def test_thesis_friction_run_is_recovered_where_the_plain_fit_is_biased(client, 
     """The case-study ankle behind the thesis's friction (an independent integrator,
     tests/estimation/identify/friction_plants.py), 20 N m peak: the friction-aware fit is
     within 10 %
-    of the plant in I, B, K; the plain fit's B is far off (issue 12: +160...+340 %)."""
+    of the plant in I, B, K; the plain fit's B is far off (+160...+340 %)."""
     store.add_profile(subject["id"], "robot-id", EXAMPLE_PROFILE)   # the thesis's friction
     out = _profile_of(_identify(client, auth, subject, _friction_run_csv(20.0), name="f.csv",
                                 mime="text/csv"))

@@ -1,4 +1,4 @@
-"""Accepting a session's online fit (issue 12): the worker's per-phase identification
+"""Accepting a session's online fit: the worker's per-phase identification
 event, made here by the worker's own tracker wrapper on a simulated ankle
 (tests/estimation/identify/friction_plants.py), becomes a profile version with provenance
 "online, session N, phases ..."; therapist and admin only; audited."""

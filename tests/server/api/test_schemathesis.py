@@ -1,10 +1,9 @@
 """schemathesis over the OpenAPI schema: no 5xx anywhere, every 4xx explains itself, and
-(issue 15) every one of schemathesis's checks holds: the document is the API.
+every one of schemathesis's checks holds: the document is the API.
 
 Runs against an app over its own throw-away store (random writes, such as users that
 schemathesis creates, stay there). Examples per operation are bounded and the generation
-is derandomized (a fixed seed), to stay fast and repeatable; the CLI run against a live
-``talus serve`` is in the issue's note.
+is derandomized (a fixed seed), to stay fast and repeatable.
 """
 
 from __future__ import annotations

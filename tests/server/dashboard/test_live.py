@@ -108,7 +108,7 @@ def test_stream_sends_decimated_frames_with_the_spike(web):
 
 
 def _session(web) -> str:
-    """A stored session (a review view needs one that exists, issue 15)."""
+    """A stored session (a review view needs one that exists)."""
     from tests.support.store import EXAMPLE_SUBJECT
     subject = web["store"].create_subject(EXAMPLE_SUBJECT)
     return str(web["store"].start_session(subject["id"], "sim-1", "kalman", {})["id"])

@@ -1,4 +1,4 @@
-"""Online identification on the pages (issue 12): the live feed forwards the worker's
+"""Online identification on the pages: the live feed forwards the worker's
 status ``identification`` field unchanged, and the page scripts' pure functions
 (web/src/identification.js, run in node) turn it and the subject's profile versions into
 the 95 % bands the live page prints and the subject page plots."""

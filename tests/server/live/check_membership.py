@@ -1,4 +1,5 @@
-"""The independent scenario of issue 13, as a script that prints its figures::
+"""The independent hand-over scenario (one of two workers killed), as a script that
+prints its figures::
 
     python tests/server/live/check_membership.py [--robots 4] [--kill-after 4] [--run-after 5]
 

@@ -1,4 +1,4 @@
-"""The robot's controller with real processes on loopback (issue 14): a router, ``talus
+"""The robot's controller with real processes on loopback: a router, ``talus
 robot-sim`` as started by hand, a worker with a store, and a Zenoh probe.
 
 References: eq. 3.5 in closed form on the samples the robot sent, the seq the robot names,

@@ -2,7 +2,7 @@
 dies, and nothing stays live without a worker (server/live/watch.py); the supervisor of
 ``talus serve --simulate`` restarts its children (server/cli/supervisor.py).
 
-The deadlines here are behaviour the issue asks for ("within 1 s"), with margin where the
+The deadlines here are the behaviour wanted ("within 1 s"), with margin where the
 machine is shared; nothing here measures speed.
 """
 
@@ -171,7 +171,7 @@ def test_identical_workers_split_the_robots_with_no_sample_estimated_twice(
 
 
 def test_independent_scenario_sigkill_of_one_of_two_workers():
-    """The issue's check: 4 robots at 2 kHz, 20 samples a frame, two identical workers,
+    """The independent scenario: 4 robots at 2 kHz, 20 samples a frame, two identical workers,
     one killed with SIGKILL mid-stream (tests/server/live/check_membership.py prints the
     figures)."""
     fig = run(n_robots=4, kill_after_s=3.0, run_after_s=4.5)

@@ -1,4 +1,4 @@
-"""Online identification in the worker (issue 12, server/live/online_id.py): the per-robot
+"""Online identification in the worker (server/live/online_id.py): the per-robot
 wrapper against simulated truth (tests/estimation/identify/friction_plants.py, not Talus's
 simulator),
 its per-phase events and its status, without a network; the worker with the option on

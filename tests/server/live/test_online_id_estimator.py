@@ -1,4 +1,4 @@
-"""``--online-id-estimator`` (issue 12 item 3): the robot's estimator retuned with the tracked
+"""``--online-id-estimator``: the robot's estimator retuned with the tracked
 I and B, an ``estimator_retune`` event each time, the compiled frame path on the same
 retuned constants as the readable path; a new session starts from the profile again."""
 

@@ -1,4 +1,4 @@
-"""Online identification in a real worker process (issue 12): ``talus worker`` with a
+"""Online identification in a real worker process: ``talus worker`` with a
 store, ``talus robot-sim`` driven to passive mode, a Zenoh probe on the status, and the
 session's stored ``identification`` events; and ``--no-online-id``."""
 

@@ -1,4 +1,4 @@
-"""No samples lost across a router outage (issue 13, item 4), each component in its own
+"""No samples lost across a router outage, each component in its own
 process on loopback: the robot side's advanced publisher caches 30 s, the worker's advanced
 subscriber recovers the missed samples in order before it goes on, and the worker's own
 estimates can be recovered the same way by any advanced subscriber."""
