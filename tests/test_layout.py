@@ -21,7 +21,7 @@ built in a temporary folder, and the import graph it needs is built here from th
     and recordings, the shared design notes, ``../``-paths out of the checkout. Only
     ``tests/conftest.py`` may, since its fixtures are how tests reach the optional
     reference recordings (and skip without them).
-(d) TARGET LAYOUT (issue 10, item 6): the tests mirror the packages. Every folder under
+(d) TARGET LAYOUT: the tests mirror the packages. Every folder under
     ``tests/`` that holds test modules is ``tests/`` itself (checks across packages, like
     this one), ``tests/browser`` (the dashboard in a real browser, across packages), or
     mirrors a package: ``tests/estimation/...``, ``tests/server/...``,
@@ -34,12 +34,16 @@ built in a temporary folder, and the import graph it needs is built here from th
     counted) directly in ``server/`` and in ``server/live/``. A folder with more is several
     concerns in one list; they go into sub-packages named for what they do (auth, HTTP
     hardening, the robot side, the Zenoh plumbing, the worker's frame path).
+(g) No tracker citations: no tracked file (code, tests, docs, page scripts) cites an issue,
+    item or finding by number. A reader of the repository has no tracker; a sentence says
+    why in its own words.
 """
 
 from __future__ import annotations
 
 import ast
 import re
+import subprocess
 import textwrap
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -366,7 +370,7 @@ def test_c_outside_check_can_fail(tmp_path):
 
 # --- (e) one home per constant ------------------------------------------------------------
 
-#: Literals with a single home module (issue 10, item 3): the sample period, eq. 4.2's load
+#: Literals with a single home module: the sample period, eq. 4.2's load
 #: cell calibration, the robot-id pattern. Elsewhere they are imported by name.
 HOMES = {0.0005: "estimation.model", 48.577: "estimation.loadcell",
          97.487: "estimation.loadcell", "[A-Za-z0-9_-]{1,64}": "sessions.ids"}
@@ -406,7 +410,7 @@ def test_e_constant_check_can_fail(tmp_path):
 
 
 # --- (d) TARGET LAYOUT: tests mirror the packages ------------------------------------------
-# These describe the layout after the test folders move (issue 10, item 6); until then they
+# These describe the layout after the test folders move; until then they
 # fail on the old folders (tests/core, tests/live, ...). Run them with -k mirror.
 
 def mirror_problems(tests_dir: Path, root: Path, packages: Iterable[str]) -> list[str]:
@@ -527,3 +531,58 @@ def test_f_crowding_check_can_fail(tmp_path):
     _write_package(tmp_path, {"srv.c": ""})
     assert crowded_folders(tmp_path, {"srv": 3}) == [
         "srv/: 4 modules (at most 3): __init__.py, a.py, b.py, c.py"]
+
+
+# --- (g) no tracker citations ----------------------------------------------------------------
+
+#: One of the words issue, item or finding (either case, singular or plural), then a number,
+#: with or without "#": a number in a tracker nobody has.
+CITATION = re.compile(r"\b(?:issue|item|finding)s?\s*#?\d+", re.IGNORECASE)
+
+
+def citations(root: Path, paths: Iterable[str]) -> list[str]:
+    """``path:line: text`` for every tracker citation in the text files ``paths``."""
+    out = []
+    for rel in paths:
+        path = root / rel
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (UnicodeDecodeError, OSError):
+            continue                               # binary files (images, fonts) and gone ones
+        for n, line in enumerate(text.splitlines(), 1):
+            if CITATION.search(line):
+                out.append(f"{rel}:{n}: {line.strip()[:80]}")
+    return out
+
+
+def _tracked_files() -> list[str]:
+    try:
+        listed = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True,
+                                check=True).stdout.split()
+    except (OSError, subprocess.CalledProcessError):
+        listed = []
+    if not listed:                                 # an exported tree: every file but the skipped
+        listed = [p.relative_to(ROOT).as_posix() for p in _walk(ROOT, "*") if p.is_file()]
+    return [p for p in listed if "vendor/" not in p and "node_modules/" not in p]
+
+
+def test_g_no_tracker_citation_in_any_tracked_file():
+    files = _tracked_files()
+    assert len(files) > 100 and "tests/test_layout.py" in files   # the scan sees the tree
+    found = citations(ROOT, files)
+    assert not found, "tracker citations (say why in words instead):\n" + "\n".join(found)
+
+
+def test_g_citation_check_can_fail(tmp_path):
+    # the cited lines are built from the words, so that this file cites nothing itself
+    word = {w: w for w in ("issue", "finding", "item")}
+    lines = {"a.py": f"x = 1  # see {word['issue']} 14",
+             "b.md": f"{word['finding'].title()}s 5 and 6\n{word['issue'].title()} #3\n"
+                     f"{word['item']} 2",
+             "c.md": "talus pki issue robot-1 (issues a certificate, findings of a check)"}
+    for name, text in lines.items():
+        (tmp_path / name).write_text(text + "\n", encoding="utf-8")
+    (tmp_path / "d.bin").write_bytes(b"\xff\xfe\x00")
+    b = lines["b.md"].splitlines()
+    assert citations(tmp_path, ["a.py", "b.md", "c.md", "d.bin"]) == [
+        f"a.py:1: {lines['a.py']}", f"b.md:1: {b[0]}", f"b.md:2: {b[1]}", f"b.md:3: {b[2]}"]
