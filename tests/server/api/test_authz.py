@@ -109,7 +109,7 @@ def _request(world, method, path, role):
     if (method, path) == ("POST", "/api/v1/users"):
         body = {"username": new_code("u"), "password": "granite orbit", "role": "clinician"}
     elif (method, path) == ("POST", "/api/v1/auth/logout"):
-        body = {"token": "not-a-token"}   # revokes nothing (tests/security/test_tokens.py)
+        body = {"token": "not-a-token"}   # revokes nothing
     elif (method, path) == ("POST", "/api/v1/auth/password"):
         body = {"current_password": "correct horse battery", "new_password": "short"}
     elif (method, path) == ("POST", "/api/v1/subjects"):
