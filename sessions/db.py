@@ -9,12 +9,17 @@ while it migrates, so two processes opening a fresh store do not race.
 The SQLite file holds password hashes, subjects and the audit log: it is created mode
 0600 (SQLite gives its ``-wal`` and ``-shm`` files the database file's mode) and a
 store folder Talus creates is mode 0700, whatever the umask; a store file found readable
-by others is made 0600 when opened.
+by others is made 0600 when opened. A data folder (or store file) this process cannot
+write in is refused when it is opened, saying whose it is and how to fix it
+(:func:`check_writable`), rather than by SQLite's "unable to open database file".
 """
 
 from __future__ import annotations
 
+import errno
 import os
+import stat
+import tempfile
 from pathlib import Path
 
 import sqlalchemy as sa
@@ -23,7 +28,7 @@ from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
 
-from sessions.errors import StoreError
+from sessions.errors import DataDirError, StoreError
 
 MIGRATIONS = Path(__file__).resolve().parent / "migrations"
 DB_FILENAME = "talus.sqlite3"
@@ -52,12 +57,79 @@ DIR_MODE, FILE_MODE = 0o700, 0o600
 
 
 def private_dir(data_dir: str | os.PathLike) -> Path:
-    """``data_dir``, created mode 0700 if it does not exist (its parents as usual)."""
+    """``data_dir``, created mode 0700 if it does not exist (its parents as usual), and
+    checked writable by this process (:func:`check_writable`)."""
     path = Path(data_dir).expanduser()
     if not path.exists():
-        path.mkdir(parents=True, exist_ok=True)
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            parent = next((p for p in path.parents if p.exists()), path.parent)
+            raise DataDirError(_not_writable(f"cannot create the data folder {path}: its "
+                                             f"parent {parent}", parent, exc)) from None
         path.chmod(DIR_MODE)            # mkdir's mode is masked by the umask; this is not
+    check_writable(path)
     return path
+
+
+def check_writable(path: Path) -> None:
+    """Refuse a data folder (or a store file in it) this process cannot write, in words:
+    SQLite would only say "unable to open database file". A file is really made and
+    removed, since the mode bits do not tell the whole story (read-only mounts, ACLs, user
+    namespaces, root without its capabilities)."""
+    try:
+        fd, probe = tempfile.mkstemp(dir=path, prefix=".talus-write-check-")
+    except OSError as exc:
+        raise DataDirError(_not_writable(f"the data folder {path}", path, exc)) from None
+    os.close(fd)
+    os.unlink(probe)
+    for name in (DB_FILENAME, f"{DB_FILENAME}-wal", f"{DB_FILENAME}-shm"):
+        try:                             # opened for writing, nothing written
+            os.close(os.open(path / name, os.O_WRONLY | os.O_APPEND))
+        except FileNotFoundError:
+            pass
+        except OSError as exc:
+            raise DataDirError(_not_writable(f"the store file {path / name}", path / name,
+                                             exc)) from None
+
+
+def _who(uid: int, gid: int) -> str:
+    import grp
+    import pwd
+    try:
+        user = f"uid {uid} ({pwd.getpwuid(uid).pw_name})"
+    except KeyError:
+        user = f"uid {uid}"
+    try:
+        group = f"gid {gid} ({grp.getgrgid(gid).gr_name})"
+    except KeyError:
+        group = f"gid {gid}"
+    return f"{user}, {group}"
+
+
+def _not_writable(what: str, target: Path, exc: OSError) -> str:
+    """``what`` (naming ``target``) cannot be written: who this process is, who owns
+    ``target``, and how to fix it."""
+    if exc.errno == errno.EROFS:
+        return f"{what} is on a read-only file system; mount it writable or choose another " \
+               "--data-dir"
+    if exc.errno not in (errno.EACCES, errno.EPERM):
+        return f"{what} cannot be written: {exc.strerror}"
+    uid, gid = os.geteuid(), os.getegid()
+    me = f"{what} is not writable by this process ({_who(uid, gid)})"
+    try:
+        st = target.stat()
+    except OSError:
+        return f"{me}: {exc.strerror}; choose another --data-dir"
+    owner = f"it is owned by {_who(st.st_uid, st.st_gid)}, mode {stat.S_IMODE(st.st_mode):04o}"
+    if st.st_uid == uid:
+        fix = f"chmod u+rw{'x' if target.is_dir() else ''} {target}"
+    else:
+        fix = (f"make it this user's: chown {uid}:{gid} {target} (for a container's bind "
+               f"mount, the folder on the host; with rootless podman: podman unshare chown "
+               f"{uid}:{gid} HOST_DIR), or run as its owner (docker/podman run --user "
+               f"{st.st_uid}:{st.st_gid}), or choose another --data-dir")
+    return f"{me}: {owner}. Fix: {fix}"
 
 
 def private_sqlite_file(url: str) -> None:

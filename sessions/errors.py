@@ -8,6 +8,7 @@
           +-- Conflict              a second live session on a robot, a duplicate code, ...
           +-- StoreInputError (TalusInputError)  a bad value, with the field named
           +-- LimitReached          too many unfinished jobs (per user or in total)
+          +-- DataDirError (TalusInputError)  a data folder this process cannot write in
 
 ``StoreInputError`` also derives from :class:`estimation.errors.TalusInputError`
 (a ``ValueError``) so the CLI reports it like any other bad input.
@@ -44,3 +45,9 @@ class LimitReached(StoreError):
     def __init__(self, message: str, *, retry_after_s: float = 5.0):
         super().__init__(message)
         self.retry_after_s = retry_after_s
+
+
+class DataDirError(StoreError, TalusInputError):
+    """The data folder cannot be written by this process (the message says whose it is and
+    how to fix it). A :class:`~estimation.errors.TalusInputError` too, so every command
+    reports it in one line and exits non-zero, without a traceback."""

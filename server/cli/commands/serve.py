@@ -98,6 +98,11 @@ def run(args) -> int:
         os.environ["TALUS_ZENOH_CONFIG"] = args.zenoh_config
     if args.zenoh_insecure_lab_bench:
         os.environ["TALUS_ZENOH_INSECURE_LAB_BENCH"] = "1"
+    if args.data_dir and not args.database_url:
+        # a folder it cannot write in, said at once and in words, not as SQLite's "unable
+        # to open database file" (or a missing secret) further on
+        from sessions.db import private_dir
+        private_dir(args.data_dir)
     if args.init_secret:
         if not args.data_dir:
             print("talus serve: --init-secret needs --data-dir", file=sys.stderr)
