@@ -374,10 +374,12 @@ def run(args) -> int:
     ws = "websockets-sansio" if "websockets-sansio" in WS_PROTOCOLS else "websockets"
     # proxy headers only from --forwarded-allow-ips, in the app (server/app.py), issue 15
     # slow clients: header and body deadlines, a connection cap (server.timeouts)
+    from server.cli import listening  # where it listens, for talus health
     from server.timeouts import uvicorn_options
-    server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning",
-                                           ws=ws, lifespan="on", proxy_headers=False,
-                                           **uvicorn_options(settings)))
+    server = listening.make_server(uvicorn.Config(app, host=host, port=port,
+                                                  log_level="warning", ws=ws, lifespan="on",
+                                                  proxy_headers=False,
+                                                  **uvicorn_options(settings)), data_dir)
     shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
     robot = ("robots" if _robot_count(args) > 1 else f"live/{SIM_ROBOT}") if simulate \
         else "robots"
@@ -391,6 +393,7 @@ def run(args) -> int:
     try:
         server.run()
     finally:
+        server.forget()
         if sim is not None:
             sim.stop_event.set()
             sim.join(timeout=2)

@@ -68,7 +68,8 @@ def stack(tmp_path_factory):
             time.sleep(0.3)
         else:
             raise RuntimeError("the stack did not start:\n" + (data / "serve.log").read_text())
-        yield {"base": base, "endpoint": endpoint, "token": token, "log": data / "serve.log"}
+        yield {"base": base, "endpoint": endpoint, "token": token, "log": data / "serve.log",
+               "data": data, "env": env, "port": port}
     finally:
         _stop(proc, log)
 
@@ -110,6 +111,15 @@ def _plain(endpoint: str):
 def test_serve_prints_a_mutual_tls_router_endpoint(stack):
     assert stack["endpoint"].startswith("tls/127.0.0.1:"), stack["endpoint"]
     assert "mutual TLS" in stack["log"].read_text()
+
+
+def test_talus_health_asks_the_stack_on_its_port(stack):
+    """The container's HEALTHCHECK (``talus health``) finds the port the stack was given."""
+    ok = subprocess.run([sys.executable, "-m", "server.cli", "health", "--data-dir",
+                         str(stack["data"])], cwd=ROOT, env=stack["env"], capture_output=True,
+                        text=True, timeout=30)
+    assert ok.returncode == 0, ok.stderr
+    assert f"http://127.0.0.1:{stack['port']}/api/v1/health" in ok.stdout
 
 
 def test_a_client_without_credential_sees_nothing_and_cannot_stop_sim_1(stack):

@@ -136,15 +136,26 @@ def run(args) -> int:
     # reads proxy headers only from --forwarded-allow-ips (server/app.py)
     watch = _start_watch(args, store)
     # slow clients: header and body deadlines, a connection cap (server.timeouts)
+    from server.cli import listening  # where it listens, for talus health
     from server.timeouts import uvicorn_options
-    uvicorn.run(app, host=args.host, port=args.port, log_level="info", proxy_headers=False,
-                forwarded_allow_ips="", **uvicorn_options(settings))
+    server = listening.make_server(
+        uvicorn.Config(app, host=args.host, port=args.port, log_level="info",
+                       proxy_headers=False, forwarded_allow_ips="",
+                       **uvicorn_options(settings)), settings.data_dir)
+    # uvicorn raises a SIGTERM again once it has shut down; with the default handler that
+    # ends the process before the record is removed and the store closed
+    import signal
+    signal.signal(signal.SIGTERM, lambda *_: setattr(server, "should_exit", True))
+    try:
+        server.run()
+    finally:
+        server.forget()
     if watch is not None:
         watch[0].stop()
         watch[1].close()
         watch[2].close()
     store.close()
-    return 0
+    return 0 if server.started else 1
 
 
 def _start_watch(args, store):
