@@ -18,7 +18,7 @@ from estimation.errors import TalusInputError
 COMMANDS = (
     "serve", "simulate", "reproduce", "estimate", "identify", "tune", "bench",
     "validate", "robot_check", "worker", "robot_sim", "robot_bridge", "router", "pki", "user",
-    "health",
+    "health", "warmup",
 )
 
 
