@@ -14,9 +14,12 @@ inline script or style: the pages' markup has none), so their policy is
 view's iframe from ``'self'``, frames only inside our own pages (``frame-ancestors
 'self'``). The one exception is the 3D view under ``/viewer/``: viser's client is a
 page whose inline bootstrap script decompresses its bundle (WebAssembly zstd) and adds it
-as an inline ``<script>``/``<style>``; that page gets :data:`VIEWER_CSP`, which allows
-exactly that (``'unsafe-inline'``, ``'wasm-unsafe-eval'``, ``blob:``) and still nothing from
-another host, and may only be framed by our pages.
+as an inline ``<script>``/``<style>``, and once a recorded session plays back in it, the
+client evaluates a string as script (without ``'unsafe-eval'`` that is an uncaught
+EvalError in the frame). That page gets :data:`VIEWER_CSP`, which allows exactly that
+(``'unsafe-inline'``, ``'unsafe-eval'``, ``'wasm-unsafe-eval'``, ``blob:``) and still
+nothing from another host, and may only be framed by our pages. Eval adds little to what
+inline script already allows there; the pages themselves keep ``'self'`` only.
 """
 
 from __future__ import annotations
@@ -24,7 +27,8 @@ from __future__ import annotations
 PAGE_CSP = ("default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data:; "
             "connect-src 'self'; font-src 'self'; frame-src 'self'; worker-src 'self'; "
             "object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'self'")
-VIEWER_CSP = ("default-src 'self'; script-src 'self' 'unsafe-inline' 'wasm-unsafe-eval' blob:; "
+VIEWER_CSP = ("default-src 'self'; "
+              "script-src 'self' 'unsafe-inline' 'unsafe-eval' 'wasm-unsafe-eval' blob:; "
               "style-src 'self' 'unsafe-inline'; img-src 'self' data: blob:; "
               "connect-src 'self' data: blob:; font-src 'self' data:; worker-src 'self' blob:; "
               "object-src 'none'; base-uri 'none'; frame-ancestors 'self'")

@@ -82,6 +82,14 @@ def api_get(base: str, path: str, token: str, raw: bool = False):
     return data if raw else json.loads(data)
 
 
+def api_post(base: str, path: str, token: str, body: dict):
+    req = urllib.request.Request(base + "/api/v1" + path, data=json.dumps(body).encode(),
+                                 headers={"Authorization": f"Bearer {token}",
+                                          "Content-Type": "application/json"})
+    with urllib.request.urlopen(req) as r:
+        return json.loads(r.read())
+
+
 def launch(playwright):
     return playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
 

@@ -9,12 +9,22 @@ import time
 
 import pytest
 
-from tests.browser._stack import CHROMIUM, ROOT, api_get, api_token, launch, login, running_stack
+from tests.browser._stack import (
+    CHROMIUM,
+    ROOT,
+    api_get,
+    api_post,
+    api_token,
+    launch,
+    login,
+    running_stack,
+)
 
 LISTEN = """
 window.__csp = [];
 document.addEventListener("securitypolicyviolation", (e) => {
-  window.__csp.push(`${e.violatedDirective} ${e.blockedURI} ${e.sourceFile}:${e.lineNumber}`);
+  window.__csp.push(`${e.violatedDirective} ${e.blockedURI} ${e.sourceFile}:${e.lineNumber} `
+                    + location.pathname);
 });
 """
 
@@ -44,13 +54,17 @@ def test_no_page_raises_a_csp_violation(stack):
     from playwright.sync_api import sync_playwright
 
     token = api_token(stack)
-    deadline = time.monotonic() + 120
-    while not (sessions := api_get(stack, "/sessions", token)) and time.monotonic() < deadline:
-        time.sleep(1)
-    subjects = api_get(stack, "/subjects", token)
-    pages = ["/live/sim-1", "/sessions", "/subjects", "/account", "/docs"]
-    pages += [f"/sessions/{sessions[0]['id']}"] if sessions else []
-    pages += [f"/subjects/{subjects[0]['id']}"] if subjects else []
+    # the demo subject recorded on the simulated robot: a session page and a subject page
+    # with data (the simulated stack starts no session of its own)
+    subject = api_get(stack, "/subjects", token)[0]
+    session = api_post(stack, "/sessions", token, {"subject_id": subject["id"],
+                                                   "robot_id": "sim-1", "estimator": "kalman"})
+    deadline = time.monotonic() + 60
+    while (api_get(stack, f"/sessions/{session['id']}", token)["n_samples"] == 0
+           and time.monotonic() < deadline):
+        time.sleep(0.5)
+    pages = ["/live/sim-1", "/sessions", "/subjects", "/account", "/docs",
+             f"/sessions/{session['id']}", f"/subjects/{subject['id']}"]
     with sync_playwright() as p:
         browser = launch(p)
         ctx = browser.new_context(viewport={"width": 1400, "height": 1000})
@@ -60,6 +74,8 @@ def test_no_page_raises_a_csp_violation(stack):
         page = ctx.new_page()
         page.on("console", lambda m: console.append(m.text)
                 if "Content Security Policy" in m.text else None)
+        errors: list[str] = []                    # uncaught, in the page or its 3D frame
+        page.on("pageerror", lambda e: errors.append(f"{page.url}: {e}"))
         page.goto(f"{stack}/login")
         csp = page.evaluate("fetch('/login').then(r => r.headers.get("
                             "'content-security-policy'))")
@@ -71,8 +87,9 @@ def test_no_page_raises_a_csp_violation(stack):
             page.wait_for_load_state("networkidle")
             page.wait_for_timeout(1500)           # the live plots and the 3D frame start
             seen[path] = _violations(page)
-        assert all(not v for v in seen.values()), seen
+        assert all(not v for v in seen.values()), {k: v for k, v in seen.items() if v}
         assert not console, console
+        assert not errors, errors
         # a hostile next is not followed (no open redirect, in the real page)
         page.goto(f"{stack}/login?next=%2F%5Cevil.example%2Fx")
         page.fill("#username", "admin")

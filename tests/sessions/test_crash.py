@@ -10,9 +10,12 @@ import textwrap
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from sessions.store import open_store
 from tests.support.store import EXAMPLE_SUBJECT
+
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
 
 ROOT = Path(__file__).resolve().parents[2]
 

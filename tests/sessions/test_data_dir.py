@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
+
 ROOT = Path(__file__).resolve().parents[2]
 CAPS = "-dac_override,-dac_read_search,-fowner"
 

@@ -19,6 +19,7 @@ from fastapi.testclient import TestClient
 from server.auth import security
 from server.dashboard.cookie_auth import COOKIE
 from server.dashboard.live_feed import LiveHub
+from tests.support.passwords import hashed
 from tests.support.store import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, temporary_store
 
 PASSWORD = "correct horse battery"
@@ -43,7 +44,7 @@ def store_fixture():
 
 @pytest.fixture(name="users")
 def users_fixture(store):
-    return {role: store.create_user(f"{role}-1", security.hash_password(PASSWORD), role)
+    return {role: store.create_user(f"{role}-1", hashed(PASSWORD), role)
             for role in ROLES}
 
 

@@ -11,6 +11,7 @@ from fastapi.testclient import TestClient
 from server.app import create_app
 from server.auth import security
 from server.settings import load_settings
+from tests.support.passwords import hashed
 from tests.support.store import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, temporary_store
 
 PASSWORD = "correct horse battery"
@@ -35,7 +36,7 @@ def store():
 def users(store):
     out = {}
     for role in ROLES:
-        out[role] = store.create_user(f"{role}-1", security.hash_password(PASSWORD), role)
+        out[role] = store.create_user(f"{role}-1", hashed(PASSWORD), role)
     return out
 
 

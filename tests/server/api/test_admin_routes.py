@@ -7,7 +7,7 @@ import csv
 import io
 from datetime import UTC, datetime, timedelta
 
-from server.auth import security
+from tests.support.passwords import hashed
 from tests.support.store import EXAMPLE_SUBJECT
 
 PW = "a long enough phrase 16"
@@ -19,7 +19,7 @@ def _login(client, username, password):
 
 def test_role_change_applies_to_the_next_request(client, auth, store, new_code):
     name = new_code("role")
-    u = store.create_user(name, security.hash_password(PW), "clinician")
+    u = store.create_user(name, hashed(PW), "clinician")
     tok = {"Authorization": f"Bearer {_login(client, name, PW).json()['access_token']}"}
     assert client.post("/api/v1/subjects", json={**EXAMPLE_SUBJECT, "code": new_code("R")},
                        headers=tok).status_code == 403
@@ -46,8 +46,8 @@ def test_an_admin_keeps_their_own_role_and_the_last_admin_stays(client, auth, us
     from sessions.errors import Conflict
     from tests.support.store import temporary_store
     with temporary_store(recover=False) as st:
-        a = st.create_user("a1", security.hash_password(PW), "admin")
-        b = st.create_user("a2", security.hash_password(PW), "admin")
+        a = st.create_user("a1", hashed(PW), "admin")
+        b = st.create_user("a2", hashed(PW), "admin")
         assert st.set_user_role(b["id"], "clinician")["role"] == "clinician"
         with pytest.raises(Conflict, match="last enabled admin"):
             st.set_user_role(a["id"], "therapist")
@@ -59,7 +59,7 @@ def test_an_admin_keeps_their_own_role_and_the_last_admin_stays(client, auth, us
 
 def test_password_reset_revokes_the_old_one(client, auth, store, new_code):
     name = new_code("pw")
-    u = store.create_user(name, security.hash_password(PW), "clinician")
+    u = store.create_user(name, hashed(PW), "clinician")
     old = {"Authorization": f"Bearer {_login(client, name, PW).json()['access_token']}"}
     assert client.get("/api/v1/auth/me", headers=old).status_code == 200
     r = client.post(f"/api/v1/users/{u['id']}/password", json={"password": name},

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from server.auth import security
+from tests.support.passwords import hashed
 from tests.support.store import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, synthetic_stream
 
 # the admin has every permission; the therapist reads and writes patient data and runs
@@ -89,7 +90,7 @@ def world(store, users, new_code):
     seq, smp, est = synthetic_stream(4000)
     with store.recorder(sess["id"]) as rec:
         rec.append(seq, smp, est)
-    victim = store.create_user(new_code("victim"), security.hash_password("granite orbit"),
+    victim = store.create_user(new_code("victim"), hashed("granite orbit"),
                                "clinician")
     job = store.create_identification_job(subject["id"], "robot-authz", kind="impedance",
                                           method="auto", kv_nm_per_rad=5, bv_nm_s_per_rad=0,
@@ -229,7 +230,7 @@ def test_refused_writes_change_nothing(client, auth, world, store, new_code):
 
 
 def test_disabled_account_token_stops_working(client, settings, store, auth, new_code):
-    u = store.create_user(new_code("gone"), security.hash_password("granite orbit"), "clinician")
+    u = store.create_user(new_code("gone"), hashed("granite orbit"), "clinician")
     headers = {"Authorization": "Bearer " + security.create_token(settings, u["id"], "clinician")}
     assert client.get("/api/v1/subjects", headers=headers).status_code == 200
     assert client.post(f"/api/v1/users/{u['id']}/disable", headers=auth["admin"]).status_code == 200

@@ -13,6 +13,8 @@ from server.cli.main import main
 from server.settings import SettingsError, init_secret, load_settings
 from sessions.store import open_store
 
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
+
 
 def test_user_add_reads_the_password_from_stdin(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr("sys.stdin", io.StringIO("a long password\n"))

@@ -8,6 +8,7 @@ import io
 import numpy as np
 
 from sessions.recording_csv import parse_recording
+from tests.support.passwords import hashed
 from tests.support.store import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, synthetic_stream
 
 
@@ -26,9 +27,8 @@ def test_login_issues_an_expiring_token(client, users, settings):
 
 
 def test_failed_logins_back_off_per_username(client, store, new_code):
-    from server.auth import security
     name = new_code("slow")
-    store.create_user(name, security.hash_password("right-password"), "clinician")
+    store.create_user(name, hashed("right-password"), "clinician")
     for _ in range(3):   # the fixture's threshold
         assert _login(client, name, "wrong-password").status_code == 401
     r = _login(client, name, "right-password")   # locked: refused without checking

@@ -209,6 +209,7 @@ def _orphan(store, subject, runner_pid: int, runner_id: str) -> int:
     return job["id"]
 
 
+@pytest.mark.integration
 def test_a_job_left_running_by_a_dead_process_reads_as_interrupted(client, auth, subject,
                                                                    store):
     gone = subprocess.Popen(["true"])

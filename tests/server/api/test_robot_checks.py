@@ -17,6 +17,8 @@ from estimation.identify.robot_check import gravity_of, simulate_robot_check
 from estimation.profile import MOCKUP_PROFILE
 from sessions.recording_csv import format_bytes
 
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
+
 
 def _within(result, static_true, coulomb_true, asym=0.0):
     f = result["friction"]

@@ -17,6 +17,8 @@ from server.live.robot.robot_control import ControllerEndpoint, SimController
 from server.live.robot.robot_sim import SimSource
 from server.live.transport.zenoh_config import open_session
 
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
+
 
 def _free_port() -> int:
     with socket.socket() as s:

@@ -18,6 +18,7 @@ from schemathesis import GenerationMode
 from server.app import create_app
 from server.auth import security
 from tests.support import schemathesis_hooks  # noqa: F401 - new passwords' format
+from tests.support.passwords import hashed
 from tests.support.store import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, synthetic_stream, temporary_store
 
 MAX_EXAMPLES = 12
@@ -27,8 +28,8 @@ MAX_EXAMPLES = 12
 @pytest.fixture(scope="module")
 def fuzz_env(settings):
     with temporary_store(recover=False) as store:
-        admin = store.create_user("fuzz-admin", security.hash_password("granite orbit"), "admin")
-        ther = store.create_user("fuzz-ther", security.hash_password("granite orbit"),
+        admin = store.create_user("fuzz-admin", hashed("granite orbit"), "admin")
+        ther = store.create_user("fuzz-ther", hashed("granite orbit"),
                                  "therapist")
         subject = store.create_subject(EXAMPLE_SUBJECT)
         store.add_profile(subject["id"], "r1", EXAMPLE_PROFILE)

@@ -88,6 +88,7 @@ def _free_port() -> int:
 
 
 @pytest.mark.timeout(120)
+@pytest.mark.integration
 def test_talus_serve_ignores_forwarded_for_from_loopback(tmp_path):
     """The real command: uvicorn believed X-Forwarded-For from 127.0.0.1 by default."""
     port = _free_port()

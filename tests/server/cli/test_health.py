@@ -20,6 +20,8 @@ from server.cli import listening
 from server.cli.main import main
 from tests.server.live.conftest import ROOT, free_port
 
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
+
 
 def _env(**extra: str) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items()

@@ -14,8 +14,12 @@ import re
 import subprocess
 import sys
 
+import pytest
+
 from server.cli.commands import warmup
 from tests.server.live.conftest import ROOT
+
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
 
 PROBE = """
 import argparse, json

@@ -11,6 +11,7 @@ from fastapi.testclient import TestClient
 
 from server.auth import security
 from server.dashboard.live_feed import LiveHub
+from tests.support.passwords import hashed
 from tests.support.secure_app import (  # noqa: F401  (fixtures: a fresh app per test)
     app_fixture,
     as_cookie_fixture,
@@ -32,7 +33,7 @@ def web(tmp_path):
 
     settings = load_settings(secret_key=secrets.token_urlsafe(48), data_dir=tmp_path)
     store = open_store(data_dir=tmp_path)
-    user = store.create_user("thera", security.hash_password("granite orbit"), "therapist")
+    user = store.create_user("thera", hashed("granite orbit"), "therapist")
     app = create_app(settings, store=store)
     if not hasattr(app.state, "talus_web_settings"):
         include_web(app, settings)

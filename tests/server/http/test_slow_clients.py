@@ -12,6 +12,8 @@ import pytest
 
 from tests.support.secure_app import build_app, make_settings
 
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
+
 #: the deadlines of this test's server, and the slack a loaded machine gets on top
 HEADER_S, BODY_IDLE_S, SLACK_S = 1.0, 1.0, 3.0
 

@@ -9,6 +9,7 @@ import signal
 import time
 
 import numpy as np
+import pytest
 
 from sessions.store import open_store
 from tests.server.live.conftest import (
@@ -18,6 +19,8 @@ from tests.server.live.conftest import (
     received_samples,
     wait_until,
 )
+
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
 
 _wait_store = functools.partial(wait_until, what="store state")
 

@@ -7,7 +7,11 @@ from __future__ import annotations
 import math
 import time
 
+import pytest
+
 from tests.server.live.conftest import command, free_port, recording_stack, statuses
+
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
 
 
 def _ident(m, rid):

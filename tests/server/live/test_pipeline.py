@@ -12,11 +12,14 @@ import math
 import struct
 
 import numpy as np
+import pytest
 
 from estimation.estimators import estimate_batch
 from estimation.sim import Simulation
 from server.live import wire
 from tests.server.live.conftest import estimates, free_port, statuses
+
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
 
 N_SAMPLES = 3000
 

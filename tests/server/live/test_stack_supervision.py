@@ -12,8 +12,12 @@ import signal
 import time
 from pathlib import Path
 
+import pytest
+
 from tests.browser._stack import ARTIFACTS, api_token, running_stack
 from tests.server.live.conftest import wait_until
+
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
 
 _wait = functools.partial(wait_until, timeout=60.0, poll_s=0.1)
 

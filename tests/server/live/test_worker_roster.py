@@ -9,9 +9,12 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from server.live import wire
 from tests.server.live.conftest import components, free_port, probes  # noqa: F401 - fixtures
+
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
 
 
 def _frame(seq: int) -> bytes:

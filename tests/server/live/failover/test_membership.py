@@ -26,6 +26,8 @@ from tests.server.live.conftest import free_port, wait_until
 from tests.server.live.failover.check_membership import Publisher, run
 from tests.server.live.test_units import FakeTransport, _drain, _records
 
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
+
 _wait = wait_until
 
 SUBJECT = {"code": "S01", "body_mass_kg": 70, "foot_length_m": 0.26, "affected_side": "left"}

@@ -10,12 +10,15 @@ import struct
 from collections import Counter
 
 import numpy as np
+import pytest
 
 from estimation.estimators import estimate_batch
 from server.live import wire
 from server.live.robot.bridge import Bridge, parse_host_port, stream_frames
 from server.live.worker import DEFAULT_PROFILE
 from tests.server.live.conftest import estimates, free_port, statuses
+
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
 
 GEOMETRY = {"x_length_m": 0.12, "theta_offset_rad": 0.01}
 

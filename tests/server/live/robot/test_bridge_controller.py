@@ -8,11 +8,14 @@ import socket
 import time
 
 import numpy as np
+import pytest
 
 from server.live import wire
 from server.live.robot.bridge import Bridge
 from sessions.store import open_store
 from tests.server.live.conftest import free_port
+
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
 
 
 class _Pub:

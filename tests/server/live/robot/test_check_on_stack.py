@@ -13,7 +13,7 @@ import pytest
 
 from tests.browser._stack import ARTIFACTS, api_get, api_token, running_stack
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.integration]
 
 
 def _post(base: str, path: str, token: str, body: dict) -> tuple[int, dict]:

@@ -18,6 +18,8 @@ from server.live.robot.robot_sim import RobotPublisher, SimSource, publish_paced
 from server.live.transport.zenoh_config import open_session
 from sessions.store import open_store
 
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
+
 ROBOT = "rc-1"
 SPEED = 10.0
 

@@ -11,8 +11,11 @@ import json
 import time
 
 import numpy as np
+import pytest
 
 from tests.server.live.conftest import command, free_port, last_status, recording_stack
+
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
 
 B_V = 5.0
 

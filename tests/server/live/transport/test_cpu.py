@@ -11,6 +11,8 @@ import pytest
 from server.live.transport import _runtime
 from tests.server.live.conftest import free_port
 
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
+
 CPUS = sorted(os.sched_getaffinity(0))
 
 

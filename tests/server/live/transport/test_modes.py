@@ -22,6 +22,8 @@ from server.live.transport import zenoh_config
 from tests.server.live import conftest
 from tests.server.live.conftest import Component, estimates, free_port, received_samples, statuses
 
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
+
 
 def _in_order(messages, robot_id: str) -> np.ndarray:
     frames = estimates(messages, robot_id)

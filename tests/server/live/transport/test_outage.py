@@ -21,6 +21,8 @@ import pytest
 from sessions.store import open_store
 from tests.server.live.conftest import free_port, last_status, wait_until
 
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
+
 _wait = functools.partial(wait_until, timeout=20.0)
 
 OUTAGE_S = 3.0   # the router is away this long (the outage itself, not a wait)

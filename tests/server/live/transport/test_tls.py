@@ -12,7 +12,11 @@ import subprocess
 import sys
 import threading
 
+import pytest
+
 from tests.server.live.conftest import ROOT, free_port
+
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
 
 DOC = ROOT / "docs" / "deployment.md"
 

@@ -23,6 +23,8 @@ from server.live.transport import pki, zenoh_tls
 from server.live.transport.zenoh_config import build_config
 from tests.server.live.conftest import free_port
 
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
+
 STOP = b'{"v":1,"stop":true}'
 
 

@@ -20,6 +20,8 @@ from server.live.robot.robot_sim import SimSource
 from server.live.transport.zenoh_config import open_session
 from tests.server.live.conftest import free_port
 
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
+
 ROBOT = "stop-1"
 
 

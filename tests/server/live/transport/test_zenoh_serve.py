@@ -23,6 +23,8 @@ import pytest
 
 from tests.server.live.conftest import ROOT, free_port
 
+pytestmark = pytest.mark.integration   # processes, Zenoh or a real server
+
 PASSWORD = "zenoh-plane-test-Pw-71"
 STOP = b'{"v":1,"stop":true}'
 
