@@ -36,3 +36,14 @@ def recordings_dir() -> Path:
     if not RECORDINGS.is_dir():
         pytest.skip("tests/data/reference/recordings is missing from this checkout")
     return RECORDINGS
+
+
+def pytest_collection_modifyitems(config, items):
+    """With pytest-xdist (``--dist loadgroup``, as scripts/check runs it) every test file
+    runs whole on one worker, so a module's stack, router or app starts once; and the
+    browser tests run one file after another on one worker: each starts a whole stack and a
+    chromium, and two of those at once on a two-core machine miss the pages' deadlines."""
+    for item in items:
+        path = item.nodeid.split("::", 1)[0]
+        group = "browser" if path.startswith("tests/browser/") else path
+        item.add_marker(pytest.mark.xdist_group(group))

@@ -48,7 +48,10 @@ def test_a_guesser_behind_a_nat_does_not_lock_out_its_other_users(store, users):
             assert _login(nat, f"{role}-1", PASSWORD).status_code == 200
 
 
-def test_wrong_current_passwords_are_throttled(client, store, users, settings):
+def test_wrong_current_passwords_are_throttled(store, users):
+    # a long first delay, so that the slowed state outlasts a slow machine (as above)
+    settings = make_settings(login_base_delay_s=120)
+    client = TestClient(build_app(store, settings), base_url="http://testserver")
     t = _login(client, "therapist-1", PASSWORD).json()["access_token"]
     h = {"Authorization": f"Bearer {t}"}
 
