@@ -84,7 +84,7 @@ def test_no_page_raises_a_csp_violation(stack):
         seen = {}
         for path in pages:
             page.goto(stack + path)
-            page.wait_for_load_state("networkidle")
+            page.wait_for_load_state("load")      # the 3D view's frame included
             page.wait_for_timeout(1500)           # the live plots and the 3D frame start
             seen[path] = _violations(page)
         assert all(not v for v in seen.values()), {k: v for k, v in seen.items() if v}

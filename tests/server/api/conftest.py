@@ -51,14 +51,14 @@ def client(app):
         yield c
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def tokens(settings, users):
-    """Minted for each test: a token lives ``token_expire_minutes`` (5), and a worker of a
-    parallel run may reach these tests later than that after the app was made."""
+    """Minted for each test module: a token lives ``token_expire_minutes`` (5), and a worker
+    of a parallel run may reach a module later than that after the app was made."""
     return {role: security.create_token(settings, u["id"], role) for role, u in users.items()}
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def auth(tokens):
     """``auth["therapist"]`` -> headers with that role's bearer token."""
     return {role: {"Authorization": f"Bearer {t}"} for role, t in tokens.items()}

@@ -21,6 +21,9 @@ from tests.support import schemathesis_hooks  # noqa: F401 - new passwords' form
 from tests.support.passwords import hashed
 from tests.support.store import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, synthetic_stream, temporary_store
 
+# a fuzzer over the whole API: most of a minute, left out of the quick loop
+pytestmark = pytest.mark.slow
+
 MAX_EXAMPLES = 12
 
 

@@ -4,6 +4,7 @@ out, and the same throttle on a wrong current password in ``POST /auth/password`
 
 from __future__ import annotations
 
+import pytest
 from fastapi.testclient import TestClient
 
 from tests.support.secure_app import PASSWORD, actions, build_app, make_settings
@@ -17,6 +18,7 @@ def _login(c, username, password):
     return c.post("/api/v1/auth/token", data={"username": username, "password": password})
 
 
+@pytest.mark.slow   # a hundred logins, each an argon2 check
 def test_guesses_spread_over_thirty_addresses_are_slowed(store, users):
     # a long first delay, so that the slowed state outlasts a slow machine
     app = build_app(store, make_settings(login_user_threshold=5, login_ip_threshold=50,
@@ -33,6 +35,7 @@ def test_guesses_spread_over_thirty_addresses_are_slowed(store, users):
     assert len(actions(store, "login-refused")) == 101
 
 
+@pytest.mark.slow   # a hundred logins, each an argon2 check
 def test_a_guesser_behind_a_nat_does_not_lock_out_its_other_users(store, users):
     app = build_app(store, make_settings(login_user_threshold=5, login_ip_threshold=50,
                                          login_base_delay_s=120))
