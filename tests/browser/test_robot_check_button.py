@@ -38,6 +38,15 @@ def test_run_on_the_robot_shows_progress_then_the_new_version(browser_ctx):
 
     base = browser_ctx["base"]
     token = api_token(base)
+    # the robot takes commands once its controller is up (a start before that is a 409)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            if api_get(base, f"/robots/{SIM_ROBOT}/controller", token)["accepts_commands"]:
+                break
+        except urllib.error.HTTPError:               # no controller state yet
+            pass
+        time.sleep(0.5)
     seen: set[str] = set()                         # the run's phases, as the API reports them
     done = threading.Event()
     strict = browser_ctx["ctx"].browser.new_context()
