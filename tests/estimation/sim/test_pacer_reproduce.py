@@ -48,7 +48,6 @@ def test_peak_lags_of_a_shifted_sine():
 
 
 @pytest.mark.slow
-@pytest.mark.slow
 def test_reproduce_writes_the_report(tmp_path):
     from server.cli.main import main
     assert main(["reproduce", "-o", str(tmp_path), "--seeds", "0"]) == 0

@@ -62,7 +62,7 @@ def test_router_restart_mid_session_leaves_every_sample_stored(components, probe
     robot.stop()                       # SIGTERM: the last frames go out before the token
     _wait(lambda: store.session_info(sess["id"])["status"] == "interrupted", timeout=10,
           what="session interrupted when the robot goes")
-    assert worker.stop() == 0          # SIGTERM: the worker flushes its recorder
+    assert worker.stop() == 0, "\n".join(worker.lines[-30:])   # SIGTERM: it flushes its recorder
     data = store.read_samples(sess["id"])
     seq = data["seq"]
     missing = sorted(set(range(int(seq[-1]) + 1)) - set(seq.tolist()))
