@@ -1,5 +1,5 @@
 // Live monitor of one robot: controls, alerts, readouts, four live plots, phase metrics,
-// and the 3D view. Data arrive on /ws/live/{robot_id} (see server/live_ws.py).
+// and the 3D view. Data arrive on /ws/live/{robot_id} (see server/dashboard/live_feed.py).
 import uPlot from "uplot";
 import {
   api, chrome, claims, COLORS, DEG, el, fmt, items, notice, signCaption, softwareWebGL, timeOpts,
