@@ -575,10 +575,9 @@ def test_g_no_tracker_citation_in_any_tracked_file():
 
 def test_g_citation_check_can_fail(tmp_path):
     # the cited lines are built from the words, so that this file cites nothing itself
-    word = {w: w for w in ("issue", "finding", "item")}
-    lines = {"a.py": f"x = 1  # see {word['issue']} 14",
-             "b.md": f"{word['finding'].title()}s 5 and 6\n{word['issue'].title()} #3\n"
-                     f"{word['item']} 2",
+    issue, finding, item = "issue", "finding", "item"
+    lines = {"a.py": f"x = 1  # see {issue} 14",
+             "b.md": f"{finding.title()}s 5 and 6\n{issue.title()} #3\n{item} 2",
              "c.md": "talus pki issue robot-1 (issues a certificate, findings of a check)"}
     for name, text in lines.items():
         (tmp_path / name).write_text(text + "\n", encoding="utf-8")

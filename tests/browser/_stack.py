@@ -82,12 +82,16 @@ def api_get(base: str, path: str, token: str, raw: bool = False):
     return data if raw else json.loads(data)
 
 
-def api_post(base: str, path: str, token: str, body: dict):
+def api_post(base: str, path: str, token: str, body: dict) -> tuple[int, dict]:
+    """``(status, JSON body)`` of a POST, an error status included (a test asserts it)."""
     req = urllib.request.Request(base + "/api/v1" + path, data=json.dumps(body).encode(),
                                  headers={"Authorization": f"Bearer {token}",
                                           "Content-Type": "application/json"})
-    with urllib.request.urlopen(req) as r:
-        return json.loads(r.read())
+    try:
+        with urllib.request.urlopen(req) as r:
+            return r.status, json.load(r)
+    except urllib.error.HTTPError as exc:
+        return exc.code, json.load(exc)
 
 
 def launch(playwright):

@@ -1,24 +1,15 @@
 """The CSP: every page of the real stack in chromium, with the security headers'
-Content-Security-Policy in force, raises no CSP violation (the 3D view's frame included),
-and the login follows only a safe ``next``."""
+Content-Security-Policy in force, raises no CSP violation and no uncaught error (the 3D
+view's frame included), and the login follows only a safe ``next``. The stack is the
+module's own (tests/browser/conftest.py); the page here does not bypass the CSP."""
 
 from __future__ import annotations
 
-import shutil
 import time
 
 import pytest
 
-from tests.browser._stack import (
-    CHROMIUM,
-    ROOT,
-    api_get,
-    api_post,
-    api_token,
-    launch,
-    login,
-    running_stack,
-)
+from tests.browser._stack import api_get, api_post, api_token, launch, login
 
 LISTEN = """
 window.__csp = [];
@@ -27,16 +18,6 @@ document.addEventListener("securitypolicyviolation", (e) => {
                     + location.pathname);
 });
 """
-
-
-@pytest.fixture(scope="module")
-def stack():
-    if not shutil.which(CHROMIUM):
-        pytest.skip(f"{CHROMIUM} is not installed (scripts/setup installs it)")
-    if not (ROOT / "web" / "static" / "vendor" / "live.js").exists():
-        pytest.skip("the dashboard bundle is not built: cd web && npm ci && npm run build")
-    with running_stack(log_name="security-stack.log") as (base, _):
-        yield base
 
 
 def _violations(page) -> list[str]:
@@ -57,8 +38,9 @@ def test_no_page_raises_a_csp_violation(stack):
     # the demo subject recorded on the simulated robot: a session page and a subject page
     # with data (the simulated stack starts no session of its own)
     subject = api_get(stack, "/subjects", token)[0]
-    session = api_post(stack, "/sessions", token, {"subject_id": subject["id"],
-                                                   "robot_id": "sim-1", "estimator": "kalman"})
+    code, session = api_post(stack, "/sessions", token, {
+        "subject_id": subject["id"], "robot_id": "sim-1", "estimator": "kalman"})
+    assert code == 201, session
     deadline = time.monotonic() + 60
     while (api_get(stack, f"/sessions/{session['id']}", token)["n_samples"] == 0
            and time.monotonic() < deadline):

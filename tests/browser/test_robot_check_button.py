@@ -13,22 +13,10 @@ import json
 import threading
 import time
 import urllib.error
-import urllib.request
 
 import pytest
 
-from tests.browser._stack import ARTIFACTS, api_get, api_token, login
-
-
-def _post(base: str, path: str, token: str, body: dict) -> tuple[int, dict]:
-    req = urllib.request.Request(base + "/api/v1" + path, data=json.dumps(body).encode(),
-                                 headers={"Authorization": f"Bearer {token}",
-                                          "Content-Type": "application/json"})
-    try:
-        with urllib.request.urlopen(req) as r:
-            return r.status, json.load(r)
-    except urllib.error.HTTPError as exc:
-        return exc.code, json.load(exc)
+from tests.browser._stack import ARTIFACTS, api_get, api_post, api_token, login
 
 
 def test_run_on_the_robot_shows_progress_then_the_new_version(browser_ctx):
@@ -66,7 +54,7 @@ def test_run_on_the_robot_shows_progress_then_the_new_version(browser_ctx):
         assert got["ramp_nm_per_s"] == pytest.approx(
             (THESIS_FRICTION.static_nm * FRICTION_SCALE + 0.125) / 0.8, abs=0.01)
         # a second start while it runs is refused
-        again, msg = _post(base, f"/robots/{SIM_ROBOT}/checks", token, {"on_robot": True})
+        again, msg = api_post(base, f"/robots/{SIM_ROBOT}/checks", token, {"on_robot": True})
         assert again == 409 and "already runs" in msg["detail"]
 
         def follow() -> None:

@@ -12,16 +12,7 @@ import pytest
 
 from server.auth import security
 from sessions.errors import Conflict
-from tests.support.secure_app import (  # noqa: F401  (fixtures: a fresh app per test)
-    app_fixture,
-    as_cookie_fixture,
-    auth_fixture,
-    client_fixture,
-    session_fixture,
-    settings_fixture,
-    store_fixture,
-    users_fixture,
-)
+from tests.support.secure_app import *  # noqa: F403  (fixtures: a fresh app per test)
 from tests.support.store import env_database_url
 
 HASH = security.hash_password("correct horse battery")

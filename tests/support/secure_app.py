@@ -4,9 +4,10 @@ tests that attack the service (auth, HTTP limits, uploads, live feeds, the Zenoh
 
 Unlike the API suite's app (one per session, shared), every test gets a fresh app and store,
 because these tests change settings, lock accounts, revoke tokens and fill limits. A folder
-whose tests all use them imports the fixtures in its ``conftest.py``; a test module in a
-folder with fixtures of its own imports them itself (a module's fixtures win over its
-folder's)."""
+whose tests all use them star-imports this module in its ``conftest.py``; a test module in
+a folder with fixtures of its own star-imports it itself (a module's fixtures win over its
+folder's). The fixture functions carry a ``_fixture`` suffix and register under the plain
+name, so a test's ``client`` parameter does not shadow an imported ``client``."""
 
 from __future__ import annotations
 
@@ -21,6 +22,11 @@ from server.dashboard.cookie_auth import COOKIE
 from server.dashboard.live_feed import LiveHub
 from tests.support.passwords import hashed
 from tests.support.store import EXAMPLE_PROFILE, EXAMPLE_SUBJECT, temporary_store
+
+#: What ``from tests.support.secure_app import *`` brings: the fixtures, under the names
+#: tests ask for (``app``, ``client``, ...); helpers are imported by name.
+__all__ = ["app_fixture", "as_cookie_fixture", "auth_fixture", "client_fixture",
+           "session_fixture", "settings_fixture", "store_fixture", "users_fixture"]
 
 PASSWORD = "correct horse battery"
 ROLES = ("admin", "therapist", "clinician")

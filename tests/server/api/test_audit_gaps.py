@@ -3,17 +3,10 @@ the audit log, marks (an alert included) and GET /users too."""
 
 from __future__ import annotations
 
-from tests.support.secure_app import (  # noqa: F401  (fixtures: a fresh app per test)
-    actions,
-    app_fixture,
-    as_cookie_fixture,
-    auth_fixture,
-    client_fixture,
-    session_fixture,
-    settings_fixture,
-    store_fixture,
-    users_fixture,
-)
+from tests.support.secure_app import actions
+
+# isort: split
+from tests.support.secure_app import *  # noqa: F403  (fixtures: a fresh app per test)
 
 
 def test_marks_and_alerts_are_audited(client, auth, session, store):

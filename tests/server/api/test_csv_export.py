@@ -6,16 +6,7 @@ import csv
 import io
 
 from sessions.csv_safe import neutralise
-from tests.support.secure_app import (  # noqa: F401  (fixtures: a fresh app per test)
-    app_fixture,
-    as_cookie_fixture,
-    auth_fixture,
-    client_fixture,
-    session_fixture,
-    settings_fixture,
-    store_fixture,
-    users_fixture,
-)
+from tests.support.secure_app import *  # noqa: F403  (fixtures: a fresh app per test)
 from tests.support.store import EXAMPLE_PROFILE, synthetic_stream
 
 

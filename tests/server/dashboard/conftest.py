@@ -12,16 +12,7 @@ from fastapi.testclient import TestClient
 from server.auth import security
 from server.dashboard.live_feed import LiveHub
 from tests.support.passwords import hashed
-from tests.support.secure_app import (  # noqa: F401  (fixtures: a fresh app per test)
-    app_fixture,
-    as_cookie_fixture,
-    auth_fixture,
-    client_fixture,
-    session_fixture,
-    settings_fixture,
-    store_fixture,
-    users_fixture,
-)
+from tests.support.secure_app import *  # noqa: F403  (fixtures: a fresh app per test)
 
 
 @pytest.fixture()
